@@ -1,0 +1,102 @@
+"""The ``datagen`` command line.
+
+Each sub-command is a module in ``datagen.commands`` with ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``. Command modules import
+their heavy dependencies inside ``run`` so that ``--help`` stays fast.
+Grouped commands (``verify``, ``bench``) list their members in ``GROUPS``.
+
+Bad input raises ``UserError`` or ``InvalidInput``; it is printed as one line,
+``datagen: error: ...``, with exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from datagen.errors import USER_ERRORS
+
+COMMANDS = {
+    "scene": "datagen.commands.scene",
+    "render": "datagen.commands.render",
+    "build": "datagen.commands.build",
+    "merge": "datagen.commands.merge",
+    "inspect": "datagen.commands.inspect",
+}
+GROUPS = {
+    "verify": {
+        "dataset": "datagen.commands.verify_dataset",
+        "mitsuba": "datagen.commands.verify_mitsuba",
+        "error-analysis": "datagen.commands.verify_error_analysis",
+    },
+    "bench": {
+        "raytrace": "datagen.commands.bench_raytrace",
+        "classical": "datagen.commands.bench_classical",
+        "sampler": "datagen.commands.bench_sampler",
+        "build": "datagen.commands.bench_build",
+        "scale": "datagen.commands.bench_scale",
+        "accuracy": "datagen.commands.bench_accuracy",
+    },
+}
+GROUP_HELP = {
+    "verify": "check a dataset, or the renderers against references",
+    "bench": "measure speed and accuracy; results go to docs/",
+}
+
+
+def _available(modules: dict[str, str]) -> dict[str, object]:
+    found = {}
+    for name, module_name in modules.items():
+        try:
+            found[name] = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+    return found
+
+
+def _add_command(subparsers, name, module):
+    parser = subparsers.add_parser(name, help=module.HELP, description=module.__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    module.add_arguments(parser)
+    parser.set_defaults(_run=module.run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="datagen", description="Synthetic bokeh training data (BokehMe Sec. 3) on the CPU.")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module in _available(COMMANDS).items():
+        _add_command(subparsers, name, module)
+    for group, members in GROUPS.items():
+        group_parser = subparsers.add_parser(group, help=GROUP_HELP[group], description=GROUP_HELP[group])
+        group_sub = group_parser.add_subparsers(dest="member", required=True, metavar="WHAT")
+        for name, module in _available(members).items():
+            _add_command(group_sub, name, module)
+    return parser
+
+
+def _normalise(argv: list[str]) -> list[str]:
+    # ``datagen verify DIR`` is short for ``datagen verify dataset DIR``.
+    if len(argv) >= 2 and argv[0] == "verify" and argv[1] not in GROUPS["verify"] \
+            and not argv[1].startswith("-"):
+        return ["verify", "dataset", *argv[1:]]
+    return argv
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = _normalise(list(sys.argv[1:] if argv is None else argv))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except USER_ERRORS as exc:
+        print(f"datagen: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("datagen: interrupted; finished files are kept, rerun to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

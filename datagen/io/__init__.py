@@ -1,0 +1,1 @@
+"""Files: EXR stacks, PNG previews and the scene file format. Renderers never import this."""

@@ -1,0 +1,51 @@
+"""Crash-safe writes: write under a temporary name in the same folder, fsync, rename.
+
+A reader (or a resumed build) sees either the old file or the complete new
+one, never a partial file. Temporary names start with ``.tmp-`` so that a
+cleaner can find what a killed writer left behind.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+TEMP_PREFIX = ".tmp-"
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path beside ``path``; on success rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", suffix=path.suffix,
+                                    dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp_name)
+        with open(tmp_name, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(data)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def remove_temporaries(folder: str | os.PathLike) -> int:
+    """Delete the ``.tmp-*`` files a killed writer left under ``folder``; return the count."""
+    count = 0
+    for tmp in Path(folder).rglob(TEMP_PREFIX + "*"):
+        if tmp.is_file():
+            tmp.unlink()
+            count += 1
+    return count

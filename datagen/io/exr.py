@@ -1,0 +1,54 @@
+"""OpenEXR stacks: named multi-channel layers in one scanline file, written atomically.
+
+A key ``"bokeh"`` with an (H, W, 3) array becomes channels ``bokeh.R/G/B``
+(``(H, W, 4)``: ``.R/G/B/A``; ``(H, W)``: the bare name). The pixel type follows
+the dtype: float16 -> HALF, float32 -> FLOAT, uint32 -> UINT. Compression is
+ZIP (lossless). Custom header attributes (strings, numbers) round-trip.
+
+OpenEXR's Python API reads every channel of a file, so group what one
+consumer loads together into one file.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import OpenEXR
+
+from datagen.io.atomic import atomic_path
+
+_ALLOWED = (np.float16, np.float32, np.uint32)
+_RESERVED = {"channels", "compression", "dataWindow", "displayWindow", "lineOrder",
+             "pixelAspectRatio", "screenWindowCenter", "screenWindowWidth", "type"}
+
+
+def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray],
+              attributes: dict | None = None) -> None:
+    """Write ``channels`` (name -> (H, W) or (H, W, 3|4) array) to ``path`` atomically."""
+    if not channels:
+        raise ValueError("an EXR stack needs at least one channel")
+    shapes = {array.shape[:2] for array in channels.values()}
+    if len(shapes) != 1:
+        raise ValueError(f"all channels of one EXR must share a size, got {sorted(shapes)}")
+    prepared = {}
+    for name, array in channels.items():
+        if array.dtype.type not in _ALLOWED:
+            raise TypeError(f"channel {name!r}: dtype {array.dtype} is not float16/float32/uint32")
+        if array.ndim == 3 and array.shape[2] not in (1, 3, 4):
+            raise ValueError(f"channel {name!r}: last axis must be 3 (RGB) or 4 (RGBA)")
+        prepared[name] = np.ascontiguousarray(array[..., 0] if array.ndim == 3 and array.shape[2] == 1 else array)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (attributes or {}).items():
+        if key in _RESERVED:
+            raise ValueError(f"attribute {key!r} is reserved by OpenEXR")
+        header[key] = value
+    with atomic_path(path) as tmp:
+        OpenEXR.File(header, prepared).write(str(tmp))
+
+
+def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """Read every channel (grouped back into RGB/RGBA arrays) and the custom attributes."""
+    with OpenEXR.File(str(path)) as exr:
+        channels = {name: channel.pixels.copy() for name, channel in exr.channels().items()}
+        attributes = {key: value for key, value in exr.header().items() if key not in _RESERVED}
+    return channels, attributes

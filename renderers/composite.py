@@ -1,0 +1,68 @@
+"""All-in-focus composite of a layered scene (Sec. 3, step ii).
+
+Layers are composited with the premultiplied *over* operator, evaluated at
+each pixel of the frame. Texels are squares aligned with pixels (integer
+layer offsets, box reconstruction), so the texel a pixel sees is constant
+over the pixel's footprint and this composite is exactly what the thin-lens
+ray tracer returns with every layer in focus.
+
+Outputs, all (height, width):
+
+* ``linear``: premultiplied linear RGB (float32, >= 0, HDR allowed). Where the
+  layers do not cover a pixel completely, the remainder is black.
+* ``alpha``: total coverage ``1 - prod(1 - alpha_k)`` in [0, 1].
+* ``disparity``: normalised disparity in [0, 1] (float32) of the layer that
+  contributes most to the pixel (largest front-to-back weight
+  ``alpha_k * prod_{j<k}(1 - alpha_j)``), evaluated at the pixel centre.
+  Where no layer covers the pixel it is 0 (infinitely far).
+* ``layer_id``: index of that layer in ``scene.layers`` (int32), -1 where
+  nothing covers the pixel.
+* ``coverage``: that layer's front-to-back weight in [0, 1] (float32).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from renderers.scene import Scene
+
+
+@dataclass(frozen=True, eq=False)
+class Composite:
+    linear: np.ndarray
+    alpha: np.ndarray
+    disparity: np.ndarray
+    layer_id: np.ndarray
+    coverage: np.ndarray
+
+
+def composite_all_in_focus(scene: Scene) -> Composite:
+    """Front-to-back over-composite of ``scene.layers`` on the frame grid."""
+    height, width = scene.height, scene.width
+    color = np.zeros((height, width, 3), np.float32)
+    transmittance = np.ones((height, width), np.float32)
+    disparity = np.zeros((height, width), np.float32)
+    layer_id = np.full((height, width), -1, np.int32)
+    coverage = np.zeros((height, width), np.float32)
+    for index, layer in enumerate(scene.layers):
+        x0, y0, x1, y1 = layer.bounds
+        # The layer's intersection with the frame, in frame and layer indices.
+        fx0, fy0, fx1, fy1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+        if fx0 >= fx1 or fy0 >= fy1:
+            continue
+        texels = layer.rgba[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
+        frame = (slice(fy0, fy1), slice(fx0, fx1))
+        weight = transmittance[frame] * texels[..., 3]
+        color[frame] += transmittance[frame][..., None] * texels[..., :3]
+        transmittance[frame] *= 1.0 - texels[..., 3]
+        wins = weight > coverage[frame]
+        if np.any(wins):
+            ys, xs = np.mgrid[fy0:fy1, fx0:fx1]
+            layer_disparity = layer.disparity_at(xs + 0.5, ys + 0.5).astype(np.float32)
+            disparity[frame] = np.where(wins, layer_disparity, disparity[frame])
+            layer_id[frame] = np.where(wins, index, layer_id[frame])
+            coverage[frame] = np.where(wins, weight, coverage[frame])
+    alpha = np.clip(1.0 - transmittance, 0.0, 1.0).astype(np.float32)
+    return Composite(linear=color, alpha=alpha, disparity=disparity,
+                     layer_id=layer_id, coverage=coverage)
