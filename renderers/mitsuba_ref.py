@@ -1,0 +1,283 @@
+"""Independent reference: the layered scene exported to Mitsuba 3 and path traced.
+
+``render_mitsuba(scene, lens, budget)`` builds a Mitsuba scene in memory (no
+files) and renders it with Mitsuba's own ``thinlens`` camera, triangle
+intersection and Monte Carlo integrator, so it shares no code with
+``renderers.raytrace``. It answers the same question: the thin-lens image of
+``docs/conventions.md`` (``p = x + K (d(p) - d_f) u``, pixels the mean over
+their square, linear premultiplied light). Only circular apertures: Mitsuba's
+thin lens samples a disc.
+
+The mapping, derived
+--------------------
+World frame = image frame. World X points image-right, Y image-down, Z away
+from the camera (a right-handed frame); the camera's pinhole sits at the
+origin. Mitsuba's camera space has x to the image-*left* and y up, so the
+sensor's ``to_world`` is ``look_at(origin=0, target=+Z, up=-Y)``, which sends
+camera (x, y, z) to world (-x, -y, z).
+
+Pinhole projection and pixel centres. With focal length f (pixels) and the
+frame centre (c_x, c_y) = (W/2, H/2), a point (X, Y, Z) projects to
+``x = c_x + f X / Z``, ``y = c_y + f Y / Z``. We take ``f = W``, so the
+horizontal field of view is ``2 atan(W / 2f) = 2 atan(1/2)`` = 53.13 deg
+(``fov_axis = "x"``; square pixels make f the same along y). Mitsuba's film
+maps film position (0, 0) to the top-left corner of pixel (0, 0) and, with
+the ``box`` reconstruction filter of radius 1/2, adds each sample only to the
+pixel whose square holds it: pixel (i, j) is the mean over
+``[j, j+1) x [i, i+1)``, centre ``(j + 0.5, i + 0.5)``, as ours.
+
+Disparity and depth. ``Z = D0 / d`` with ``D0 = 1``: disparity 1 (nearest)
+is at Z = 1 and d -> 0 goes to infinity (d = 0 itself is refused). A layer's
+plane ``d = a x + b y + c`` is then ``1/Z = a x + b y + c``; substituting the
+projection and multiplying by Z gives ``a f X + b f Y + (a c_x + b c_y + c) Z
+= D0``, a true 3D plane.
+
+K and the aperture radius. A thin-lens ray leaves lens point L (on the plane
+Z = 0) towards the point of the focal plane Z_f that the pinhole sees at film
+point x, i.e. ``Z_f (x - c) / f``. At depth Z it is at
+``L + (Z_f (x - c)/f - L) Z / Z_f``, which projects to
+``x + f L (1/Z - 1/Z_f) = x + (f / D0) L (d - d_f)``. With ``L = R u``, u on
+the unit disc, this is the convention's ``x + K (d - d_f) u`` exactly when
+``R = K D0 / f`` (``aperture_radius``) and ``Z_f = D0 / d_f``
+(``focus_distance``, always set: Mitsuba's default is far_clip). d_f = 0
+(focus at infinity) uses d_f = 1e-7, an error of at most K * 1e-7 pixels.
+Mitsuba's lens samples sit in camera space, mirrored relative to ours; the
+disc is symmetric, so the distribution of u is the same.
+
+Layers. Each layer becomes a triangle mesh with one quad (two triangles) per
+texel that is not fully transparent; the quad's corners are the texel's
+image corners back-projected onto the layer's plane. A projective map sends
+lines to lines, so the surface points the pinhole sees inside a texel's
+square are exactly that planar quad, for tilted planes too. (One quad per
+layer would not do: a mesh's uv interpolation is affine on the 3D surface,
+which for a tilted plane is not the projective map of image space.) Each
+quad's four vertices carry the texel centre as uv, so the ``nearest``
+bitmap lookup returns that texel whatever the point in the quad. The mesh
+is a one-sided ``area`` emitter facing the camera whose radiance is the
+premultiplied RGB bitmap (linear, ``raw``), inside a ``mask`` BSDF whose
+opacity is the alpha bitmap. Mitsuba adds a surface's emission whatever its
+opacity and then passes the path through with probability ``1 - alpha``;
+the nested BSDF is a black smooth conductor, so the other branch ends the
+path and no light is sampled. The expected value is ``rgb + (1 - alpha) *
+(what is behind)``: the premultiplied *over* of our composite. Every
+pass-through is a bounce, so ``max_depth`` and ``rr_depth`` exceed the
+number of layers (no Russian roulette).
+
+Pass-throughs restart rays a relative ~1e-4 beyond the surface (Mitsuba's
+ray epsilon), so overlapping layers closer than ``MIN_RELATIVE_DEPTH_GAP`` in
+depth could be skipped or swapped: such scenes are refused.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from renderers.errors import InvalidInput
+from renderers.mitsuba_variant import VARIANTS, load_mitsuba
+from renderers.scene import Layer, Lens, Scene
+
+#: Depth scale: Z = DEPTH_SCALE / disparity (scene units).
+DEPTH_SCALE = 1.0
+#: Focus disparity used for d_f = 0 (infinity), so that Z_f stays finite.
+SMALLEST_FOCUS_DISPARITY = 1e-7
+#: Overlapping layers must differ in depth by more than this fraction (see module doc).
+MIN_RELATIVE_DEPTH_GAP = 1e-3
+#: Samples traced per mi.render call, at most; more spp are split into passes to bound memory.
+MAX_SAMPLES_PER_PASS = 1 << 22
+
+
+@dataclass(frozen=True)
+class MitsubaBudget:
+    """Samples per pixel, the seed, and the variant (None: llvm_ad_rgb if usable, else scalar_rgb)."""
+
+    spp: int = 1024
+    seed: int = 0
+    variant: str | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.spp, (int, np.integer)) or isinstance(self.spp, bool) or self.spp < 1:
+            raise InvalidInput(f"MitsubaBudget.spp = {self.spp!r}: use a whole number of samples >= 1")
+        if not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**32:
+            raise InvalidInput(f"MitsubaBudget.seed = {self.seed!r}: use an integer in [0, 2**32)")
+        if self.variant is not None and self.variant not in VARIANTS:
+            raise InvalidInput(
+                f"MitsubaBudget.variant = {self.variant!r}: use None or one of {', '.join(VARIANTS)}")
+
+
+@dataclass(frozen=True, eq=False)
+class MitsubaResult:
+    """linear: (H, W, 3) float32 premultiplied linear RGB; the variant used; wall-clock seconds."""
+
+    linear: np.ndarray
+    variant: str
+    seconds: float
+
+
+@dataclass(frozen=True)
+class ThinLensCamera:
+    """The Mitsuba camera that reproduces a (scene, lens) pair; lengths in scene units."""
+
+    width: int
+    height: int
+    focal_length_px: float
+    aperture_radius: float
+    focus_distance: float
+
+    @classmethod
+    def for_scene(cls, scene: Scene, lens: Lens) -> "ThinLensCamera":
+        focal_length_px = float(scene.width)
+        focus_disparity = max(lens.focus_disparity, SMALLEST_FOCUS_DISPARITY)
+        return cls(width=scene.width, height=scene.height, focal_length_px=focal_length_px,
+                   aperture_radius=lens.K * DEPTH_SCALE / focal_length_px,
+                   focus_distance=DEPTH_SCALE / focus_disparity)
+
+    @property
+    def fov_x_degrees(self) -> float:
+        return math.degrees(2.0 * math.atan(self.width / (2.0 * self.focal_length_px)))
+
+    def back_project(self, x, y, disparity) -> np.ndarray:
+        """World points (..., 3) that the pinhole sees at image (x, y) with the given disparity."""
+        depth = DEPTH_SCALE / np.asarray(disparity, dtype=np.float64)
+        world_x = (np.asarray(x, dtype=np.float64) - 0.5 * self.width) * depth / self.focal_length_px
+        world_y = (np.asarray(y, dtype=np.float64) - 0.5 * self.height) * depth / self.focal_length_px
+        return np.stack(np.broadcast_arrays(world_x, world_y, depth), axis=-1)
+
+
+def render_mitsuba(scene: Scene, lens: Lens, budget: MitsubaBudget = MitsubaBudget()) -> MitsubaResult:
+    """Path trace ``scene`` through ``lens`` with Mitsuba 3 (see the module doc for the mapping)."""
+    check_exportable(scene, lens)
+    mi, variant = load_mitsuba(budget.variant)
+    start = time.perf_counter()
+    mitsuba_scene = mi.load_dict(scene_dict(mi, scene, lens))
+    passes = _split_samples(budget.spp, scene.width * scene.height)
+    pass_seeds = np.random.SeedSequence(budget.seed).generate_state(len(passes), np.uint32)
+    total = np.zeros((scene.height, scene.width, 3), np.float64)
+    for pass_spp, pass_seed in zip(passes, pass_seeds):
+        image = np.asarray(mi.render(mitsuba_scene, spp=int(pass_spp), seed=int(pass_seed)))
+        total += pass_spp * image[..., :3]
+    linear = (total / budget.spp).astype(np.float32)
+    return MitsubaResult(linear=linear, variant=variant, seconds=time.perf_counter() - start)
+
+
+def check_exportable(scene: Scene, lens: Lens) -> None:
+    """Refuse what the Mitsuba reference cannot reproduce, with the reason and the fix."""
+    scene.validate_for(lens)
+    if not lens.aperture.is_circle:
+        raise InvalidInput(
+            f"lens.aperture has {lens.aperture.blades} blades: Mitsuba's thinlens camera samples a "
+            "disc only; verify polygonal apertures with another reference or use blades = 0")
+    for index, layer in enumerate(scene.layers):
+        low, _ = layer.disparity_range()
+        if low <= 0.0:
+            raise InvalidInput(
+                f"layer {index} ({layer.name or 'unnamed'}) reaches disparity {low:.3g} (infinitely far) "
+                "on its grid; the Mitsuba reference needs d > 0 there: crop the layer or raise its disparity")
+    for near_index in range(len(scene.layers)):
+        for far_index in range(near_index + 1, len(scene.layers)):
+            gap = _relative_depth_gap(scene.layers[near_index], scene.layers[far_index])
+            if gap is not None and gap < MIN_RELATIVE_DEPTH_GAP:
+                raise InvalidInput(
+                    f"layers {near_index} and {far_index} overlap with depths only {gap:.2g} apart "
+                    f"(relative); Mitsuba's ray epsilon cannot order them. Separate their disparities "
+                    f"by more than {MIN_RELATIVE_DEPTH_GAP:g} of their value")
+
+
+def _relative_depth_gap(near: Layer, far: Layer) -> float | None:
+    """Smallest (d_near - d_far) / d_near over the overlap of two grids, or None if disjoint.
+
+    Both planes are linear, so the extremes of their difference sit at the
+    overlap's corners; dividing by the nearer disparity gives the relative depth gap.
+    """
+    nx0, ny0, nx1, ny1 = near.bounds
+    fx0, fy0, fx1, fy1 = far.bounds
+    x0, y0, x1, y1 = max(nx0, fx0), max(ny0, fy0), min(nx1, fx1), min(ny1, fy1)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    xs = np.array([x0, x1, x0, x1], dtype=np.float64)
+    ys = np.array([y0, y0, y1, y1], dtype=np.float64)
+    near_d = near.disparity_at(xs, ys)
+    return float(np.min((near_d - far.disparity_at(xs, ys)) / near_d))
+
+
+def _split_samples(spp: int, pixel_count: int) -> list[int]:
+    """spp split into near-equal passes of at most MAX_SAMPLES_PER_PASS samples in all."""
+    passes = max(1, math.ceil(spp * pixel_count / MAX_SAMPLES_PER_PASS))
+    passes = min(passes, spp)
+    base, extra = divmod(spp, passes)
+    return [base + 1] * extra + [base] * (passes - extra)
+
+
+def scene_dict(mi, scene: Scene, lens: Lens) -> dict:
+    """The Mitsuba scene description (a ``mi.load_dict`` dict) of ``scene`` seen through ``lens``."""
+    camera = ThinLensCamera.for_scene(scene, lens)
+    far_clip = 2.0 * DEPTH_SCALE / min(layer.disparity_range()[0] for layer in scene.layers)
+    description = {
+        "type": "scene",
+        # Each pass-through of a mask is a bounce; no Russian roulette.
+        "integrator": {"type": "path", "max_depth": len(scene.layers) + 2,
+                       "rr_depth": len(scene.layers) + 2},
+        "sensor": {
+            "fov": camera.fov_x_degrees, "fov_axis": "x",
+            "near_clip": 0.5 * DEPTH_SCALE, "far_clip": far_clip,
+            "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 0], target=[0, 0, 1], up=[0, -1, 0]),
+            "sampler": {"type": "independent"},
+            "film": {"type": "hdrfilm", "width": scene.width, "height": scene.height,
+                     "pixel_format": "rgb", "component_format": "float32",
+                     "rfilter": {"type": "box"}},
+        },
+    }
+    if lens.K > 0.0:
+        description["sensor"].update(type="thinlens", aperture_radius=camera.aperture_radius,
+                                     focus_distance=camera.focus_distance)
+    else:
+        # thinlens refuses a zero radius; K = 0 is the pinhole.
+        description["sensor"]["type"] = "perspective"
+    for index, layer in enumerate(scene.layers):
+        mesh = _layer_mesh(mi, layer, camera, f"layer{index:03d}")
+        if mesh is not None:
+            description[f"layer{index:03d}"] = mesh
+    return description
+
+
+def _layer_mesh(mi, layer: Layer, camera: ThinLensCamera, name: str):
+    """One emissive, alpha-masked quad per visible texel (see the module doc); None if all transparent."""
+    rows, cols = np.nonzero(layer.rgba[..., 3] > 0.0)
+    if rows.size == 0:
+        return None
+    x0, y0 = layer.offset
+    # Texel corners (left, top) and (left+1, top+1), in image pixels; four per texel.
+    corner_x = x0 + cols[:, None] + np.array([0.0, 1.0, 0.0, 1.0])
+    corner_y = y0 + rows[:, None] + np.array([0.0, 0.0, 1.0, 1.0])
+    positions = camera.back_project(corner_x, corner_y, layer.disparity_at(corner_x, corner_y))
+    # Texel centre as uv for all four corners; Mitsuba's bitmap v runs from the top row down.
+    uv = np.stack([(cols + 0.5) / layer.width, (rows + 0.5) / layer.height], axis=-1)
+    texcoords = np.repeat(uv[:, None, :], 4, axis=1)
+    first = 4 * np.arange(rows.size, dtype=np.uint32)[:, None]
+    # Corners 0 top-left, 1 top-right, 2 bottom-left, 3 bottom-right; (0, 2, 1) and (1, 2, 3)
+    # wind so that the normal points at the camera (-Z): the emitter is one-sided.
+    faces = np.concatenate([first + np.array([0, 2, 1], np.uint32),
+                            first + np.array([1, 2, 3], np.uint32)])
+
+    radiance = mi.Bitmap(np.ascontiguousarray(layer.rgba[..., :3]))
+    opacity = mi.Bitmap(np.ascontiguousarray(layer.rgba[..., 3:4]))
+    props = mi.Properties()
+    props["emitter"] = mi.load_dict({
+        "type": "area",
+        "radiance": {"type": "bitmap", "bitmap": radiance, "filter_type": "nearest", "raw": True},
+    })
+    props["bsdf"] = mi.load_dict({
+        "type": "mask",
+        "opacity": {"type": "bitmap", "bitmap": opacity, "filter_type": "nearest", "raw": True},
+        "bsdf": {"type": "conductor", "specular_reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+    })
+    mesh = mi.Mesh(name, 4 * rows.size, 2 * rows.size, props=props, has_vertex_texcoords=True)
+    params = mi.traverse(mesh)
+    float_buffer = type(params["vertex_positions"])
+    params["vertex_positions"] = float_buffer(positions.astype(np.float32).ravel())
+    params["vertex_texcoords"] = float_buffer(texcoords.astype(np.float32).ravel())
+    params["faces"] = type(params["faces"])(faces.ravel())
+    params.update()
+    return mesh
