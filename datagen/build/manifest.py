@@ -1,0 +1,123 @@
+"""Dataset-level files: the identity written first, the manifest written last.
+
+* ``dataset.json`` (identity): format version, master seed and the fully
+  resolved recipe. Written before any scene, so that a rerun with another
+  recipe or seed in the same folder is refused instead of mixing datasets.
+* ``manifest.json``: identity plus counts, the scene list and a sha256 per
+  data file (every scene's EXR stacks and sidecar). It holds nothing that
+  varies between runs, so it is byte-identical for the same seed and recipe.
+  Per-scene ``timings.json`` files are excluded from it on purpose.
+
+These functions are the seam for any runner (``datagen.build.local`` or a
+distributed one): ``prepare_output`` once, ``build_scene`` per index,
+``write_manifest`` over the returned records.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from datagen import __version__
+from datagen.errors import UserError
+from datagen.io.atomic import TEMP_PREFIX, remove_temporaries, write_text_atomic
+
+FORMAT = "bokeh-datagen-dataset"
+VERSION = 1
+IDENTITY_NAME = "dataset.json"
+MANIFEST_NAME = "manifest.json"
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def dumps(document: dict) -> str:
+    """Canonical JSON (sorted keys, no NaN), so equal content gives equal bytes."""
+    return json.dumps(document, indent=1, sort_keys=True, allow_nan=False) + "\n"
+
+
+def identity(job) -> dict:
+    return {"format": FORMAT, "version": VERSION, "seed": job.seed, "recipe": job.recipe.to_dict(),
+            "software": {"bokeh-datagen": __version__}}
+
+
+def prepare_output(out: str | os.PathLike, job) -> int:
+    """Create ``out`` or check it holds this job's dataset; clear leftover temporaries.
+
+    Returns how many ``.tmp-*`` files a killed writer had left. Raises
+    UserError if ``out`` holds another seed or recipe.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file; give a folder for the dataset")
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / IDENTITY_NAME
+    wanted = identity(job)
+    if path.exists():
+        existing = _read_json(path, "dataset identity")
+        if existing.get("seed") != wanted["seed"]:
+            raise UserError(f"{out} holds a dataset built with seed {existing.get('seed')}, not "
+                            f"{job.seed}; rerun with --seed {existing.get('seed')} to resume it, "
+                            "or choose another --out")
+        if existing.get("recipe") != wanted["recipe"]:
+            changed = sorted(_differences(existing.get("recipe", {}), wanted["recipe"]))
+            raise UserError(f"{out} holds a dataset built with another recipe (differs in "
+                            f"{', '.join(changed[:4])}); rerun with that recipe to resume it, "
+                            "or choose another --out")
+    elif any(not entry.name.startswith(TEMP_PREFIX) for entry in out.iterdir()):
+        raise UserError(f"{out} is not empty and holds no {IDENTITY_NAME}; choose an empty or new --out")
+    else:
+        write_text_atomic(path, dumps(wanted))
+    return remove_temporaries(out)
+
+
+def write_manifest(out: str | os.PathLike, job, records: list[dict]) -> Path:
+    """Write ``manifest.json`` over the complete scenes' records (from ``build_scene``)."""
+    records = sorted(records, key=lambda record: record["index"])
+    files = {}
+    for record in records:
+        for name, digest in record["files"].items():
+            files[f"{record['dir']}/{name}"] = digest
+    document = {**identity(job),
+                "counts": {"scenes": len(records), "variants_per_scene": job.recipe.variants,
+                           "files": len(files)},
+                "scenes": [{"index": r["index"], "dir": r["dir"]} for r in records],
+                "files": files}
+    path = Path(out) / MANIFEST_NAME
+    write_text_atomic(path, dumps(document))
+    return path
+
+
+def read_manifest(out: str | os.PathLike) -> dict:
+    path = Path(out) / MANIFEST_NAME
+    if not path.is_file():
+        raise UserError(f"{path} not found: the build is unfinished or this is not a dataset; "
+                        "rerun datagen build to complete it")
+    document = _read_json(path, "manifest")
+    if document.get("format") != FORMAT or not isinstance(document.get("files"), dict):
+        raise UserError(f"{path} is not a bokeh-datagen manifest")
+    return document
+
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{what} {path} cannot be read ({exc}); it is corrupt") from None
+    if not isinstance(document, dict):
+        raise UserError(f"{what} {path} is not a JSON object; it is corrupt")
+    return document
+
+
+def _differences(old, new, prefix=""):
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in set(old) | set(new):
+            yield from _differences(old.get(key), new.get(key), f"{prefix}.{key}" if prefix else key)
+    elif old != new:
+        yield prefix or "the recipe"

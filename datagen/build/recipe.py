@@ -1,0 +1,375 @@
+"""Build recipes: a documented TOML file, flag overrides, validation at the boundary.
+
+A recipe says how every scene and variant of a dataset is drawn: the scene
+size and foreground count, the number of variants per scene, the
+distributions of K (pixels of blur radius per unit disparity), of the focal
+disparity d_f (normalised, [0, 1], 1 = nearest), of gamma (BokehMe's
+``linear = display ** gamma``, [1, 5]) and of the aperture (circle or
+Eq. 33 polygon and its rotation), the ray tracer's quality, the disparity
+corruption (Sec. 3's augmentation) and Alg. 1's error-map parameters. The
+presets in ``datagen/recipes/*.toml`` document each choice.
+
+Overrides use dotted keys with TOML values: ``--set lens.K.high=40``,
+``--set variants=2``, ``--set 'aperture.blades={dist="constant", value=6}'``.
+Every problem is a ``UserError`` that names the field and the fix.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from datagen.errors import UserError
+
+DISTRIBUTIONS = ("constant", "uniform", "loguniform", "choice", "grid")
+#: Largest K the renderers plan for (docs/conventions.md).
+K_LIMIT = 200.0
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """One scalar distribution.
+
+    constant: ``value``. uniform / loguniform: ``[low, high]`` (loguniform
+    needs low > 0). choice: one of ``values`` (optional ``weights``). grid:
+    ``count`` evenly spaced values from low to high inclusive; variant j of a
+    scene takes point ``j mod count`` (BLB's evenly spaced focal planes).
+    """
+
+    dist: str = "constant"
+    value: float | None = None
+    low: float | None = None
+    high: float | None = None
+    values: tuple[float, ...] | None = None
+    weights: tuple[float, ...] | None = None
+    count: int | None = None
+
+    def bounds(self) -> tuple[float, float]:
+        """Smallest and largest value the distribution can produce."""
+        if self.dist == "constant":
+            return self.value, self.value
+        if self.dist == "choice":
+            return min(self.values), max(self.values)
+        return self.low, self.high
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """size: width = height in pixels. n_foregrounds: inclusive [min, max] count of
+    foreground objects (the paper draws 3-6). sampler: extra SamplerConfig fields,
+    passed through unchanged."""
+
+    size: int = 512
+    n_foregrounds: tuple[int, int] = (3, 6)
+    sampler: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LensSpec:
+    """K in pixels of blur radius per unit disparity. blur_parameter "K" draws K
+    itself; "max_blur" draws the largest |S| in the frame and sets
+    K = max_blur / max|d - d_f| (capped at K_max). K_max bounds every K and sets
+    the sampler's margin (layers extend ceil(K_max) px past the frame).
+    focus_range "absolute" draws d_f in [0, 1]; "scene" maps the draw t in
+    [0, 1] to d_min + t (d_max - d_min) of the frame's disparity, so the
+    focal plane lies on the content."""
+
+    K: Distribution = Distribution("uniform", low=4.0, high=32.0)
+    blur_parameter: str = "K"
+    K_max: float = 32.0
+    focus_disparity: Distribution = Distribution("uniform", low=0.0, high=1.0)
+    focus_range: str = "scene"
+    gamma: Distribution = Distribution("uniform", low=1.0, high=5.0)
+
+
+@dataclass(frozen=True)
+class ApertureSpec:
+    """blades: 0 = circle, n >= 3 = Eq. 33 polygon. rotation_deg: phi in degrees
+    (the polygon has a vertex at image angle -phi)."""
+
+    blades: Distribution = Distribution("constant", value=0)
+    rotation_deg: Distribution = Distribution("uniform", low=0.0, high=360.0)
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """quality: the ray tracer's RayBudget quality (higher = more rays, less noise)."""
+
+    quality: float = 1.0
+
+
+@dataclass(frozen=True)
+class CorruptionSpec:
+    """Sec. 3's disparity augmentation: ``count`` corrupted copies per scene, each a
+    Gaussian blur (sigma in px), a grey dilation or an erosion (disc radius in px)."""
+
+    enabled: bool = True
+    count: int = 3
+    kinds: tuple[str, ...] = ("blur", "dilate", "erode")
+    blur_sigma: tuple[float, float] = (1.0, 4.0)
+    radius: tuple[int, int] = (1, 4)
+
+
+@dataclass(frozen=True)
+class ErrorMapSpec:
+    """Alg. 1: delta1 (softness), delta2 (narrowness; Table 1's best is 4, 2/3),
+    zeta (disparity-gradient threshold of the depth-boundary mask M)."""
+
+    delta1: float = 4.0
+    delta2: float = 2.0 / 3.0
+    zeta: float = 0.01
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str = "custom"
+    variants: int = 4
+    scene: SceneSpec = SceneSpec()
+    lens: LensSpec = LensSpec()
+    aperture: ApertureSpec = ApertureSpec()
+    render: RenderSpec = RenderSpec()
+    corruption: CorruptionSpec = CorruptionSpec()
+    error_map: ErrorMapSpec = ErrorMapSpec()
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able form; ``recipe_from_dict(r.to_dict()) == r``."""
+        return _plain(dataclasses.asdict(self))
+
+
+# -- loading ---------------------------------------------------------------
+
+def preset_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("datagen.recipes").iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def load_recipe(name_or_path: str = "default", overrides: list[str] = (),
+                size: int | None = None) -> Recipe:
+    """Read a preset name or a TOML path, apply ``key=value`` overrides and ``size``, validate."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise UserError(f"recipe file {path} not found; give a preset ({', '.join(preset_names())}) "
+                            "or a path to a .toml file")
+        text, label = path.read_text(encoding="utf-8"), str(path)
+    else:
+        resource = resources.files("datagen.recipes") / f"{name_or_path}.toml"
+        if not resource.is_file():
+            raise UserError(f"unknown recipe {name_or_path!r}; presets are {', '.join(preset_names())}, "
+                            "or give a path to a .toml file")
+        text, label = resource.read_text(encoding="utf-8"), f"preset {name_or_path!r}"
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"recipe {label} is not valid TOML: {exc}") from None
+    document.setdefault("name", path.stem if path.suffix == ".toml" else name_or_path)
+    for item in overrides:
+        apply_override(document, item)
+    if size is not None:
+        document.setdefault("scene", {})["size"] = size
+    return recipe_from_dict(document)
+
+
+def apply_override(document: dict, item: str) -> None:
+    """Set ``a.b.c=value`` (a TOML value; bare words are strings) in ``document`` in place."""
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise UserError(f"--set {item!r}: write key=value with a dotted key, e.g. --set lens.K.high=40")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    parts = key.split(".")
+    node = document
+    for depth, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        elif not isinstance(child, dict):
+            raise UserError(f"--set {key}: {'.'.join(parts[:depth + 1])} is a value, not a table")
+        node = child
+    node[parts[-1]] = value
+
+
+def recipe_from_dict(document: dict) -> Recipe:
+    """Validate a parsed recipe and build the dataclasses; raises UserError naming the field."""
+    recipe = _build(Recipe, document, "")
+    _validate(recipe)
+    return recipe
+
+
+# -- structure -------------------------------------------------------------
+
+def _build(cls, data, where):
+    if not isinstance(data, dict):
+        raise UserError(f"recipe field {where or 'top level'} must be a table, got {data!r}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise UserError(f"unknown recipe field {_join(where, unknown[0])}; "
+                        f"fields of {where or 'the recipe'} are {', '.join(known)}")
+    values = {}
+    defaults = cls()
+    for name, spec in known.items():
+        path = _join(where, name)
+        default = getattr(defaults, name)
+        if name not in data:
+            values[name] = default
+            continue
+        raw = data[name]
+        if dataclasses.is_dataclass(default):
+            if isinstance(default, Distribution):
+                values[name] = _distribution(raw, path)
+            else:
+                values[name] = _build(type(default), raw, path)
+        else:
+            values[name] = _scalar(raw, default, path)
+    return cls(**values)
+
+
+def _scalar(raw, default, path):
+    if isinstance(default, bool):
+        if not isinstance(raw, bool):
+            raise UserError(f"recipe field {path} must be true or false, got {raw!r}")
+        return raw
+    if isinstance(default, int):
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise UserError(f"recipe field {path} must be an integer, got {raw!r}")
+        return raw
+    if isinstance(default, float):
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+            raise UserError(f"recipe field {path} must be a finite number, got {raw!r}")
+        return float(raw)
+    if isinstance(default, str):
+        if not isinstance(raw, str):
+            raise UserError(f"recipe field {path} must be a string, got {raw!r}")
+        return raw
+    if isinstance(default, dict):
+        if not isinstance(raw, dict):
+            raise UserError(f"recipe field {path} must be a table, got {raw!r}")
+        return copy.deepcopy(raw)
+    if isinstance(default, tuple):
+        if not isinstance(raw, list) or (len(default) == 2 and isinstance(default[0], (int, float))
+                                         and len(raw) != 2):
+            raise UserError(f"recipe field {path} must be a list like {list(default)}, got {raw!r}")
+        return tuple(_scalar(item, default[0], f"{path}[{i}]") for i, item in enumerate(raw))
+    raise AssertionError(f"unhandled recipe field type at {path}")
+
+
+def _distribution(raw, path) -> Distribution:
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        raw = {"dist": "constant", "value": raw}
+    if not isinstance(raw, dict):
+        raise UserError(f"recipe field {path} must be a number or a table like "
+                        f'{{dist = "uniform", low = 0, high = 1}}, got {raw!r}')
+    allowed = {f.name for f in dataclasses.fields(Distribution)}
+    unknown = sorted(set(raw) - allowed)
+    if unknown:
+        raise UserError(f"unknown recipe field {path}.{unknown[0]}; a distribution has {', '.join(sorted(allowed))}")
+    dist = raw.get("dist", "constant")
+    if dist not in DISTRIBUTIONS:
+        raise UserError(f"recipe field {path}.dist = {dist!r}; use one of {', '.join(DISTRIBUTIONS)}")
+    needs = {"constant": ("value",), "uniform": ("low", "high"), "loguniform": ("low", "high"),
+             "choice": ("values",), "grid": ("low", "high", "count")}[dist]
+    for name in needs:
+        if name not in raw:
+            raise UserError(f"recipe field {path}.{name} is missing: a {dist} distribution needs "
+                            f"{', '.join(needs)}")
+    number = lambda v, w: _scalar(v, 0.0, w)  # noqa: E731
+    out = {"dist": dist}
+    for name in ("value", "low", "high"):
+        if name in raw:
+            out[name] = number(raw[name], f"{path}.{name}")
+    for name in ("values", "weights"):
+        if name in raw:
+            items = raw[name]
+            if not isinstance(items, list) or not items:
+                raise UserError(f"recipe field {path}.{name} must be a non-empty list of numbers")
+            out[name] = tuple(number(v, f"{path}.{name}[{i}]") for i, v in enumerate(items))
+    if "count" in raw:
+        out["count"] = _scalar(raw["count"], 0, f"{path}.count")
+    result = Distribution(**out)
+    if dist in ("uniform", "loguniform", "grid") and result.low > result.high:
+        raise UserError(f"recipe field {path}: low {result.low} > high {result.high}; swap them")
+    if dist == "loguniform" and result.low <= 0:
+        raise UserError(f"recipe field {path}.low = {result.low}: a loguniform needs low > 0")
+    if dist == "grid" and result.count < 1:
+        raise UserError(f"recipe field {path}.count = {result.count}: use count >= 1")
+    if result.weights is not None:
+        if dist != "choice" or len(result.weights) != len(result.values):
+            raise UserError(f"recipe field {path}.weights: give one weight per value of a choice")
+        if min(result.weights) < 0 or sum(result.weights) <= 0:
+            raise UserError(f"recipe field {path}.weights must be >= 0 with a positive sum")
+    return result
+
+
+# -- ranges ----------------------------------------------------------------
+
+def _validate(recipe: Recipe) -> None:
+    scene, lens = recipe.scene, recipe.lens
+    _at_least("variants", recipe.variants, 1)
+    _at_least("scene.size", scene.size, 16)
+    low_fg, high_fg = scene.n_foregrounds
+    if low_fg < 0 or high_fg < low_fg:
+        raise UserError(f"recipe field scene.n_foregrounds = {list(scene.n_foregrounds)}: "
+                        "give [min, max] with 0 <= min <= max")
+    if lens.blur_parameter not in ("K", "max_blur"):
+        raise UserError(f"recipe field lens.blur_parameter = {lens.blur_parameter!r}; use \"K\" or \"max_blur\"")
+    if lens.focus_range not in ("absolute", "scene"):
+        raise UserError(f"recipe field lens.focus_range = {lens.focus_range!r}; use \"absolute\" or \"scene\"")
+    if not 0 < lens.K_max <= K_LIMIT:
+        raise UserError(f"recipe field lens.K_max = {lens.K_max}: use 0 < K_max <= {K_LIMIT:g} pixels")
+    _in_range("lens.K", lens.K, 0.0, lens.K_max, "K is a blur radius in pixels; keep it in [0, lens.K_max]")
+    _in_range("lens.focus_disparity", lens.focus_disparity, 0.0, 1.0, "d_f is a normalised disparity")
+    _in_range("lens.gamma", lens.gamma, 1.0, 5.0, "gamma must lie in [1, 5] (BokehMe's range)")
+    blades = recipe.aperture.blades
+    _in_range("aperture.blades", blades, 0.0, 64.0, "use 0 (circle) or 3..64 blades")
+    blade_values = [blades.value] if blades.dist == "constant" else blades.values if blades.dist == "choice" else None
+    if blade_values is None or any(v != int(v) or v in (1, 2) for v in blade_values):
+        raise UserError("recipe field aperture.blades must be a constant or a choice of integers, "
+                        "0 (circle) or >= 3")
+    if recipe.render.quality <= 0:
+        raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
+    corruption = recipe.corruption
+    _at_least("corruption.count", corruption.count, 0)
+    bad = sorted(set(corruption.kinds) - {"blur", "dilate", "erode"})
+    if bad or not corruption.kinds:
+        raise UserError(f"recipe field corruption.kinds = {list(corruption.kinds)}: "
+                        'choose from "blur", "dilate", "erode"')
+    if not 0 < corruption.blur_sigma[0] <= corruption.blur_sigma[1]:
+        raise UserError("recipe field corruption.blur_sigma: give [low, high] with 0 < low <= high (pixels)")
+    if not 0 < corruption.radius[0] <= corruption.radius[1]:
+        raise UserError("recipe field corruption.radius: give [low, high] with 0 < low <= high (pixels)")
+    errors = recipe.error_map
+    if errors.delta1 <= 0 or not 0 < errors.delta2 <= 1 or errors.zeta <= 0:
+        raise UserError("recipe fields error_map.delta1 > 0, 0 < error_map.delta2 <= 1 and "
+                        "error_map.zeta > 0 are required (the paper's best: 4, 2/3)")
+
+
+def _at_least(path, value, minimum):
+    if value < minimum:
+        raise UserError(f"recipe field {path} = {value}: use {path} >= {minimum}")
+
+
+def _in_range(path, distribution: Distribution, low, high, why):
+    lo, hi = distribution.bounds()
+    if lo < low or hi > high:
+        raise UserError(f"recipe field {path} can take values in [{lo:g}, {hi:g}], outside "
+                        f"[{low:g}, {high:g}]: {why}")
+
+
+def _join(where, name):
+    return f"{where}.{name}" if where else name
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
