@@ -1,0 +1,45 @@
+"""Ground truth: the thin-lens layered ray tracer (BokehMe Sec. 3, "simplified ray tracing").
+
+Model (units: pixels; conventions in docs/conventions.md)
+---------------------------------------------------------
+The bokeh image of a layered scene through a thin lens with blur scale K
+(pixels per unit disparity) focused at disparity d_f. Output pixel (i, j) is
+
+    B(i, j) = 1/|F| 1/|A|  integral over x in F, u in A of  L(x, u)  dx du
+
+with F = [j, j+1) x [i, i+1) the pixel's footprint (a box pixel filter) and
+A the unit aperture: the disc, or the n-gon of Eq. 33 inscribed in it with a
+vertex at angle -phi (``renderers.aperture.sample_aperture`` samples it
+uniformly). The ray (x, u) meets layer k where
+
+    p = x + K (d_k(p) - d_f) u,        S_k = K (d_k - d_f) signed defocus (px, > 0 in front),
+
+closed form for a constant-disparity layer and a 2x2 Sherman-Morrison solve
+for a plane layer (``layers.hit_point``; the determinant is >= 1 - K|grad d|
+> 0.1 by ``Scene.validate_for``, so never NaN). L(x, u) composites the box
+texels (nearest) that the ray meets, premultiplied linear RGBA, front to
+back (nearest layer first) until it is opaque, over black. Hence the point
+behind the focal plane images as the aperture shape and one in front as
+its point reflection, and with every layer in focus (S = 0) the result is
+exactly ``renderers.composite.composite_all_in_focus(scene).linear``.
+
+Output is linear HDR (premultiplied over black, may exceed 1) with its
+coverage alpha; the display image is ``renderers.color.to_display(linear,
+gamma)`` = ``linear ** (1 / gamma)``, which this package never applies.
+
+Estimation: per pixel, a deterministic 4D low-discrepancy pattern
+(``sampling``) split into two independent halves; the sample count follows
+the largest circle of confusion that can reach the pixel (``budget``,
+``planner``); ``error_estimate = |half_A - half_B| / 2``.
+
+Public API::
+
+    from renderers.raytrace import RayBudget, render
+    result = render(scene, lens, RayBudget(quality=1.0, seed=0))
+    result.linear, result.alpha, result.error_estimate, result.plan.to_dict(), result.stats
+"""
+from renderers.raytrace.budget import DEFAULT_QUALITY, RayBudget
+from renderers.raytrace.planner import RenderPlan
+from renderers.raytrace.render import RenderResult, render
+
+__all__ = ["DEFAULT_QUALITY", "RayBudget", "RenderPlan", "RenderResult", "render"]

@@ -1,0 +1,107 @@
+"""Layers packed for numba kernels, and the thin-lens ray-layer hit.
+
+Shared by the ray tracer and the grid baseline so that both solve exactly
+the same geometry.
+
+Thin lens (docs/conventions.md): a ray from film point x through unit
+aperture point u meets layer k at the image point ``p`` with
+``p = x + K (d_k(p) - d_f) u``, all in pixels. For a layer with disparity
+plane ``d(p) = g.p + c`` (``g = (a, b)``) that is the 2x2 system
+``(I - K u g^T) p = x + K (c - d_f) u``; by Sherman-Morrison
+
+    p = q + K u (g.q) / (1 - K g.u),    q = x + K (c - d_f) u.
+
+The denominator is >= 1 - K|g| >= 0.1 because ``Scene.validate_for``
+refuses ``K|g| > 0.9``, so the solve never divides by ~0. A fronto-parallel
+layer (g = 0) is the closed form ``p = q``.
+
+Packing trims every layer to the bounding box of its texels with alpha > 0
+(a matted foreground's transparent margin can never change a ray), so the
+planner's reach, and with it culling and sample budgets, follow the visible
+content. A layer with no coverage packs as an empty grid.
+
+Texture lookup is box reconstruction: the texel containing p (nearest, no
+filtering), transparent outside the grid, exactly as the conventions say.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from renderers.scene import Scene
+
+
+@dataclass(frozen=True, eq=False)
+class PackedLayers:
+    """All layers of a scene in flat arrays, nearest first.
+
+    texels: (sum of h*w, 4) float32 premultiplied linear RGBA, row-major per layer.
+    start: (L,) int64 index of each layer's first texel.
+    grid: (L, 4) int64 rows (x0, y0, w, h) in pixels of the trimmed grid (w = h = 0: empty).
+    plane: (L, 3) float64 rows (a, b, c) of ``d = a x + b y + c``.
+    """
+
+    texels: np.ndarray
+    start: np.ndarray
+    grid: np.ndarray
+    plane: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.start)
+
+
+def _visible_texels(layer) -> tuple[np.ndarray, int, int]:
+    """The layer's texels cropped to where alpha > 0, and the crop's image offset."""
+    covered = layer.rgba[..., 3] > 0.0
+    rows, cols = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
+    if len(rows) == 0:
+        return layer.rgba[:0, :0], layer.offset[0], layer.offset[1]
+    crop = layer.rgba[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    return crop, layer.offset[0] + int(cols[0]), layer.offset[1] + int(rows[0])
+
+
+def pack_layers(scene: Scene) -> PackedLayers:
+    count = len(scene.layers)
+    start = np.zeros(count, np.int64)
+    grid = np.zeros((count, 4), np.int64)
+    plane = np.zeros((count, 3), np.float64)
+    crops = []
+    offset = 0
+    for index, layer in enumerate(scene.layers):
+        crop, x0, y0 = _visible_texels(layer)
+        crops.append(crop)
+        start[index] = offset
+        grid[index] = (x0, y0, crop.shape[1], crop.shape[0])
+        plane[index] = layer.disparity_plane
+        offset += crop.shape[0] * crop.shape[1]
+    texels = np.empty((max(offset, 1), 4), np.float32)
+    for index, crop in enumerate(crops):
+        texels[start[index]:start[index] + crop.shape[0] * crop.shape[1]] = crop.reshape(-1, 4)
+    return PackedLayers(texels=texels, start=start, grid=grid, plane=plane)
+
+
+@numba.njit(cache=True, inline="always")
+def hit_point(x, y, ux, uy, K, focus, a, b, c):
+    """Where the ray (film point (x, y), aperture point (ux, uy)) meets the layer plane."""
+    defocus = K * (c - focus)
+    qx = x + defocus * ux
+    qy = y + defocus * uy
+    if a == 0.0 and b == 0.0:
+        return qx, qy
+    scale = K * (a * qx + b * qy) / (1.0 - K * (a * ux + b * uy))
+    return qx + scale * ux, qy + scale * uy
+
+
+@numba.njit(cache=True, inline="always")
+def texel_at(px, py, layer, start, grid):
+    """Flat texel index of the box texel containing (px, py), or -1 outside the grid."""
+    col = math.floor(px) - grid[layer, 0]
+    row = math.floor(py) - grid[layer, 1]
+    width = grid[layer, 2]
+    if col < 0 or row < 0 or col >= width or row >= grid[layer, 3]:
+        return -1
+    return start[layer] + row * width + col

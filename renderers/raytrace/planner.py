@@ -1,0 +1,180 @@
+"""The work plan: which layers each tile visits and how many rays each pixel gets.
+
+Only the work the scene calls for:
+
+* Reach. A ray through film point x meets layer k at ``p`` with
+  ``|p - x| <= |S_k(p)| <= R_k``, where ``R_k`` is the layer's largest blur
+  radius ``max |K (d_k - d_f)|`` over its grid. So pixel (i, j) can see layer
+  k only if its square ``[j, j+1) x [i, i+1)`` meets the grid dilated by
+  ``R_k``. That integer rectangle of pixels is the layer's *reach*; it is the
+  one test both the planner and the kernel use, so culling is conservative
+  and exact (a culled layer contributes nothing).
+* Budget. The largest circle of confusion that can reach a pixel is the
+  largest ``|S_k|`` over the part of layer k's grid within ``R_k`` of the
+  pixel, over every reaching layer (for a plane, the extremes of a linear
+  function over a rectangle sit at its corners). ``budget.samples_for_radius``
+  turns it into a ray count: one ray where only in-focus content reaches.
+* Tiles. Each tile lists the layers whose reach meets it (front to back), so
+  a ray never tests a layer that cannot be there. Per pixel the kernel
+  narrows the list with the same reach test; a pixel that a single layer
+  reaches is traced without compositing.
+
+The plan holds only deterministic decisions (no timings), so it can go into
+byte-compared metadata.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from renderers.raytrace.budget import RayBudget, samples_for_radius
+from renderers.raytrace.layers import PackedLayers
+from renderers.scene import Lens
+
+#: Tile edge in pixels: small enough that culling follows the foregrounds'
+#: bounds, large enough that the per-tile layer lists stay cheap.
+DEFAULT_TILE_SIZE = 16
+
+
+@dataclass(frozen=True)
+class RenderPlan:
+    """The renderer's decisions for one (scene, lens, budget), and why."""
+
+    width: int
+    height: int
+    tile_size: int
+    tiles: int
+    tiles_empty: int
+    layers: int
+    layers_per_tile: dict
+    samples_per_pixel: dict
+    max_blur_radius: float
+    aperture: str
+    pixels_composited_fraction: float
+    skipped: list = field(default_factory=list)
+    budget: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class WorkArrays:
+    """What the kernel needs beyond the layers: per-pixel rays, per-layer reach, tile lists."""
+
+    samples: np.ndarray        # (H, W) int32 rays per pixel
+    reach_radius: np.ndarray   # (H, W) float32 largest CoC radius reaching the pixel (px)
+    layer_count: np.ndarray    # (H, W) int32 layers whose reach contains the pixel
+    reach: np.ndarray          # (L, 4) int64 pixel rectangle (col0, row0, col1, row1), max exclusive
+    tile_start: np.ndarray     # (tiles + 1,) int64 CSR offsets into tile_layers
+    tile_layers: np.ndarray    # int64 layer indices per tile, nearest first
+
+
+def _largest_blur(lens: Lens, plane, x_lo, x_hi, y_lo, y_hi):
+    """max |K (a x + b y + c - d_f)| over the rectangles [x_lo, x_hi] x [y_lo, y_hi] (broadcasts)."""
+    a, b, c = plane
+    ax_lo, ax_hi = np.minimum(a * x_lo, a * x_hi), np.maximum(a * x_lo, a * x_hi)
+    by_lo, by_hi = np.minimum(b * y_lo, b * y_hi), np.maximum(b * y_lo, b * y_hi)
+    low = lens.K * (ax_lo + by_lo + c - lens.focus_disparity)
+    high = lens.K * (ax_hi + by_hi + c - lens.focus_disparity)
+    return np.maximum(np.abs(low), np.abs(high))
+
+
+def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget: RayBudget,
+              tile_size: int = DEFAULT_TILE_SIZE) -> tuple[RenderPlan, WorkArrays]:
+    count = layers.count
+    reach_radius = np.zeros((height, width), np.float64)
+    layer_count = np.zeros((height, width), np.int32)
+    reach = np.zeros((count, 4), np.int64)
+    for k in range(count):
+        x0, y0, w, h = (int(v) for v in layers.grid[k])
+        plane = tuple(layers.plane[k])
+        if w == 0:
+            continue  # no coverage: reach stays empty
+        radius = float(_largest_blur(lens, plane, x0, x0 + w, y0, y0 + h))
+        col0 = max(0, math.floor(x0 - radius))
+        row0 = max(0, math.floor(y0 - radius))
+        col1 = min(width, math.ceil(x0 + w + radius))
+        row1 = min(height, math.ceil(y0 + h + radius))
+        if col0 >= col1 or row0 >= row1:
+            reach[k] = (0, 0, 0, 0)
+            continue
+        reach[k] = (col0, row0, col1, row1)
+        window = (slice(row0, row1), slice(col0, col1))
+        layer_count[window] += 1
+        if plane[0] == 0.0 and plane[1] == 0.0:
+            reach_radius[window] = np.maximum(reach_radius[window], radius)
+            continue
+        # The part of the grid within R_k of each pixel square, as separable intervals.
+        cols = np.arange(col0, col1, dtype=np.float64)
+        rows = np.arange(row0, row1, dtype=np.float64)
+        x_lo = np.maximum(x0, cols - radius)[None, :]
+        x_hi = np.minimum(x0 + w, cols + 1 + radius)[None, :]
+        y_lo = np.maximum(y0, rows - radius)[:, None]
+        y_hi = np.minimum(y0 + h, rows + 1 + radius)[:, None]
+        local = _largest_blur(lens, plane, x_lo, x_hi, y_lo, y_hi)
+        reach_radius[window] = np.maximum(reach_radius[window], local)
+    samples = samples_for_radius(reach_radius, layer_count > 0, budget.quality)
+
+    tiles_x = -(-width // tile_size)
+    tiles_y = -(-height // tile_size)
+    tile_lists = []
+    for ty in range(tiles_y):
+        for tx in range(tiles_x):
+            c0, r0 = tx * tile_size, ty * tile_size
+            c1, r1 = min(width, c0 + tile_size), min(height, r0 + tile_size)
+            hits = (reach[:, 0] < c1) & (reach[:, 2] > c0) & (reach[:, 1] < r1) & (reach[:, 3] > r0)
+            tile_lists.append(np.flatnonzero(hits))
+    lengths = np.array([len(t) for t in tile_lists], np.int64)
+    tile_start = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    tile_layers = np.concatenate(tile_lists).astype(np.int64) if lengths.sum() else np.zeros(0, np.int64)
+
+    work = WorkArrays(samples=samples, reach_radius=reach_radius.astype(np.float32),
+                      layer_count=layer_count, reach=reach, tile_start=tile_start,
+                      tile_layers=tile_layers)
+    plan = RenderPlan(
+        width=width, height=height, tile_size=tile_size, tiles=len(tile_lists),
+        tiles_empty=int((lengths == 0).sum()), layers=count,
+        layers_per_tile={"mean": float(lengths.mean()), "max": int(lengths.max())},
+        samples_per_pixel=_spp_summary(samples),
+        max_blur_radius=float(reach_radius.max(initial=0.0)),
+        aperture=("circle (concentric disc map)" if lens.aperture.is_circle else
+                  f"{lens.aperture.blades}-blade polygon (Eq. 33), rotation {lens.aperture.rotation:.6g} rad"),
+        pixels_composited_fraction=float((layer_count > 1).mean()),
+        skipped=_skipped(lens, samples, layer_count, lengths, layers),
+        budget=budget.to_dict())
+    return plan, work
+
+
+def _spp_summary(samples: np.ndarray) -> dict:
+    return {"min": int(samples.min()), "mean": float(samples.mean()), "max": int(samples.max()),
+            "total": int(samples.sum(dtype=np.int64)),
+            "one_ray_fraction": float((samples == 1).mean()),
+            "no_ray_fraction": float((samples == 0).mean())}
+
+
+def _skipped(lens, samples, layer_count, tile_lengths, layers) -> list:
+    """The work not done, each with its reason."""
+    skipped = []
+    count = layers.count
+    empty = int((layers.grid[:, 2] == 0).sum())
+    if empty:
+        skipped.append(f"{empty} layer(s) with no texel of alpha > 0: they cannot change a ray")
+    if lens.aperture.is_circle:
+        skipped.append("polygon aperture code: the aperture is a circle")
+    skipped.append(f"display transfer: the render is linear; gamma {lens.gamma:g} is applied only "
+                   "for display" + (" and is the identity" if lens.gamma == 1.0 else ""))
+    one_ray = float((samples == 1).mean())
+    if one_ray:
+        skipped.append(f"aperture/footprint integration on {one_ray:.1%} of pixels: only in-focus "
+                       "content reaches them, one ray is exact with box texels")
+    single = float((layer_count == 1).mean())
+    if single:
+        skipped.append(f"compositing on {single:.1%} of pixels: a single layer reaches them")
+    if len(tile_lengths) and count:
+        culled = 1.0 - float(tile_lengths.mean()) / count
+        skipped.append(f"{culled:.1%} of (tile, layer) pairs culled: the layer's blurred footprint "
+                       "cannot reach the tile")
+    return skipped

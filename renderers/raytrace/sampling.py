@@ -1,0 +1,104 @@
+"""Deterministic low-discrepancy samples over pixel footprint x aperture (4D).
+
+Pattern: the first four dimensions of the Sobol sequence (Joe-Kuo direction
+numbers), visited in Gray-code order, with hash-based Owen scrambling
+(Burley 2020, "Practical Hash-based Owen Scrambling": the Laine-Karras
+permutation applied to the bit-reversed coordinate). Dimensions 0-1 are the
+film offset inside the pixel square, 2-3 the aperture point
+(``renderers.aperture.sample_aperture``). Scrambled Sobol keeps its
+stratification in every 2D projection, including the mixed ones (film x,
+aperture u1) that a ray's hit point ``x + S u`` depends on; a plain
+Kronecker (R4) lattice fails exactly there.
+
+Decorrelation: each pixel and each of its two half-budget estimates gets
+its own scrambling seeds, a 64-bit hash of (seed, row, column, half).
+Neighbouring pixels therefore see unrelated sample sets, so the residual
+error is fine per-pixel noise, not the ghost copies that one aperture grid
+shared by every pixel leaves at large blur; the two halves are independent
+randomised-QMC estimates, which the error estimate needs. Everything is a
+pure function of integers: results do not depend on threads or tiling.
+"""
+import numba
+import numpy as np
+
+_BITS = 32
+_U32 = np.uint64(0xFFFFFFFF)
+
+
+def _direction_numbers() -> np.ndarray:
+    """Sobol direction numbers for 4 dimensions, 32 bits, stored bit-reversed (LSB = 1/2)."""
+    # (degree s, coefficients a, initial m_1..m_s) from Joe & Kuo's new-joe-kuo-6.21201.
+    polynomials = [(1, 0, [1]), (2, 1, [1, 3]), (3, 1, [1, 3, 1])]
+    table = np.zeros((4, _BITS), np.uint64)
+    table[0] = [1 << (_BITS - 1 - k) for k in range(_BITS)]  # van der Corput
+    for dim, (degree, coefficients, initial) in enumerate(polynomials, start=1):
+        v = [m << (_BITS - 1 - k) for k, m in enumerate(initial)]
+        for k in range(degree, _BITS):
+            value = v[k - degree] ^ (v[k - degree] >> degree)
+            for i in range(1, degree):
+                if (coefficients >> (degree - 1 - i)) & 1:
+                    value ^= v[k - i]
+            v.append(value)
+        table[dim] = v
+    reversed_table = np.zeros_like(table)
+    for dim in range(4):
+        for k in range(_BITS):
+            reversed_table[dim, k] = int(f"{int(table[dim, k]):032b}"[::-1], 2)
+    return reversed_table
+
+
+SOBOL_REVERSED = _direction_numbers()
+
+
+@numba.njit(cache=True, inline="always")
+def _splitmix64(state):
+    z = state + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True, inline="always")
+def _reverse32(x):
+    x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
+    x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
+    x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
+    x = ((x >> np.uint64(8)) & np.uint64(0x00FF00FF)) | ((x & np.uint64(0x00FF00FF)) << np.uint64(8))
+    return ((x >> np.uint64(16)) | (x << np.uint64(16))) & _U32
+
+
+@numba.njit(cache=True)
+def scramble_seeds(seed, row, col, half):
+    """Four 32-bit Owen-scrambling seeds for one pixel's half-estimate."""
+    key = _splitmix64(np.uint64(seed))
+    key = _splitmix64(key ^ np.uint64(row))
+    key = _splitmix64(key ^ (np.uint64(col) << np.uint64(1)) ^ np.uint64(half))
+    seeds = np.empty(4, np.uint64)
+    for dim in range(4):
+        key = _splitmix64(key)
+        seeds[dim] = key >> np.uint64(32)
+    return seeds
+
+
+@numba.njit(cache=True, inline="always")
+def advance(index, state):
+    """Move the (bit-reversed) Sobol state to point ``index`` in Gray-code order (index 0: origin)."""
+    if index == 0:
+        state[:] = 0
+        return
+    bit = 0
+    while not (index >> bit) & 1:
+        bit += 1
+    for dim in range(4):
+        state[dim] ^= SOBOL_REVERSED[dim, bit]
+
+
+@numba.njit(cache=True, inline="always")
+def coordinate(state, seeds, dim):
+    """Owen-scrambled coordinate ``dim`` of the current point, in [0, 1)."""
+    x = (state[dim] + seeds[dim]) & _U32  # Laine-Karras permutation on reversed bits
+    x ^= (x * np.uint64(0x6C50B47C)) & _U32
+    x ^= (x * np.uint64(0xB82F1E52)) & _U32
+    x ^= (x * np.uint64(0xC7AFE638)) & _U32
+    x ^= (x * np.uint64(0x8D22F6E6)) & _U32
+    return _reverse32(x) * (1.0 / 4294967296.0)
