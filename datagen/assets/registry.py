@@ -1,0 +1,77 @@
+"""The table of procedural generators that asset spec files may name.
+
+A generator is a function ``generate(rng, width, height, params) -> array``
+registered under a name and a role:
+
+* ``"background"``: returns linear HDR RGB, float32 ``(height, width, 3)``, >= 0;
+* ``"foreground"``: returns premultiplied linear RGBA, float32 ``(height, width, 4)``.
+
+It declares every parameter it reads as a ``Param``: the kind of draw, the
+bounds a spec may use, and the default range. A spec file
+(``datagen.assets.spec``) narrows these ranges; the sampler draws one value
+per parameter per asset and records it in the scene's metadata.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+ROLES = ("background", "foreground")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One generator parameter.
+
+    kind: ``"float"`` (uniform), ``"log"`` (log-uniform, for scales and
+        counts spanning decades) or ``"int"`` (uniform integer, both ends
+        included).
+    bounds: the (min, max) any spec may ask for.
+    default: the (low, high) range drawn from when a spec does not set it.
+    doc: what the parameter is, with its unit.
+    """
+
+    kind: str
+    bounds: tuple[float, float]
+    default: tuple[float, float]
+    doc: str
+
+    def draw(self, rng: np.random.Generator, low: float, high: float):
+        if self.kind == "int":
+            return int(rng.integers(int(low), int(high), endpoint=True))
+        if self.kind == "log":
+            return float(math.exp(rng.uniform(math.log(low), math.log(high))))
+        return float(rng.uniform(low, high))
+
+
+@dataclass(frozen=True)
+class Generator:
+    name: str
+    role: str
+    function: Callable
+    params: dict[str, Param]
+    doc: str
+
+
+GENERATORS: dict[str, Generator] = {}
+
+
+def register(role: str, name: str, params: dict[str, Param]):
+    """Decorator: add ``function`` to the table under ``name``."""
+    assert role in ROLES, role
+
+    def decorate(function):
+        assert name not in GENERATORS, f"generator {name!r} registered twice"
+        GENERATORS[name] = Generator(name, role, function, params, (function.__doc__ or "").strip())
+        return function
+
+    return decorate
+
+
+def generators(role: str) -> dict[str, Generator]:
+    """Every registered generator of ``role``, importing the generator modules on first use."""
+    from datagen.assets import backgrounds, foregrounds  # noqa: F401  (they register themselves)
+    return {name: gen for name, gen in GENERATORS.items() if gen.role == role}
