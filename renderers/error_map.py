@@ -1,0 +1,120 @@
+"""The target error map E* (Alg. 1, Eqs. 30-32): where Alg. 2 is expected to be wrong.
+
+E* is the spatially variant dilation of the depth-boundary mask:
+
+1. Sobel (3 x 3, ``cv2``, replicated border) on the disparity gives G^x, G^y
+   and ``G = hypot(G^x, G^y)``; the boundary mask is ``M = 1(G > zeta)``
+   (Eq. 30).
+2. For each boundary pixel p_i, two samples one pixel along the gradient on
+   either side, rounded to the nearest pixel (Eq. 31, and Eq. 32 with the
+   misprint fixed: the paper swaps G^x and G^y there; the mirror of Eq. 31
+   is ``(x_i - G^x/G, y_i - G^y/G)``). ``r_min``, ``r_max`` are the smaller
+   and larger of ``|S|`` at the two samples.
+3. Every pixel p_j within ``r_max`` of p_i gets
+   ``e_ij = (1 - alpha^delta1) (1/2 + 1/2 tanh(10 (delta2 - beta)))`` with
+   ``alpha = l_ij / r_max``, ``beta = r_min / r_max`` (Eq. 26), and
+   ``E*_j = max(E*_j, e_ij)``. The paper traverses the square
+   ``[-r_max, r_max]^2``; its corners have alpha > 1, so e_ij <= 0 there and
+   they never raise the max: the disc ``l_ij <= r_max`` traversed here gives
+   the same map. A boundary with ``r_max = 0`` (in focus on both sides)
+   has no blur and so no error; it adds nothing.
+
+Units: disparity normalised to [0, 1] (1 = nearest); signed defocus in pixels
+(positive in front of the focus, only |S| is used); output float32 in [0, 1],
+0 away from depth edges.
+
+The threshold. The 3 x 3 Sobel of a disparity step of height Dd is 4 Dd in
+any resolution, while a smooth plane whose disparity changes by Dd across
+the whole image (``N = max(H, W)`` pixels) gives ``8 Dd / N``. zeta is
+therefore given *relative to image size*: the mask keeps
+``G > 8 zeta / N``, i.e. gradients steeper than a plane that spans zeta
+full disparity ranges across the frame. The default zeta = 4 leaves planes
+spanning the whole [0, 1] range (the Sec. 3 background) unmarked with a 4x
+margin, and marks steps of ``Dd > 8 / N`` (0.016 at 512 px).
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numba
+import numpy as np
+
+from renderers.errors import InvalidInput
+
+#: Default boundary threshold, in full disparity ranges per image size (see above).
+DEFAULT_ZETA = 4.0
+
+
+def boundary_threshold(height: int, width: int, zeta: float = DEFAULT_ZETA) -> float:
+    """Sobel-magnitude threshold of Eq. 30 for a zeta given relative to image size."""
+    return 8.0 * zeta / max(height, width)
+
+
+def target_error_map(disparity, signed_defocus, delta1=4.0, delta2=2.0 / 3.0, zeta=DEFAULT_ZETA):
+    """Alg. 1: the target error map E* (H, W) float32 in [0, 1].
+
+    disparity: (H, W) normalised disparity in [0, 1].
+    signed_defocus: (H, W) S = K (d - d_f) in pixels.
+    delta1, delta2: Alg. 1's shape parameters (Table 1's best: 4 and 2/3).
+    zeta: boundary threshold in full disparity ranges per image size.
+    """
+    disparity = np.asarray(disparity)
+    defocus = np.asarray(signed_defocus)
+    if disparity.ndim != 2 or disparity.size == 0:
+        raise InvalidInput(f"disparity must be a non-empty (H, W) array, got shape {disparity.shape}")
+    if defocus.shape != disparity.shape:
+        raise InvalidInput(f"signed_defocus has shape {defocus.shape} but disparity is "
+                           f"{disparity.shape}: pass one value per pixel")
+    if not (np.all(np.isfinite(disparity)) and np.all(np.isfinite(defocus))):
+        raise InvalidInput("disparity or signed_defocus holds NaN or infinite values")
+    for name, value in (("delta1", delta1), ("delta2", delta2), ("zeta", zeta)):
+        if not math.isfinite(value):
+            raise InvalidInput(f"{name} = {value!r} must be finite")
+    if delta1 <= 0.0:
+        raise InvalidInput(f"delta1 = {delta1}: use delta1 > 0 (Table 1's best is 4)")
+    if zeta < 0.0:
+        raise InvalidInput(f"zeta = {zeta}: use zeta >= 0 (full disparity ranges per image size)")
+    disparity = disparity.astype(np.float32)
+    grad_x = cv2.Sobel(disparity, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    grad_y = cv2.Sobel(disparity, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    threshold = boundary_threshold(*disparity.shape, zeta)
+    error = np.zeros(disparity.shape, np.float32)
+    _dilate_boundaries(grad_x.astype(np.float64), grad_y.astype(np.float64), threshold,
+                       np.abs(defocus).astype(np.float64), float(delta1), float(delta2), error)
+    return error
+
+
+@numba.njit(cache=True)
+def _dilate_boundaries(grad_x, grad_y, threshold, radius, delta1, delta2, error):
+    # Serial: boundary pixels are sparse, and a max-scatter in one thread is
+    # race-free and deterministic.
+    height, width = radius.shape
+    for y in range(height):
+        for x in range(width):
+            magnitude = math.hypot(grad_x[y, x], grad_y[y, x])
+            if not magnitude > threshold:
+                continue
+            step_x = grad_x[y, x] / magnitude
+            step_y = grad_y[y, x] / magnitude
+            # Eqs. 31, 32 (mirrored), rounded to the nearest pixel, kept in the frame.
+            x_plus = min(max(int(math.floor(x + step_x + 0.5)), 0), width - 1)
+            y_plus = min(max(int(math.floor(y + step_y + 0.5)), 0), height - 1)
+            x_minus = min(max(int(math.floor(x - step_x + 0.5)), 0), width - 1)
+            y_minus = min(max(int(math.floor(y - step_y + 0.5)), 0), height - 1)
+            r_plus = radius[y_plus, x_plus]
+            r_minus = radius[y_minus, x_minus]
+            r_max = max(r_plus, r_minus)
+            if r_max == 0.0:
+                continue
+            beta = min(r_plus, r_minus) / r_max
+            side_weight = 0.5 + 0.5 * math.tanh(10.0 * (delta2 - beta))
+            half = int(math.floor(min(r_max, height + width)))
+            for target_y in range(max(y - half, 0), min(y + half + 1, height)):
+                for target_x in range(max(x - half, 0), min(x + half + 1, width)):
+                    distance = math.hypot(target_x - x, target_y - y)
+                    if distance > r_max:
+                        continue
+                    value = (1.0 - (distance / r_max) ** delta1) * side_weight
+                    if value > error[target_y, target_x]:
+                        error[target_y, target_x] = value
