@@ -3,7 +3,7 @@
 * ``dataset.json`` (identity): format version, master seed and the fully
   resolved recipe. Written before any scene, so that a rerun with another
   recipe or seed in the same folder is refused instead of mixing datasets.
-* ``manifest.json``: identity plus counts, the scene list and a sha256 per
+* ``manifest.json``: identity plus counts, the scene list and a sha256 and size per
   data file (every scene's EXR stacks and sidecar). It holds nothing that
   varies between runs, so it is byte-identical for the same seed and recipe.
   Per-scene ``timings.json`` files are excluded from it on purpose.
@@ -35,6 +35,11 @@ def file_sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def file_entry(path: str | os.PathLike) -> dict:
+    """What the manifest records per file: its sha256 and size (a short file is truncated)."""
+    return {"sha256": file_sha256(path), "bytes": os.path.getsize(path)}
 
 
 def dumps(document: dict) -> str:
@@ -82,8 +87,8 @@ def write_manifest(out: str | os.PathLike, job, records: list[dict]) -> Path:
     records = sorted(records, key=lambda record: record["index"])
     files = {}
     for record in records:
-        for name, digest in record["files"].items():
-            files[f"{record['dir']}/{name}"] = digest
+        for name, entry in record["files"].items():
+            files[f"{record['dir']}/{name}"] = entry
     document = {**identity(job),
                 "counts": {"scenes": len(records), "variants_per_scene": job.recipe.variants,
                            "files": len(files)},

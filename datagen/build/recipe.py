@@ -59,12 +59,12 @@ class Distribution:
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """size: width = height in pixels. n_foregrounds: inclusive [min, max] count of
-    foreground objects (the paper draws 3-6). sampler: extra SamplerConfig fields,
-    passed through unchanged."""
+    """size: width = height in pixels. n_foregrounds: foreground objects per scene.
+    sampler: further ``datagen.sampler.SamplerConfig`` fields, passed through
+    (lists become tuples); the sampler validates them."""
 
     size: int = 512
-    n_foregrounds: tuple[int, int] = (3, 6)
+    n_foregrounds: int = 36
     sampler: dict = field(default_factory=dict)
 
 
@@ -117,11 +117,12 @@ class CorruptionSpec:
 @dataclass(frozen=True)
 class ErrorMapSpec:
     """Alg. 1: delta1 (softness), delta2 (narrowness; Table 1's best is 4, 2/3),
-    zeta (disparity-gradient threshold of the depth-boundary mask M)."""
+    zeta (threshold of the depth-boundary mask M, in full disparity ranges per
+    image size, see ``renderers.error_map``; its default is 4)."""
 
     delta1: float = 4.0
     delta2: float = 2.0 / 3.0
-    zeta: float = 0.01
+    zeta: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -308,16 +309,32 @@ def _distribution(raw, path) -> Distribution:
     return result
 
 
+def sampler_config(recipe: Recipe):
+    """The scene sampler's configuration for ``recipe`` (the sampler pads layers by ceil(K_max))."""
+    from datagen.sampler import SamplerConfig
+
+    extra = {name: tuple(value) if isinstance(value, list) else value
+             for name, value in recipe.scene.sampler.items()}
+    known = {f.name for f in dataclasses.fields(SamplerConfig)}
+    unknown = sorted(set(extra) - known)
+    if unknown:
+        raise UserError(f"unknown recipe field scene.sampler.{unknown[0]}; the sampler takes "
+                        f"{', '.join(sorted(known - {'width', 'height', 'K_max', 'margin', 'n_foregrounds'}))}")
+    return SamplerConfig(width=recipe.scene.size, height=recipe.scene.size, K_max=recipe.lens.K_max,
+                         n_foregrounds=recipe.scene.n_foregrounds, **extra)
+
+
 # -- ranges ----------------------------------------------------------------
 
 def _validate(recipe: Recipe) -> None:
     scene, lens = recipe.scene, recipe.lens
     _at_least("variants", recipe.variants, 1)
     _at_least("scene.size", scene.size, 16)
-    low_fg, high_fg = scene.n_foregrounds
-    if low_fg < 0 or high_fg < low_fg:
-        raise UserError(f"recipe field scene.n_foregrounds = {list(scene.n_foregrounds)}: "
-                        "give [min, max] with 0 <= min <= max")
+    _at_least("scene.n_foregrounds", scene.n_foregrounds, 0)
+    for name in ("width", "height", "K_max", "margin", "n_foregrounds"):
+        if name in scene.sampler:
+            raise UserError(f"recipe field scene.sampler.{name} is set by the recipe itself; "
+                            "use scene.size, lens.K_max or scene.n_foregrounds instead")
     if lens.blur_parameter not in ("K", "max_blur"):
         raise UserError(f"recipe field lens.blur_parameter = {lens.blur_parameter!r}; use \"K\" or \"max_blur\"")
     if lens.focus_range not in ("absolute", "scene"):
@@ -333,6 +350,7 @@ def _validate(recipe: Recipe) -> None:
     if blade_values is None or any(v != int(v) or v in (1, 2) for v in blade_values):
         raise UserError("recipe field aperture.blades must be a constant or a choice of integers, "
                         "0 (circle) or >= 3")
+    sampler_config(recipe)  # the sampler validates its own fields (UserError)
     if recipe.render.quality <= 0:
         raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
     corruption = recipe.corruption

@@ -1,0 +1,248 @@
+"""Building one scene of a dataset end to end: the unit of work of every runner.
+
+``build_scene(job, index)`` samples scene ``index`` (Sec. 3 steps i-ii), draws
+its variants (``variants``), renders each with the thin-lens ray tracer (the
+ground truth, Sec. 3 step iii) and with the classical pipeline (Alg. 2 and
+the dilated defocus of Alg. 3; Alg. 1's target error map), and writes::
+
+    scene_000123/scene.exr        per scene: all-in-focus, disparity, layer ids, coverage,
+                                  corrupted disparities
+    scene_000123/variant_00.exr   per (K, d_f, gamma, aperture): everything one
+    ...                           training sample needs
+    scene_000123/timings.json     seconds per stage (varies run to run; not checksummed)
+    scene_000123/scene.json       the sidecar, written LAST: the scene is done once it exists
+
+Each file is written under a temporary name and renamed into place, and every
+byte of the EXR files and the sidecar is a function of (recipe, seed, index)
+alone. So the function is idempotent and can be retried or run in any order
+on any worker; it returns small JSON-able metadata. The channel layout is
+specified in ``docs/dataset-format.md``.
+
+HDR: EXR HALF holds at most 65504. Colours are clamped to [0, 65504] before
+they are stored as HALF (the count of clamped values is in the sidecar), and
+any NaN or infinity from a renderer fails the scene instead of being written.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from datagen import __version__
+from datagen.assets import load_library
+from datagen.build.corrupt import draw_corruptions
+from datagen.build.layout import (SCENE_FILE, SIDECAR_FORMAT, SIDECAR_NAME, TIMINGS_NAME, read_sidecar,
+                                  scene_dir, scene_is_complete, variant_file)
+from datagen.build.manifest import dumps, file_entry
+from datagen.build.recipe import Recipe, sampler_config
+from datagen.build.targets import adaptive_scale
+from datagen.build.variants import draw_variants
+from datagen.io.atomic import write_text_atomic
+from datagen.io.exr import write_exr
+from datagen.sampler import sample_scene
+from datagen.seeds import scene_int_seed, scene_rng
+from renderers.color import to_display
+from renderers.error_map import target_error_map
+from renderers.raytrace import RayBudget, render
+from renderers.scatter import scatter_render
+
+__all__ = ["BuildJob", "build_scene", "scene_dir", "scene_is_complete"]
+
+#: Largest finite HALF value; larger colours are clamped to it.
+HALF_MAX = float(np.finfo(np.float16).max)
+#: ``layer_id`` where no layer covers a pixel (UINT cannot hold -1).
+NO_LAYER = np.uint32(2 ** 32 - 1)
+STAGES = ("sample", "corrupt", "raytrace", "classical", "error_map", "write")
+
+
+@dataclass(frozen=True)
+class BuildJob:
+    """What every scene of one dataset shares; small and picklable (sent to workers)."""
+
+    out: str
+    recipe: Recipe
+    seed: int = 0
+
+
+def build_scene(job: BuildJob, index: int) -> dict:
+    """Render scene ``index`` of ``job`` into ``job.out/scene_dir(index)``; idempotent.
+
+    Returns ``{"index", "dir", "files": {name: {"sha256", "bytes"}}, "timings": {stage: s},
+    "skipped": bool}``; a scene already complete is not rebuilt (skipped).
+    """
+    folder = Path(job.out) / scene_dir(index)
+    sidecar = read_sidecar(folder)
+    if sidecar is not None:
+        return _record(index, folder, sidecar, timings={}, skipped=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    recipe = job.recipe
+    clock = _StageClock()
+
+    with clock("sample"):
+        sampled = sample_scene(sampler_config(recipe), job.seed, index, _library())
+        scene, composite = sampled.scene, sampled.composite
+        aif_linear = _to_half(composite.linear, "all-in-focus")
+        aif_linear_f32 = aif_linear.array.astype(np.float32)
+        disparity = np.ascontiguousarray(composite.disparity, dtype=np.float32)
+    with clock("corrupt"):
+        corruptions = draw_corruptions(disparity, recipe.corruption,
+                                       scene_rng(job.seed, index, "corruption"))
+    scene_channels = {"aif_linear": aif_linear.array, "disparity": disparity,
+                      "layer_id": np.where(composite.layer_id < 0, NO_LAYER,
+                                           composite.layer_id).astype(np.uint32),
+                      "coverage": np.clip(composite.coverage, 0.0, 1.0).astype(np.float16)}
+    for number, (corrupted, _) in enumerate(corruptions):
+        scene_channels[f"disparity_corrupted_{number:02d}"] = corrupted
+    with clock("write"):
+        write_exr(folder / SCENE_FILE, scene_channels, {"bokeh_datagen": __version__})
+
+    lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
+    render_seeds = _render_seeds(job.seed, index, len(lenses))
+    variant_records, variant_timings = [], []
+    for number, (lens, render_seed) in enumerate(zip(lenses, render_seeds)):
+        stage_before = dict(clock.totals)
+        with clock("raytrace"):
+            result = render(scene, lens, RayBudget(quality=recipe.render.quality, seed=render_seed))
+            bokeh_linear = _to_half(result.linear, "ray-traced bokeh")
+            bokeh_display = _to_half(to_display(result.linear, lens.gamma), "bokeh display")
+        with clock("classical"):
+            signed_defocus = lens.signed_defocus(disparity).astype(np.float32)
+            image_display = to_display(aif_linear_f32, lens.gamma)
+            classical, dilated_defocus = scatter_render(image_display, signed_defocus, lens.gamma,
+                                                        lens.aperture)
+            classical = _to_half(classical, "classical bokeh")
+        with clock("error_map"):
+            errors = recipe.error_map
+            error_map = target_error_map(disparity, signed_defocus, delta1=errors.delta1,
+                                         delta2=errors.delta2, zeta=errors.zeta)
+        with clock("write"):
+            channels = {"image": _to_half(image_display, "input image").array,
+                        "bokeh_linear": bokeh_linear.array, "bokeh": bokeh_display.array,
+                        "classical": classical.array,
+                        "defocus": signed_defocus,
+                        "defocus_dilated": _finite(dilated_defocus, "dilated defocus").astype(np.float32),
+                        "error_map": _finite(error_map, "error map").astype(np.float16),
+                        "bokeh_noise": _to_half(result.error_estimate, "noise estimate").array}
+            write_exr(folder / variant_file(number), channels, _lens_attributes(lens))
+        variant_records.append({
+            "file": variant_file(number), "lens": lens.to_dict(), "render_seed": render_seed,
+            "plan": result.plan.to_dict(),
+            # The tracer's statistics minus its timings, which vary run to run.
+            "render_stats": _jsonable({k: v for k, v in result.stats.items() if k != "seconds"}),
+            "max_abs_defocus": float(np.abs(signed_defocus).max()),
+            "arnet_scale": adaptive_scale(signed_defocus),
+            "clamped_values": {"bokeh_linear": bokeh_linear.clamped, "bokeh": bokeh_display.clamped,
+                               "classical": classical.clamped}})
+        variant_timings.append({"seconds": {stage: clock.totals[stage] - stage_before.get(stage, 0.0)
+                                            for stage in clock.totals},
+                                "render": _jsonable(result.stats.get("seconds", {}))})
+
+    with clock("write"):
+        files = {name: file_entry(folder / name)
+                 for name in [SCENE_FILE] + [variant_file(n) for n in range(len(lenses))]}
+        timings = {"stages": dict(clock.totals), "variants": variant_timings}
+        write_text_atomic(folder / TIMINGS_NAME, json.dumps(timings, indent=1, sort_keys=True) + "\n")
+        sidecar = {
+            "format": SIDECAR_FORMAT, "software": {"bokeh-datagen": __version__},
+            "index": index, "seed": job.seed,
+            "streams": {"variants": "variants", "corruption": "corruption", "render": "render"},
+            "size": [scene.width, scene.height],
+            "recipe": {"name": recipe.name, "render": recipe.to_dict()["render"],
+                       "error_map": recipe.to_dict()["error_map"]},
+            "asset_families": _asset_families(sampled.metadata),
+            "sampler": _jsonable(sampled.metadata),
+            "layers": [{"name": layer.name, "offset": list(layer.offset),
+                        "size": [layer.width, layer.height],
+                        "disparity_plane": list(layer.disparity_plane)} for layer in scene.layers],
+            "disparity_range": [float(disparity.min()), float(disparity.max())],
+            "aif_clamped_values": aif_linear.clamped,
+            "corruptions": [params for _, params in corruptions],
+            "variants": variant_records,
+            "files": files,
+        }
+        write_text_atomic(folder / SIDECAR_NAME, dumps(sidecar))
+    return _record(index, folder, sidecar, timings=dict(clock.totals), skipped=False)
+
+
+# -- helpers ---------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Half:
+    array: np.ndarray  # float16
+    clamped: int       # values that were above HALF_MAX
+
+
+def _to_half(values: np.ndarray, what: str) -> _Half:
+    """Clamp linear or display colour to [0, HALF_MAX] and convert; refuse NaN/inf."""
+    values = _finite(values, what)
+    clamped = int(np.count_nonzero(values > HALF_MAX))
+    return _Half(np.clip(values, 0.0, HALF_MAX).astype(np.float16), clamped)
+
+
+def _finite(values: np.ndarray, what: str) -> np.ndarray:
+    values = np.asarray(values)
+    if not np.all(np.isfinite(values)):
+        raise FloatingPointError(f"{what} holds NaN or infinite values; not writing it")
+    return values
+
+
+@functools.lru_cache(maxsize=1)
+def _library():
+    # One asset library per process: workers build many scenes.
+    return load_library()
+
+
+def _render_seeds(seed: int, index: int, count: int) -> list[int]:
+    base = scene_int_seed(seed, index, "render")
+    return [int((base * 1_000_003 + variant) % (2 ** 63)) for variant in range(count)]
+
+
+def _asset_families(metadata: dict) -> dict:
+    return {"background": metadata.get("background", {}).get("family"),
+            "foregrounds": sorted({fg.get("family") for fg in metadata.get("foregrounds", [])})}
+
+
+def _lens_attributes(lens) -> dict:
+    # Header attributes let OpenEXR tools show the lens without the sidecar.
+    return {"K": float(lens.K), "focus_disparity": float(lens.focus_disparity),
+            "gamma": float(lens.gamma), "aperture_blades": int(lens.aperture.blades),
+            "aperture_rotation": float(lens.aperture.rotation), "bokeh_datagen": __version__}
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def _record(index, folder, sidecar, timings, skipped) -> dict:
+    files = dict(sidecar["files"])
+    files[SIDECAR_NAME] = file_entry(folder / SIDECAR_NAME)
+    return {"index": index, "dir": folder.name, "files": files, "timings": timings, "skipped": skipped}
+
+
+class _StageClock:
+    """Accumulates wall seconds per stage name: ``with clock("raytrace"): ...``."""
+
+    def __init__(self):
+        self.totals = {}
+
+    @contextlib.contextmanager
+    def __call__(self, stage):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.totals[stage] = self.totals.get(stage, 0.0) + time.perf_counter() - start
