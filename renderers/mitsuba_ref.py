@@ -18,16 +18,18 @@ camera (x, y, z) to world (-x, -y, z).
 
 Pinhole projection and pixel centres. With focal length f (pixels) and the
 frame centre (c_x, c_y) = (W/2, H/2), a point (X, Y, Z) projects to
-``x = c_x + f X / Z``, ``y = c_y + f Y / Z``. We take ``f = W``, so the
-horizontal field of view is ``2 atan(W / 2f) = 2 atan(1/2)`` = 53.13 deg
-(``fov_axis = "x"``; square pixels make f the same along y). Mitsuba's film
-maps film position (0, 0) to the top-left corner of pixel (0, 0) and, with
-the ``box`` reconstruction filter of radius 1/2, adds each sample only to the
-pixel whose square holds it: pixel (i, j) is the mean over
-``[j, j+1) x [i, i+1)``, centre ``(j + 0.5, i + 0.5)``, as ours.
+``x = c_x + f X / Z``, ``y = c_y + f Y / Z``. f is free: we take the largest
+of W and the distance of any layer corner from the centre along x or y, so
+that every surface point has |X|, |Y| <= Z (see "ray epsilon" below). The
+horizontal field of view is ``2 atan(W / 2f)`` (``fov_axis = "x"``; square
+pixels make f the same along y). Mitsuba's film maps film position (0, 0)
+to the top-left corner of pixel (0, 0) and, with the ``box`` reconstruction
+filter of radius 1/2, adds each sample only to the pixel whose square holds
+it: pixel (i, j) is the mean over ``[j, j+1) x [i, i+1)``, centre
+``(j + 0.5, i + 0.5)``, as ours.
 
-Disparity and depth. ``Z = D0 / d`` with ``D0 = 1``: disparity 1 (nearest)
-is at Z = 1 and d -> 0 goes to infinity (d = 0 itself is refused). A layer's
+Disparity and depth. ``Z = D0 / d`` with ``D0 = 1000``: disparity 1 (nearest)
+is at Z = D0 and d -> 0 goes to infinity (d = 0 itself is refused). A layer's
 plane ``d = a x + b y + c`` is then ``1/Z = a x + b y + c``; substituting the
 projection and multiplying by Z gives ``a f X + b f Y + (a c_x + b c_y + c) Z
 = D0``, a true 3D plane.
@@ -63,9 +65,17 @@ path and no light is sampled. The expected value is ``rgb + (1 - alpha) *
 pass-through is a bounce, so ``max_depth`` and ``rr_depth`` exceed the
 number of layers (no Russian roulette).
 
-Pass-throughs restart rays a relative ~1e-4 beyond the surface (Mitsuba's
-ray epsilon), so overlapping layers closer than ``MIN_RELATIVE_DEPTH_GAP`` in
-depth could be skipped or swapped: such scenes are refused.
+Ray epsilon. A pass-through restarts the ray ``(1 + max|p|) * 8.9e-5``
+beyond the surface (Mitsuba's ``RayEpsilon`` for float32); a layer closer
+than that behind a semi-transparent texel would be skipped. With Z >= D0 =
+1000 and |X|, |Y| <= Z this is a relative depth of at most 8.9e-5 (measured:
+a layer 6e-5 behind vanishes, 1e-4 behind shows). Overlapping layers whose
+relative depth gap is below ``MIN_RELATIVE_DEPTH_GAP`` = 2e-4 (as the Sec. 3
+sampler's independent foreground disparities sometimes are) are therefore
+pushed apart: the farther plane is scaled by ``s = min (1 - 2e-4) d_near /
+d_far >= 1 - 2e-4`` over the overlap, which changes its blur radius by at
+most ``K * 2e-4`` px per push (0.013 px at K = 64). The result says how many
+layers were moved.
 """
 from __future__ import annotations
 
@@ -79,12 +89,12 @@ from renderers.errors import InvalidInput
 from renderers.mitsuba_variant import VARIANTS, load_mitsuba
 from renderers.scene import Layer, Lens, Scene
 
-#: Depth scale: Z = DEPTH_SCALE / disparity (scene units).
-DEPTH_SCALE = 1.0
+#: Depth scale: Z = DEPTH_SCALE / disparity (scene units); large, so the ray epsilon is relative.
+DEPTH_SCALE = 1000.0
 #: Focus disparity used for d_f = 0 (infinity), so that Z_f stays finite.
 SMALLEST_FOCUS_DISPARITY = 1e-7
-#: Overlapping layers must differ in depth by more than this fraction (see module doc).
-MIN_RELATIVE_DEPTH_GAP = 1e-3
+#: Overlapping layers are pushed apart to at least this relative depth gap (module doc).
+MIN_RELATIVE_DEPTH_GAP = 2e-4
 #: Samples traced per mi.render call, at most; more spp are split into passes to bound memory.
 MAX_SAMPLES_PER_PASS = 1 << 22
 
@@ -100,7 +110,8 @@ class MitsubaBudget:
     def __post_init__(self):
         if not isinstance(self.spp, (int, np.integer)) or isinstance(self.spp, bool) or self.spp < 1:
             raise InvalidInput(f"MitsubaBudget.spp = {self.spp!r}: use a whole number of samples >= 1")
-        if not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**32:
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) \
+                or not 0 <= self.seed < 2**32:
             raise InvalidInput(f"MitsubaBudget.seed = {self.seed!r}: use an integer in [0, 2**32)")
         if self.variant is not None and self.variant not in VARIANTS:
             raise InvalidInput(
@@ -109,11 +120,13 @@ class MitsubaBudget:
 
 @dataclass(frozen=True, eq=False)
 class MitsubaResult:
-    """linear: (H, W, 3) float32 premultiplied linear RGB; the variant used; wall-clock seconds."""
+    """linear: (H, W, 3) float32 premultiplied linear RGB over black; the variant used;
+    wall-clock seconds (export + render); layers_pushed: layers moved back by the ray-epsilon guard."""
 
     linear: np.ndarray
     variant: str
     seconds: float
+    layers_pushed: int
 
 
 @dataclass(frozen=True)
@@ -128,7 +141,10 @@ class ThinLensCamera:
 
     @classmethod
     def for_scene(cls, scene: Scene, lens: Lens) -> "ThinLensCamera":
-        focal_length_px = float(scene.width)
+        reach = max(max(abs(x0 - 0.5 * scene.width), abs(x1 - 0.5 * scene.width),
+                        abs(y0 - 0.5 * scene.height), abs(y1 - 0.5 * scene.height))
+                    for x0, y0, x1, y1 in (layer.bounds for layer in scene.layers))
+        focal_length_px = float(max(scene.width, scene.height, reach))
         focus_disparity = max(lens.focus_disparity, SMALLEST_FOCUS_DISPARITY)
         return cls(width=scene.width, height=scene.height, focal_length_px=focal_length_px,
                    aperture_radius=lens.K * DEPTH_SCALE / focal_length_px,
@@ -151,7 +167,8 @@ def render_mitsuba(scene: Scene, lens: Lens, budget: MitsubaBudget = MitsubaBudg
     check_exportable(scene, lens)
     mi, variant = load_mitsuba(budget.variant)
     start = time.perf_counter()
-    mitsuba_scene = mi.load_dict(scene_dict(mi, scene, lens))
+    planes, layers_pushed = separated_planes(scene.layers)
+    mitsuba_scene = mi.load_dict(scene_dict(mi, scene, lens, planes))
     passes = _split_samples(budget.spp, scene.width * scene.height)
     pass_seeds = np.random.SeedSequence(budget.seed).generate_state(len(passes), np.uint32)
     total = np.zeros((scene.height, scene.width, 3), np.float64)
@@ -159,7 +176,8 @@ def render_mitsuba(scene: Scene, lens: Lens, budget: MitsubaBudget = MitsubaBudg
         image = np.asarray(mi.render(mitsuba_scene, spp=int(pass_spp), seed=int(pass_seed)))
         total += pass_spp * image[..., :3]
     linear = (total / budget.spp).astype(np.float32)
-    return MitsubaResult(linear=linear, variant=variant, seconds=time.perf_counter() - start)
+    return MitsubaResult(linear=linear, variant=variant, seconds=time.perf_counter() - start,
+                         layers_pushed=layers_pushed)
 
 
 def check_exportable(scene: Scene, lens: Lens) -> None:
@@ -175,53 +193,65 @@ def check_exportable(scene: Scene, lens: Lens) -> None:
             raise InvalidInput(
                 f"layer {index} ({layer.name or 'unnamed'}) reaches disparity {low:.3g} (infinitely far) "
                 "on its grid; the Mitsuba reference needs d > 0 there: crop the layer or raise its disparity")
-    for near_index in range(len(scene.layers)):
-        for far_index in range(near_index + 1, len(scene.layers)):
-            gap = _relative_depth_gap(scene.layers[near_index], scene.layers[far_index])
-            if gap is not None and gap < MIN_RELATIVE_DEPTH_GAP:
-                raise InvalidInput(
-                    f"layers {near_index} and {far_index} overlap with depths only {gap:.2g} apart "
-                    f"(relative); Mitsuba's ray epsilon cannot order them. Separate their disparities "
-                    f"by more than {MIN_RELATIVE_DEPTH_GAP:g} of their value")
 
 
-def _relative_depth_gap(near: Layer, far: Layer) -> float | None:
-    """Smallest (d_near - d_far) / d_near over the overlap of two grids, or None if disjoint.
+def separated_planes(layers: tuple[Layer, ...]) -> tuple[list[tuple[float, float, float]], int]:
+    """Disparity planes with overlapping layers at least MIN_RELATIVE_DEPTH_GAP apart, and how many moved.
 
-    Both planes are linear, so the extremes of their difference sit at the
-    overlap's corners; dividing by the nearer disparity gives the relative depth gap.
+    Nearest first, each layer's plane is scaled (moved back) just enough to
+    clear every nearer layer it overlaps, as already moved. Planes are linear,
+    so the ratio d_near / d_far is extreme at a corner of the overlap.
     """
+    planes = [layer.disparity_plane for layer in layers]
+    pushed = 0
+    for far_index in range(1, len(layers)):
+        scale = 1.0
+        for near_index in range(far_index):
+            corners = _overlap_corners(layers[near_index], layers[far_index])
+            if corners is not None:
+                near_d = _plane_at(planes[near_index], *corners)
+                far_d = _plane_at(planes[far_index], *corners)
+                scale = min(scale, float(np.min((1.0 - MIN_RELATIVE_DEPTH_GAP) * near_d / far_d)))
+        if scale < 1.0:
+            planes[far_index] = tuple(scale * value for value in planes[far_index])
+            pushed += 1
+    return planes, pushed
+
+
+def _overlap_corners(near: Layer, far: Layer):
+    """(xs, ys) of the corners of two grids' overlap, or None if they do not overlap."""
     nx0, ny0, nx1, ny1 = near.bounds
     fx0, fy0, fx1, fy1 = far.bounds
     x0, y0, x1, y1 = max(nx0, fx0), max(ny0, fy0), min(nx1, fx1), min(ny1, fy1)
     if x0 >= x1 or y0 >= y1:
         return None
-    xs = np.array([x0, x1, x0, x1], dtype=np.float64)
-    ys = np.array([y0, y0, y1, y1], dtype=np.float64)
-    near_d = near.disparity_at(xs, ys)
-    return float(np.min((near_d - far.disparity_at(xs, ys)) / near_d))
+    return np.array([x0, x1, x0, x1], np.float64), np.array([y0, y0, y1, y1], np.float64)
+
+
+def _plane_at(plane, x, y):
+    a, b, c = plane
+    return a * x + b * y + c
 
 
 def _split_samples(spp: int, pixel_count: int) -> list[int]:
     """spp split into near-equal passes of at most MAX_SAMPLES_PER_PASS samples in all."""
-    passes = max(1, math.ceil(spp * pixel_count / MAX_SAMPLES_PER_PASS))
-    passes = min(passes, spp)
+    passes = min(spp, max(1, math.ceil(spp * pixel_count / MAX_SAMPLES_PER_PASS)))
     base, extra = divmod(spp, passes)
     return [base + 1] * extra + [base] * (passes - extra)
 
 
-def scene_dict(mi, scene: Scene, lens: Lens) -> dict:
-    """The Mitsuba scene description (a ``mi.load_dict`` dict) of ``scene`` seen through ``lens``."""
+def scene_dict(mi, scene: Scene, lens: Lens, planes) -> dict:
+    """The Mitsuba scene (a ``mi.load_dict`` dict) of ``scene`` through ``lens``, layer k on ``planes[k]``."""
     camera = ThinLensCamera.for_scene(scene, lens)
-    far_clip = 2.0 * DEPTH_SCALE / min(layer.disparity_range()[0] for layer in scene.layers)
+    nearest = max(max(_plane_at(plane, *_grid_corners(layer))) for plane, layer in zip(planes, scene.layers))
+    farthest = min(min(_plane_at(plane, *_grid_corners(layer))) for plane, layer in zip(planes, scene.layers))
+    bounces = len(scene.layers) + 2  # each pass-through of a mask is a bounce; no Russian roulette
     description = {
         "type": "scene",
-        # Each pass-through of a mask is a bounce; no Russian roulette.
-        "integrator": {"type": "path", "max_depth": len(scene.layers) + 2,
-                       "rr_depth": len(scene.layers) + 2},
+        "integrator": {"type": "path", "max_depth": bounces, "rr_depth": bounces},
         "sensor": {
             "fov": camera.fov_x_degrees, "fov_axis": "x",
-            "near_clip": 0.5 * DEPTH_SCALE, "far_clip": far_clip,
+            "near_clip": 0.5 * DEPTH_SCALE / nearest, "far_clip": 2.0 * DEPTH_SCALE / farthest,
             "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 0], target=[0, 0, 1], up=[0, -1, 0]),
             "sampler": {"type": "independent"},
             "film": {"type": "hdrfilm", "width": scene.width, "height": scene.height,
@@ -235,29 +265,34 @@ def scene_dict(mi, scene: Scene, lens: Lens) -> dict:
     else:
         # thinlens refuses a zero radius; K = 0 is the pinhole.
         description["sensor"]["type"] = "perspective"
-    for index, layer in enumerate(scene.layers):
-        mesh = _layer_mesh(mi, layer, camera, f"layer{index:03d}")
+    for index, (layer, plane) in enumerate(zip(scene.layers, planes)):
+        mesh = _layer_mesh(mi, layer, plane, camera, f"layer{index:03d}")
         if mesh is not None:
             description[f"layer{index:03d}"] = mesh
     return description
 
 
-def _layer_mesh(mi, layer: Layer, camera: ThinLensCamera, name: str):
+def _grid_corners(layer: Layer):
+    x0, y0, x1, y1 = layer.bounds
+    return np.array([x0, x1, x0, x1], np.float64), np.array([y0, y0, y1, y1], np.float64)
+
+
+def _layer_mesh(mi, layer: Layer, plane, camera: ThinLensCamera, name: str):
     """One emissive, alpha-masked quad per visible texel (see the module doc); None if all transparent."""
     rows, cols = np.nonzero(layer.rgba[..., 3] > 0.0)
     if rows.size == 0:
         return None
     x0, y0 = layer.offset
-    # Texel corners (left, top) and (left+1, top+1), in image pixels; four per texel.
+    # Texel corners: top-left, top-right, bottom-left, bottom-right, in image pixels.
     corner_x = x0 + cols[:, None] + np.array([0.0, 1.0, 0.0, 1.0])
     corner_y = y0 + rows[:, None] + np.array([0.0, 0.0, 1.0, 1.0])
-    positions = camera.back_project(corner_x, corner_y, layer.disparity_at(corner_x, corner_y))
-    # Texel centre as uv for all four corners; Mitsuba's bitmap v runs from the top row down.
+    positions = camera.back_project(corner_x, corner_y, _plane_at(plane, corner_x, corner_y))
+    # The texel centre as uv at all four corners; Mitsuba's bitmap v runs from the top row down.
     uv = np.stack([(cols + 0.5) / layer.width, (rows + 0.5) / layer.height], axis=-1)
     texcoords = np.repeat(uv[:, None, :], 4, axis=1)
     first = 4 * np.arange(rows.size, dtype=np.uint32)[:, None]
-    # Corners 0 top-left, 1 top-right, 2 bottom-left, 3 bottom-right; (0, 2, 1) and (1, 2, 3)
-    # wind so that the normal points at the camera (-Z): the emitter is one-sided.
+    # (0, 2, 1) and (1, 2, 3) wind so that the normal points at the camera (-Z):
+    # the area emitter is one-sided.
     faces = np.concatenate([first + np.array([0, 2, 1], np.uint32),
                             first + np.array([1, 2, 3], np.uint32)])
 
