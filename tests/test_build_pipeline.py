@@ -1,0 +1,189 @@
+"""End to end: datagen build / verify / inspect on tiny datasets.
+
+Determinism is checked as bytes: the same seed and recipe must give identical
+data files and sidecars whatever the worker count, and after SIGKILLs at
+random moments plus a rerun. Only the per-scene timings.json may differ.
+"""
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datagen.build.layout import TIMINGS_NAME
+from datagen.build.local import build_local
+from datagen.build.recipe import load_recipe
+from datagen.build.scene_job import BuildJob
+from datagen.build.verify import verify_dataset
+from datagen.cli import main
+from datagen.io.exr import read_exr
+
+# Small and cheap: 48 px, few layers, little blur, low ray density.
+OVERRIDES = ["variants=2", "scene.n_foregrounds=4", "lens.K.low=2.0", "lens.K.high=8.0",
+             "lens.K_max=8.0", "render.quality=0.5", "corruption.count=2"]
+SIZE = 48
+SEED = 7
+SCENES = 3
+
+
+def cli_args(out, scenes=SCENES, workers=1, seed=SEED, extra=()):
+    args = ["build", "--scenes", str(scenes), "--out", str(out), "--seed", str(seed),
+            "--size", str(SIZE), "--workers", str(workers), "--no-progress"]
+    for item in list(OVERRIDES) + list(extra):
+        args += ["--set", item]
+    return args
+
+
+def digests(root: Path) -> dict:
+    """sha256 of every file except the timings, keyed by relative path."""
+    return {str(path.relative_to(root)): hashlib.sha256(path.read_bytes()).hexdigest()
+            for path in sorted(root.rglob("*")) if path.is_file() and path.name != TIMINGS_NAME}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reference")
+    job = BuildJob(str(out), load_recipe("default", OVERRIDES, size=SIZE), SEED)
+    summary = build_local(job, SCENES, workers=1, progress=False)
+    assert summary.built == SCENES and not summary.failures
+    return out
+
+
+def test_build_writes_complete_verifiable_dataset(reference):
+    report = verify_dataset(reference)
+    assert report.ok, report.problems
+    assert report.scenes == SCENES
+    names = sorted(p.name for p in (reference / "scene_000000").iterdir())
+    assert names == ["scene.exr", "scene.json", "timings.json", "variant_00.exr", "variant_01.exr"]
+
+
+def test_no_nan_or_inf_and_documented_pixel_types(reference):
+    for path in sorted(reference.rglob("*.exr")):
+        channels, _ = read_exr(path)
+        for name, array in channels.items():
+            assert np.all(np.isfinite(array.astype(np.float64))), (path, name)
+    scene, _ = read_exr(reference / "scene_000000" / "scene.exr")
+    variant, attributes = read_exr(reference / "scene_000000" / "variant_00.exr")
+    assert scene["aif_linear"].dtype == np.float16 and scene["disparity"].dtype == np.float32
+    assert scene["layer_id"].dtype == np.uint32
+    assert variant["bokeh_linear"].dtype == np.float16 and variant["defocus"].dtype == np.float32
+    assert variant["defocus_dilated"].dtype == np.float32
+    # The stored defocus is S = K (d - d_f) of the stored disparity and lens.
+    expected = attributes["K"] * (scene["disparity"] - attributes["focus_disparity"])
+    np.testing.assert_allclose(variant["defocus"], expected, rtol=1e-5, atol=1e-5)
+
+
+def test_rerun_skips_complete_scenes_and_rebuilds_a_scene_without_sidecar(reference, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    (copy / "scene_000001" / "scene.json").unlink()
+    (copy / "scene_000001" / ".tmp-variant_00.exr.abc.exr").write_bytes(b"partial")
+    job = BuildJob(str(copy), load_recipe("default", OVERRIDES, size=SIZE), SEED)
+    summary = build_local(job, SCENES, workers=1, progress=False)
+    assert (summary.built, summary.skipped, summary.temporaries_removed) == (1, 2, 1)
+    assert digests(copy) == digests(reference)
+
+
+def run_and_watch(command, out, kill_after=None):
+    """Run a build in its own process group; return (seconds from its first scene file to exit).
+
+    With ``kill_after``, SIGKILL the whole group that many seconds after the
+    first scene file appears (workers take a while to start, so timing from
+    launch would often kill before any scene work).
+    """
+    process = subprocess.Popen(command, start_new_session=True,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = None
+    while process.poll() is None:
+        if first is None and out.exists() and any(out.glob("scene_*/*")):
+            first = time.perf_counter()
+        if first is not None and kill_after is not None and time.perf_counter() - first >= kill_after:
+            os.killpg(process.pid, signal.SIGKILL)
+            break
+        time.sleep(0.005)
+    process.wait()
+    if kill_after is None:
+        assert process.returncode == 0, process.stderr.read().decode()
+    process.stderr.close()
+    return time.perf_counter() - (first or time.perf_counter())
+
+
+def test_two_workers_and_sigkill_at_random_moments_give_identical_bytes(reference, tmp_path):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "datagen", *cli_args(out, workers=2)]
+    work_window = run_and_watch(command, out)
+    assert digests(out) == digests(reference)  # two worker processes, same bytes as one
+    shutil.rmtree(out)
+    interrupted = 0
+    for fraction in np.random.default_rng().uniform(0.05, 0.95, size=3):
+        run_and_watch(command, out, kill_after=fraction * work_window)
+        interrupted += not (out / "manifest.json").exists()
+    assert interrupted >= 1, "no kill landed before the build finished"
+    run_and_watch(command, out)
+    assert digests(out) == digests(reference)
+    assert not list(out.rglob(".tmp-*"))
+
+
+def test_other_seed_or_recipe_in_existing_folder_is_refused(reference, tmp_path, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    before = digests(copy)
+    assert main(cli_args(copy, seed=SEED + 1)) == 2
+    assert "seed 7" in capsys.readouterr().err
+    assert main(cli_args(copy, extra=["lens.K.high=6.0"])) == 2
+    assert "lens.K.high" in capsys.readouterr().err
+    assert digests(copy) == before
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--set", "lens.K.low=-1"], "lens.K"), (["--set", "lens.gamma=0"], "lens.gamma"),
+    (["--set", "variants=0"], "variants"), (["--size", "0"], "scene.size"),
+    (["--set", "lens.colour=3"], "lens.colour"), (["--scenes", "0"], "--scenes"),
+])
+def test_bad_input_is_one_line_naming_the_field_and_leaves_nothing(tmp_path, capsys, args, field):
+    out = tmp_path / "bad"
+    argv = ["build", "--scenes", "1", "--out", str(out), *args]
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("datagen: error:") and field in error and "\n" not in error
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("damage, word", [("truncate", "truncated"), ("flip", "corrupt"),
+                                          ("delete", "missing")])
+def test_verify_reports_damaged_files(reference, tmp_path, capsys, damage, word):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    victim = copy / "scene_000002" / "variant_01.exr"
+    data = bytearray(victim.read_bytes())
+    if damage == "truncate":
+        victim.write_bytes(bytes(data[: len(data) // 2]))
+    elif damage == "flip":
+        data[len(data) // 2] ^= 0xFF
+        victim.write_bytes(bytes(data))
+    else:
+        victim.unlink()
+    assert main(["verify", str(copy)]) == 1
+    output = capsys.readouterr().out
+    assert f"scene_000002/variant_01.exr: {word}" in output and "FAILED" in output
+
+
+def test_verify_without_manifest_is_a_user_error(tmp_path, capsys):
+    assert main(["verify", str(tmp_path)]) == 2
+    assert "manifest.json not found" in capsys.readouterr().err
+
+
+def test_inspect_prints_channel_table_and_plan_and_writes_sheet(reference, tmp_path, capsys):
+    sheet = tmp_path / "sheet.png"
+    assert main(["inspect", str(reference), "--scene", "1", "--sheet", str(sheet)]) == 0
+    output = capsys.readouterr().out
+    for expected in ("scene_000001", "aif_linear (RGB)", "HALF", "FLOAT", "UINT", "NaN",
+                     "defocus_dilated", "plan:", "K "):
+        assert expected in output
+    assert sheet.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
