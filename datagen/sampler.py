@@ -71,7 +71,9 @@ class SamplerConfig:
         its whole padded grid.
     max_slope_blur: bound on ``K_max * |grad d|`` of the background, at most
         ``MAX_PLANE_SLOPE_BLUR`` (0.9). Slopes are drawn uniformly up to it
-        (and up to what ``background_disparity`` allows).
+        (and up to what ``background_disparity`` allows). With the default
+        margin the padded grid spans >= 2 K_max px, so the disparity interval
+        alone keeps ``K_max |grad d| <= 0.5``; the bound binds for smaller margins.
     foreground_gap: least disparity by which a foreground lies in front of
         the background's maximum.
     foreground_disparity_max: the largest foreground disparity.
@@ -235,7 +237,7 @@ def _foreground(rng, config: SamplerConfig, library: Library, draw: int, backgro
     augmentation = {"exposure": _log_uniform(rng, config.exposure),
                     "saturation": float(rng.uniform(*config.saturation)),
                     "channel_gain": [_log_uniform(rng, config.channel_gain) for _ in range(3)]}
-    rgba = _augment_colour(rgba, **augmentation)
+    rgba = augment_colour(rgba, **augmentation)
     # Centre uniform over the frame; what lies beyond frame + margin never
     # reaches the frame, so it is cropped away.
     centre_x, centre_y = rng.uniform(0, config.width), rng.uniform(0, config.height)
@@ -256,7 +258,7 @@ def _log_uniform(rng, bounds) -> float:
     return float(math.exp(rng.uniform(math.log(bounds[0]), math.log(bounds[1]))))
 
 
-def _augment_colour(rgba: np.ndarray, exposure: float, saturation: float, channel_gain) -> np.ndarray:
+def augment_colour(rgba: np.ndarray, exposure: float, saturation: float, channel_gain) -> np.ndarray:
     """Saturation around the luminance, then exposure and per-channel gains, on premultiplied linear RGB.
 
     All three are linear maps of the colour, so applying them to premultiplied

@@ -18,12 +18,12 @@ import numpy as np
 
 from datagen.assets.noise import fbm_noise
 from datagen.assets.palette import linearise, random_colors
-from datagen.assets.patterns import edge_coverage, pixel_grid, square_wave_distance, supersampled
+from datagen.assets.patterns import CANVAS_SHIFT, pixel_grid, square_wave_coverage, supersampled
 from datagen.assets.registry import Param, register
 
 _SATURATION = Param("float", (0.0, 1.0), (0.2, 0.9), "colour saturation (HSV S, display space)")
 _ANGLE = Param("float", (0.0, 180.0), (0.0, 180.0), "orientation of the pattern, degrees")
-_SOFTNESS = Param("float", (0.0, 32.0), (0.0, 2.0), "half-width of the edge ramp, px (0 = hard, anti-aliased)")
+_SOFTNESS = Param("float", (0.0, 32.0), (0.0, 2.0), "half-width of the edge blur, px (0 = hard, box-filtered)")
 
 
 def _blend(colors: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -86,7 +86,7 @@ def stripes_background(rng, width, height, params):
     xs, ys = pixel_grid(height, width)
     theta = math.radians(params["angle"])
     u = xs * math.cos(theta) + ys * math.sin(theta) + rng.uniform(0, params["period"])
-    weight = edge_coverage(square_wave_distance(u, params["period"], params["duty"]), params["softness"])
+    weight = square_wave_coverage(u, params["period"], params["duty"], 2.0 * params["softness"])
     colors = random_colors(rng, 2, (params["saturation"],) * 2, (0.1, 0.95))
     return linearise(_blend(colors, weight))
 
@@ -104,9 +104,10 @@ def checkers_background(rng, width, height, params):
     period = 2.0 * params["cell"]
     u = xs * math.cos(theta) + ys * math.sin(theta) + rng.uniform(0, period)
     v = -xs * math.sin(theta) + ys * math.cos(theta) + rng.uniform(0, period)
-    # Each factor is a signed coverage in [-1, 1]; their product flips at every cell edge.
-    su = 2.0 * edge_coverage(square_wave_distance(u, period, 0.5), params["softness"]) - 1.0
-    sv = 2.0 * edge_coverage(square_wave_distance(v, period, 0.5), params["softness"]) - 1.0
+    # The board is the product of two +-1 square waves, so its (separable) box
+    # filter is the product of their filtered values.
+    su = 2.0 * square_wave_coverage(u, period, 0.5, 2.0 * params["softness"]) - 1.0
+    sv = 2.0 * square_wave_coverage(v, period, 0.5, 2.0 * params["softness"]) - 1.0
     colors = random_colors(rng, 2, (params["saturation"],) * 2, (0.1, 0.95))
     return linearise(_blend(colors, 0.5 + 0.5 * su * sv))
 
@@ -138,8 +139,8 @@ def shape_clutter_background(rng, width, height, params):
         if x0 >= x1 or y0 >= y1:
             continue
         local = outline - (x0, y0)
-        cover = supersampled(y1 - y0, x1 - x0, lambda canvas, f: cv2.fillPoly(
-            canvas, [np.round(local * f).astype(np.int32)], 1.0))
+        cover = supersampled(y1 - y0, x1 - x0, lambda canvas, to_canvas, _: cv2.fillPoly(
+            canvas, [to_canvas(local)], 1.0, shift=CANVAS_SHIFT))
         box = display[y0:y1, x0:x1]
         box += cover[..., None] * (colors[index + 1] - box)
     return linearise(display)

@@ -18,7 +18,8 @@ import numpy as np
 
 from datagen.assets.noise import fbm_noise
 from datagen.assets.palette import linearise, random_colors
-from datagen.assets.patterns import edge_coverage, pixel_grid, square_wave_distance, supersampled
+from datagen.assets.patterns import (CANVAS_SHIFT, edge_coverage, pixel_grid, square_wave_coverage,
+                                     supersampled)
 from datagen.assets.registry import Param, register
 
 _FILL = {
@@ -88,8 +89,8 @@ def polygon(rng, width, height, params):
     radii = 1.0 - params["concavity"] * rng.uniform(0, 1, count)
     points = np.stack([(0.5 + 0.5 * radii * np.cos(angles)) * width,
                        (0.5 + 0.5 * radii * np.sin(angles)) * height], axis=-1)
-    alpha = supersampled(height, width, lambda canvas, f: cv2.fillPoly(
-        canvas, [np.round(points * f).astype(np.int32)], 1.0))
+    alpha = supersampled(height, width, lambda canvas, to_canvas, _: cv2.fillPoly(
+        canvas, [to_canvas(points)], 1.0, shift=CANVAS_SHIFT))
     return _premultiplied(rng, alpha, params)
 
 
@@ -108,10 +109,8 @@ def lattice(rng, width, height, params):
     u = xs * math.cos(theta) + ys * math.sin(theta) + rng.uniform(0, spacing)
     v = -xs * math.sin(theta) + ys * math.cos(theta) + rng.uniform(0, spacing)
     # A bar narrower than a pixel gets partial coverage equal to its width.
-    bars_u = edge_coverage(square_wave_distance(u, spacing, duty), 0.5)
-    bars_v = edge_coverage(square_wave_distance(v, spacing, duty), 0.5)
-    if params["bar_width"] < 1.0:
-        bars_u, bars_v = bars_u * params["bar_width"], bars_v * params["bar_width"]
+    bars_u = square_wave_coverage(u, spacing, duty)
+    bars_v = square_wave_coverage(v, spacing, duty)
     alpha = 1.0 - (1.0 - bars_u) * (1.0 - bars_v)
     return _premultiplied(rng, alpha, params)
 
@@ -148,10 +147,10 @@ def branches(rng, width, height, params):
 
     starts, stops = to_image(lines[:, 0:2]), to_image(lines[:, 2:4])
 
-    def draw(canvas, factor):
-        for start, stop, thickness in zip(starts * factor, stops * factor, lines[:, 4] * factor):
-            cv2.line(canvas, tuple(int(v) for v in np.round(start)), tuple(int(v) for v in np.round(stop)),
-                     1.0, max(int(round(thickness)), 1))
+    def draw(canvas, to_canvas, factor):
+        for start, stop, thickness in zip(to_canvas(starts), to_canvas(stops), lines[:, 4] * factor):
+            cv2.line(canvas, tuple(map(int, start)), tuple(map(int, stop)), 1.0,
+                     max(int(round(thickness)), 1), shift=CANVAS_SHIFT)
     return _premultiplied(rng, supersampled(height, width, draw), params)
 
 
@@ -179,9 +178,10 @@ def hair(rng, width, height, params):
     x, y, px_per_unit = _unit_coordinates(width, height)
     core = edge_coverage((params["core"] / reach - np.hypot(x, y)) * px_per_unit, 2.0)
 
-    def draw(canvas, factor):
-        polylines = list(np.round(points * factor).astype(np.int32))
-        cv2.polylines(canvas, polylines, False, 1.0, max(int(round(params["strand_width"] * factor)), 1))
+    def draw(canvas, to_canvas, factor):
+        polylines = list(to_canvas(points.reshape(-1, 2)).reshape(points.shape))
+        cv2.polylines(canvas, polylines, False, 1.0, max(int(round(params["strand_width"] * factor)), 1),
+                      shift=CANVAS_SHIFT)
     strands = supersampled(height, width, draw)
     alpha = 1.0 - (1.0 - core) * (1.0 - strands)
     return _premultiplied(rng, alpha, params)

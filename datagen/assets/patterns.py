@@ -1,15 +1,20 @@
 """Anti-aliased pattern primitives shared by the background and foreground generators.
 
-Two ways to get partial pixel coverage at edges (the box pixel filter of
+Three ways to get partial pixel coverage at edges (the box pixel filter of
 ``docs/conventions.md``):
 
+* ``square_wave_coverage``: stripes, checkers and bars, box-filtered exactly
+  along the pattern's normal;
 * ``edge_coverage``: from a signed distance in pixels, a linear ramp of
   width ``2 * softness`` (softness >= 0.5 px approximates the box filter of a
   hard edge; larger values are deliberately soft edges);
-* ``supersampled``: draw with OpenCV on a canvas ``factor`` times finer and
-  average back down (``INTER_AREA`` is the exact box filter for integer
-  factors), for polygons and polylines; thin lines then get fractional
-  coverage equal to their width in pixels.
+* ``supersampled``: draw with OpenCV on a canvas ``SUPERSAMPLING`` times
+  finer and average back down (``INTER_AREA`` is the exact box filter for
+  integer factors), for polygons and polylines; thin lines then get
+  fractional coverage equal to their width in pixels. OpenCV's rasteriser
+  also fills the canvas pixels its edges pass through, so filled shapes come
+  out dilated by about half a canvas pixel (1/8 px) along their outline.
+  The alpha array is the asset's ground truth either way.
 """
 from __future__ import annotations
 
@@ -32,26 +37,44 @@ def edge_coverage(signed_distance: np.ndarray, softness: float) -> np.ndarray:
     return np.clip(0.5 + signed_distance / (2.0 * softness), 0.0, 1.0).astype(np.float32)
 
 
-def square_wave_distance(u: np.ndarray, period: float, duty: float) -> np.ndarray:
-    """Signed distance (px) to the nearest edge of a square wave along ``u``.
+def square_wave_coverage(u: np.ndarray, period: float, duty: float, filter_width: float = 1.0) -> np.ndarray:
+    """Box-filtered square wave along ``u`` (px): 1 on the first ``duty * period`` of each period.
 
-    Positive on the first ``duty * period`` of every period, negative on the rest.
+    Exact: the mean of the wave over ``[u - w/2, u + w/2]``, ``w = max(filter_width, 1)``,
+    from the wave's antiderivative. With w = 1 it is the pixel's coverage when
+    ``u`` runs along a pixel axis (a fine approximation for rotated patterns),
+    so bars narrower than a pixel get partial coverage equal to their width.
     """
-    phase = np.mod(u, period)
+    width = max(float(filter_width), 1.0)
     on_length = duty * period
-    inside = phase < on_length
-    to_on_edges = np.minimum(phase, on_length - phase)
-    to_off_edges = np.minimum(phase - on_length, period - phase)
-    return np.where(inside, to_on_edges, -to_off_edges).astype(np.float32)
+
+    def antiderivative(s):
+        return np.floor(s / period) * on_length + np.minimum(np.mod(s, period), on_length)
+
+    coverage = (antiderivative(u + width / 2) - antiderivative(u - width / 2)) / width
+    return np.clip(coverage, 0.0, 1.0).astype(np.float32)  # the difference rounds past [0, 1]
 
 
 def supersampled(height: int, width: int, draw) -> np.ndarray:
-    """Coverage in [0, 1] of what ``draw(canvas, factor)`` paints with value 1 on a finer canvas.
+    """Coverage in [0, 1] of what ``draw(canvas, to_canvas, factor)`` paints with value 1 on a finer canvas.
 
-    ``draw`` receives a float32 canvas ``factor`` times larger and the factor,
-    and paints in canvas pixels (multiply image coordinates by the factor).
+    ``draw`` receives a float32 canvas ``factor`` times larger, a function
+    mapping image points ``(n, 2)`` (x, y in px) to OpenCV's fixed-point
+    canvas coordinates, and the factor (to scale line thicknesses). It must
+    pass ``shift=CANVAS_SHIFT`` to the OpenCV drawing call.
     """
     factor = SUPERSAMPLING
     canvas = np.zeros((height * factor, width * factor), np.float32)
-    draw(canvas, factor)
-    return cv2.resize(canvas, (width, height), interpolation=cv2.INTER_AREA)
+    draw(canvas, lambda points: _to_canvas(points, factor), factor)
+    return np.clip(cv2.resize(canvas, (width, height), interpolation=cv2.INTER_AREA), 0.0, 1.0)
+
+
+#: Fractional bits of the canvas coordinates handed to OpenCV.
+CANVAS_SHIFT = 4
+
+
+def _to_canvas(points, factor) -> np.ndarray:
+    # OpenCV puts pixel k's centre at k (ours: k + 0.5) and fills pixels whose
+    # centre is inside the shape, so shift by half a canvas pixel.
+    points = np.asarray(points, np.float64) * factor - 0.5
+    return np.round(points * (1 << CANVAS_SHIFT)).astype(np.int32)

@@ -40,6 +40,8 @@ class Param:
     doc: str
 
     def draw(self, rng: np.random.Generator, low: float, high: float):
+        if low == high:  # a fixed parameter: no draw (and no exp(log(x)) rounding)
+            return int(low) if self.kind == "int" else float(low)
         if self.kind == "int":
             return int(rng.integers(int(low), int(high), endpoint=True))
         if self.kind == "log":

@@ -63,8 +63,11 @@ def _cached(path: Path, role: str) -> np.ndarray:
 def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
     shrinking = width * height < image.shape[0] * image.shape[1]
     interpolation = cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
-    return cv2.resize(image, (width, height), interpolation=interpolation).reshape(
+    resized = cv2.resize(image, (width, height), interpolation=interpolation).reshape(
         height, width, image.shape[2])
+    if resized.shape[2] == 4:
+        np.clip(resized[..., 3], 0.0, 1.0, out=resized[..., 3])  # interpolation rounds past 1
+    return resized
 
 
 @dataclass(frozen=True)

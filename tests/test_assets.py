@@ -1,0 +1,264 @@
+"""Procedural asset families, spec validation and user asset folders."""
+import math
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from skimage.measure import label
+
+from datagen.assets import load_library
+from datagen.assets.backgrounds import add_highlights
+from datagen.assets.library import BUNDLED_SPECS
+from datagen.assets.noise import fbm_noise
+from datagen.assets.patterns import CANVAS_SHIFT, square_wave_coverage, supersampled
+from datagen.assets.registry import generators
+from datagen.assets.spec import load_spec, load_specs
+from datagen.errors import UserError
+
+LIBRARY = load_library()
+BACKGROUNDS = {family.name: family for family in LIBRARY.backgrounds}
+FOREGROUNDS = {family.name: family for family in LIBRARY.foregrounds}
+
+
+@pytest.mark.parametrize("name", sorted(BACKGROUNDS))
+@pytest.mark.parametrize("size", [(1, 1), (37, 23), (160, 120)])
+def test_every_background_family_generates_linear_rgb(name, size):
+    rgb, params = BACKGROUNDS[name].generate(np.random.default_rng(0), *size)
+    assert rgb.shape == (size[1], size[0], 3) and rgb.dtype == np.float32
+    assert np.all(np.isfinite(rgb)) and rgb.min() >= 0.0
+    for key, (low, high) in BACKGROUNDS[name].ranges.items():
+        assert low <= params[key] <= high
+
+
+@pytest.mark.parametrize("name", sorted(FOREGROUNDS))
+@pytest.mark.parametrize("size", [(3, 4), (37, 23), (128, 96)])
+def test_every_foreground_family_generates_premultiplied_rgba(name, size):
+    rgba, _ = FOREGROUNDS[name].generate(np.random.default_rng(1), *size)
+    assert rgba.shape == (size[1], size[0], 4) and rgba.dtype == np.float32
+    alpha = rgba[..., 3]
+    assert np.all(np.isfinite(rgba)) and rgba.min() >= 0.0
+    assert alpha.max() <= 1.0
+    assert not np.any((alpha == 0) & np.any(rgba[..., :3] > 0, axis=-1)), "colour where alpha = 0"
+    # Straight colour (rgb / alpha) is a linearised display value, so at most 1.
+    covered = alpha > 0
+    assert np.all(rgba[..., :3][covered] <= alpha[covered, None] * (1 + 1e-5))
+    if min(size) >= 23:
+        assert alpha.max() > 0.5, "a mid-sized object should be visible"
+
+
+def test_generator_defaults_lie_inside_their_bounds():
+    for role in ("background", "foreground"):
+        for generator in generators(role).values():
+            assert generator.doc, f"{generator.name} needs a docstring"
+            for name, param in generator.params.items():
+                assert param.kind in ("float", "log", "int"), name
+                assert param.bounds[0] <= param.default[0] <= param.default[1] <= param.bounds[1], name
+                assert param.kind != "log" or param.bounds[0] > 0, name
+
+
+def test_spec_readme_documents_every_generator_and_bundled_family():
+    readme = (BUNDLED_SPECS / "README.md").read_text()
+    for role in ("background", "foreground"):
+        for name, generator in generators(role).items():
+            assert f"`{name}`" in readme, f"assets_spec/README.md does not document generator {name}"
+            for param in generator.params:
+                assert f"`{param}`" in readme, f"README misses parameter {param} of {name}"
+
+
+def test_alpha_features_of_the_foreground_families():
+    """Each family shows the matting case it exists for."""
+    rng = np.random.default_rng(2)
+
+    def alpha_of(name, size=160):
+        return FOREGROUNDS[name].generate(rng, size, size)[0][..., 3]
+
+    def partial_fraction(alpha):
+        return np.mean((alpha > 0.02) & (alpha < 0.98)) / max(np.mean(alpha > 0.02), 1e-9)
+
+    hard, soft, hair = alpha_of("blob_hard"), alpha_of("blob_soft"), alpha_of("hair")
+    assert partial_fraction(hard) < 0.1  # an anti-aliased outline only
+    assert partial_fraction(soft) > 2 * partial_fraction(hard)
+    assert partial_fraction(hair) > 0.3  # sub-pixel strands: mostly partial coverage
+    holes = alpha_of("blob_holes")
+    # Transparent regions: the outside plus at least one enclosed hole.
+    assert label(holes < 0.5, connectivity=1).max() >= 2
+    lattice = alpha_of("lattice")
+    assert label(lattice < 0.5, connectivity=1).max() >= 4
+
+
+def test_supersampled_coverage_matches_area_up_to_the_documented_dilation():
+    triangle = np.array([[0.3, 0.2], [9.1, 1.7], [4.4, 8.9]])
+    cover = supersampled(10, 10, lambda canvas, to_canvas, _: cv2.fillPoly(
+        canvas, [to_canvas(triangle)], 1.0, shift=CANVAS_SHIFT))
+    x, y = triangle.T
+    area = 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+    perimeter = np.sum(np.hypot(*(triangle - np.roll(triangle, 1, axis=0)).T))
+    assert area <= cover.sum() <= area + perimeter / 8 + 0.1
+    # A line one canvas pixel wide covers a quarter pixel per pixel of length.
+    line = supersampled(8, 40, lambda canvas, to_canvas, _: cv2.line(
+        canvas, *map(tuple, to_canvas([[5, 4], [35, 4]]).tolist()), 1.0, 1, shift=CANVAS_SHIFT))
+    assert line.sum() == pytest.approx(30 * 0.25, rel=0.05)
+    assert line.max() <= 0.5
+
+
+def test_fbm_is_standardised_and_persistence_adds_fine_detail():
+    smooth = fbm_noise(np.random.default_rng(3), 128, 128, 1, 64.0, 6, 0.2)
+    rough = fbm_noise(np.random.default_rng(3), 128, 128, 1, 64.0, 6, 0.9)
+    for noise in (smooth, rough):
+        assert abs(noise.mean()) < 1e-4 and noise.std() == pytest.approx(1.0, rel=1e-3)
+    assert np.abs(np.diff(rough, axis=1)).mean() > 2 * np.abs(np.diff(smooth, axis=1)).mean()
+
+
+def test_highlight_keeps_its_energy_and_is_hdr():
+    image = np.zeros((32, 32, 3), np.float32)
+    add_highlights(np.random.default_rng(4), image, 1, (2.5, 2.5), (20.0, 20.0))
+    # The tint's brightest channel is 1, so that channel holds pi r^2 * value.
+    assert image.sum(axis=(0, 1)).max() == pytest.approx(math.pi * 2.5 ** 2 * 20.0, rel=0.03)
+    night, _ = BACKGROUNDS["night_lights"].generate(np.random.default_rng(5), 200, 200)
+    assert night.max() >= 5.0 and np.median(night) < 0.2
+
+
+def test_fixed_parameters_are_honoured_by_a_user_written_family(tmp_path):
+    (tmp_path / "vertical.toml").write_text(
+        'generator = "stripes"\nweight = 3\n[params]\nangle = 0\nperiod = 8\nsoftness = 0\n')
+    (family,) = load_specs(tmp_path, "background")
+    assert family.weight == 3.0 and family.ranges["angle"] == (0.0, 0.0)
+    rgb, params = family.generate(np.random.default_rng(6), 64, 16)
+    assert params["period"] == 8.0
+    assert np.allclose(rgb, rgb[:1])  # angle 0: stripes vary along x only
+    assert np.allclose(rgb[:, :8], rgb[:, 8:16])  # period 8 px
+
+
+BAD_SPECS = {
+    "unknown generator": ('generator = "voronoi"\n', r"generator: unknown background generator 'voronoi'"),
+    "missing generator": ('weight = 1\n', r"generator: missing"),
+    "wrong role": ('generator = "hair"\n', r"unknown background generator 'hair'"),
+    "unknown parameter": ('generator = "stripes"\n[params]\nfrequency = 3\n',
+                          r"params.frequency: generator 'stripes' has no such parameter"),
+    "out of bounds": ('generator = "stripes"\n[params]\nduty = [0.5, 1.5]\n', r"params.duty: .*allowed range"),
+    "reversed": ('generator = "stripes"\n[params]\nperiod = [9, 3]\n', r"params.period: .*reversed"),
+    "not integer": ('generator = "gradient"\n[params]\nstops = [2, 3.5]\n', r"params.stops: .*integer"),
+    "bad weight": ('generator = "stripes"\nweight = 0\n', r"weight: must be a positive number"),
+    "unknown key": ('generator = "stripes"\ncolour = 1\n', r"colour: unknown key"),
+    "not toml": ('generator = \n', r"not valid TOML"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SPECS))
+def test_bad_spec_is_refused_naming_file_and_key(tmp_path, case):
+    text, pattern = BAD_SPECS[case]
+    path = tmp_path / "family.toml"
+    path.write_text(text)
+    with pytest.raises(UserError) as caught:
+        load_spec(path, "background")
+    message = str(caught.value)
+    assert "family.toml" in message and "\n" not in message
+    assert re.search(pattern, message), message
+
+
+# -- user asset folders ---------------------------------------------------
+
+def write_png(path: Path, rgb_or_rgba: np.ndarray) -> Path:
+    """Write an RGB(A)-ordered uint8/uint16 array as PNG (OpenCV wants BGR(A))."""
+    channels = rgb_or_rgba.shape[2]
+    order = [2, 1, 0, 3][:channels]
+    cv2.imwrite(str(path), np.ascontiguousarray(rgb_or_rgba[..., order]))
+    return path
+
+
+def test_user_backgrounds_are_linearised_with_gamma_2_2_in_rgb_order(tmp_path):
+    image = np.empty((40, 60, 3), np.uint8)
+    image[...] = (200, 100, 50)
+    write_png(tmp_path / "a.png", image)
+    library = load_library(backgrounds_dir=tmp_path)
+    rgb, params = library.backgrounds[0].generate(np.random.default_rng(7), 90, 30)
+    assert rgb.shape == (30, 90, 3) and params["file"] == "a.png"
+    assert np.allclose(rgb, (np.array([200, 100, 50]) / 255.0) ** 2.2, atol=1e-5)
+    assert [family.name for family in library.foregrounds] == sorted(FOREGROUNDS)  # still bundled
+
+
+def test_user_foregrounds_are_premultiplied_and_fit_keeping_aspect(tmp_path):
+    image = np.zeros((20, 40, 4), np.uint16)
+    image[..., :3] = (60000, 30000, 0)
+    image[..., 3] = 32768
+    image[:, :5, 3] = 0
+    write_png(tmp_path / "wide.png", image)
+    library = load_library(foregrounds_dir=tmp_path)
+    rgba, params = library.foregrounds[0].generate(np.random.default_rng(8), 20, 20)
+    assert rgba.shape == (10, 20, 4) and params["scale"] == 0.5
+    alpha = 32768 / 65535
+    expected = np.array([(60000 / 65535) ** 2.2 * alpha, (30000 / 65535) ** 2.2 * alpha, 0.0, alpha])
+    assert np.allclose(rgba[:, 5:], expected, atol=1e-5)
+
+
+def test_user_folders_drive_the_sampler(tmp_path):
+    from datagen.sampler import SamplerConfig, sample_scene
+    backgrounds, foregrounds = tmp_path / "bg", tmp_path / "fg"
+    backgrounds.mkdir(), foregrounds.mkdir()
+    rng = np.random.default_rng(9)
+    write_png(backgrounds / "noise.png", rng.integers(0, 256, (50, 70, 3), dtype=np.uint8))
+    blob = np.zeros((30, 30, 4), np.uint8)
+    cv2.circle(blob, (15, 15), 10, (255, 128, 0, 255), -1)
+    write_png(foregrounds / "disc.png", blob)
+    library = load_library(backgrounds, foregrounds)
+    sampled = sample_scene(SamplerConfig(width=48, height=40, K_max=8, n_foregrounds=5), 0, 0, library)
+    assert sampled.metadata["background"]["family"] == "user:bg"
+    assert {meta["family"] for meta in sampled.metadata["foregrounds"]} == {"user:fg"}
+
+
+def corrupt(folder):
+    (folder / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
+
+
+def empty_file(folder):
+    (folder / "empty.jpg").write_bytes(b"")
+
+
+def no_alpha(folder):
+    write_png(folder / "rgb.png", np.full((8, 8, 3), 90, np.uint8))
+
+
+def invisible(folder):
+    write_png(folder / "clear.png", np.zeros((8, 8, 4), np.uint8))
+
+
+def only_text(folder):
+    (folder / "README.txt").write_text("not an image")
+
+
+BAD_FOLDERS = {
+    "corrupt": (corrupt, "background", r"bad.png: cannot be decoded"),
+    "empty file": (empty_file, "background", r"empty.jpg: cannot be decoded"),
+    "no alpha": (no_alpha, "foreground", r"rgb.png: a foreground needs an alpha channel .* 3 channel"),
+    "invisible": (invisible, "foreground", r"clear.png: alpha is 0 everywhere"),
+    "no images": (only_text, "background", r"--backgrounds .*: no images"),
+    "empty folder": (lambda folder: None, "foreground", r"--foregrounds .*: no images"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FOLDERS))
+def test_bad_user_folder_is_refused_up_front(tmp_path, case):
+    fill, role, pattern = BAD_FOLDERS[case]
+    fill(tmp_path)
+    with pytest.raises(UserError) as caught:
+        load_library(**{f"{role}s_dir": tmp_path})
+    assert re.search(pattern, str(caught.value)), caught.value
+    assert "\n" not in str(caught.value)
+
+
+def test_missing_user_folder(tmp_path):
+    with pytest.raises(UserError, match="no such folder"):
+        load_library(backgrounds_dir=tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize("bar_width", [0.3, 2.5])
+def test_square_wave_coverage_is_the_box_filtered_wave(bar_width):
+    xs = np.arange(64, dtype=np.float32) + 0.5  # pixel centres along x
+    cover = square_wave_coverage(xs + 0.37, 16.0, bar_width / 16.0)
+    assert cover.min() >= 0 and cover.max() <= 1
+    # Box filtering keeps the area: each 16 px period holds bar_width px of coverage.
+    assert cover.reshape(4, 16).sum(axis=1) == pytest.approx([bar_width] * 4, abs=1e-5)
+    if bar_width < 1:  # a sub-pixel bar never covers a pixel more than its width
+        assert cover.max() <= bar_width + 1e-6
