@@ -1,0 +1,84 @@
+"""Recipes, variant drawing and disparity corruption: closed forms and refusals."""
+import numpy as np
+import pytest
+
+from datagen.build.corrupt import corrupt_disparity, draw_corruptions
+from datagen.build.recipe import CorruptionSpec, load_recipe, preset_names, recipe_from_dict
+from datagen.build.variants import draw_variants
+from datagen.errors import UserError
+
+
+def test_presets_load_and_round_trip():
+    assert {"default", "paper-fig3", "blb-like"} <= set(preset_names())
+    for name in preset_names():
+        recipe = load_recipe(name)
+        assert recipe_from_dict(recipe.to_dict()) == recipe
+
+
+def test_overrides_reach_nested_fields_and_size_flag():
+    recipe = load_recipe("default", ["lens.K.high=40", "lens.K_max=40", "variants=3",
+                                     'aperture.blades={dist="constant", value=6}'], size=96)
+    assert (recipe.lens.K.high, recipe.variants, recipe.scene.size) == (40.0, 3, 96)
+    assert recipe.aperture.blades.value == 6
+
+
+@pytest.mark.parametrize("override, field", [
+    ("lens.K.low=-1", "lens.K"), ("lens.gamma=0", "lens.gamma"), ("variants=0", "variants"),
+    ("scene.size=0", "scene.size"), ("lens.focus_disparity.high=1.5", "lens.focus_disparity"),
+    ("lens.K.dist=\"normal\"", "lens.K.dist"), ("render.quality=0", "render.quality"),
+    ("aperture.blades=2", "aperture.blades"), ("scene.sampler.foo=1", "scene.sampler.foo"),
+    ("lens.K.high=30", "lens.K"),  # above K_max = 24: outside the sampler's margin
+])
+def test_bad_fields_name_the_field(override, field):
+    with pytest.raises(UserError, match=field.replace(".", r"\.")):
+        load_recipe("default", [override])
+
+
+def test_unknown_preset_lists_the_presets():
+    with pytest.raises(UserError, match="paper-fig3"):
+        load_recipe("no-such-recipe")
+
+
+def test_paper_fig3_variants_are_the_figure_settings():
+    recipe = load_recipe("paper-fig3")
+    lenses = draw_variants(recipe, np.linspace(0, 1, 64, dtype=np.float32).reshape(8, 8),
+                           np.random.default_rng(0))
+    assert [(lens.K, lens.gamma, lens.focus_disparity) for lens in lenses] == [(12, 2, 0.05), (12, 2, 1.0)]
+
+
+def test_blb_like_max_blur_and_evenly_spaced_focal_planes():
+    recipe = load_recipe("blb-like")
+    disparity = np.linspace(0.2, 0.9, 100, dtype=np.float32).reshape(10, 10)
+    lenses = draw_variants(recipe, disparity, np.random.default_rng(3))
+    focus = np.array([lens.focus_disparity for lens in lenses])
+    np.testing.assert_allclose(focus, np.linspace(0.2, 0.9, 10), atol=1e-6)
+    for lens in lenses:
+        max_blur = np.abs(lens.signed_defocus(disparity)).max()
+        assert lens.K <= recipe.lens.K_max
+        if lens.K < recipe.lens.K_max:  # capped only when the focal plane sits mid-range
+            assert min(abs(max_blur - level) for level in (10, 20, 30, 40, 50)) < 1e-4
+
+
+def test_default_variant_draws_stay_in_their_ranges():
+    recipe = load_recipe("default", ["variants=200"])
+    disparity = np.linspace(0.3, 0.8, 16, dtype=np.float32).reshape(4, 4)
+    lenses = draw_variants(recipe, disparity, np.random.default_rng(1))
+    K = np.array([lens.K for lens in lenses])
+    assert 2.0 <= K.min() and K.max() <= 24.0 and K.std() > 3  # uniform on [2, 24]: std 6.35
+    assert all(0.3 - 1e-6 <= lens.focus_disparity <= 0.8 + 1e-6 for lens in lenses)
+    blades = {lens.aperture.blades for lens in lenses}
+    assert blades <= {0, 5, 6, 7, 8} and 0 in blades and len(blades) > 2
+
+
+def test_corruptions_move_disparity_the_documented_way():
+    disparity = np.full((32, 32), 0.2, np.float32)
+    disparity[12:20, 12:20] = 0.9  # a near square
+    dilated = corrupt_disparity(disparity, "dilate", 2)
+    eroded = corrupt_disparity(disparity, "erode", 2)
+    blurred = corrupt_disparity(disparity, "blur", 2.0)
+    assert np.count_nonzero(dilated > 0.5) > 64 > np.count_nonzero(eroded > 0.5)
+    assert np.all(dilated >= disparity) and np.all(eroded <= disparity)
+    assert 0.2 - 1e-6 <= blurred.min() and blurred.max() <= 0.9 + 1e-6
+    assert abs(blurred.mean() - disparity.mean()) < 1e-3  # replicated borders, far from the square
+    drawn = draw_corruptions(disparity, CorruptionSpec(count=5), np.random.default_rng(0))
+    assert len(drawn) == 5 and all(set(p) in ({"kind", "sigma"}, {"kind", "radius"}) for _, p in drawn)

@@ -1,0 +1,71 @@
+"""The NumPy loader: documented keys, shapes and dtypes; targets consistent with the stored data."""
+import numpy as np
+import pytest
+
+from datagen.build import targets
+from datagen.build.local import build_local
+from datagen.build.recipe import load_recipe
+from datagen.build.scene_job import BuildJob
+from datagen.dataset import SAMPLE_KEYS, BokehDataset
+
+SIZE = 64
+# K = 16 with d_f at the far end: max |S| > 10 px, so every variant has IUNet steps.
+OVERRIDES = ["variants=2", "scene.n_foregrounds=3", "lens.K=16.0", "lens.K_max=16.0",
+             "lens.focus_disparity=0.0", "lens.focus_range=\"absolute\"", "render.quality=0.25",
+             "corruption.count=2"]
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    out = tmp_path_factory.mktemp("loader")
+    job = BuildJob(str(out), load_recipe("default", OVERRIDES, size=SIZE), seed=3)
+    assert not build_local(job, 2, workers=1, progress=False).failures
+    return out
+
+
+def test_length_keys_shapes_and_dtypes(dataset_root):
+    ds = BokehDataset(dataset_root)
+    assert len(ds) == 4
+    sample = ds[3]
+    assert tuple(sample) == SAMPLE_KEYS
+    assert (sample["scene_index"], sample["variant"]) == (1, 1)
+    for key in ("aif_linear", "image", "bokeh_linear", "bokeh", "classical"):
+        assert sample[key].shape == (SIZE, SIZE, 3) and sample[key].dtype == np.float32, key
+    for key in ("disparity", "coverage", "defocus", "defocus_dilated", "error_map", "bokeh_noise"):
+        assert sample[key].shape == (SIZE, SIZE) and sample[key].dtype == np.float32, key
+    assert sample["disparity_corrupted"].shape == (2, SIZE, SIZE)
+    assert sample["layer_id"].dtype == np.uint32
+    for key in SAMPLE_KEYS:
+        value = sample[key]
+        if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+            assert np.all(np.isfinite(value)), key
+    with pytest.raises(IndexError):
+        ds[4]
+
+
+def test_stored_channels_follow_the_conventions(dataset_root):
+    sample = BokehDataset(dataset_root, with_targets=False)[0]
+    lens = sample["lens"]
+    np.testing.assert_allclose(sample["defocus"], lens["K"] * (sample["disparity"] - lens["focus_disparity"]),
+                               atol=1e-5)
+    # image = aif_linear ** (1 / gamma), up to HALF rounding of the stored image.
+    np.testing.assert_allclose(sample["image"], sample["aif_linear"] ** (1 / sample["gamma"]), rtol=2e-3)
+    np.testing.assert_allclose(sample["bokeh"], sample["bokeh_linear"] ** (1 / sample["gamma"]),
+                               rtol=2e-3, atol=1e-3)
+    # Dilated defocus is the largest S reaching a pixel: never below S itself.
+    assert np.all(sample["defocus_dilated"] >= sample["defocus"] - 1e-5)
+    assert 0 <= sample["error_map"].min() and sample["error_map"].max() <= 1
+
+
+def test_targets_are_the_documented_derivation(dataset_root):
+    sample = BokehDataset(dataset_root)[1]
+    arnet = sample["arnet"]
+    assert arnet["scale"] == pytest.approx(max(np.abs(sample["defocus"]).max() / 10, 1))
+    assert arnet["scale"] > 1
+    assert np.abs(arnet["defocus"]).max() <= 10 + 1e-4
+    size = targets.size_at(sample["defocus"].shape, 1 / arnet["scale"])
+    np.testing.assert_allclose(arnet["bokeh"], targets.colour_at(sample["bokeh_linear"], sample["gamma"], size))
+    steps = sample["iunet"]
+    assert len(steps) == len(targets.iunet_ratios(arnet["scale"])) >= 1
+    assert steps[-1]["bokeh"].shape == (SIZE, SIZE, 3)
+    np.testing.assert_allclose(steps[-1]["bokeh"], sample["bokeh_linear"] ** (1 / sample["gamma"]), rtol=1e-5)
