@@ -170,7 +170,7 @@ def test_sample_budget_follows_the_largest_reaching_blur():
     scene = Scene(60, 60, (fg, bg))
     lens = Lens(K=20.0, focus_disparity=0.4)  # foreground blur radius 8
     result = render(scene, lens, RayBudget(quality=1.0))
-    spp = result.stats["samples_per_pixel"]
+    spp = result.plan.samples_per_pixel  # the pilot budget, before error-driven refinement
     assert spp["min"] == 1 and spp["max"] == 2 * math.ceil((1 + 32 + 64 * math.pi) / 2)
     # Far from the foreground's reach (8 + 8 px) the pixel is exactly the in-focus composite.
     far = (slice(20, None), slice(20, None))

@@ -12,6 +12,9 @@ radius r, whose area is (Steiner's formula) ``1 + 4 r + pi r^2``. So
                = 2 * ceil(quality * (1 + 4r + pi r^2) / 2)   otherwise
 
 always even, so that it splits into two independent half-budget estimates.
+This is the pilot pass; ``refine`` then adds ``REFINE_FACTOR`` times as many
+rays where the pilot's display error is large, so the total is about three
+times the pilot.
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ from renderers.errors import InvalidInput
 
 #: Chosen so that ``datagen bench raytrace`` reaches >= 45 dB against a render
 #: at 16x this budget on the benchmark scene (see docs/benchmarks.md).
-DEFAULT_QUALITY = 1.0
+DEFAULT_QUALITY = 0.125
 
 
 @dataclass(frozen=True)

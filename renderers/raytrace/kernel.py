@@ -1,32 +1,30 @@
 """The numba integrator: per pixel, rays over footprint x aperture, front-to-back compositing.
 
-For pixel (i, j) with n rays (from the plan) and the layers whose reach
-contains it (nearest first), each ray takes a 4D sample point
-(film offset in the pixel square, aperture point via
-``renderers.aperture.sample_aperture``), meets each layer at its thin-lens hit
-point, reads the box texel there, and composites premultiplied RGBA front to
-back::
+For pixel (i, j) and the layers whose reach contains it (nearest first),
+each ray takes a 4D sample point (film offset in the pixel square, aperture
+point via ``renderers.aperture.sample_aperture``), meets each layer at its
+thin-lens hit point, reads the box texel there, and composites
+premultiplied RGBA front to back::
 
     C += T * rgb_k,   T *= 1 - alpha_k,   stop when T < OPAQUE_TRANSMITTANCE.
 
-The pixel value is the mean over rays of C (premultiplied linear RGB over
-black) and of 1 - T (coverage). Rays split into two halves with independent
-sample rotations; ``|mean_A - mean_B| / 2`` (averaged over RGB) is the error
-estimate: its expected square equals the variance of the final mean
-``(mean_A + mean_B) / 2`` when the halves are independent and unbiased.
+A ray returns (C, 1 - T): premultiplied linear RGB over black, and coverage.
+Rays split into two halves with independent sample scrambling; the kernel
+accumulates each half's sums, so that a later pass can extend both halves
+(Sobol points ``done/2 .. total/2`` of each) without repeating work.
 
-Work only where asked: a pixel with 1 ray (only in-focus content) traces the
-pixel centre through the aperture centre; a pixel one layer reaches skips
-compositing; the circle never enters the polygon sampler. Tiles run in
-parallel (``prange``) and each pixel depends only on its own integers, so
-the result is bit-identical for any thread count and any tiling.
+Work only where asked: a pixel with 1 ray (only in-focus content) traces
+the pixel centre through the aperture centre, once; a pixel that one layer
+reaches skips compositing; the circle never enters the polygon sampler.
+Tiles run in parallel (``prange``) and each pixel depends only on its own
+integers, so the sums are bit-identical for any thread count and tiling.
 """
 import numba
 import numpy as np
 
 from renderers.aperture import sample_aperture
 from renderers.raytrace.layers import hit_point, texel_at
-from renderers.raytrace.sampling import advance, coordinate, scramble_seeds
+from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
 
 #: A ray stops once its transmittance is below this: what lies behind can add
 #: at most this fraction of its radiance.
@@ -72,47 +70,48 @@ def _sample_single(x, y, ux, uy, layer, texels, start, grid, plane, K, focus, ou
 
 
 @numba.njit(cache=True, parallel=True)
-def trace_tiles(width, height, tile_size, samples, reach, tile_start, tile_layers,
-                texels, start, grid, plane, K, focus, blades, rotation, seed,
-                out_linear, out_alpha, out_error, out_visited):
-    """Render every tile into the (H, W, 3) / (H, W) outputs (float32) and per-pixel visit counts."""
+def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
+                texels, start, grid, plane, K, focus, blades, rotation, seed, sums, visited):
+    """Trace rays ``done .. total`` of every pixel (both (H, W) int32), adding to ``sums``.
+
+    sums: (H, W, 2, 4) float64 per-half totals of (r, g, b, coverage); a pixel
+    with ``total == 1`` gets its single exact ray in both halves. visited:
+    (H, W) int64 layer visits, incremented.
+    """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
     for tile in numba.prange(tiles):
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
-        halves = np.zeros((2, 4))
         state = np.zeros(4, np.uint64)
         row0 = (tile // tiles_x) * tile_size
         col0 = (tile % tiles_x) * tile_size
         for row in range(row0, min(row0 + tile_size, height)):
             for col in range(col0, min(col0 + tile_size, width)):
-                rays = samples[row, col]
+                if total[row, col] <= done[row, col]:
+                    continue
                 count = 0
                 for index in range(first, last):
                     layer = tile_layers[index]
                     if reach[layer, 0] <= col < reach[layer, 2] and reach[layer, 1] <= row < reach[layer, 3]:
                         pixel_layers[count] = layer
                         count += 1
-                if rays == 0 or count == 0:
+                if count == 0:
                     continue
-                if rays == 1:
-                    halves[0, :] = 0.0
-                    visited = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, count,
-                                         texels, start, grid, plane, K, focus, halves[0])
-                    for channel in range(3):
-                        out_linear[row, col, channel] = halves[0, channel]
-                    out_alpha[row, col] = halves[0, 3]
-                    out_visited[row, col] = visited
+                if total[row, col] == 1:
+                    acc = sums[row, col, 0]
+                    visited[row, col] += _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, count,
+                                                    texels, start, grid, plane, K, focus, acc)
+                    sums[row, col, 1, :] = acc
                     continue
-                halves[:, :] = 0.0
-                per_half = rays // 2
-                visited = 0
+                begin, end = done[row, col] // 2, total[row, col] // 2
                 for half in range(2):
                     seeds = scramble_seeds(seed, row, col, half)
-                    acc = halves[half]
-                    for n in range(per_half):
-                        advance(n, state)
+                    acc = sums[row, col, half]
+                    seek(begin, state)
+                    for n in range(begin, end):
+                        if n > begin:
+                            advance(n, state)
                         x = col + coordinate(state, seeds, 0)
                         y = row + coordinate(state, seeds, 1)
                         ux, uy = sample_aperture(coordinate(state, seeds, 2), coordinate(state, seeds, 3),
@@ -120,14 +119,7 @@ def trace_tiles(width, height, tile_size, samples, reach, tile_start, tile_layer
                         if count == 1:
                             _sample_single(x, y, ux, uy, pixel_layers[0], texels, start, grid, plane,
                                            K, focus, acc)
-                            visited += 1
+                            visited[row, col] += 1
                         else:
-                            visited += _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start,
-                                                  grid, plane, K, focus, acc)
-                spread = 0.0
-                for channel in range(3):
-                    out_linear[row, col, channel] = (halves[0, channel] + halves[1, channel]) / rays
-                    spread += abs(halves[0, channel] - halves[1, channel]) / rays
-                out_alpha[row, col] = (halves[0, 3] + halves[1, 3]) / rays
-                out_error[row, col] = spread / 3.0
-                out_visited[row, col] = visited
+                            visited[row, col] += _trace_ray(x, y, ux, uy, pixel_layers, count, texels,
+                                                            start, grid, plane, K, focus, acc)

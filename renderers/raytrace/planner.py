@@ -40,7 +40,11 @@ DEFAULT_TILE_SIZE = 16
 
 @dataclass(frozen=True)
 class RenderPlan:
-    """The renderer's decisions for one (scene, lens, budget), and why."""
+    """The renderer's decisions for one (scene, lens, budget), and why.
+
+    ``samples_per_pixel`` is the pilot budget (CoC area); ``refinement`` what
+    the error-driven second pass (``refine``) added.
+    """
 
     width: int
     height: int
@@ -55,6 +59,7 @@ class RenderPlan:
     pixels_composited_fraction: float
     skipped: list = field(default_factory=list)
     budget: dict = field(default_factory=dict)
+    refinement: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -138,7 +143,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         width=width, height=height, tile_size=tile_size, tiles=len(tile_lists),
         tiles_empty=int((lengths == 0).sum()), layers=count,
         layers_per_tile={"mean": float(lengths.mean()), "max": int(lengths.max())},
-        samples_per_pixel=_spp_summary(samples),
+        samples_per_pixel=summarise_samples(samples),
         max_blur_radius=float(reach_radius.max(initial=0.0)),
         aperture=("circle (concentric disc map)" if lens.aperture.is_circle else
                   f"{lens.aperture.blades}-blade polygon (Eq. 33), rotation {lens.aperture.rotation:.6g} rad"),
@@ -148,7 +153,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     return plan, work
 
 
-def _spp_summary(samples: np.ndarray) -> dict:
+def summarise_samples(samples: np.ndarray) -> dict:
     return {"min": int(samples.min()), "mean": float(samples.mean()), "max": int(samples.max()),
             "total": int(samples.sum(dtype=np.int64)),
             "one_ray_fraction": float((samples == 1).mean()),

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -10,7 +10,8 @@ from renderers.errors import InvalidInput
 from renderers.raytrace.budget import RayBudget
 from renderers.raytrace.kernel import trace_tiles
 from renderers.raytrace.layers import pack_layers
-from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work
+from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
+from renderers.raytrace.refine import refined_samples
 from renderers.scene import Lens, Scene
 
 
@@ -41,26 +42,45 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     plan, work = plan_work(scene.width, scene.height, layers, lens, budget, int(tile_size))
     seconds["plan"] = time.perf_counter() - clock
 
-    clock = time.perf_counter()
     height, width = scene.height, scene.width
-    linear = np.zeros((height, width, 3), np.float32)
-    alpha = np.zeros((height, width), np.float32)
-    error = np.zeros((height, width), np.float32)
+    sums = np.zeros((height, width, 2, 4), np.float64)
     visited = np.zeros((height, width), np.int64)
-    trace_tiles(width, height, int(tile_size), work.samples, work.reach, work.tile_start,
-                work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
-                float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
-                float(lens.aperture.rotation), int(budget.seed), linear, alpha, error, visited)
-    seconds["trace"] = time.perf_counter() - clock
+    nothing = np.zeros_like(work.samples)
 
-    rays = int(work.samples.sum(dtype=np.int64))
+    def trace(done, total):
+        trace_tiles(width, height, int(tile_size), done, total, work.reach, work.tile_start,
+                    work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
+                    float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
+                    float(lens.aperture.rotation), int(budget.seed), sums, visited)
+
+    clock = time.perf_counter()
+    trace(nothing, work.samples)
+    seconds["trace_pilot"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    samples = refined_samples(sums, work.samples, lens.gamma)
+    seconds["refine_plan"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    trace(work.samples, samples)
+    seconds["trace_refine"] = time.perf_counter() - clock
+    plan = replace(plan, refinement={
+        "pixels_refined_fraction": float((samples > work.samples).mean()),
+        "samples_per_pixel": summarise_samples(samples)})
+
+    # A one-ray pixel holds its exact ray in both halves: divide by 2, not by 1.
+    divisor = np.where(samples == 1, 2, np.maximum(samples, 1))[..., None].astype(np.float64)
+    linear = ((sums[:, :, 0, :3] + sums[:, :, 1, :3]) / divisor).astype(np.float32)
+    alpha = ((sums[:, :, 0, 3] + sums[:, :, 1, 3]) / divisor[..., 0]).astype(np.float32)
+    error = (np.abs(sums[:, :, 0, :3] - sums[:, :, 1, :3]).mean(axis=2) / divisor[..., 0]).astype(np.float32)
+
+    rays = int(samples.sum(dtype=np.int64))
     stats = {
-        "samples_per_pixel": {"min": int(work.samples.min()), "mean": float(work.samples.mean()),
-                              "max": int(work.samples.max()), "total": rays},
+        "samples_per_pixel": summarise_samples(samples),
+        "pilot_samples_per_pixel": summarise_samples(work.samples),
         "layers_visited": {"per_ray": float(visited.sum()) / max(rays, 1),
                            "per_tile_list": plan.layers_per_tile["mean"]},
-        "error_estimate": {"mean": float(error.mean()), "rms": float(np.sqrt(np.mean(np.square(error, dtype=np.float64)))),
+        "error_estimate": {"mean": float(error.mean()),
+                           "rms": float(np.sqrt(np.mean(np.square(error, dtype=np.float64)))),
                            "max": float(error.max())},
-        "seconds": {**seconds, "total": seconds["plan"] + seconds["trace"]},
+        "seconds": {**seconds, "total": sum(seconds.values())},
     }
     return RenderResult(linear=linear, alpha=alpha, error_estimate=error, plan=plan, stats=stats)

@@ -81,11 +81,22 @@ def scramble_seeds(seed, row, col, half):
 
 
 @numba.njit(cache=True, inline="always")
+def seek(index, state):
+    """Set the (bit-reversed) Sobol state to point ``index`` in Gray-code order."""
+    gray = index ^ (index >> 1)
+    state[:] = 0
+    bit = 0
+    while gray:
+        if gray & 1:
+            for dim in range(4):
+                state[dim] ^= SOBOL_REVERSED[dim, bit]
+        gray >>= 1
+        bit += 1
+
+
+@numba.njit(cache=True, inline="always")
 def advance(index, state):
-    """Move the (bit-reversed) Sobol state to point ``index`` in Gray-code order (index 0: origin)."""
-    if index == 0:
-        state[:] = 0
-        return
+    """Move the state from point ``index - 1`` to point ``index`` (one XOR per dimension)."""
     bit = 0
     while not (index >> bit) & 1:
         bit += 1
