@@ -1,4 +1,5 @@
 """Procedural asset families, spec validation and user asset folders."""
+import json
 import math
 import re
 from pathlib import Path
@@ -206,6 +207,7 @@ def test_user_folders_drive_the_sampler(tmp_path):
     sampled = sample_scene(SamplerConfig(width=48, height=40, K_max=8, n_foregrounds=5), 0, 0, library)
     assert sampled.metadata["background"]["family"] == "user:bg"
     assert {meta["family"] for meta in sampled.metadata["foregrounds"]} == {"user:fg"}
+    assert json.loads(json.dumps(sampled.metadata))["foregrounds"][0]["params"]["file"] == "disc.png"
 
 
 def corrupt(folder):

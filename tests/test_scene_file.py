@@ -73,6 +73,16 @@ def test_documented_example_loads_as_described(tmp_path):
     assert scene.max_blur_radius(lens) == pytest.approx(20 * (0.7 - 0.14))
 
 
+def test_documented_example_composites_to_a_half_plane_edge(tmp_path):
+    from renderers.composite import composite_all_in_focus
+    scene, _ = load_scene(write_json(tmp_path / "edge.json", doc_example()))
+    aif = composite_all_in_focus(scene)
+    assert np.allclose(aif.linear[:, :32], [0.2, 0.4, 0.8]) and np.allclose(aif.linear[:, 32:], [0.9, 0.5, 0.1])
+    assert np.all(aif.layer_id[:, 32:] == 0) and np.all(aif.layer_id[:, :32] == 1)
+    # Left of the edge we see the tilted plane d = 0.002 x + 0.001 y + 0.2 at pixel centres.
+    assert aif.disparity[10, 5] == pytest.approx(0.002 * 5.5 + 0.001 * 10.5 + 0.2, abs=1e-6)
+
+
 def test_fill_colour_is_premultiplied_on_load(tmp_path):
     document = doc_example()
     document["layers"][0]["fill"] = [0.8, 0.4, 2.0, 0.25]
