@@ -157,6 +157,8 @@ BAD_FILES = {
                          InvalidInput, r"layers\[1\]\.image: 'back.exr' is 104x88 but size says 64x48"),
     "missing field": (edit(lambda d: d["layers"][0].pop("disparity_plane")), InvalidInput,
                       r"layers\[0\]\.disparity_plane: missing required field"),
+    "not an object": (lambda tmp_path: write_json(tmp_path / "s.json", [1, 2]), InvalidInput,
+                      r"top level: must be a JSON object, got list"),
     "missing width": (edit(lambda d: d.pop("width")), InvalidInput, r"width: missing required field"),
     "fill without size": (edit(lambda d: d["layers"][1].pop("size")), InvalidInput,
                           r"layers\[1\]\.size: missing"),

@@ -117,7 +117,7 @@ class _Reader:
 
     def fields(self, obj, where: str, allowed: set[str], required=()):
         if not isinstance(obj, dict):
-            self.fail(where, f"must be a JSON object, got {type(obj).__name__}")
+            self.fail(where or "top level", f"must be a JSON object, got {type(obj).__name__}")
         unknown = sorted(set(obj) - allowed)
         if unknown:
             self.fail(f"{where}.{unknown[0]}" if where else unknown[0],
