@@ -1,0 +1,131 @@
+"""Time to reach 40 / 45 / 50 dB: the ray tracer against the fixed-grid baseline.
+
+Fixed benchmark scene: the default Sec. 3 sampler (36 foregrounds, master
+seed 0, scene 0) at 512 x 512, K = 30, d_f the middle of the scene's
+disparity range, gamma 2.2, a circular and a 6-blade aperture. The
+reference is the ray tracer at 16x the default quality (other seed).
+PSNR is computed on the display image ``clip(linear ** (1/2.2), 0, 1)``
+with peak 1. Times come from this run; "time to reach" interpolates
+log(time) linearly in PSNR between swept budgets. Peak memory is the
+maximum resident set of a child process rendering 1024 x 1024 at the
+default quality. Results are printed and written to the ``raytrace``
+section of docs/benchmarks.md.
+"""
+from __future__ import annotations
+
+HELP = "ray tracer vs fixed-grid baseline: time to 40/45/50 dB, speed ratio, memory"
+
+TARGETS_DB = (40.0, 45.0, 50.0)
+QUALITY_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)     # x DEFAULT_QUALITY
+GRID_SIZES = (9, 15, 21, 31, 51)
+REFERENCE_FACTOR = 16
+
+
+def add_arguments(parser):
+    parser.add_argument("--size", type=int, default=512, help="frame width = height (default 512)")
+    parser.add_argument("--no-write", action="store_true", help="print only, leave docs/benchmarks.md")
+
+
+def benchmark_scene(size: int):
+    from datagen.assets import load_library
+    from datagen.sampler import SamplerConfig, sample_scene
+    scene = sample_scene(SamplerConfig(width=size, height=size, K_max=30), 0, 0, load_library()).scene
+    low = min(layer.disparity_range()[0] for layer in scene.layers)
+    high = max(layer.disparity_range()[1] for layer in scene.layers)
+    return scene, 0.5 * (low + high)
+
+
+def psnr_display(image, reference, gamma=2.2) -> float:
+    import numpy as np
+    from renderers.color import to_display
+    a = np.clip(to_display(image, gamma), 0.0, 1.0)
+    b = np.clip(to_display(reference, gamma), 0.0, 1.0)
+    mse = float(np.mean((a.astype(np.float64) - b) ** 2))
+    return float("inf") if mse == 0.0 else 10.0 * np.log10(1.0 / mse)
+
+
+def time_to_reach(points, target):
+    """Interpolated seconds to reach ``target`` dB from (seconds, psnr) points, or None."""
+    import math
+    points = sorted(points)
+    if points and points[0][1] >= target:
+        return points[0][0]
+    for (t0, p0), (t1, p1) in zip(points, points[1:]):
+        if p0 < target <= p1:
+            w = (target - p0) / (p1 - p0)
+            return math.exp((1 - w) * math.log(t0) + w * math.log(t1))
+    return None
+
+
+def _peak_memory_1024() -> float:
+    import subprocess
+    import sys
+    code = ("import resource; from datagen.commands.bench_raytrace import benchmark_scene;"
+            "from renderers.raytrace import render; from renderers.scene import Lens;"
+            "s, f = benchmark_scene(1024); render(s, Lens(K=30, focus_disparity=f, gamma=2.2));"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    return int(out.stdout.strip().splitlines()[-1]) / 1024.0 ** 2  # KiB -> GiB
+
+
+def run(args) -> int:
+    import time
+
+    from datagen.bench.report import markdown_table, write_section
+    from renderers.baseline_grid import render_grid
+    from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render
+    from renderers.scene import Aperture, Lens
+
+    scene, focus = benchmark_scene(args.size)
+    rows, summary = [], []
+    for label, aperture in (("circle", Aperture()), ("6-blade", Aperture(6, 0.0))):
+        lens = Lens(K=30.0, focus_disparity=focus, gamma=2.2, aperture=aperture)
+        render(scene, lens, RayBudget(quality=DEFAULT_QUALITY / 8))  # compile outside the clock
+        render_grid(scene, lens, 3)
+        reference = render(scene, lens, RayBudget(quality=REFERENCE_FACTOR * DEFAULT_QUALITY, seed=12345)).linear
+        ours = []
+        for factor in QUALITY_FACTORS:
+            clock = time.perf_counter()
+            result = render(scene, lens, RayBudget(quality=factor * DEFAULT_QUALITY, seed=1))
+            seconds = time.perf_counter() - clock
+            ours.append((seconds, psnr_display(result.linear, reference)))
+            rows.append([label, "raytrace", f"quality {factor * DEFAULT_QUALITY:g}",
+                         f"{result.stats['samples_per_pixel']['mean']:.1f}", seconds, ours[-1][1]])
+            print(rows[-1], flush=True)
+        grid = []
+        for size in GRID_SIZES:
+            clock = time.perf_counter()
+            image = render_grid(scene, lens, size)
+            seconds = time.perf_counter() - clock
+            grid.append((seconds, psnr_display(image, reference)))
+            rows.append([label, "grid baseline", f"{size}x{size}", "-", seconds, grid[-1][1]])
+            print(rows[-1], flush=True)
+        for target in TARGETS_DB:
+            ours_t, grid_t = time_to_reach(ours, target), time_to_reach(grid, target)
+            ratio = f"{grid_t / ours_t:.1f}x" if ours_t and grid_t else "-"
+            summary.append([label, f"{target:g} dB", _seconds(ours_t), _seconds(grid_t), ratio])
+        best_grid_time, best_grid_psnr = max(grid, key=lambda p: p[1])
+        ours_at_best = time_to_reach(ours, best_grid_psnr)
+        summary.append([label, f"baseline's best, {best_grid_psnr:.1f} dB", _seconds(ours_at_best),
+                        _seconds(best_grid_time),
+                        f"{best_grid_time / ours_at_best:.1f}x" if ours_at_best else "-"])
+    memory = _peak_memory_1024()
+    text = "\n\n".join([
+        f"Scene: default sampler, 36 foregrounds (master seed 0, scene 0), {args.size}x{args.size}, "
+        f"K = 30, d_f = {focus:.3f} (middle of the scene's disparity range), gamma 2.2. Reference: "
+        f"the ray tracer at {REFERENCE_FACTOR}x the default quality ({REFERENCE_FACTOR * DEFAULT_QUALITY:g}), "
+        "another seed. PSNR on the display image clip(linear^(1/2.2), 0, 1), peak 1. "
+        "Time to reach: log-time interpolated between the swept budgets; '-' = not reached.",
+        markdown_table(["aperture", "target", "ray tracer (s)", "grid baseline (s)", "speed-up"], summary),
+        markdown_table(["aperture", "renderer", "budget", "rays/pixel", "seconds", "PSNR (dB)"], rows),
+        f"Peak resident memory, 1024x1024 at the default quality ({DEFAULT_QUALITY:g}), whole process: "
+        f"{memory:.2f} GiB.",
+    ])
+    print(text)
+    if not args.no_write:
+        print(f"wrote {write_section('raytrace', text)}")
+    return 0
+
+
+def _seconds(value):
+    return "-" if value is None else f"{value:.2f}"

@@ -1,0 +1,87 @@
+"""Render a scene file: linear EXR (bokeh RGB, alpha, error estimate) plus a display PNG.
+
+    datagen render SCENE.json --renderer raytrace --out bokeh.exr [--quality Q]
+                   [--K K] [--focus D_F] [--gamma G] [--blades N] [--rotation PHI]
+
+The lens comes from the scene file; flags override its fields (a file with no
+lens needs at least --K and --focus). The EXR holds linear HDR light
+(premultiplied over black); the PNG beside it (same stem) is
+``renderers.color.to_display(linear, gamma)`` clipped to 8 bits. The ray
+tracer's plan and statistics go into the EXR header as JSON.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from datagen.errors import UserError
+
+HELP = "render a scene file with a chosen renderer to linear EXR + display PNG"
+
+
+def _raytrace(scene, lens, args):
+    from renderers.raytrace import RayBudget, render
+    result = render(scene, lens, RayBudget(quality=args.quality, seed=args.seed))
+    channels = {"bokeh": result.linear, "alpha": result.alpha, "error_estimate": result.error_estimate}
+    info = {"plan": result.plan.to_dict(), "stats": result.stats}
+    return channels, info, f"{result.stats['seconds']['total']:.2f} s, " \
+                           f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel"
+
+
+def _grid(scene, lens, args):
+    from renderers.baseline_grid import render_grid
+    return {"bokeh": render_grid(scene, lens, args.grid_size)}, {"grid_size": args.grid_size}, \
+        f"grid {args.grid_size}x{args.grid_size}"
+
+
+#: Renderer name -> function(scene, lens, args) -> (EXR channels with "bokeh", header info, summary).
+RENDERERS = {"raytrace": _raytrace, "grid": _grid}
+
+
+def add_arguments(parser):
+    from renderers.raytrace import DEFAULT_QUALITY
+    parser.add_argument("scene", type=Path, help="scene JSON (docs/scene-format.md)")
+    parser.add_argument("--out", type=Path, required=True, help="output .exr; the PNG goes beside it")
+    parser.add_argument("--renderer", choices=sorted(RENDERERS), default="raytrace")
+    parser.add_argument("--quality", type=float, default=DEFAULT_QUALITY,
+                        help=f"ray tracer: rays per square pixel of blurred footprint (default {DEFAULT_QUALITY})")
+    parser.add_argument("--seed", type=int, default=0, help="ray tracer: sample pattern seed")
+    parser.add_argument("--grid-size", type=int, default=51, help="grid baseline: N x N aperture grid")
+    parser.add_argument("--K", type=float, help="override lens K (px of blur per unit disparity)")
+    parser.add_argument("--focus", type=float, help="override lens focus disparity d_f in [0, 1]")
+    parser.add_argument("--gamma", type=float, help="override lens gamma (display transfer)")
+    parser.add_argument("--blades", type=int, help="override aperture blades (0 = circle, >= 3)")
+    parser.add_argument("--rotation", type=float, help="override aperture rotation phi (radians)")
+
+
+def _lens(file_lens, args):
+    from renderers.scene import Aperture, Lens
+    if file_lens is None and (args.K is None or args.focus is None):
+        raise UserError(f"{args.scene} has no lens: pass --K and --focus (and optionally --gamma, --blades)")
+    base = file_lens or Lens(K=args.K, focus_disparity=args.focus)
+    aperture = Aperture(blades=base.aperture.blades if args.blades is None else args.blades,
+                        rotation=base.aperture.rotation if args.rotation is None else args.rotation)
+    return Lens(K=base.K if args.K is None else args.K,
+                focus_disparity=base.focus_disparity if args.focus is None else args.focus,
+                gamma=base.gamma if args.gamma is None else args.gamma, aperture=aperture)
+
+
+def run(args) -> int:
+    from datagen.io.exr import write_exr
+    from datagen.io.png import write_png_atomic
+    from datagen.io.scene_file import load_scene
+    from renderers.color import to_display
+
+    if args.out.suffix.lower() != ".exr":
+        raise UserError(f"--out {args.out}: the output must be an .exr file (the PNG is written beside it)")
+    scene, file_lens = load_scene(args.scene)
+    lens = _lens(file_lens, args)
+    scene.validate_for(lens)
+    channels, info, summary = RENDERERS[args.renderer](scene, lens, args)
+    attributes = {"renderer": args.renderer, "lens": json.dumps(lens.to_dict()),
+                  "render_info": json.dumps(info, sort_keys=True)}
+    write_exr(args.out, channels, attributes)
+    png = args.out.with_suffix(".png")
+    write_png_atomic(png, to_display(channels["bokeh"], lens.gamma))
+    print(f"{args.renderer}: {args.out} and {png} ({scene.width}x{scene.height}, {summary})")
+    return 0
