@@ -212,7 +212,7 @@ def _background_plane(rng, config: SamplerConfig) -> tuple[float, float, float]:
     """
     x_min, y_min, x_max, y_max = config.padded_rect
     low, high = config.background_disparity
-    guard = 1e-6  # keeps rounding of the corner values inside [low, high]
+    guard = min(1e-6, (high - low) / 4)  # keeps rounding of the corner values inside [low, high]
     direction = rng.uniform(0.0, 2.0 * math.pi)
     cos_t, sin_t = math.cos(direction), math.sin(direction)
     extent = abs(cos_t) * (x_max - x_min) + abs(sin_t) * (y_max - y_min)  # plane's run over the grid, px

@@ -5,6 +5,8 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from datagen.assets import load_library
 from datagen.cli import main
@@ -174,3 +176,20 @@ def test_datagen_scene_bad_input_exits_2_without_output(tmp_path, capsys):
     assert status == 2 and not out.exists()
     error = capsys.readouterr().err.strip()
     assert error.startswith("datagen: error: ") and "no such folder" in error and "\n" not in error
+
+
+@settings(max_examples=40, deadline=None)
+@given(width=st.integers(1, 40), height=st.integers(1, 40), K_max=st.floats(0.0, 200.0),
+       margin=st.one_of(st.none(), st.integers(0, 30)), low=st.floats(0.0, 0.5), span=st.floats(0.0, 0.45),
+       slope_blur=st.floats(0.0, 0.9), seed=st.integers(0, 2**32 - 1))
+def test_background_plane_stays_in_its_interval_under_the_slope_bound(width, height, K_max, margin, low, span,
+                                                                      slope_blur, seed):
+    config = SamplerConfig(width=width, height=height, K_max=K_max, margin=margin, n_foregrounds=1,
+                           background_disparity=(low, low + span), max_slope_blur=slope_blur,
+                           foreground_size=(0.5, 1.0))
+    sampled = sample_scene(config, seed, 0, LIBRARY)  # Scene() validates ordering and [0, 1]
+    foreground, background = sampled.scene.layers
+    d_min, d_max = background.disparity_range()
+    assert low <= d_min <= d_max <= low + span
+    assert K_max * background.slope <= slope_blur + 1e-12
+    assert foreground.disparity_plane[2] >= d_max + config.foreground_gap - 1e-12

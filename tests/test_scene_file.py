@@ -52,6 +52,13 @@ def test_round_trip_is_exact_and_bytes_are_reproducible(tmp_path):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
 
+def test_half_float_layer_images_load(tmp_path):
+    rgba = np.full((88, 104, 4), 0.25, np.float16)
+    rgba[..., 3] = 1.0
+    scene, _ = load_scene(image_scene(tmp_path, rgba))
+    assert scene.layers[1].rgba.dtype == np.float32 and np.all(scene.layers[1].rgba[..., :3] == 0.25)
+
+
 def test_lens_is_optional(tmp_path):
     document = doc_example()
     del document["lens"]
