@@ -63,9 +63,14 @@ def test_spec_readme_documents_every_generator_and_bundled_family():
     readme = (BUNDLED_SPECS / "README.md").read_text()
     for role in ("background", "foreground"):
         for name, generator in generators(role).items():
-            assert f"`{name}`" in readme, f"assets_spec/README.md does not document generator {name}"
-            for param in generator.params:
-                assert f"`{param}`" in readme, f"README misses parameter {param} of {name}"
+            assert f"### `{name}`" in readme, f"assets_spec/README.md does not document generator {name}"
+            section = readme.split(f"### `{name}`")[1].split("###")[0]
+            for key, param in generator.params.items():
+                row = (f"| `{key}` | {param.kind} | {param.bounds[0]:g} – {param.bounds[1]:g} | "
+                       f"{param.default[0]:g} – {param.default[1]:g} | {param.doc} |")
+                assert row in section, f"README row of {name}.{key} is out of date; expected {row}"
+    for path in sorted(BUNDLED_SPECS.glob("*/*.toml")):
+        assert f"`{path.parent.name}/{path.name}`" in readme, f"README does not list {path.name}"
 
 
 def test_alpha_features_of_the_foreground_families():
