@@ -1,0 +1,90 @@
+"""Measure a build: seconds per scene per stage, and the projected scenes per hour.
+
+Builds --scenes scenes (default 4) at --size (default 512) with --recipe
+(default: default) into a temporary folder with --workers processes, then
+reads every scene's timings.json. Stage seconds are summed over workers
+(worker-seconds per scene); the wall time per scene is what the build
+achieved on this machine. The result replaces the "build" section of
+docs/benchmarks.md. The goal is 1000 scenes per hour on 2 cores (3.6 s per
+scene of wall time).
+"""
+from __future__ import annotations
+
+HELP = "time a small build per stage (default recipe, 512 px) into docs/benchmarks.md"
+
+GOAL_SECONDS_PER_SCENE = 3.6
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--scenes", type=int, default=4, help="scenes to build (default 4)")
+    parser.add_argument("--size", type=int, default=512, help="scene size in px (default 512)")
+    parser.add_argument("--recipe", default="default", help="preset or .toml (default: default)")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="recipe override, as for datagen build")
+    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md")
+
+
+def run(args) -> int:
+    import json
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+
+    from datagen.bench.report import markdown_table, write_section
+    from datagen.build.layout import TIMINGS_NAME, read_sidecar, scene_dir
+    from datagen.build.local import build_local
+    from datagen.build.recipe import load_recipe
+    from datagen.build.scene_job import STAGES, BuildJob
+    from datagen.errors import UserError
+
+    if args.scenes < 1 or args.workers < 1:
+        raise UserError("--scenes and --workers must be at least 1")
+    recipe = load_recipe(args.recipe, args.overrides, size=args.size)
+    with tempfile.TemporaryDirectory(prefix="bench-build-") as out:
+        job = BuildJob(out=out, recipe=recipe, seed=args.seed)
+        summary = build_local(job, args.scenes, workers=args.workers, progress=True)
+        if summary.failures:
+            raise UserError(f"the benchmark build failed: {summary.format()}")
+        per_scene = []
+        spp, max_blur = [], []
+        for index in range(args.scenes):
+            folder = Path(out) / scene_dir(index)
+            per_scene.append(json.loads((folder / TIMINGS_NAME).read_text())["stages"])
+            for variant in read_sidecar(folder)["variants"]:
+                spp.append(variant["render_stats"]["samples_per_pixel"]["mean"])
+                max_blur.append(variant["max_abs_defocus"])
+    stage_means = {stage: float(np.mean([t.get(stage, 0.0) for t in per_scene])) for stage in STAGES}
+    worker_total = sum(stage_means.values())
+    wall_per_scene = summary.wall_seconds / args.scenes
+    rows = [[stage, stage_means[stage], 100.0 * stage_means[stage] / worker_total] for stage in STAGES]
+    rows.append(["total (worker-seconds)", worker_total, 100.0])
+    dominant = max(STAGES, key=stage_means.get)
+    verdict = ("meets" if wall_per_scene <= GOAL_SECONDS_PER_SCENE else "misses")
+    markdown = "\n".join([
+        "## build",
+        "",
+        f"`datagen bench build --scenes {args.scenes} --size {args.size} --recipe {args.recipe} "
+        f"--workers {args.workers}`" + "".join(f" --set {o}" for o in args.overrides) + ": "
+        f"{recipe.variants} variants per scene, ray-tracer quality {recipe.render.quality:g}, "
+        f"K {recipe.lens.K.dist} {recipe.lens.K.bounds()}, "
+        f"{recipe.scene.n_foregrounds} foregrounds."
+        " Wall time includes starting the worker processes (numba loads its cache there).",
+        "",
+        markdown_table(["stage", "seconds per scene", "share %"], rows),
+        "",
+        f"- Wall time: {summary.wall_seconds:.1f} s for {args.scenes} scenes with {args.workers} "
+        f"workers = **{wall_per_scene:.2f} s per scene**, {3600.0 / wall_per_scene:.0f} scenes per hour; "
+        f"the goal is {GOAL_SECONDS_PER_SCENE} s (1000 per hour): this {verdict} it by a factor "
+        f"{wall_per_scene / GOAL_SECONDS_PER_SCENE:.2f}.",
+        f"- Dominant stage: **{dominant}** ({100.0 * stage_means[dominant] / worker_total:.0f}% of "
+        f"worker time). Mean rays per pixel over variants: {np.mean(spp):.0f} "
+        f"(min {np.min(spp):.0f}, max {np.max(spp):.0f}); max |S| per variant: mean "
+        f"{np.mean(max_blur):.1f} px, max {np.max(max_blur):.1f} px.",
+    ])
+    print(markdown)
+    if not args.no_write:
+        print(f"wrote section 'build' of {write_section('build', markdown)}")
+    return 0
