@@ -192,3 +192,35 @@ def test_budget_rejects_bad_quality_and_seed():
         RayBudget(quality=0.0)
     with pytest.raises(InvalidInput, match="seed"):
         RayBudget(seed=-1)
+
+
+def test_refinement_shares_rays_in_proportion_to_display_noise():
+    from renderers.raytrace.refine import REFINE_FACTOR, refined_samples
+    samples = np.full((20, 40), 16, np.int32)
+    sums = np.zeros((20, 40, 2, 4))
+    sums[..., 0, :3] = 0.25 * 8  # half A mean 0.25 (linear), gamma 1: display = linear
+    sums[..., 1, :3] = 0.25 * 8
+    sums[:, :20, 1, :3] += 0.01 * 8   # |A - B| / 2 = 0.005 on the left
+    sums[:, 20:, 1, :3] += 0.04 * 8   # four times that on the right
+    refined = refined_samples(sums, samples, gamma=1.0)
+    left, right = refined[:, :15], refined[:, 25:]
+    assert np.all(refined >= samples) and np.all(refined % 2 == 0)
+    assert abs(right.mean() / left.mean() / 4.0 - 1.0) < 0.1  # n proportional to sigma (even rounding)
+    assert abs(refined.sum() / samples.sum() - (1 + REFINE_FACTOR)) < 0.05
+    # One-ray (exact) pixels are never refined.
+    samples[:, :5] = 1
+    assert np.all(refined_samples(sums, samples, gamma=1.0)[:, :5] == 1)
+
+
+def test_grid_baseline_in_focus_is_exact_and_uncovered_pixels_are_zero_not_nan():
+    from renderers.baseline_grid import MPIB_GRID_SIZES, render_grid
+    scene = textured_scene()
+    np.testing.assert_array_equal(render_grid(scene, Lens(K=0.0, focus_disparity=0.5), 5),
+                                  composite_all_in_focus(scene).linear)
+    sparse = Scene(20, 20, (constant_layer(4, 4, (1, 1, 1), 1.0, (2, 2), (0, 0, 0.9)),))
+    image = render_grid(sparse, Lens(K=5.0, focus_disparity=0.5), MPIB_GRID_SIZES[0])
+    assert np.isfinite(image).all() and image[15:, 15:].max() == 0.0
+    # On a blurred scene it agrees with the tracer up to its own grid error.
+    lens = Lens(K=8.0, focus_disparity=0.5)
+    traced = render(scene, lens, RayBudget(quality=1.0)).linear
+    assert np.sqrt(np.mean((render_grid(scene, lens, 21) - traced) ** 2)) < 0.03
