@@ -22,6 +22,10 @@ def atomic_path(path: str | os.PathLike):
     fd, tmp_name = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", suffix=path.suffix,
                                     dir=path.parent)
     os.close(fd)
+    # mkstemp creates 0600; datasets are shared, so use the umask like open() does.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_name, 0o666 & ~umask)
     try:
         yield Path(tmp_name)
         with open(tmp_name, "rb") as handle:
