@@ -31,16 +31,24 @@ to W_j is a 200 px pixel (own weight >= 0.5 / (200^2 + 0.2)) ringed by
 sources of tiny radius (weight up to 1 / 0.2): about 2 pi 4.5 of them lose
 <= 1.3e-14 / 0.2 each, 1.4e-7 of the result, inside the 1e-6 budget.
 Inside ``r cos(pi / n) - CORE_MARGIN`` (the inscribed circle) the step
-equals 1 to within 1 / (1 + e^20) = 2.1e-9 relative, so it is taken as 1 there
+equals 1 to within 1 / (1 + e^16) = 1.1e-7 relative, so it is taken as 1 there
 without evaluating tanh or Eq. 33. A source in exact focus (r = 0) is a point:
 it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2,
 so S = 0 everywhere returns the input exactly (the tail would otherwise
 leak 1.4e-4 of each pixel into its neighbours).
 
-Search window. Pixels are grouped in TILE x TILE tiles; each tile gets the
-largest radius among the source tiles that can reach it, and its pixels
-gather from a square of that radius plus the tail. Large blur is thus paid
-for only near large blur.
+Row-span gather. Output rows are independent tasks (numba prange, so the
+result does not depend on the thread count): a row collects the sources of
+every source row that can reach it. A source crosses the row in one span of
+the circle ``r + TAIL_MARGIN``; the middle of that span, inside the core,
+adds constant weight and is accumulated in O(1) by difference arrays (and,
+for Alg. 3, by an O(1) range-max update of a sparse table); only the band
+around the rim, about ``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per
+source, evaluates the soft step. There the step is tabulated every
+1/4096 px and interpolated linearly (error <= 6.2 / (8 * 4096^2) = 4.6e-8
+of its peak) and Eq. 33's k comes from a table of the window's offsets, so
+neither tanh nor atan2 runs per pixel pair. Source rows farther than the
+largest radius that can reach a row (plus the tail) are not visited.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
@@ -59,11 +67,11 @@ from renderers.errors import InvalidInput
 from renderers.scene import Aperture
 
 #: Pixels past ``r`` where the soft step is cut (step value 1.3e-14 there).
-TAIL_MARGIN = 4.0
-#: Pixels inside the inscribed radius where the soft step is taken as exactly 1.
-CORE_MARGIN = 2.5
-#: Side of the square tiles that share one search window.
-TILE = 16
+TAIL_MARGIN = 3.0
+#: Pixels inside the inscribed radius where the soft step is taken as 1 (1 - 1.1e-7).
+CORE_MARGIN = 2.0
+#: Samples per pixel of the tabulated soft step.
+STEP_TABLE_DENSITY = 4096
 #: Alg. 2's regulariser of the energy normalisation ``1 / (r^2 + 0.2)``.
 NORM_EPSILON = 0.2
 
@@ -102,104 +110,198 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     aperture: ``renderers.scene.Aperture``; polygons by Eq. 33.
     """
     image, defocus = validate_scatter_inputs(image_display, signed_defocus, gamma, aperture)
+    height, width = defocus.shape
     linear = to_linear(image, float(gamma))
     radius = np.abs(defocus).astype(np.float64)
-    window = _tile_windows(radius)
+    row_reach = _row_reach(radius.max(axis=1))
+    half = int(math.ceil(min(float(row_reach.max()) + TAIL_MARGIN, max(height, width))))
+    factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
+                                   aperture.blades, float(aperture.rotation))
     bokeh_linear = np.empty(image.shape, np.float32)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
-    _gather(linear, defocus, radius, window, aperture.blades, float(aperture.rotation),
-            bokeh_linear, dilated, lit_by_itself)
+    _gather_rows(linear, defocus, radius, row_reach, factor, aperture.blades, _STEP_TABLE,
+                 bokeh_linear, dilated, lit_by_itself)
     # A pixel that only its own light reaches is its input: skipping the
     # gamma round trip keeps it bit-exact (in focus returns the input).
     bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
     return bokeh_display, dilated
 
 
+def _soft_step_table():
+    """0.5 + 0.5 tanh(4 t) at t = -TAIL_MARGIN + i / STEP_TABLE_DENSITY, up to t = CORE_MARGIN."""
+    count = int((TAIL_MARGIN + CORE_MARGIN) * STEP_TABLE_DENSITY) + 2
+    t = -TAIL_MARGIN + np.arange(count) / STEP_TABLE_DENSITY
+    return 0.5 + 0.5 * np.tanh(4.0 * t)
+
+
+_STEP_TABLE = _soft_step_table()
+
+
 @numba.njit(cache=True)
-def _tile_windows(radius):
-    """Per output tile, the largest radius of any source tile that can reach it."""
-    height, width = radius.shape
-    tiles_y = (height + TILE - 1) // TILE
-    tiles_x = (width + TILE - 1) // TILE
-    tile_radius = np.zeros((tiles_y, tiles_x))
-    for y in range(height):
-        for x in range(width):
-            ty, tx = y // TILE, x // TILE
-            tile_radius[ty, tx] = max(tile_radius[ty, tx], radius[y, x])
-    window = np.zeros((tiles_y, tiles_x))
-    for ty in range(tiles_y):
-        for tx in range(tiles_x):
-            reach_radius = tile_radius[ty, tx]
-            if reach_radius == 0.0:
-                continue
-            # Capped by the frame so that huge radii do not overflow the tile count.
-            span = int(math.ceil(min(reach_radius + TAIL_MARGIN, height + width) / TILE))
-            for oy in range(max(ty - span, 0), min(ty + span + 1, tiles_y)):
-                for ox in range(max(tx - span, 0), min(tx + span + 1, tiles_x)):
-                    window[oy, ox] = max(window[oy, ox], reach_radius)
-    return window
+def _row_reach(row_max_radius):
+    """For each output row, the largest radius among the source rows that can reach it."""
+    height = row_max_radius.shape[0]
+    reach = np.zeros(height)
+    for source_y in range(height):
+        r = row_max_radius[source_y]
+        if r == 0.0:
+            continue
+        span = int(min(r + TAIL_MARGIN, height))
+        for y in range(max(source_y - span, 0), min(source_y + span + 1, height)):
+            reach[y] = max(reach[y], r)
+    return reach
+
+
+@numba.njit(cache=True)
+def _polygon_factor_table(half_y, half_x, blades, rotation):
+    """Eq. 33's k for every offset (dx, dy) of the window, indexed [dy + half_y, dx + half_x]."""
+    table = np.ones((2 * half_y + 1, 2 * half_x + 1))
+    if blades > 0:
+        for dy in range(-half_y, half_y + 1):
+            for dx in range(-half_x, half_x + 1):
+                table[dy + half_y, dx + half_x] = polygon_radius_factor(float(dx), float(dy), blades, rotation)
+    return table
+
+
+@numba.njit(cache=True, inline="always")
+def _soft_step(t, table):
+    """Tabulated 0.5 + 0.5 tanh(4 t): 0 below -TAIL_MARGIN, 1 above CORE_MARGIN."""
+    if t >= CORE_MARGIN:
+        return 1.0
+    position = (t + TAIL_MARGIN) * STEP_TABLE_DENSITY
+    index = int(position)
+    fraction = position - index
+    return table[index] + fraction * (table[index + 1] - table[index])
+
+
+@numba.njit(cache=True, inline="always")
+def _add_band_pixel(x, weight, red, green, blue, covered, source_defocus,
+                    weight_sum, color_sum, band_lit, dilated):
+    weight_sum[x] += weight
+    color_sum[x, 0] += weight * red
+    color_sum[x, 1] += weight * green
+    color_sum[x, 2] += weight * blue
+    band_lit[x] = True
+    if covered and source_defocus > dilated[x]:
+        dilated[x] = source_defocus
 
 
 @numba.njit(cache=True, parallel=True)
-def _gather(linear, defocus, radius, window, blades, rotation, out_linear, out_dilated, out_alone):
+def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
+                 out_linear, out_dilated, out_alone):
     height, width = defocus.shape
+    half_y = (factor.shape[0] - 1) // 2
+    half_x = (factor.shape[1] - 1) // 2
     inscribed = math.cos(math.pi / blades) if blades > 0 else 1.0
-    # Per-source constants: squared outer reach, squared core radius, 1 / (r^2 + 0.2).
-    outer_sq = np.empty((height, width))
-    core_sq = np.empty((height, width))
-    norm = np.empty((height, width))
+    floor_log2 = np.zeros(width + 1, np.int64)
+    for length in range(2, width + 1):
+        floor_log2[length] = floor_log2[length // 2] + 1
+    levels = floor_log2[width] + 1
     for y in numba.prange(height):
-        for x in range(width):
-            r = radius[y, x]
-            outer_sq[y, x] = (r + TAIL_MARGIN) ** 2 if r > 0.0 else 0.0
-            core = r * inscribed - CORE_MARGIN
-            core_sq[y, x] = core * core if core > 0.0 else -1.0
-            norm[y, x] = 1.0 / (r * r + NORM_EPSILON)
-    for y in numba.prange(height):
-        for x in range(width):
-            reach = window[y // TILE, x // TILE]
-            half = 0 if reach == 0.0 else int(math.ceil(min(reach + TAIL_MARGIN, height + width)))
-            total_weight = 0.0
-            red = 0.0
-            green = 0.0
-            blue = 0.0
-            dilated = defocus[y, x]
-            alone = True
-            for source_y in range(max(y - half, 0), min(y + half + 1, height)):
-                dy = y - source_y
-                for source_x in range(max(x - half, 0), min(x + half + 1, width)):
+        # Band pixels add directly; core spans go to difference arrays.
+        weight_sum = np.zeros(width)
+        color_sum = np.zeros((width, 3))
+        core_differences = np.zeros((width + 1, 4))
+        # Pixels lit by a blurred source (in-focus sources light only themselves).
+        band_lit = np.zeros(width, np.bool_)
+        core_lit = np.zeros(width + 1, np.int64)
+        # best[k, x]: largest S of a core span covering [x, x + 2^k) (Alg. 3).
+        best = np.full((levels, width), -np.inf)
+        dilated = defocus[y].astype(np.float64)
+        rows = int(math.ceil(min(row_reach[y] + TAIL_MARGIN, height))) if row_reach[y] > 0.0 else 0
+        for source_y in range(max(y - rows, 0), min(y + rows + 1, height)):
+            dy = y - source_y
+            for source_x in range(width):
+                r = radius[source_y, source_x]
+                norm = 1.0 / (r * r + NORM_EPSILON)
+                red = linear[source_y, source_x, 0]
+                green = linear[source_y, source_x, 1]
+                blue = linear[source_y, source_x, 2]
+                if r == 0.0:
+                    # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
+                    if dy == 0:
+                        weight = 0.5 * norm
+                        weight_sum[source_x] += weight
+                        color_sum[source_x, 0] += weight * red
+                        color_sum[source_x, 1] += weight * green
+                        color_sum[source_x, 2] += weight * blue
+                    continue
+                outer = r + TAIL_MARGIN
+                if dy * dy > outer * outer:
+                    continue
+                outer_half = int(min(math.sqrt(outer * outer - dy * dy), width))
+                lo = max(source_x - outer_half, 0)
+                hi = min(source_x + outer_half, width - 1)
+                source_defocus = defocus[source_y, source_x]
+                core = r * inscribed - CORE_MARGIN
+                core_lo, core_hi, core_half = hi + 1, hi, -1
+                if core > 0.0 and dy * dy <= core * core:
+                    core_half = int(min(math.sqrt(core * core - dy * dy), width))
+                    core_lo = max(source_x - core_half, lo)
+                    core_hi = min(source_x + core_half, hi)
+                if core_lo <= core_hi:
+                    core_differences[core_lo, 0] += norm
+                    core_differences[core_hi + 1, 0] -= norm
+                    core_differences[core_lo, 1] += norm * red
+                    core_differences[core_hi + 1, 1] -= norm * red
+                    core_differences[core_lo, 2] += norm * green
+                    core_differences[core_hi + 1, 2] -= norm * green
+                    core_differences[core_lo, 3] += norm * blue
+                    core_differences[core_hi + 1, 3] -= norm * blue
+                    core_lit[core_lo] += 1
+                    core_lit[core_hi + 1] -= 1
+                    level = floor_log2[core_hi - core_lo + 1]
+                    best[level, core_lo] = max(best[level, core_lo], source_defocus)
+                    other = core_hi - (1 << level) + 1
+                    best[level, other] = max(best[level, other], source_defocus)
+                # The band: the rest of the span, on both sides of the core.
+                if blades == 0:
+                    # A circle's step is even in dx: evaluate it once for x = source_x -+ dx.
+                    for dx in range(core_half + 1, outer_half + 1):
+                        distance = math.sqrt(dx * dx + dy * dy)
+                        t = r - distance
+                        if t <= -TAIL_MARGIN:
+                            break
+                        weight = _soft_step(t, step_table) * norm
+                        covered = distance < r
+                        if source_x - dx >= 0:
+                            _add_band_pixel(source_x - dx, weight, red, green, blue, covered,
+                                            source_defocus, weight_sum, color_sum, band_lit, dilated)
+                        if dx > 0 and source_x + dx < width:
+                            _add_band_pixel(source_x + dx, weight, red, green, blue, covered,
+                                            source_defocus, weight_sum, color_sum, band_lit, dilated)
+                    continue
+                core_width = core_hi - core_lo + 1
+                for index in range(lo, hi + 1 - core_width):
+                    x = index if index < core_lo else index + core_width
                     dx = x - source_x
-                    distance_sq = dx * dx + dy * dy
-                    if distance_sq > outer_sq[source_y, source_x]:
+                    distance = math.sqrt(dx * dx + dy * dy)
+                    reach = r * factor[dy + half_y, dx + half_x]
+                    t = reach - distance
+                    if t <= -TAIL_MARGIN:
                         continue
-                    if distance_sq <= core_sq[source_y, source_x]:
-                        step = 1.0
-                        covered = True
-                    else:
-                        distance = math.sqrt(distance_sq)
-                        reach_here = radius[source_y, source_x]
-                        if blades > 0:
-                            reach_here *= polygon_radius_factor(float(dx), float(dy), blades, rotation)
-                        step = 0.5 + 0.5 * math.tanh(4.0 * (reach_here - distance))
-                        covered = distance < reach_here
-                    weight = step * norm[source_y, source_x]
-                    if weight > 0.0 and distance_sq > 0:
-                        alone = False
-                    total_weight += weight
-                    red += weight * linear[source_y, source_x, 0]
-                    green += weight * linear[source_y, source_x, 1]
-                    blue += weight * linear[source_y, source_x, 2]
-                    if covered and defocus[source_y, source_x] > dilated:
-                        dilated = defocus[source_y, source_x]
+                    _add_band_pixel(x, _soft_step(t, step_table) * norm, red, green, blue,
+                                    distance < reach, source_defocus, weight_sum, color_sum,
+                                    band_lit, dilated)
+        # Resolve the sparse table: each level hands its maxima to both halves below.
+        for level in range(levels - 1, 0, -1):
+            size = 1 << (level - 1)
+            for x in range(width - size):
+                best[level - 1, x] = max(best[level - 1, x], best[level, x])
+                best[level - 1, x + size] = max(best[level - 1, x + size], best[level, x])
+        running = np.zeros(4)
+        lit = 0
+        for x in range(width):
+            running += core_differences[x]
+            lit += core_lit[x]
+            total_weight = weight_sum[x] + running[0]
             if total_weight > 0.0:
-                out_linear[y, x, 0] = red / total_weight
-                out_linear[y, x, 1] = green / total_weight
-                out_linear[y, x, 2] = blue / total_weight
+                for channel in range(3):
+                    out_linear[y, x, channel] = (color_sum[x, channel] + running[1 + channel]) / total_weight
             else:
                 # Unreachable for finite float32 defocus (the own weight is >= 0.5 / (r^2 + 0.2)).
-                out_linear[y, x, 0] = linear[y, x, 0]
-                out_linear[y, x, 1] = linear[y, x, 1]
-                out_linear[y, x, 2] = linear[y, x, 2]
-            out_dilated[y, x] = dilated
-            out_alone[y, x] = alone
+                for channel in range(3):
+                    out_linear[y, x, channel] = linear[y, x, channel]
+            out_dilated[y, x] = max(dilated[x], best[0, x])
+            out_alone[y, x] = radius[y, x] == 0.0 and lit == 0 and not band_lit[x]
