@@ -182,7 +182,7 @@ def _add_band_pixel(x, weight, red, green, blue, covered, source_defocus,
     color_sum[x, 0] += weight * red
     color_sum[x, 1] += weight * green
     color_sum[x, 2] += weight * blue
-    band_lit[x] = True
+    band_lit[x] += 1
     if covered and source_defocus > dilated[x]:
         dilated[x] = source_defocus
 
@@ -203,8 +203,8 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
         weight_sum = np.zeros(width)
         color_sum = np.zeros((width, 3))
         core_differences = np.zeros((width + 1, 4))
-        # Pixels lit by a blurred source (in-focus sources light only themselves).
-        band_lit = np.zeros(width, np.bool_)
+        # How many blurred sources light each pixel (in-focus ones light only themselves).
+        band_lit = np.zeros(width, np.int64)
         core_lit = np.zeros(width + 1, np.int64)
         # best[k, x]: largest S of a core span covering [x, x + 2^k) (Alg. 3).
         best = np.full((levels, width), -np.inf)
@@ -304,4 +304,5 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                 for channel in range(3):
                     out_linear[y, x, channel] = linear[y, x, channel]
             out_dilated[y, x] = max(dilated[x], best[0, x])
-            out_alone[y, x] = radius[y, x] == 0.0 and lit == 0 and not band_lit[x]
+            # Lit only by itself: a blurred pixel lights itself once, an in-focus one not at all here.
+            out_alone[y, x] = lit + band_lit[x] == (1 if radius[y, x] > 0.0 else 0)
