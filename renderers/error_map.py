@@ -68,6 +68,9 @@ def target_error_map(disparity, signed_defocus, delta1=4.0, delta2=2.0 / 3.0, ze
                            f"{disparity.shape}: pass one value per pixel")
     if not (np.all(np.isfinite(disparity)) and np.all(np.isfinite(defocus))):
         raise InvalidInput("disparity or signed_defocus holds NaN or infinite values")
+    if disparity.min() < 0.0 or disparity.max() > 1.0:
+        raise InvalidInput(f"disparity spans [{disparity.min():.4g}, {disparity.max():.4g}]: "
+                           "normalise it to [0, 1] (1 = nearest)")
     for name, value in (("delta1", delta1), ("delta2", delta2), ("zeta", zeta)):
         if not math.isfinite(value):
             raise InvalidInput(f"{name} = {value!r} must be finite")
