@@ -1,6 +1,6 @@
 """Render a scene file: linear EXR (bokeh RGB, alpha, error estimate) plus a display PNG.
 
-    datagen render SCENE.json --renderer raytrace --out bokeh.exr [--quality Q]
+    datagen render SCENE.json --renderer raytrace|grid|mitsuba --out bokeh.exr [--quality Q] [--spp N]
                    [--K K] [--focus D_F] [--gamma G] [--blades N] [--rotation PHI]
 
 The lens comes from the scene file; flags override its fields (a file with no
@@ -34,8 +34,16 @@ def _grid(scene, lens, args):
         f"grid {args.grid_size}x{args.grid_size}"
 
 
+def _mitsuba(scene, lens, args):
+    from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
+    result = render_mitsuba(scene, lens, MitsubaBudget(spp=args.spp, seed=args.seed))
+    return {"bokeh": result.linear}, {"spp": args.spp, "variant": result.variant,
+                                     "layers_pushed": result.layers_pushed}, \
+        f"{result.seconds:.2f} s, {args.spp} spp, {result.variant}"
+
+
 #: Renderer name -> function(scene, lens, args) -> (EXR channels with "bokeh", header info, summary).
-RENDERERS = {"raytrace": _raytrace, "grid": _grid}
+RENDERERS = {"raytrace": _raytrace, "grid": _grid, "mitsuba": _mitsuba}
 
 
 def add_arguments(parser):
@@ -45,7 +53,8 @@ def add_arguments(parser):
     parser.add_argument("--renderer", choices=sorted(RENDERERS), default="raytrace")
     parser.add_argument("--quality", type=float, default=DEFAULT_QUALITY,
                         help=f"ray tracer: rays per square pixel of blurred footprint (default {DEFAULT_QUALITY})")
-    parser.add_argument("--seed", type=int, default=0, help="ray tracer: sample pattern seed")
+    parser.add_argument("--seed", type=int, default=0, help="sample seed (ray tracer, mitsuba)")
+    parser.add_argument("--spp", type=int, default=1024, help="mitsuba: samples per pixel")
     parser.add_argument("--grid-size", type=int, default=51, help="grid baseline: N x N aperture grid")
     parser.add_argument("--K", type=float, help="override lens K (px of blur per unit disparity)")
     parser.add_argument("--focus", type=float, help="override lens focus disparity d_f in [0, 1]")
