@@ -27,7 +27,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,71 +102,82 @@ def build_scene(job: BuildJob, index: int) -> dict:
         write_exr(folder / SCENE_FILE, scene_channels, {"bokeh_datagen": __version__})
 
     lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
-    render_seeds = _render_seeds(job.seed, index, len(lenses))
     variant_records, variant_timings = [], []
-    for number, (lens, render_seed) in enumerate(zip(lenses, render_seeds)):
-        stage_before = dict(clock.totals)
-        with clock("raytrace"):
-            result = render(scene, lens, RayBudget(quality=recipe.render.quality, seed=render_seed))
-            bokeh_linear = _to_half(result.linear, "ray-traced bokeh")
-            bokeh_display = _to_half(to_display(result.linear, lens.gamma), "bokeh display")
-        with clock("classical"):
-            signed_defocus = lens.signed_defocus(disparity).astype(np.float32)
-            image_display = to_display(aif_linear_f32, lens.gamma)
-            classical, dilated_defocus = scatter_render(image_display, signed_defocus, lens.gamma,
-                                                        lens.aperture)
-            classical = _to_half(classical, "classical bokeh")
-        with clock("error_map"):
-            errors = recipe.error_map
-            error_map = target_error_map(disparity, signed_defocus, delta1=errors.delta1,
-                                         delta2=errors.delta2, zeta=errors.zeta)
-        with clock("write"):
-            channels = {"image": _to_half(image_display, "input image").array,
-                        "bokeh_linear": bokeh_linear.array, "bokeh": bokeh_display.array,
-                        "classical": classical.array,
-                        "defocus": signed_defocus,
-                        "defocus_dilated": _finite(dilated_defocus, "dilated defocus").astype(np.float32),
-                        "error_map": _finite(error_map, "error map").astype(np.float16),
-                        "bokeh_noise": _to_half(result.error_estimate, "noise estimate").array}
-            write_exr(folder / variant_file(number), channels, _lens_attributes(lens))
-        variant_records.append({
-            "file": variant_file(number), "lens": lens.to_dict(), "render_seed": render_seed,
-            "plan": result.plan.to_dict(),
-            # The tracer's statistics minus its timings, which vary run to run.
-            "render_stats": _jsonable({k: v for k, v in result.stats.items() if k != "seconds"}),
-            "max_abs_defocus": float(np.abs(signed_defocus).max()),
-            "arnet_scale": adaptive_scale(signed_defocus),
-            "clamped_values": {"bokeh_linear": bokeh_linear.clamped, "bokeh": bokeh_display.clamped,
-                               "classical": classical.clamped}})
-        variant_timings.append({"seconds": {stage: clock.totals[stage] - stage_before.get(stage, 0.0)
+    for number, lens in enumerate(lenses):
+        before = dict(clock.totals)
+        seed = scene_int_seed(job.seed, index, f"render/{number}")
+        record, render_seconds = _build_variant(folder / variant_file(number), scene, lens, seed,
+                                                recipe, aif_linear_f32, disparity, clock)
+        variant_records.append({"file": variant_file(number), **record})
+        variant_timings.append({"seconds": {stage: clock.totals[stage] - before.get(stage, 0.0)
                                             for stage in clock.totals},
-                                "render": _jsonable(result.stats.get("seconds", {}))})
+                                "render": render_seconds})
 
     with clock("write"):
         files = {name: file_entry(folder / name)
                  for name in [SCENE_FILE] + [variant_file(n) for n in range(len(lenses))]}
-        timings = {"stages": dict(clock.totals), "variants": variant_timings}
-        write_text_atomic(folder / TIMINGS_NAME, json.dumps(timings, indent=1, sort_keys=True) + "\n")
-        sidecar = {
-            "format": SIDECAR_FORMAT, "software": {"bokeh-datagen": __version__},
-            "index": index, "seed": job.seed,
-            "streams": {"variants": "variants", "corruption": "corruption", "render": "render"},
-            "size": [scene.width, scene.height],
-            "recipe": {"name": recipe.name, "render": recipe.to_dict()["render"],
-                       "error_map": recipe.to_dict()["error_map"]},
-            "asset_families": _asset_families(sampled.metadata),
-            "sampler": _jsonable(sampled.metadata),
-            "layers": [{"name": layer.name, "offset": list(layer.offset),
-                        "size": [layer.width, layer.height],
-                        "disparity_plane": list(layer.disparity_plane)} for layer in scene.layers],
-            "disparity_range": [float(disparity.min()), float(disparity.max())],
-            "aif_clamped_values": aif_linear.clamped,
-            "corruptions": [params for _, params in corruptions],
-            "variants": variant_records,
-            "files": files,
-        }
-        write_text_atomic(folder / SIDECAR_NAME, dumps(sidecar))
-    return _record(index, folder, sidecar, timings=dict(clock.totals), skipped=False)
+    recipe_fields = recipe.to_dict()
+    sidecar = {
+        "format": SIDECAR_FORMAT, "software": {"bokeh-datagen": __version__},
+        "index": index, "seed": job.seed,
+        # datagen.seeds stream names; the sampler's own is in sampler.stream.
+        "streams": ["variants", "corruption"] + [f"render/{n}" for n in range(len(lenses))],
+        "size": [scene.width, scene.height],
+        "recipe": {"name": recipe.name, "render": recipe_fields["render"],
+                   "error_map": recipe_fields["error_map"]},
+        "asset_families": _asset_families(sampled.metadata),
+        "sampler": _jsonable(sampled.metadata),
+        "layers": [{"name": layer.name, "offset": list(layer.offset),
+                    "size": [layer.width, layer.height],
+                    "disparity_plane": list(layer.disparity_plane)} for layer in scene.layers],
+        "disparity_range": [float(disparity.min()), float(disparity.max())],
+        "aif_clamped_values": aif_linear.clamped,
+        "corruptions": [params for _, params in corruptions],
+        "variants": variant_records,
+        "files": files,
+    }
+    timings = {"stages": dict(clock.totals), "cpu_stages": dict(clock.cpu_totals),
+               "variants": variant_timings}
+    write_text_atomic(folder / TIMINGS_NAME, json.dumps(timings, indent=1, sort_keys=True) + "\n")
+    write_text_atomic(folder / SIDECAR_NAME, dumps(sidecar))  # last: the scene is now complete
+    return _record(index, folder, sidecar, timings=timings["stages"], skipped=False)
+
+
+def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity, clock):
+    """Render one variant (ground truth, Alg. 2 + 3, Alg. 1), write its stack; return (record, seconds)."""
+    with clock("raytrace"):
+        result = render(scene, lens, RayBudget(quality=recipe.render.quality, seed=render_seed))
+        bokeh_linear = _to_half(result.linear, "ray-traced bokeh")
+        bokeh_display = _to_half(to_display(result.linear, lens.gamma), "bokeh display")
+    with clock("classical"):
+        signed_defocus = lens.signed_defocus(disparity).astype(np.float32)
+        image_display = to_display(aif_linear, lens.gamma)
+        classical, dilated_defocus = scatter_render(image_display, signed_defocus, lens.gamma,
+                                                    lens.aperture)
+        classical = _to_half(classical, "classical bokeh")
+    with clock("error_map"):
+        errors = recipe.error_map
+        error_map = target_error_map(disparity, signed_defocus, delta1=errors.delta1,
+                                     delta2=errors.delta2, zeta=errors.zeta)
+    with clock("write"):
+        channels = {"image": _to_half(image_display, "input image").array,
+                    "bokeh_linear": bokeh_linear.array, "bokeh": bokeh_display.array,
+                    "classical": classical.array,
+                    "defocus": signed_defocus,
+                    "defocus_dilated": _finite(dilated_defocus, "dilated defocus").astype(np.float32),
+                    "error_map": _finite(error_map, "error map").astype(np.float16),
+                    "bokeh_noise": _to_half(result.error_estimate, "noise estimate").array}
+        write_exr(path, channels, _lens_attributes(lens))
+    record = {
+        "lens": lens.to_dict(), "render_seed": render_seed,
+        "plan": result.plan.to_dict(),
+        # The tracer's statistics minus its timings, which vary run to run.
+        "render_stats": _jsonable({k: v for k, v in result.stats.items() if k != "seconds"}),
+        "max_abs_defocus": float(np.abs(signed_defocus).max()),
+        "arnet_scale": adaptive_scale(signed_defocus),
+        "clamped_values": {"bokeh_linear": bokeh_linear.clamped, "bokeh": bokeh_display.clamped,
+                           "classical": classical.clamped}}
+    return record, _jsonable(result.stats.get("seconds", {}))
 
 
 # -- helpers ---------------------------------------------------------------
@@ -196,11 +206,6 @@ def _finite(values: np.ndarray, what: str) -> np.ndarray:
 def _library():
     # One asset library per process: workers build many scenes.
     return load_library()
-
-
-def _render_seeds(seed: int, index: int, count: int) -> list[int]:
-    base = scene_int_seed(seed, index, "render")
-    return [int((base * 1_000_003 + variant) % (2 ** 63)) for variant in range(count)]
 
 
 def _asset_families(metadata: dict) -> dict:
@@ -234,15 +239,21 @@ def _record(index, folder, sidecar, timings, skipped) -> dict:
 
 
 class _StageClock:
-    """Accumulates wall seconds per stage name: ``with clock("raytrace"): ...``."""
+    """Wall and CPU seconds per stage name: ``with clock("raytrace"): ...``.
+
+    CPU seconds (this process, all its threads) do not grow when other
+    programs share the machine, so benchmarks project throughput from them.
+    """
 
     def __init__(self):
         self.totals = {}
+        self.cpu_totals = {}
 
     @contextlib.contextmanager
     def __call__(self, stage):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
             self.totals[stage] = self.totals.get(stage, 0.0) + time.perf_counter() - start
+            self.cpu_totals[stage] = self.cpu_totals.get(stage, 0.0) + time.process_time() - cpu_start

@@ -14,6 +14,9 @@ from pathlib import Path
 
 from datagen.errors import UserError
 
+#: Scenes listed one per line for a dataset; the rest are counted.
+_LISTED_SCENES = 20
+
 HELP = "print the channels, parameters and render plans of a scene or dataset; --sheet writes a PNG"
 
 
@@ -52,13 +55,16 @@ def _print_dataset(root, read_manifest, scene, scene_dir):
           f"{counts['scenes']} scenes x {counts['variants_per_scene']} variants, {counts['files']} files")
     print(f"{'scene':<14} {'size':>9}  variants (K / d_f / gamma / blades)")
     from datagen.build.layout import read_sidecar
-    for entry in manifest["scenes"]:
+    listed = manifest["scenes"][:_LISTED_SCENES]
+    for entry in listed:
         sidecar = read_sidecar(root / entry["dir"]) or {}
         lenses = "  ".join(f"{v['lens']['K']:.1f}/{v['lens']['focus_disparity']:.2f}/"
                            f"{v['lens']['gamma']:.1f}/{v['lens']['aperture']['blades']}"
                            for v in sidecar.get("variants", []))
         size = "x".join(str(n) for n in sidecar.get("size", []))
         print(f"{entry['dir']:<14} {size:>9}  {lenses}")
+    if len(manifest["scenes"]) > len(listed):
+        print(f"... and {len(manifest['scenes']) - len(listed)} more scenes")
     if not manifest["scenes"]:
         raise UserError(f"{root} has no complete scenes yet")
     chosen = manifest["scenes"][0]["dir"] if scene is None else scene_dir(scene)
