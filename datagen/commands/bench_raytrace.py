@@ -35,28 +35,6 @@ def benchmark_scene(size: int):
     return scene, 0.5 * (low + high)
 
 
-def psnr_display(image, reference, gamma=2.2) -> float:
-    import numpy as np
-    from renderers.color import to_display
-    a = np.clip(to_display(image, gamma), 0.0, 1.0)
-    b = np.clip(to_display(reference, gamma), 0.0, 1.0)
-    mse = float(np.mean((a.astype(np.float64) - b) ** 2))
-    return float("inf") if mse == 0.0 else 10.0 * np.log10(1.0 / mse)
-
-
-def time_to_reach(points, target):
-    """Interpolated seconds to reach ``target`` dB from (seconds, psnr) points, or None."""
-    import math
-    points = sorted(points)
-    if points and points[0][1] >= target:
-        return points[0][0]
-    for (t0, p0), (t1, p1) in zip(points, points[1:]):
-        if p0 < target <= p1:
-            w = (target - p0) / (p1 - p0)
-            return math.exp((1 - w) * math.log(t0) + w * math.log(t1))
-    return None
-
-
 def _peak_memory_1024() -> float:
     import subprocess
     import sys
@@ -71,6 +49,7 @@ def _peak_memory_1024() -> float:
 def run(args) -> int:
     import time
 
+    from datagen.bench.metrics import psnr_display, time_to_reach
     from datagen.bench.report import markdown_table, write_section
     from renderers.baseline_grid import render_grid
     from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render
