@@ -47,6 +47,7 @@ def _peak_memory_1024() -> float:
 
 
 def run(args) -> int:
+    import os
     import time
 
     from datagen.bench.metrics import psnr_display, time_to_reach
@@ -64,20 +65,20 @@ def run(args) -> int:
         reference = render(scene, lens, RayBudget(quality=REFERENCE_FACTOR * DEFAULT_QUALITY, seed=12345)).linear
         ours = []
         for factor in QUALITY_FACTORS:
-            clock = time.perf_counter()
+            clock, cpu = time.perf_counter(), time.process_time()
             result = render(scene, lens, RayBudget(quality=factor * DEFAULT_QUALITY, seed=1))
-            seconds = time.perf_counter() - clock
+            seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
             ours.append((seconds, psnr_display(result.linear, reference)))
             rows.append([label, "raytrace", f"quality {factor * DEFAULT_QUALITY:g}",
-                         f"{result.stats['samples_per_pixel']['mean']:.1f}", seconds, ours[-1][1]])
+                         f"{result.stats['samples_per_pixel']['mean']:.1f}", seconds, cpu, ours[-1][1]])
             print(rows[-1], flush=True)
         grid = []
         for size in GRID_SIZES:
-            clock = time.perf_counter()
+            clock, cpu = time.perf_counter(), time.process_time()
             image = render_grid(scene, lens, size)
-            seconds = time.perf_counter() - clock
+            seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
             grid.append((seconds, psnr_display(image, reference)))
-            rows.append([label, "grid baseline", f"{size}x{size}", "-", seconds, grid[-1][1]])
+            rows.append([label, "grid baseline", f"{size}x{size}", "-", seconds, cpu, grid[-1][1]])
             print(rows[-1], flush=True)
         for target in TARGETS_DB:
             ours_t, grid_t = time_to_reach(ours, target), time_to_reach(grid, target)
@@ -94,9 +95,12 @@ def run(args) -> int:
         f"K = 30, d_f = {focus:.3f} (middle of the scene's disparity range), gamma 2.2. Reference: "
         f"the ray tracer at {REFERENCE_FACTOR}x the default quality ({REFERENCE_FACTOR * DEFAULT_QUALITY:g}), "
         "another seed. PSNR on the display image clip(linear^(1/2.2), 0, 1), peak 1. "
-        "Time to reach: log-time interpolated between the swept budgets; '-' = not reached.",
+        "Time to reach (wall seconds): log-time interpolated between the swept budgets; '-' = not reached.",
         markdown_table(["aperture", "target", "ray tracer (s)", "grid baseline (s)", "speed-up"], summary),
-        markdown_table(["aperture", "renderer", "budget", "rays/pixel", "seconds", "PSNR (dB)"], rows),
+        markdown_table(["aperture", "renderer", "budget", "rays/pixel", "wall s", "CPU s (all threads)",
+                        "PSNR (dB)"], rows),
+        f"Load average (1 min) at the end of the sweep: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+        "(the machine is shared: wall times include waiting for a core; CPU seconds do not).",
         f"Peak resident memory, 1024x1024 at the default quality ({DEFAULT_QUALITY:g}), whole process: "
         f"{memory:.2f} GiB.",
     ])

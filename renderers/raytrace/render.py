@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 
 from renderers.errors import InvalidInput
@@ -48,10 +49,12 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     nothing = np.zeros_like(work.samples)
 
     def trace(done, total):
-        trace_tiles(width, height, int(tile_size), done, total, work.reach, work.tile_start,
-                    work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
-                    float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
-                    float(lens.aperture.rotation), int(budget.seed), sums, visited)
+        # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
+        with numba.parallel_chunksize(1):
+            trace_tiles(width, height, int(tile_size), done, total, work.reach, work.tile_start,
+                        work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
+                        float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
+                        float(lens.aperture.rotation), int(budget.seed), sums, visited)
 
     clock = time.perf_counter()
     trace(nothing, work.samples)
