@@ -4,19 +4,13 @@ import math
 import numba
 import numpy as np
 import pytest
+from conftest import constant_layer
 
 from renderers.aperture import aperture_area, aperture_mask
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
 from renderers.raytrace import RayBudget, render
 from renderers.scene import Aperture, Layer, Lens, Scene
-
-
-def constant_layer(h, w, colour, alpha=1.0, offset=(0, 0), plane=(0.0, 0.0, 0.2)):
-    rgba = np.zeros((h, w, 4), np.float32)
-    rgba[..., :3] = np.asarray(colour, np.float32) * alpha
-    rgba[..., 3] = alpha
-    return Layer(rgba, offset, plane)
 
 
 def textured_scene(size=40, seed=0, margin=24):

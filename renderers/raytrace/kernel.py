@@ -6,7 +6,7 @@ point via ``renderers.aperture.sample_aperture``), meets each layer at its
 thin-lens hit point, reads the box texel there, and composites
 premultiplied RGBA front to back::
 
-    C += T * rgb_k,   T *= 1 - alpha_k,   stop when T < OPAQUE_TRANSMITTANCE.
+    C += T * rgb_k,   T *= 1 - alpha_k,   stop when T == 0 (an opaque texel).
 
 A ray returns (C, 1 - T): premultiplied linear RGB over black, and coverage.
 Rays split into two halves with independent sample scrambling; the kernel
@@ -25,11 +25,6 @@ import numpy as np
 from renderers.aperture import sample_aperture
 from renderers.raytrace.layers import hit_point, texel_at
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
-
-#: A ray stops once its transmittance is below this: what lies behind can add
-#: at most this fraction of its radiance.
-OPAQUE_TRANSMITTANCE = 1e-6
-
 
 @numba.njit(cache=True, inline="always")
 def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus, out):
@@ -53,7 +48,9 @@ def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K,
         out[1] += transmittance * texels[texel, 1]
         out[2] += transmittance * texels[texel, 2]
         transmittance *= 1.0 - alpha
-        if transmittance < OPAQUE_TRANSMITTANCE:
+        # Only at exactly 0: behind a texel of alpha 1 - 6e-8 an HDR highlight of
+        # 1e4 still adds 6e-4, which the all-in-focus composite keeps too.
+        if transmittance == 0.0:
             break
     out[3] += 1.0 - transmittance
     return visited
