@@ -81,12 +81,22 @@ def real_rendering(case, alpha, beta):
     return (math.pi - m) / math.pi if ON_FOREGROUND[case] else m / math.pi
 
 
-def scattering_rendering(case, alpha, beta):
-    """B for c_a = 1, c_b = 0: Eq. 13 on the foreground side, m / (m + pi - n) on the background side."""
+def scattering_rendering(case, alpha, beta, in_focus_energy=math.pi):
+    """B for c_a = 1, c_b = 0: Eq. 13 on the foreground side, m / (m + pi - n) on the background side.
+
+    in_focus_energy: the weight of a whole disc of a plane in exact focus
+    (beta = 0). The area model gives pi (area pi r^2 times 1 / r^2); Alg. 2
+    gives the soft step at l = 0 over the regulariser, 0.5 / 0.2 = 2.5.
+    """
     m, n = case_measures(case, alpha, beta)
+    sharp_scale = np.where(np.asarray(beta) == 0.0, in_focus_energy / math.pi, 1.0)
+    foreground_scale = sharp_scale if FOREGROUND_SHARPER[case] else 1.0
+    background_scale = 1.0 if FOREGROUND_SHARPER[case] else sharp_scale
     if ON_FOREGROUND[case]:
-        return (math.pi - m) / (math.pi - m + n)
-    return m / (m + math.pi - n)
+        foreground, background = (math.pi - m) * foreground_scale, n * background_scale
+    else:
+        foreground, background = m * foreground_scale, (math.pi - n) * background_scale
+    return foreground / (foreground + background)
 
 
 def color_difference(case, alpha, beta):
@@ -102,8 +112,13 @@ def color_difference(case, alpha, beta):
 
 
 def maximum_by_exhaustion(case, samples=801):
-    """Max of H over an (alpha, beta) grid on [0, 1]^2 (Sec. 1.2): (H_max, alpha, beta)."""
-    grid = np.linspace(0.0, 1.0, samples)
+    """Max of H over an (alpha, beta) grid on [0, 1]^2 (Sec. 1.2): (H_max, alpha, beta).
+
+    The grid is 0 plus geometric steps from 1e-6 to 1: the maxima sit at the
+    corner alpha, beta -> 0 (Eqs. 16, 19, 22, 25), and for case (e) along a
+    direction alpha / beta = const inside it, which a uniform grid misses.
+    """
+    grid = np.concatenate([[0.0], np.geomspace(1e-6, 1.0, samples - 1)])
     alpha, beta = np.meshgrid(grid, grid, indexing="ij")
     difference = color_difference(case, alpha, beta)
     index = np.unravel_index(int(np.argmax(difference)), difference.shape)
