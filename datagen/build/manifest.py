@@ -52,11 +52,12 @@ def identity(job) -> dict:
             "software": {"bokeh-datagen": __version__}}
 
 
-def prepare_output(out: str | os.PathLike, job) -> int:
+def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -> int:
     """Create ``out`` or check it holds this job's dataset; clear leftover temporaries.
 
-    Returns how many ``.tmp-*`` files a killed writer had left. Raises
-    UserError if ``out`` holds another seed or recipe.
+    Returns how many ``.tmp-*`` files a killed writer had left (0 with
+    ``remove_leftovers=False``: shards sharing ``out`` clear only their own
+    scene folders). Raises UserError if ``out`` holds another seed or recipe.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -65,7 +66,7 @@ def prepare_output(out: str | os.PathLike, job) -> int:
     path = out / IDENTITY_NAME
     wanted = identity(job)
     if path.exists():
-        existing = _read_json(path, "dataset identity")
+        existing = read_json(path, "dataset identity")
         if existing.get("seed") != wanted["seed"]:
             raise UserError(f"{out} holds a dataset built with seed {existing.get('seed')}, not "
                             f"{job.seed}; rerun with --seed {existing.get('seed')} to resume it, "
@@ -79,11 +80,16 @@ def prepare_output(out: str | os.PathLike, job) -> int:
         raise UserError(f"{out} is not empty and holds no {IDENTITY_NAME}; choose an empty or new --out")
     else:
         write_text_atomic(path, dumps(wanted))
-    return remove_temporaries(out)
+    return remove_temporaries(out) if remove_leftovers else 0
 
 
-def write_manifest(out: str | os.PathLike, job, records: list[dict]) -> Path:
-    """Write ``manifest.json`` over the complete scenes' records (from ``build_scene``)."""
+def write_manifest(out: str | os.PathLike, job, records: list[dict], failures: list[dict] = ()) -> Path:
+    """Write ``manifest.json`` over the complete scenes' records (from ``build_scene``).
+
+    ``failures`` (``{"index", "error", "traceback"}`` per scene that could not
+    be built) appear as a ``failures`` list only when there are any: a
+    complete dataset's manifest has none.
+    """
     records = sorted(records, key=lambda record: record["index"])
     files = {}
     for record in records:
@@ -94,6 +100,8 @@ def write_manifest(out: str | os.PathLike, job, records: list[dict]) -> Path:
                            "files": len(files)},
                 "scenes": [{"index": r["index"], "dir": r["dir"]} for r in records],
                 "files": files}
+    if failures:
+        document["failures"] = sorted(failures, key=lambda failure: failure["index"])
     path = Path(out) / MANIFEST_NAME
     write_text_atomic(path, dumps(document))
     return path
@@ -104,13 +112,14 @@ def read_manifest(out: str | os.PathLike) -> dict:
     if not path.is_file():
         raise UserError(f"{path} not found: the build is unfinished or this is not a dataset; "
                         "rerun datagen build to complete it")
-    document = _read_json(path, "manifest")
+    document = read_json(path, "manifest")
     if document.get("format") != FORMAT or not isinstance(document.get("files"), dict):
         raise UserError(f"{path} is not a bokeh-datagen manifest")
     return document
 
 
-def _read_json(path: Path, what: str) -> dict:
+def read_json(path: Path, what: str) -> dict:
+    """A JSON object from ``path``; UserError naming ``what`` if it is unreadable or not an object."""
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
