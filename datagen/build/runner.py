@@ -1,0 +1,152 @@
+"""What every build runner shares: the order of work, progress, failures and the summary.
+
+A runner (``local``: a process pool; ``distributed``: a Dask cluster) only
+says how scene tasks are executed: an ``execute(job, indices, fault)``
+generator that yields ``(index, record | SceneFailure)`` as scenes finish.
+``run_build`` does the rest the same way for both:
+
+1. ``prepare_output`` (refuse another dataset in the folder; clear leftover
+   ``.tmp-*`` files: only this shard's scene folders for a shard, since
+   other shards may be writing into the same folder right now);
+2. skip the scenes that are complete, execute the others, with one tqdm bar;
+3. write ``manifest.json`` (or the shard's manifest) over every complete
+   scene, with each failure's error line and traceback.
+
+Every byte a scene task writes depends only on (recipe, seed, index), so
+the runner, worker count and completion order change nothing.
+"""
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from datagen.build import faults
+from datagen.build.layout import scene_dir
+from datagen.build.manifest import prepare_output, write_manifest
+from datagen.build.scene_job import STAGES, BuildJob, build_scene, scene_is_complete
+from datagen.build.shard import Shard, write_shard_manifest
+from datagen.io.atomic import remove_temporaries
+
+
+@dataclass(frozen=True)
+class SceneFailure:
+    """Why a scene was not built: one summary line and the full traceback text."""
+
+    error: str
+    traceback: str = ""
+
+    def to_dict(self, index: int) -> dict:
+        return {"index": index, "error": self.error, "traceback": self.traceback}
+
+
+def describe_failure(exc: BaseException, tb=None) -> SceneFailure:
+    """``ExcType: message (file:line)`` of the innermost frame, plus the traceback text."""
+    tb = tb if tb is not None else exc.__traceback__
+    frames = traceback.extract_tb(tb)
+    where = f" ({os.path.basename(frames[-1].filename)}:{frames[-1].lineno})" if frames else ""
+    return SceneFailure(f"{type(exc).__name__}: {exc}{where}",
+                        "".join(traceback.format_exception(type(exc), exc, tb)))
+
+
+def build_scene_task(job: BuildJob, index: int, fault: faults.Fault | None = None) -> dict:
+    """The body of every runner's scene task: the test hook (if set), then ``build_scene``."""
+    if fault is not None:
+        fault.inject(job.out, index)
+    return build_scene(job, index)
+
+
+@dataclass
+class BuildSummary:
+    requested: int
+    shard: Shard | None = None
+    built: int = 0
+    skipped: int = 0
+    temporaries_removed: int = 0
+    failures: dict = field(default_factory=dict)   # index -> SceneFailure
+    stage_seconds: dict = field(default_factory=dict)  # stage -> total seconds over built scenes
+    wall_seconds: float = 0.0
+    manifest: str = ""
+
+    @property
+    def scene_seconds(self) -> float:
+        """Seconds spent inside scene tasks, summed over workers."""
+        return sum(self.stage_seconds.values())
+
+    def add(self, index: int, outcome) -> None:
+        if isinstance(outcome, SceneFailure):
+            self.failures[index] = outcome
+            return
+        self.built += 1
+        for stage, seconds in outcome["timings"].items():
+            self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + seconds
+
+    def format(self) -> str:
+        which = f"shard {self.shard}: " if self.shard else ""
+        lines = [f"{which}scenes: {self.built} built, {self.skipped} already complete, "
+                 f"{len(self.failures)} failed, of {self.requested}; wall {self.wall_seconds:.1f} s"]
+        if self.temporaries_removed:
+            lines.append(f"removed {self.temporaries_removed} leftover temporary files")
+        if self.built:
+            per_stage = ", ".join(f"{stage} {self.stage_seconds.get(stage, 0.0) / self.built:.2f}"
+                                  for stage in STAGES)
+            lines.append(f"seconds per scene (summed over workers): {per_stage}; total "
+                         f"{self.scene_seconds / self.built:.2f}")
+        for index, failure in sorted(self.failures.items()):
+            lines.append(f"FAILED scene {index}: {failure.error}")
+        if self.failures:
+            lines.append(f"tracebacks are in {self.manifest}; rerun the same command to retry the "
+                         "failed scenes (finished ones are kept)")
+        return "\n".join(lines)
+
+
+def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None,
+              progress: bool = True) -> BuildSummary:
+    """Build scenes ``0 .. scenes-1`` (or this shard's share) with ``execute``; write the manifest."""
+    start = time.perf_counter()
+    fault = faults.from_environment()  # before any write: a bad value is refused up front
+    indices = shard.indices(scenes) if shard else list(range(scenes))
+    summary = BuildSummary(requested=len(indices), shard=shard)
+    if shard is None:
+        summary.temporaries_removed = prepare_output(job.out, job)
+    else:
+        prepare_output(job.out, job, remove_leftovers=False)
+        summary.temporaries_removed = sum(remove_temporaries(Path(job.out) / scene_dir(index))
+                                          for index in indices
+                                          if (Path(job.out) / scene_dir(index)).is_dir())
+    records, todo = [], []
+    for index in indices:
+        if scene_is_complete(job.out, index):
+            records.append(build_scene(job, index))  # returns the stored record, builds nothing
+        else:
+            todo.append(index)
+    summary.skipped = len(records)
+    bar = _progress_bar(len(indices), summary.skipped, progress)
+    try:
+        if todo:
+            for index, outcome in execute(job, todo, fault):
+                summary.add(index, outcome)
+                if not isinstance(outcome, SceneFailure):
+                    records.append(outcome)
+                bar.update(1)
+                elapsed_min = (time.perf_counter() - start) / 60.0
+                bar.set_postfix_str(f"{summary.built / max(elapsed_min, 1e-9):.1f} scenes/min"
+                                    + (f", {len(summary.failures)} failed" if summary.failures else ""))
+    finally:
+        bar.close()
+    failures = [failure.to_dict(index) for index, failure in sorted(summary.failures.items())]
+    if shard is None:
+        path = write_manifest(job.out, job, records, failures)
+    else:
+        path = write_shard_manifest(job.out, job, shard, scenes, records, failures)
+    summary.manifest = str(path)
+    summary.wall_seconds = time.perf_counter() - start
+    return summary
+
+
+def _progress_bar(total, done, enabled):
+    from tqdm import tqdm
+    return tqdm(total=total, initial=done, unit="scene", desc="build", disable=not enabled,
+                dynamic_ncols=True)
