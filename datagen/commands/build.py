@@ -5,10 +5,20 @@ finished once its sidecar scene.json is in) and completes the rest. The same
 --seed and recipe give byte-identical data files whatever --workers is.
 A folder that holds another seed or recipe is refused.
 
+Scale out (docs/scale-out.md): --scheduler tcp://HOST:PORT runs the scenes
+on an existing Dask cluster, --scheduler local on a LocalCluster of
+--workers processes. --shard i/n builds only the scenes with index % n == i
+(one job of a SLURM array, say) and writes shards/shard-i-of-n.json;
+datagen merge then writes the dataset manifest. Scenes that fail are
+retried (on Dask), then listed with their tracebacks in the manifest, and
+the exit status is 1.
+
 Examples:
   datagen build --scenes 1000 --out data/train
   datagen build --scenes 8 --size 256 --out out/demo --recipe paper-fig3
   datagen build --scenes 100 --out data/k40 --set lens.K.high=40 --set lens.K_max=40
+  datagen build --scenes 100000 --out /shared/train --scheduler tcp://head:8786
+  datagen build --scenes 100000 --out /shared/train --shard 3/16
 """
 from __future__ import annotations
 
@@ -31,6 +41,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a recipe field, dotted key and TOML value (repeatable)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT|local",
+                        help="run on a Dask cluster: an existing scheduler, or 'local' for a "
+                             "LocalCluster of --workers processes (default: a local process pool)")
+    parser.add_argument("--shard", metavar="I/N",
+                        help="build only scenes with index %% N == I; then datagen merge OUT")
 
 
 def run(args) -> int:
@@ -40,12 +55,20 @@ def run(args) -> int:
         raise UserError(f"--workers {args.workers}: use at least one worker")
     if args.seed < 0:
         raise UserError(f"--seed {args.seed}: seeds are non-negative integers")
-    from datagen.build.local import build_local
     from datagen.build.recipe import load_recipe
     from datagen.build.scene_job import BuildJob
+    from datagen.build.shard import Shard
 
+    shard = Shard.parse(args.shard) if args.shard is not None else None
     recipe = load_recipe(args.recipe, args.overrides, size=args.size)
     job = BuildJob(out=os.path.abspath(args.out), recipe=recipe, seed=args.seed)
-    summary = build_local(job, args.scenes, workers=args.workers, progress=not args.no_progress)
+    progress = not args.no_progress
+    if args.scheduler is None:
+        from datagen.build.local import build_local
+        summary = build_local(job, args.scenes, workers=args.workers, progress=progress, shard=shard)
+    else:
+        from datagen.build.distributed import build_distributed, connect
+        with connect(args.scheduler, args.workers) as client:
+            summary = build_distributed(job, args.scenes, client, shard=shard, progress=progress)
     print(summary.format())
     return 1 if summary.failures else 0

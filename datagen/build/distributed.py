@@ -1,0 +1,104 @@
+"""The Dask runner: one scene task per scene on a Dask distributed cluster.
+
+The order of work, resume, progress, failures and the manifest are
+``runner.run_build``'s, as for the local runner; this module only executes
+scene tasks on a cluster:
+
+* ``connect("tcp://HOST:PORT")`` joins an existing scheduler;
+  ``connect("local", workers)`` starts a ``LocalCluster`` of ``workers``
+  single-threaded worker processes, each with one numba thread, so that
+  workers never oversubscribe the cores.
+* One task per scene, keyed ``scene-000123-<dataset id>``, submitted with
+  ``pure=False`` and kept referenced until it is done. Workers write the
+  scene's files straight into the output folder (a shared filesystem on a
+  real cluster) and return only the small record ``build_scene`` makes.
+* A task that raises is retried (``retries``), then recorded as failed with
+  its traceback. A worker that dies (killed, out of memory) is survived: the
+  scheduler reruns its tasks elsewhere, and gives up on a scene, as
+  ``KilledWorker``, only after it was running on ``WORKER_DEATHS_ALLOWED``
+  dying workers. Writes are atomic, so a rerun task is idempotent.
+
+For an existing cluster, its scheduler's own ``distributed.scheduler.
+allowed-failures`` setting applies (see docs/scale-out.md).
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import logging
+import re
+
+from datagen.build.manifest import dumps, identity
+from datagen.build.runner import BuildSummary, build_scene_task, describe_failure, run_build
+from datagen.build.scene_job import BuildJob
+from datagen.build.shard import Shard
+from datagen.errors import UserError
+
+#: Extra attempts for a scene task that raises.
+RETRIES = 2
+#: Worker deaths a scene may be involved in before it is given up (LocalCluster).
+#: Above Dask's default of 3: a dying worker also takes the innocent tasks
+#: queued on it, and a scene is cheap to rerun.
+WORKER_DEATHS_ALLOWED = 5
+_ADDRESS = re.compile(r"^tcp://[^\s/:]+:\d+$")
+
+
+@contextlib.contextmanager
+def connect(scheduler: str, workers: int = 2):
+    """A ``distributed.Client`` for ``scheduler``: ``"local"`` or ``"tcp://HOST:PORT"``."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler == "local":
+        # Workers log every failed attempt; the build reports each failed scene once instead.
+        with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_DEATHS_ALLOWED}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.CRITICAL,
+                                   env={"NUMBA_NUM_THREADS": "1"})
+        with cluster, Client(cluster) as client:
+            yield client
+        return
+    if not _ADDRESS.match(scheduler):
+        raise UserError(f"--scheduler {scheduler!r}: give tcp://HOST:PORT of a running Dask scheduler, "
+                        "or 'local' to start a cluster on this machine")
+    try:
+        client = Client(scheduler, timeout="15s")
+    except (OSError, TimeoutError) as exc:
+        raise UserError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc}); start "
+                        "one (dask scheduler; dask worker ADDRESS) or use --scheduler local") from None
+    with client:
+        yield client
+
+
+def build_distributed(job: BuildJob, scenes: int, client, shard: Shard | None = None,
+                      progress: bool = True, retries: int = RETRIES) -> BuildSummary:
+    """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share) on ``client``'s cluster."""
+    return run_build(job, scenes, functools.partial(_run_on_cluster, client=client, retries=retries),
+                     shard=shard, progress=progress)
+
+
+def scene_key(job: BuildJob, index: int) -> str:
+    """The task key of scene ``index``: distinct per scene and per dataset, stable across runs."""
+    dataset_id = hashlib.sha256(dumps(identity(job)).encode("utf-8")).hexdigest()[:12]
+    return f"scene-{index:06d}-{dataset_id}"
+
+
+def _run_on_cluster(job, indices, fault, client, retries):
+    """Yield (index, record dict | SceneFailure) as scene tasks finish on the cluster."""
+    from distributed import as_completed
+
+    keys = [scene_key(job, index) for index in indices]
+    index_of = dict(zip(keys, indices))
+    # Held until the loop ends: a future that is garbage-collected is cancelled.
+    futures = client.map(build_scene_task, [job] * len(indices), indices, fault=fault, key=keys,
+                         pure=False, retries=retries)
+    try:
+        for future in as_completed(futures):
+            index = index_of[future.key]
+            if future.status == "finished":
+                yield index, future.result()
+            else:
+                yield index, describe_failure(future.exception(), future.traceback())
+    finally:
+        client.cancel([future for future in futures if not future.done()])

@@ -1,0 +1,108 @@
+"""The Dask runner on a loopback LocalCluster: same bytes as the local build, and faults survived.
+
+One 2-worker cluster serves the whole module (it takes seconds to start).
+Faults come from the DATAGEN_FAULT test hook (datagen/build/faults.py),
+which the client reads and sends with every task, so the running cluster
+needs no restart to inject them.
+"""
+import json
+
+import pytest
+from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
+
+from datagen.build.distributed import build_distributed, connect, scene_key
+from datagen.build.layout import scene_is_complete
+from datagen.build.local import build_local
+from datagen.build.recipe import load_recipe
+from datagen.build.scene_job import BuildJob
+from datagen.build.verify import verify_dataset
+from datagen.cli import main
+
+SCENES = 4
+
+
+def make_job(out):
+    return BuildJob(str(out), load_recipe("default", OVERRIDES, size=SIZE), SEED)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with connect("local", workers=2) as client:
+        yield client
+
+
+@pytest.fixture
+def ready(client):
+    """The cluster with both workers up (a test may have killed one; its nanny restarts it)."""
+    client.wait_for_workers(2, timeout=60)
+    return client
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local-reference")
+    summary = build_local(make_job(out), SCENES, workers=1, progress=False)
+    assert summary.built == SCENES and not summary.failures
+    return out
+
+
+def test_dask_build_equals_local_build_byte_for_byte(ready, reference, tmp_path):
+    summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    assert (summary.built, summary.skipped, summary.failures) == (SCENES, 0, {})
+    assert digests(tmp_path) == digests(reference)
+
+
+def test_task_keys_name_the_scene_and_the_dataset(tmp_path):
+    job = make_job(tmp_path)
+    other_seed = BuildJob(job.out, job.recipe, SEED + 1)
+    assert scene_key(job, 123).startswith("scene-000123-")
+    assert scene_key(job, 123) != scene_key(job, 124)
+    assert scene_key(job, 123) != scene_key(other_seed, 123)
+
+
+def test_worker_killed_mid_build_still_gives_the_complete_dataset(ready, reference, tmp_path,
+                                                                  monkeypatch):
+    workers_before = set(ready.scheduler_info()["workers"])
+    monkeypatch.setenv("DATAGEN_FAULT", "exit-once:1")  # os._exit on scene 1's first attempt
+    summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    assert summary.built == SCENES and not summary.failures
+    # The worker really died: the scheduler no longer knows its address.
+    assert workers_before - set(ready.scheduler_info()["workers"])
+    assert digests(tmp_path) == digests(reference)
+    assert verify_dataset(tmp_path).ok
+
+
+def test_scene_raising_every_time_is_recorded_and_a_rerun_completes_only_it(ready, reference, tmp_path,
+                                                                          monkeypatch):
+    monkeypatch.setenv("DATAGEN_FAULT", "raise:2")
+    summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    assert summary.built == SCENES - 1 and set(summary.failures) == {2}
+    assert "InjectedFault" in summary.failures[2].error and "FAILED scene 2" in summary.format()
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert [scene["index"] for scene in manifest["scenes"]] == [0, 1, 3]
+    [failure] = manifest["failures"]
+    assert failure["index"] == 2 and "faults.py" in failure["traceback"]
+    assert not scene_is_complete(tmp_path, 2)
+
+    monkeypatch.delenv("DATAGEN_FAULT")
+    rerun = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    assert (rerun.built, rerun.skipped, rerun.failures) == (1, SCENES - 1, {})
+    assert digests(tmp_path) == digests(reference)
+
+
+def test_cli_on_an_existing_scheduler_reports_failures_and_exits_1(ready, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("DATAGEN_FAULT", "raise:0")
+    out = tmp_path / "cli"
+    assert main(cli_args(out, scenes=2) + ["--scheduler", ready.scheduler.address]) == 1
+    printed = capsys.readouterr().out
+    assert "1 built" in printed and "FAILED scene 0: InjectedFault" in printed
+    assert scene_is_complete(out, 1)
+
+
+@pytest.mark.parametrize("scheduler", ["http://head:8786", "tcp://head", "head:8786"])
+def test_malformed_scheduler_is_one_line_error_and_writes_nothing(tmp_path, capsys, scheduler):
+    out = tmp_path / "bad"
+    assert main(cli_args(out) + ["--scheduler", scheduler]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("datagen: error: --scheduler") and "tcp://HOST:PORT" in error
+    assert "\n" not in error and not out.exists()
