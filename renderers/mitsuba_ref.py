@@ -52,7 +52,9 @@ image corners back-projected onto the layer's plane. A projective map sends
 lines to lines, so the surface points the pinhole sees inside a texel's
 square are exactly that planar quad, for tilted planes too. (One quad per
 layer would not do: a mesh's uv interpolation is affine on the 3D surface,
-which for a tilted plane is not the projective map of image space.) Each
+which for a tilted plane is not the projective map of image space; on the
+first 8 sampled 128 px backgrounds of ``datagen verify mitsuba`` a
+two-triangle quad puts texels 12 to 196 px from where they belong.) Each
 quad's four vertices carry the texel centre as uv, so the ``nearest``
 bitmap lookup returns that texel whatever the point in the quad. The mesh
 is a one-sided ``area`` emitter facing the camera whose radiance is the

@@ -212,7 +212,7 @@ def test_verify_command_on_a_scene_file(tmp_path, capsys):
 
 @pytest.mark.parametrize("arguments, message", [
     (["--scenes", "0"], "nothing to check"),
-    (["--spp", "1"], "--spp 1"),
+    (["--spp", "0"], "--spp 0"),
     (["--scenes", "1", "--size", "4"], "--size 4"),
 ])
 def test_verify_command_refuses_bad_arguments(arguments, message, capsys):

@@ -21,6 +21,7 @@ DOCS_SECTION = "mitsuba-bias"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from renderers.mitsuba_variant import VARIANTS  # light: mitsuba itself is imported on use
     parser.add_argument("scene_files", nargs="*", metavar="SCENE.json",
                         help="scene files to check as well (their lens, or the next lens family)")
     parser.add_argument("--scenes", type=int, default=8, help="random sampler scenes (default 8)")
@@ -28,8 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="sampler master seed (default 0)")
     parser.add_argument("--spp", type=int, default=1024, help="Mitsuba samples per pixel per render (default 1024)")
     parser.add_argument("--tracer-samples", type=float, default=None,
-                        help="our tracer's rays at the most blurred pixels (default 64 x spp)")
-    parser.add_argument("--variant", choices=["llvm_ad_rgb", "scalar_rgb"], default=None,
+                        help="our tracer's rays at the most blurred pixels "
+                             "(default TRACER_SAMPLES_PER_SPP = 4 x spp, datagen.verify.mitsuba)")
+    parser.add_argument("--variant", choices=VARIANTS, default=None,
                         help="Mitsuba variant (default: llvm_ad_rgb if libLLVM >= 19 is found, else scalar_rgb)")
     parser.add_argument("--teeth", action="store_true",
                         help="also run the deliberately broken tracer inputs (K x 1.05, half-pixel film shift)")
@@ -53,15 +55,14 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--scenes {args.scenes}: use a count >= 0")
     if args.size < 8:
         raise UserError(f"--size {args.size}: use at least 8 px")
-    if args.spp < 2:
-        raise UserError(f"--spp {args.spp}: use at least 2 samples per pixel")
+    if args.spp < 1:
+        raise UserError(f"--spp {args.spp}: use at least 1 sample per pixel")
     if args.tracer_samples is not None and args.tracer_samples <= 0:
         raise UserError(f"--tracer-samples {args.tracer_samples}: use a ray count > 0")
     if args.scenes == 0 and not args.scene_files:
         raise UserError("nothing to check: give --scenes N > 0 or scene files")
-    out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="datagen-verify-mitsuba-"))
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out} is a file; give a folder")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out} is a file; give a folder")
 
     cases = []
     for position, path in enumerate(args.scene_files):
@@ -73,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     for case in cases:  # refuse bad files before any rendering
         check_exportable(case.scene, case.lens)
     cases += experiment.sampled_cases(args.scenes, args.size, master_seed=args.seed)
+    out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="datagen-verify-mitsuba-"))
 
     results = []
     for number, case in enumerate(cases):
