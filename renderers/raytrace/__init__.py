@@ -28,9 +28,16 @@ coverage alpha; the display image is ``renderers.color.to_display(linear,
 gamma)`` = ``linear ** (1 / gamma)``, which this package never applies.
 
 Estimation: per pixel, a deterministic 4D low-discrepancy pattern
-(``sampling``) split into two independent halves; the sample count follows
-the largest circle of confusion that can reach the pixel (``budget``,
-``planner``); ``error_estimate = |half_A - half_B| / 2``.
+(``sampling``: Owen-scrambled Sobol) split into two independent halves. A
+pilot pass gives each pixel a ray count that follows the largest circle of
+confusion that can reach it (``budget``, ``planner``: one ray where only
+in-focus content does); a second pass adds rays where the pilot's halves
+disagree most on the display image (``refine``). ``error_estimate =
+|half_A - half_B| / 2`` (linear, mean over RGB).
+
+Modules: ``layers`` (packing, ray-layer hit, texel lookup), ``sampling``,
+``budget``, ``planner``, ``kernel`` (numba integrator), ``refine``,
+``render`` (orchestration; no file I/O).
 
 Public API::
 

@@ -104,8 +104,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         col1 = min(width, math.ceil(x0 + w + radius))
         row1 = min(height, math.ceil(y0 + h + radius))
         if col0 >= col1 or row0 >= row1:
-            reach[k] = (0, 0, 0, 0)
-            continue
+            continue  # cannot reach the frame: reach stays empty
         reach[k] = (col0, row0, col1, row1)
         window = (slice(row0, row1), slice(col0, col1))
         layer_count[window] += 1
