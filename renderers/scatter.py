@@ -176,15 +176,26 @@ def _soft_step(t, table):
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_pixel(x, weight, red, green, blue, covered, source_defocus,
-                    weight_sum, color_sum, band_lit, dilated):
-    weight_sum[x] += weight
-    color_sum[x, 0] += weight * red
-    color_sum[x, 1] += weight * green
-    color_sum[x, 2] += weight * blue
+def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
+    for channel in range(4):
+        sums[x, channel] += step * emitted[channel]
     band_lit[x] += 1
     if covered and source_defocus > dilated[x]:
         dilated[x] = source_defocus
+
+
+@numba.njit(cache=True, parallel=True)
+def _emitted_light(linear, radius):
+    """Per source, its full weight and weighted light: (1, R, G, B) / (r^2 + 0.2)."""
+    height, width = radius.shape
+    emitted = np.empty((height, width, 4))
+    for y in numba.prange(height):
+        for x in range(width):
+            norm = 1.0 / (radius[y, x] ** 2 + NORM_EPSILON)
+            emitted[y, x, 0] = norm
+            for channel in range(3):
+                emitted[y, x, 1 + channel] = norm * linear[y, x, channel]
+    return emitted
 
 
 @numba.njit(cache=True, parallel=True)
@@ -198,10 +209,10 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
     for length in range(2, width + 1):
         floor_log2[length] = floor_log2[length // 2] + 1
     levels = floor_log2[width] + 1
+    emitted = _emitted_light(linear, radius)
     for y in numba.prange(height):
-        # Band pixels add directly; core spans go to difference arrays.
-        weight_sum = np.zeros(width)
-        color_sum = np.zeros((width, 3))
+        # Weight and RGB light: band pixels add to sums, core spans to differences.
+        sums = np.zeros((width, 4))
         core_differences = np.zeros((width + 1, 4))
         # How many blurred sources light each pixel (in-focus ones light only themselves).
         band_lit = np.zeros(width, np.int64)
@@ -214,18 +225,12 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
             dy = y - source_y
             for source_x in range(width):
                 r = radius[source_y, source_x]
-                norm = 1.0 / (r * r + NORM_EPSILON)
-                red = linear[source_y, source_x, 0]
-                green = linear[source_y, source_x, 1]
-                blue = linear[source_y, source_x, 2]
+                source = emitted[source_y, source_x]
                 if r == 0.0:
                     # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                     if dy == 0:
-                        weight = 0.5 * norm
-                        weight_sum[source_x] += weight
-                        color_sum[source_x, 0] += weight * red
-                        color_sum[source_x, 1] += weight * green
-                        color_sum[source_x, 2] += weight * blue
+                        for channel in range(4):
+                            sums[source_x, channel] += 0.5 * source[channel]
                     continue
                 outer = r + TAIL_MARGIN
                 if dy * dy > outer * outer:
@@ -241,14 +246,9 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                     core_lo = max(source_x - core_half, lo)
                     core_hi = min(source_x + core_half, hi)
                 if core_lo <= core_hi:
-                    core_differences[core_lo, 0] += norm
-                    core_differences[core_hi + 1, 0] -= norm
-                    core_differences[core_lo, 1] += norm * red
-                    core_differences[core_hi + 1, 1] -= norm * red
-                    core_differences[core_lo, 2] += norm * green
-                    core_differences[core_hi + 1, 2] -= norm * green
-                    core_differences[core_lo, 3] += norm * blue
-                    core_differences[core_hi + 1, 3] -= norm * blue
+                    for channel in range(4):
+                        core_differences[core_lo, channel] += source[channel]
+                        core_differences[core_hi + 1, channel] -= source[channel]
                     core_lit[core_lo] += 1
                     core_lit[core_hi + 1] -= 1
                     level = floor_log2[core_hi - core_lo + 1]
@@ -263,14 +263,14 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                         t = r - distance
                         if t <= -TAIL_MARGIN:
                             break
-                        weight = _soft_step(t, step_table) * norm
+                        step = _soft_step(t, step_table)
                         covered = distance < r
                         if source_x - dx >= 0:
-                            _add_band_pixel(source_x - dx, weight, red, green, blue, covered,
-                                            source_defocus, weight_sum, color_sum, band_lit, dilated)
+                            _add_band_pixel(source_x - dx, step, source, covered, source_defocus,
+                                            sums, band_lit, dilated)
                         if dx > 0 and source_x + dx < width:
-                            _add_band_pixel(source_x + dx, weight, red, green, blue, covered,
-                                            source_defocus, weight_sum, color_sum, band_lit, dilated)
+                            _add_band_pixel(source_x + dx, step, source, covered, source_defocus,
+                                            sums, band_lit, dilated)
                     continue
                 core_width = core_hi - core_lo + 1
                 for index in range(lo, hi + 1 - core_width):
@@ -281,9 +281,8 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                     t = reach - distance
                     if t <= -TAIL_MARGIN:
                         continue
-                    _add_band_pixel(x, _soft_step(t, step_table) * norm, red, green, blue,
-                                    distance < reach, source_defocus, weight_sum, color_sum,
-                                    band_lit, dilated)
+                    _add_band_pixel(x, _soft_step(t, step_table), source, distance < reach,
+                                    source_defocus, sums, band_lit, dilated)
         # Resolve the sparse table: each level hands its maxima to both halves below.
         for level in range(levels - 1, 0, -1):
             size = 1 << (level - 1)
@@ -295,10 +294,10 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
         for x in range(width):
             running += core_differences[x]
             lit += core_lit[x]
-            total_weight = weight_sum[x] + running[0]
+            total_weight = sums[x, 0] + running[0]
             if total_weight > 0.0:
                 for channel in range(3):
-                    out_linear[y, x, channel] = (color_sum[x, channel] + running[1 + channel]) / total_weight
+                    out_linear[y, x, channel] = (sums[x, 1 + channel] + running[1 + channel]) / total_weight
             else:
                 # Unreachable for finite float32 defocus (the own weight is >= 0.5 / (r^2 + 0.2)).
                 for channel in range(3):
