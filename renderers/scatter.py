@@ -184,6 +184,34 @@ def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, d
         dilated[x] = source_defocus
 
 
+@numba.njit(cache=True)
+def _band_pattern(r, dy, core_half, outer_half, blades, factor, half_y, half_x, step_table,
+                  steps, covered):
+    """Soft steps and Alg. 3 coverage of one source's band on the row dy away; returns the length."""
+    if blades == 0:
+        length = 0
+        for dx in range(core_half + 1, outer_half + 1):
+            distance = math.sqrt(dx * dx + dy * dy)
+            t = r - distance
+            if t <= -TAIL_MARGIN:
+                break
+            steps[length] = _soft_step(t, step_table)
+            covered[length] = distance < r
+            length += 1
+        return length
+    for dx in range(-outer_half, outer_half + 1):
+        offset = dx + outer_half
+        steps[offset] = -1.0
+        if abs(dx) <= core_half or abs(dx) > half_x:
+            continue
+        distance = math.sqrt(dx * dx + dy * dy)
+        reach = r * factor[dy + half_y, dx + half_x]
+        if reach - distance > -TAIL_MARGIN:
+            steps[offset] = _soft_step(reach - distance, step_table)
+            covered[offset] = distance < reach
+    return 2 * outer_half + 1
+
+
 @numba.njit(cache=True, parallel=True)
 def _emitted_light(linear, radius):
     """Per source, its full weight and weighted light: (1, R, G, B) / (r^2 + 0.2)."""
@@ -220,9 +248,13 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
         # best[k, x]: largest S of a core span covering [x, x + 2^k) (Alg. 3).
         best = np.full((levels, width), -np.inf)
         dilated = defocus[y].astype(np.float64)
+        pattern_step = np.empty(2 * width + 3)
+        pattern_covered = np.empty(2 * width + 3, np.bool_)
         rows = int(math.ceil(min(row_reach[y] + TAIL_MARGIN, height))) if row_reach[y] > 0.0 else 0
         for source_y in range(max(y - rows, 0), min(y + rows + 1, height)):
             dy = y - source_y
+            pattern_radius = -1.0
+            pattern_length = 0
             for source_x in range(width):
                 r = radius[source_y, source_x]
                 source = emitted[source_y, source_x]
@@ -255,34 +287,32 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                     best[level, core_lo] = max(best[level, core_lo], source_defocus)
                     other = core_hi - (1 << level) + 1
                     best[level, other] = max(best[level, other], source_defocus)
-                # The band: the rest of the span, on both sides of the core.
+                # The band: the rest of the span, on both sides of the core. Its
+                # steps depend only on (r, dy, dx), so a run of equal radii along
+                # the source row (a fronto-parallel layer) evaluates them once.
+                if r != pattern_radius:
+                    pattern_radius = r
+                    pattern_length = _band_pattern(r, dy, core_half, outer_half, blades, factor,
+                                                   half_y, half_x, step_table, pattern_step,
+                                                   pattern_covered)
                 if blades == 0:
-                    # A circle's step is even in dx: evaluate it once for x = source_x -+ dx.
-                    for dx in range(core_half + 1, outer_half + 1):
-                        distance = math.sqrt(dx * dx + dy * dy)
-                        t = r - distance
-                        if t <= -TAIL_MARGIN:
-                            break
-                        step = _soft_step(t, step_table)
-                        covered = distance < r
+                    # A circle's band is even in dx: the pattern holds dx = core_half + 1, ...
+                    for offset in range(pattern_length):
+                        dx = core_half + 1 + offset
                         if source_x - dx >= 0:
-                            _add_band_pixel(source_x - dx, step, source, covered, source_defocus,
-                                            sums, band_lit, dilated)
+                            _add_band_pixel(source_x - dx, pattern_step[offset], source,
+                                            pattern_covered[offset], source_defocus, sums, band_lit, dilated)
                         if dx > 0 and source_x + dx < width:
-                            _add_band_pixel(source_x + dx, step, source, covered, source_defocus,
-                                            sums, band_lit, dilated)
-                    continue
-                core_width = core_hi - core_lo + 1
-                for index in range(lo, hi + 1 - core_width):
-                    x = index if index < core_lo else index + core_width
-                    dx = x - source_x
-                    distance = math.sqrt(dx * dx + dy * dy)
-                    reach = r * factor[dy + half_y, dx + half_x]
-                    t = reach - distance
-                    if t <= -TAIL_MARGIN:
-                        continue
-                    _add_band_pixel(x, _soft_step(t, step_table), source, distance < reach,
-                                    source_defocus, sums, band_lit, dilated)
+                            _add_band_pixel(source_x + dx, pattern_step[offset], source,
+                                            pattern_covered[offset], source_defocus, sums, band_lit, dilated)
+                else:
+                    # A polygon's pattern holds dx = -outer_half ... outer_half; core and cut-off
+                    # tail are marked by a negative step.
+                    for x in range(lo, hi + 1):
+                        offset = x - source_x + outer_half
+                        if pattern_step[offset] >= 0.0:
+                            _add_band_pixel(x, pattern_step[offset], source, pattern_covered[offset],
+                                            source_defocus, sums, band_lit, dilated)
         # Resolve the sparse table: each level hands its maxima to both halves below.
         for level in range(levels - 1, 0, -1):
             size = 1 << (level - 1)
