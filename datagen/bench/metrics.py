@@ -8,6 +8,7 @@ premultiplied over black, (H, W, 3).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,3 +40,55 @@ def time_to_reach(points, target):
             w = (target - p0) / (p1 - p0)
             return math.exp((1 - w) * math.log(t0) + w * math.log(t1))
     return None
+
+
+@dataclass(frozen=True)
+class ErrorMetrics:
+    """Errors of one display image against a reference, both clipped to [0, 1], peak 1.
+
+    psnr, rmse: over every pixel and channel. ssim: skimage's SSIM (7 x 7
+    window, RGB as channels, data range 1). max_abs: the largest |difference|
+    of any channel. psnr_edges / psnr_smooth: PSNR over the depth-edge region
+    (``depth_edge_region``) and over the rest; None where a region is empty.
+    """
+
+    psnr: float
+    rmse: float
+    ssim: float
+    max_abs: float
+    psnr_edges: float | None
+    psnr_smooth: float | None
+
+
+def error_metrics(display: np.ndarray, reference: np.ndarray, edge_region: np.ndarray) -> ErrorMetrics:
+    """ErrorMetrics of ``display`` against ``reference`` ((H, W, 3) in [0, 1]); edge_region (H, W) bool."""
+    from skimage.metrics import structural_similarity
+
+    squared = (np.asarray(display, np.float64) - reference) ** 2
+    per_pixel = squared.mean(axis=2)
+    mse = float(per_pixel.mean())
+    return ErrorMetrics(
+        psnr=_psnr_from_mse(mse), rmse=math.sqrt(mse),
+        ssim=float(structural_similarity(display, reference, data_range=1.0, channel_axis=2)),
+        max_abs=float(np.sqrt(squared.max())),
+        psnr_edges=_region_psnr(per_pixel, edge_region), psnr_smooth=_region_psnr(per_pixel, ~edge_region))
+
+
+def depth_edge_region(disparity: np.ndarray, signed_defocus: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels within the larger blur radius of a depth boundary.
+
+    This is where Alg. 1's target error map E* (``renderers.error_map``, default
+    zeta, delta1, delta2) is non-zero: the pixels that light from both sides
+    of a depth edge can reach, which Alg. 2 cannot get right.
+    """
+    from renderers.error_map import target_error_map
+
+    return target_error_map(disparity, signed_defocus) > 0.0
+
+
+def _region_psnr(per_pixel_mse: np.ndarray, region: np.ndarray) -> float | None:
+    return _psnr_from_mse(float(per_pixel_mse[region].mean())) if region.any() else None
+
+
+def _psnr_from_mse(mse: float) -> float:
+    return float("inf") if mse == 0.0 else 10.0 * math.log10(1.0 / mse)

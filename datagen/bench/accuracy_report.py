@@ -1,0 +1,329 @@
+"""Write the accuracy experiment (``datagen.bench.accuracy``) as Markdown and PNG plots.
+
+Everything in the report, the conclusion sentences included, is computed
+from the ``SceneResult`` list it is given. "Time to reach" a PSNR target
+interpolates log(seconds) linearly in PSNR between the swept budgets of a
+method (``datagen.bench.metrics.time_to_reach``); a method that never
+reaches the target gets a lower bound from its most expensive budget, never
+an extrapolation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from datagen.bench.metrics import time_to_reach
+from datagen.bench.report import machine_line, markdown_table
+
+TARGET_DB = 45.0
+#: Speed-up goals of issue 8 at TARGET_DB: ours against each method.
+GOALS = {"grid": 20.0, "mitsuba": 100.0}
+METHOD_NAMES = {"ours": "ours (ray tracer)", "grid": "grid baseline", "mitsuba": "Mitsuba 3",
+                "classical": "Alg. 2 (classical)"}
+PLOT_STYLE = {"ours": ("tab:blue", "o"), "grid": ("tab:orange", "s"), "mitsuba": ("tab:green", "^"),
+              "classical": ("tab:red", "*")}
+#: Colour scale top of the error-map figure, |display error|.
+ERROR_MAP_VMAX = 0.05
+
+
+@dataclass(frozen=True)
+class TimeToTarget:
+    """Seconds a method needs to reach TARGET_DB; if it never does, ``at_least`` is its dearest time."""
+
+    seconds: float | None
+    at_least: float | None
+    best_psnr: float
+
+
+def time_to_target(result, method: str, target: float = TARGET_DB) -> TimeToTarget | None:
+    """TimeToTarget of ``method`` on one scene, or None if the method was not run there."""
+    rows = [m for m in result.measurements if m.method == method]
+    if not rows:
+        return None
+    seconds = time_to_reach([(m.seconds, m.errors.psnr) for m in rows], target)
+    best = max(rows, key=lambda m: m.errors.psnr)
+    return TimeToTarget(seconds, None if seconds is not None else max(m.seconds for m in rows),
+                        best.errors.psnr)
+
+
+def cheapest_quality_reaching(results, target: float = TARGET_DB) -> float | None:
+    """The smallest ray-tracer quality of the ladder that reaches ``target`` on every scene."""
+    qualities = sorted({m.budget for r in results for m in r.measurements if m.method == "ours"})
+    for quality in qualities:
+        if all(m.errors.psnr >= target for r in results for m in r.measurements
+               if m.method == "ours" and m.budget == quality):
+            return quality
+    return None
+
+
+def write_report(results, out_dir: Path, command: str, load_averages: tuple[float, float]) -> Path:
+    """Write the plots into ``out_dir`` and the report beside it as ``<out_dir>.md``; return its path."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = out_dir.parent / f"{out_dir.name}.md"
+    plot_error_vs_time(results, out_dir / "error_vs_time.png")
+    plot_error_maps(results[-1], out_dir / "error_maps.png")
+    report.write_text(report_markdown(results, out_dir.name, command, load_averages))
+    return report
+
+
+def report_markdown(results, plots_dir: str, command: str, load_averages: tuple[float, float]) -> str:
+    from renderers.raytrace import DEFAULT_QUALITY
+
+    size = results[0].bench.scene.width
+    parts = [
+        "# Accuracy against time",
+        f"Written by `{command}`; every number and plot comes from that one run on "
+        f"{machine_line()}. The machine was shared (load average {load_averages[0]:.1f} at the "
+        f"start, {load_averages[1]:.1f} at the end, on its CPU count above), so absolute seconds are "
+        "noisy; all methods ran interleaved in one process, so ratios are fairer than absolute times.",
+        f"**How it is measured.** {len(results)} scenes of {size}x{size} from the Sec. 3 sampler. "
+        "The reference is our ray tracer at a very large budget (below, with the PSNR its own "
+        "noise estimate implies). Errors are on the display image clip(linear^(1/2.2), 0, 1) with "
+        "peak 1: PSNR and RMSE over every pixel and channel, SSIM (skimage, 7x7, RGB), max abs "
+        "error of any channel, and PSNR near depth edges (pixels where Alg. 1's target error map "
+        "E* is non-zero: within the larger blur radius of a depth boundary) and in the smooth rest. "
+        "Seconds are wall clock after a warm-up call (compilation excluded; Mitsuba's per-scene "
+        "export included). Grid rows marked * rendered a centred band of rows only; their time is "
+        "scaled to the frame (the grid's cost is the same for every pixel) and their error is "
+        "measured on that band.",
+        "## Scenes and references",
+        markdown_table(["scene", "what", "K", "d_f", "aperture", "layers", "hair foregrounds",
+                        "edge region", "reference quality", "reference rays/px", "reference s",
+                        "reference noise estimate (dB)"],
+                       [_scene_row(r) for r in results]),
+        "## Time to reach 45 dB",
+        markdown_table(["scene", "ours (s)", "grid (s)", "grid / ours", "Mitsuba (s)", "Mitsuba / ours",
+                        "Alg. 2 (s)", "Alg. 2 PSNR: all / edges / smooth (dB)"],
+                       [_summary_row(r) for r in results]),
+        conclusion(results),
+        "## The default quality",
+        default_quality_text(results, DEFAULT_QUALITY),
+        f"![error against time]({plots_dir}/error_vs_time.png)",
+        f"Error maps, scene '{results[-1].bench.spec.name}': the reference, then |display error| "
+        f"(max over RGB, colour scale 0 to {ERROR_MAP_VMAX}) of ours at three budgets and of Alg. 2.",
+        f"![error maps]({plots_dir}/error_maps.png)",
+        "## Every measurement",
+        markdown_table(["scene", "method", "budget", "rays/px", "seconds", "PSNR (dB)", "SSIM",
+                        "max abs", "PSNR edges", "PSNR smooth"],
+                       [_measurement_row(m) for r in results for m in r.measurements]),
+    ]
+    return "\n\n".join(parts) + "\n"
+
+
+def conclusion(results) -> str:
+    """The generated conclusion: time to 45 dB per method and scene, the goals, what dominates."""
+    sentences = []
+    for result in results:
+        ours = time_to_target(result, "ours")
+        if ours.seconds is None:
+            sentences.append(f"On '{result.bench.spec.name}' ours does not reach {TARGET_DB:g} dB "
+                             f"(best {ours.best_psnr:.1f} dB).")
+            continue
+        parts = [f"On '{result.bench.spec.name}', to reach {TARGET_DB:g} dB ours needs {ours.seconds:.2f} s"]
+        for method in ("grid", "mitsuba"):
+            parts.append(_versus(result, method, ours.seconds))
+        sentences.append(", ".join(parts) + ".")
+        sentences.append(_dominant_cost(result, ours.seconds))
+    sentences.append(_goal_text(results))
+    sentences.append(_classical_text(results))
+    return "**Conclusion.** " + " ".join(s for s in sentences if s)
+
+
+def default_quality_text(results, default_quality: float) -> str:
+    """Why the build's quality sits where it does, from the ladder of our tracer."""
+    from datagen.build.recipe import load_recipe
+
+    build_quality = load_recipe("default").render.quality
+    cheapest = cheapest_quality_reaching(results)
+    gains = []
+    for result in results:
+        rows = sorted((m for m in result.measurements if m.method == "ours"), key=lambda m: m.budget)
+        steps = [f"{(b.errors.psnr - a.errors.psnr) / math.log2(b.seconds / a.seconds):.1f}"
+                 if b.seconds > a.seconds else "-" for a, b in zip(rows, rows[1:])]
+        gains.append(f"'{result.bench.spec.name}': " + ", ".join(steps))
+    reached = ("no quality of the ladder reaches it on every scene" if cheapest is None else
+               f"the cheapest quality of the ladder that reaches it on every scene is {cheapest:g}")
+    verdict = ("" if cheapest is None else
+               f" The build's default, quality {build_quality:g}, is "
+               + ("that point." if math.isclose(build_quality, cheapest) else
+                  f"{build_quality / cheapest:g}x that point."))
+    return (f"Monte Carlo noise falls 3 dB per doubling of rays, so once the fixed costs are paid the "
+            f"curve of a Monte Carlo tracer tends to a line of 3 dB per doubling of time, and bends "
+            f"down where it meets the reference's own noise. Measured, dB gained per doubling of wall "
+            f"time between consecutive rungs (cheapest first): {'; '.join(gains)}. The knee that "
+            f"matters to a user is the {TARGET_DB:g} dB target: {reached}.{verdict} (The tracer's "
+            f"library default, `DEFAULT_QUALITY`, is {default_quality:g}.)")
+
+
+def _versus(result, method: str, ours_seconds: float) -> str:
+    name = METHOD_NAMES[method]
+    other = time_to_target(result, method)
+    if other is None:
+        return f"{name} not run" + (" (polygonal aperture: Mitsuba's thin lens samples a disc)"
+                                    if method == "mitsuba" and not result.bench.lens.aperture.is_circle else "")
+    if other.seconds is not None:
+        return f"{name} {other.seconds:.2f} s ({other.seconds / ours_seconds:.1f}x slower)"
+    return (f"{name} does not reach it (best {other.best_psnr:.1f} dB, dearest budget {other.at_least:.2f} s, "
+            f"so at least {other.at_least / ours_seconds:.1f}x slower)")
+
+
+def _dominant_cost(result, ours_seconds: float) -> str:
+    """What the time goes into, from the ours rung nearest the target and the other methods' cheapest rungs."""
+    ours = min((m for m in result.measurements if m.method == "ours"),
+               key=lambda m: abs(math.log(m.seconds / ours_seconds)))
+    phases = ours.phases
+    traced = phases["trace_pilot"] + phases["trace_refine"]
+    text = (f"Near that point ({ours.label}, {ours.samples_per_pixel:.0f} rays/px) ours spends "
+            f"{100 * traced / phases['total']:.0f}% of its time tracing rays")
+    mitsuba = sorted((m for m in result.measurements if m.method == "mitsuba"), key=lambda m: m.budget)
+    if len(mitsuba) >= 2:
+        cheapest, dearest = mitsuba[0], mitsuba[-1]
+        per_spp = (dearest.seconds - cheapest.seconds) / (dearest.budget - cheapest.budget)
+        text += (f"; Mitsuba takes {cheapest.seconds:.2f} s at {cheapest.budget:g} spp (a fixed cost per "
+                 f"render: export of one quad per texel and setup) and about {per_spp * 1000:.2f} s more per "
+                 "1000 spp")
+    grid = [m for m in result.measurements if m.method == "grid"]
+    if grid:
+        text += (f"; the grid method traces every grid ray through all {len(result.bench.scene.layers)} "
+                 "layers at every pixel, and samples the pixel centre only, so its error levels off "
+                 f"(best {max(m.errors.psnr for m in grid):.1f} dB)")
+    return text + "."
+
+
+def _goal_text(results) -> str:
+    texts = []
+    for method, goal in GOALS.items():
+        verdicts = []
+        for result in results:
+            ours, other = time_to_target(result, "ours"), time_to_target(result, method)
+            if ours is None or ours.seconds is None or other is None:
+                continue
+            ratio = (other.seconds or other.at_least) / ours.seconds
+            bound = "" if other.seconds is not None else ">= "
+            verdicts.append(f"'{result.bench.spec.name}' {bound}{ratio:.1f}x "
+                            + ("(met)" if ratio >= goal else
+                               "(not shown)" if other.seconds is None else "(missed)"))
+        if verdicts:
+            texts.append(f"Goal ours >= {goal:g}x faster than {METHOD_NAMES[method]} at {TARGET_DB:g} dB: "
+                         + ", ".join(verdicts) + ".")
+    return " ".join(texts)
+
+
+def _classical_text(results) -> str:
+    parts = []
+    for result in results:
+        (row,) = [m for m in result.measurements if m.method == "classical"]
+        e = row.errors
+        parts.append(f"'{result.bench.spec.name}' {e.psnr:.1f} dB overall, {_db(e.psnr_edges)} dB near "
+                     f"depth edges ({100 * result.edge_fraction:.0f}% of pixels) and {_db(e.psnr_smooth)} dB "
+                     f"in smooth regions, in {row.seconds:.2f} s")
+    rows = [m for r in results for m in r.measurements if m.method == "classical"
+            and m.errors.psnr_edges is not None and m.errors.psnr_smooth is not None]
+    worse_at_edges = sum(m.errors.psnr_edges < m.errors.psnr_smooth for m in rows)
+    return ("Alg. 2, the classical renderer that BokehMe's networks correct, reaches " + "; ".join(parts)
+            + f". It is worse near depth edges than in smooth regions on {worse_at_edges} of {len(rows)} scenes.")
+
+
+def _scene_row(result) -> list:
+    bench, lens, reference = result.bench, result.bench.lens, result.reference
+    aperture = "circle" if lens.aperture.is_circle else f"{lens.aperture.blades} blades"
+    hair = sum(family == "hair" for family in bench.foreground_families)
+    return [bench.spec.name, bench.spec.description, f"{lens.K:g}", f"{lens.focus_disparity:.3f}", aperture,
+            len(bench.scene.layers), hair, f"{100 * result.edge_fraction:.0f}%", f"{reference.quality:g}",
+            f"{reference.samples_per_pixel:.0f}", f"{reference.seconds:.1f}", f"{reference.estimated_psnr:.1f}"]
+
+
+def _summary_row(result) -> list:
+    ours = time_to_target(result, "ours")
+    row = [result.bench.spec.name, _seconds(ours)]
+    for method in ("grid", "mitsuba"):
+        other = time_to_target(result, method)
+        row.append(_seconds(other))
+        if ours.seconds is None or other is None:
+            row.append("-")
+        elif other.seconds is not None:
+            row.append(f"{other.seconds / ours.seconds:.1f}x")
+        else:
+            row.append(f">= {other.at_least / ours.seconds:.1f}x")
+    (classical,) = [m for m in result.measurements if m.method == "classical"]
+    e = classical.errors
+    row += [f"{classical.seconds:.2f}", f"{e.psnr:.1f} / {_db(e.psnr_edges)} / {_db(e.psnr_smooth)}"]
+    return row
+
+
+def _measurement_row(m) -> list:
+    e = m.errors
+    seconds = f"{m.seconds:.3g}" + ("*" if m.extrapolated else "")
+    budget = m.label + (f" ({m.rows_rendered} rows)" if m.extrapolated else "")
+    rays = "-" if m.samples_per_pixel is None else f"{m.samples_per_pixel:.0f}"
+    return [m.scene, METHOD_NAMES[m.method], budget, rays, seconds, f"{e.psnr:.2f}", f"{e.ssim:.4f}",
+            f"{e.max_abs:.3f}", _db(e.psnr_edges), _db(e.psnr_smooth)]
+
+
+def _seconds(value: TimeToTarget | None) -> str:
+    if value is None:
+        return "not run"
+    if value.seconds is not None:
+        return f"{value.seconds:.2f}"
+    return f"> {value.at_least:.2f} (best {value.best_psnr:.1f} dB)"
+
+
+def _db(value) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
+def plot_error_vs_time(results, path: Path) -> None:
+    """Log-log RMSE (display) against seconds, one panel per scene, one curve per method."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.6), squeeze=False)
+    target_rmse = 10.0 ** (-TARGET_DB / 20.0)
+    for axis, result in zip(axes[0], results):
+        for method, (colour, marker) in PLOT_STYLE.items():
+            rows = sorted((m for m in result.measurements if m.method == method), key=lambda m: m.budget)
+            if not rows:
+                continue
+            axis.plot([m.seconds for m in rows], [m.errors.rmse for m in rows], color=colour, marker=marker,
+                      label=METHOD_NAMES[method])
+            extrapolated = [m for m in rows if m.extrapolated]
+            axis.plot([m.seconds for m in extrapolated], [m.errors.rmse for m in extrapolated], linestyle="",
+                      marker=marker, markersize=11, markerfacecolor="none", color="black")
+        axis.axhline(target_rmse, color="grey", linestyle="--", linewidth=1)
+        axis.text(axis.get_xlim()[0], target_rmse, f" {TARGET_DB:g} dB", va="bottom", fontsize=8, color="grey")
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_xlabel("wall time (s)")
+        axis.set_title(f"{result.bench.spec.name}: K = {result.bench.lens.K:g}", fontsize=10)
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("RMSE, display [0, 1]")
+    axes[0][0].legend(fontsize=8)
+    figure.text(0.01, 0.01, "black rings: time extrapolated from a band of rows", fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=72)
+    plt.close(figure)
+
+
+def plot_error_maps(result, path: Path) -> None:
+    """The reference and |display error| of ours at three budgets and of Alg. 2, for one scene."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("reference", result.reference_display)] + list(result.error_maps.items())
+    figure, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9))
+    shown = None
+    for axis, (label, image) in zip(axes, panels):
+        if image.ndim == 3:
+            axis.imshow(image, interpolation="nearest")
+            axis.set_title("reference", fontsize=9)
+        else:
+            shown = axis.imshow(image, cmap="magma", vmin=0.0, vmax=ERROR_MAP_VMAX, interpolation="nearest")
+            rows = [m for m in result.measurements if m.label == label]
+            axis.set_title(f"{label}\n{rows[0].seconds:.2f} s, {rows[0].errors.psnr:.1f} dB", fontsize=8)
+        axis.set_axis_off()
+    figure.colorbar(shown, ax=list(axes), shrink=0.8, pad=0.01)
+    figure.savefig(path, dpi=72)
+    plt.close(figure)

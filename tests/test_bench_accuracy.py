@@ -1,0 +1,106 @@
+"""datagen bench accuracy: a tiny run end to end (ours, grid, Alg. 2; Mitsuba skipped for time)."""
+import math
+
+import numpy as np
+import pytest
+
+from datagen.bench.accuracy import AccuracyConfig, row_band, run_accuracy
+from datagen.bench.accuracy_report import write_report
+from datagen.bench.metrics import depth_edge_region, error_metrics
+from datagen.cli import main
+from renderers.baseline_grid import render_grid
+from renderers.scene import Layer, Lens, Scene
+
+LOW, HIGH = 0.25, 4.0
+TINY = AccuracyConfig(size=40, scenes=2, quality_factors=(LOW, HIGH), reference_factor=16.0,
+                      grid_sizes=(5, 21), grid_seconds_limit=0.05, mitsuba_spp=())
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    results = run_accuracy(TINY)
+    out = tmp_path_factory.mktemp("bench") / "accuracy"
+    report = write_report(results, out, "datagen bench accuracy (test)", (0.0, 0.0))
+    return results, out, report
+
+
+def test_report_and_plots_are_written(tiny_run):
+    results, out, report = tiny_run
+    text = report.read_text()
+    assert report == out.parent / "accuracy.md"
+    for plot in ("error_vs_time.png", "error_maps.png"):
+        assert (out / plot).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"accuracy/{plot}" in text
+    assert "to reach 45 dB" in text or "does not reach 45 dB" in text
+    rows = [line for line in text.splitlines() if line.startswith("| easy |") or line.startswith("| medium |")]
+    measured = sum(len(r.measurements) for r in results)
+    assert len(rows) == measured + 2 * len(results)  # + the scene table and the summary table
+
+
+def test_every_method_ran_and_numbers_are_finite(tiny_run):
+    results, _, _ = tiny_run
+    for result in results:
+        methods = {m.method for m in result.measurements}
+        assert methods == {"ours", "grid", "classical"}
+        assert math.isfinite(result.reference.estimated_psnr)
+        for m in result.measurements:
+            e = m.errors
+            assert m.seconds > 0
+            assert all(math.isfinite(v) for v in (e.psnr, e.rmse, e.ssim, e.max_abs))
+            assert 0.0 <= e.max_abs <= 1.0 and -1.0 <= e.ssim <= 1.0
+            for region in (e.psnr_edges, e.psnr_smooth):
+                assert region is None or math.isfinite(region)
+
+
+def test_error_falls_as_the_budget_grows(tiny_run):
+    results, _, _ = tiny_run
+    for result in results:
+        for method in ("ours", "grid"):
+            rows = sorted((m for m in result.measurements if m.method == method), key=lambda m: m.budget)
+            assert rows[-1].errors.psnr > rows[0].errors.psnr + 1.0, (result.bench.spec.name, method)
+            assert rows[-1].errors.rmse < rows[0].errors.rmse
+
+
+def test_big_grid_renders_a_band_and_extrapolates_its_time(tiny_run):
+    results, _, _ = tiny_run
+    big = [m for r in results for m in r.measurements if m.method == "grid" and m.budget == 21]
+    assert all(m.extrapolated and m.rows_rendered < TINY.size for m in big)
+
+
+def test_row_band_renders_the_same_rows_as_the_full_frame():
+    rng = np.random.default_rng(3)
+    rgba = rng.uniform(0, 1, (30, 24, 4)).astype(np.float32)
+    rgba[..., :3] *= rgba[..., 3:]
+    background = np.ones((44, 44, 4), np.float32)
+    background[..., :3] = rng.uniform(0, 1, (44, 44, 3))
+    scene = Scene(24, 24, (Layer(rgba, (-2, -3), (0.0, 0.0, 0.9)),
+                           Layer(background, (-10, -10), (0.002, 0.004, 0.3))))
+    lens = Lens(K=6.0, focus_disparity=0.5)
+    full = render_grid(scene, lens, 7)
+    band = render_grid(row_band(scene, 9, 5), lens, 7)
+    np.testing.assert_allclose(band, full[9:14], atol=1e-6)
+
+
+def test_depth_edge_region_is_around_the_step_only():
+    disparity = np.full((32, 64), 0.2, np.float32)
+    disparity[:, 32:] = 0.8
+    region = depth_edge_region(disparity, 10.0 * (disparity - 0.2))
+    assert region[:, 28:36].all()            # within the blur radius (6 px) of the step
+    assert not region[:, :20].any() and not region[:, 45:].any()
+
+
+def test_region_psnr_splits_the_error():
+    reference = np.zeros((16, 16, 3))
+    image = reference.copy()
+    image[:, :8] = 0.1                     # error only on the left half
+    edges = np.zeros((16, 16), bool)
+    edges[:, :8] = True
+    e = error_metrics(image, reference, edges)
+    assert e.psnr_edges == pytest.approx(20.0)
+    assert e.psnr_smooth == math.inf
+    assert e.psnr == pytest.approx(10 * math.log10(1 / 0.005))
+
+
+def test_cli_refuses_a_scene_count_outside_the_ladder(capsys):
+    assert main(["bench", "accuracy", "--scenes", "9", "--no-mitsuba"]) == 2
+    assert "--scenes 9" in capsys.readouterr().err
