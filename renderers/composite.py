@@ -9,7 +9,9 @@ ray tracer returns with every layer in focus.
 Outputs, all (height, width):
 
 * ``linear``: premultiplied linear RGB (float32, >= 0, HDR allowed). Where the
-  layers do not cover a pixel completely, the remainder is black.
+  layers do not cover a pixel completely, the remainder is black. It is
+  accumulated in float64 in the ray tracer's order and rounded once, so an
+  in-focus ray trace (which composites each ray in float64) equals it bit for bit.
 * ``alpha``: total coverage ``1 - prod(1 - alpha_k)`` in [0, 1].
 * ``disparity``: normalised disparity in [0, 1] (float32) of the layer that
   contributes most to the pixel (largest front-to-back weight
@@ -40,8 +42,8 @@ class Composite:
 def composite_all_in_focus(scene: Scene) -> Composite:
     """Front-to-back over-composite of ``scene.layers`` on the frame grid."""
     height, width = scene.height, scene.width
-    color = np.zeros((height, width, 3), np.float32)
-    transmittance = np.ones((height, width), np.float32)
+    color = np.zeros((height, width, 3), np.float64)
+    transmittance = np.ones((height, width), np.float64)
     disparity = np.zeros((height, width), np.float32)
     layer_id = np.full((height, width), -1, np.int32)
     coverage = np.zeros((height, width), np.float32)
@@ -51,7 +53,7 @@ def composite_all_in_focus(scene: Scene) -> Composite:
         fx0, fy0, fx1, fy1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
         if fx0 >= fx1 or fy0 >= fy1:
             continue
-        texels = layer.rgba[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
+        texels = layer.rgba[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0].astype(np.float64)
         frame = (slice(fy0, fy1), slice(fx0, fx1))
         weight = transmittance[frame] * texels[..., 3]
         color[frame] += transmittance[frame][..., None] * texels[..., :3]
@@ -64,5 +66,5 @@ def composite_all_in_focus(scene: Scene) -> Composite:
             layer_id[frame] = np.where(wins, index, layer_id[frame])
             coverage[frame] = np.where(wins, weight, coverage[frame])
     alpha = np.clip(1.0 - transmittance, 0.0, 1.0).astype(np.float32)
-    return Composite(linear=color, alpha=alpha, disparity=disparity,
+    return Composite(linear=color.astype(np.float32), alpha=alpha, disparity=disparity,
                      layer_id=layer_id, coverage=coverage)

@@ -1,0 +1,151 @@
+"""Property-based tests (hypothesis) over random small scenes and lenses.
+
+Invariants that hold for every scene the model accepts: every output is
+finite and every map in its documented range (``conftest``'s check), a lens
+with K = 0 reproduces the all-in-focus composite, a uniform scene stays
+uniform, Alg. 2 stays inside the range of its input, the dilated defocus is
+>= the signed defocus, the error map lies in [0, 1]. Settings are
+derandomised (the same examples on every run, so CI is reproducible) and
+small. Shrunk failures found here are kept as regular tests at the end.
+"""
+import math
+
+import numpy as np
+from conftest import assert_every_output_finite_and_in_range, background
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from renderers.color import to_display
+from renderers.error_map import target_error_map
+from renderers.scatter import scatter_render
+from renderers.scene import MAX_PLANE_SLOPE_BLUR, Aperture, Layer, Lens, Scene
+
+PROPERTY_SETTINGS = settings(max_examples=30, deadline=None, derandomize=True,
+                             suppress_health_check=[HealthCheck.too_slow])
+
+apertures = st.builds(Aperture, blades=st.sampled_from([0, 3, 5, 8]),
+                      rotation=st.floats(0.0, 2 * math.pi))
+lenses = st.builds(Lens, K=st.one_of(st.just(0.0), st.floats(0.0, 24.0)),
+                   focus_disparity=st.one_of(st.sampled_from([0.0, 1.0]), st.floats(0.0, 1.0)),
+                   gamma=st.one_of(st.sampled_from([1.0, 5.0]), st.floats(1.0, 5.0)), aperture=apertures)
+#: How a foreground's alpha is drawn: opaque, random, nearly invisible, or transparent.
+ALPHA_KINDS = ("opaque", "random", "faint", "clear")
+
+
+def random_texture(rng, h, w, alpha_kind, hdr):
+    rgba = np.zeros((h, w, 4), np.float32)
+    rgba[..., 3] = {"opaque": 1.0, "random": rng.random((h, w)), "faint": 1e-8, "clear": 0.0}[alpha_kind]
+    peak = 1e4 if hdr else 1.0
+    rgba[..., :3] = rng.random((h, w, 3)) * peak * rgba[..., 3:]
+    return rgba
+
+
+@st.composite
+def scenes_for(draw, lens):
+    """A small scene valid for ``lens``: a textured, possibly tilted background covering the
+    frame plus the largest blur, and up to two foregrounds nearer than it, nearest first."""
+    width, height = draw(st.integers(1, 9)), draw(st.integers(1, 9))
+    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    margin = math.ceil(lens.K) + 1
+    side_w, side_h = width + 2 * margin, height + 2 * margin
+    # Tilt within the slope bound and so that the plane stays in [0, 0.4] over its grid.
+    slope_limit = min(MAX_PLANE_SLOPE_BLUR / max(lens.K, 1e-9), 0.2 / (side_w + side_h))
+    a, b = draw(st.floats(-1.0, 1.0)) * slope_limit / 2, draw(st.floats(-1.0, 1.0)) * slope_limit / 2
+    centre = draw(st.floats(0.2, 0.4 - 0.1))
+    c = centre - a * (width / 2) - b * (height / 2)
+    back_rgba = random_texture(rng, side_h, side_w, "opaque", draw(st.booleans()))
+    layers = [Layer(back_rgba, (-margin, -margin), (a, b, c), "background")]
+    depth = 0.45
+    for _ in range(draw(st.integers(0, 2))):
+        depth = draw(st.floats(depth, 1.0))  # nearer (or coplanar with) the previous one
+        h, w = draw(st.integers(1, height + 4)), draw(st.integers(1, width + 4))
+        offset = (draw(st.integers(-3, width)), draw(st.integers(-3, height)))
+        rgba = random_texture(rng, h, w, draw(st.sampled_from(ALPHA_KINDS)), draw(st.booleans()))
+        layers.insert(0, Layer(rgba, offset, (0.0, 0.0, depth)))
+    return Scene(width, height, tuple(layers))
+
+
+@st.composite
+def scene_and_lens(draw):
+    lens = draw(lenses)
+    return draw(scenes_for(lens)), lens
+
+
+@PROPERTY_SETTINGS
+@given(scene_and_lens())
+def test_every_output_is_finite_and_every_map_in_range(case):
+    scene, lens = case
+    outputs = assert_every_output_finite_and_in_range(scene, lens)
+    # Pixels are means of front-to-back composites: never brighter than the brightest texel.
+    brightest = max(float((layer.rgba[..., :3] / np.maximum(layer.rgba[..., 3:], 1e-30)).max())
+                    for layer in scene.layers)
+    assert outputs.traced.linear.max() <= brightest * (1 + 1e-5)
+
+
+@PROPERTY_SETTINGS
+@given(scene_and_lens())
+def test_in_focus_equals_the_all_in_focus_image(case):
+    scene, lens = case
+    in_focus = Lens(K=0.0, focus_disparity=lens.focus_disparity, gamma=lens.gamma, aperture=lens.aperture)
+    outputs = assert_every_output_finite_and_in_range(scene, in_focus)
+    np.testing.assert_array_equal(outputs.traced.linear, outputs.composite.linear)
+    np.testing.assert_array_equal(outputs.classical, to_display(outputs.composite.linear, lens.gamma))
+    assert not outputs.dilated.any() and not outputs.error.any()
+
+
+@PROPERTY_SETTINGS
+@given(lenses, st.integers(1, 9), st.integers(1, 9),
+       st.tuples(*[st.floats(0.0, 1e4)] * 3), st.floats(0.0, 1.0))
+def test_a_uniform_scene_stays_uniform(lens, width, height, colour, depth):
+    margin = math.ceil(lens.K) + 1
+    side = max(width, height)
+    scene = Scene(width, height, (background(side, colour, depth, margin),))
+    outputs = assert_every_output_finite_and_in_range(scene, lens)
+    expected = np.broadcast_to(np.asarray(colour, np.float32), outputs.traced.linear.shape)
+    np.testing.assert_allclose(outputs.traced.linear, expected, rtol=1e-6)
+    np.testing.assert_allclose(outputs.classical, to_display(expected, lens.gamma), rtol=1e-5)
+
+
+@PROPERTY_SETTINGS
+@given(st.integers(0, 2 ** 32 - 1), st.integers(1, 12), st.integers(1, 12), st.floats(0.0, 30.0),
+       st.floats(1.0, 5.0), apertures)
+def test_alg2_stays_inside_its_input_range_and_alg3_dilates(seed, width, height, max_radius, gamma, aperture):
+    rng = np.random.default_rng(seed)
+    image = (rng.random((height, width, 3)) * rng.choice([1.0, 1e4])).astype(np.float32)
+    defocus = rng.uniform(-max_radius, max_radius, (height, width)).astype(np.float32)
+    defocus[rng.random((height, width)) < 0.3] = 0.0
+    bokeh, dilated = scatter_render(image, defocus, gamma, aperture)
+    assert np.isfinite(bokeh).all() and np.isfinite(dilated).all()
+    # A convex blend in linear light, displayed: inside each channel's input range.
+    low, high = image.min(axis=(0, 1)), image.max(axis=(0, 1))
+    assert np.all(bokeh >= low * (1 - 1e-5)) and np.all(bokeh <= high * (1 + 1e-5))
+    assert np.all(dilated >= defocus) and dilated.max() == defocus.max()
+    # Uniform light stays uniform whatever the defocus map.
+    flat, _ = scatter_render(np.full_like(image, 0.7), defocus, gamma, aperture)
+    np.testing.assert_allclose(flat, 0.7, rtol=1e-5)
+
+
+@PROPERTY_SETTINGS
+@given(st.integers(0, 2 ** 32 - 1), st.integers(1, 16), st.integers(1, 16), st.floats(0.0, 200.0),
+       st.floats(0.0, 1.0))
+def test_error_map_is_in_unit_range_for_any_disparity(seed, width, height, K, focus):
+    rng = np.random.default_rng(seed)
+    disparity = rng.random((height, width)).astype(np.float32)
+    disparity[rng.random((height, width)) < 0.5] = rng.random()  # flat patches and steps
+    defocus = (K * (disparity - focus)).astype(np.float32)
+    error = target_error_map(disparity, defocus)
+    assert np.isfinite(error).all() and error.min() >= 0.0 and error.max() <= 1.0
+    assert not target_error_map(disparity, np.zeros_like(defocus)).any()  # no blur, no error
+
+
+# -- shrunk failures, kept as regular tests ---------------------------------
+
+def test_shrunk_in_focus_translucent_texel_over_opaque_matches_the_composite_bit_for_bit():
+    # Shrunk by test_in_focus_equals_the_all_in_focus_image: the composite accumulated in
+    # float32 and the tracer in float64, so 0.43214464 + (1 - 0.48583537) 0.12428328 came
+    # out one ulp apart (0.49604672 vs 0.4960467). The composite now accumulates in float64.
+    front = np.array([[[0.43214464, 0.45379138, 0.17382957, 0.48583537]]], np.float32)
+    back = np.array([[[0.12428328, 0.67062443, 0.6471895, 1.0]]], np.float32)
+    scene = Scene(1, 1, (Layer(front, (0, 0), (0.0, 0.0, 1.0)), Layer(back, (0, 0), (0.0, 0.0, 0.25))))
+    outputs = assert_every_output_finite_and_in_range(scene, Lens(K=0.0, focus_disparity=0.0, gamma=1.0))
+    np.testing.assert_array_equal(outputs.traced.linear, outputs.composite.linear)
