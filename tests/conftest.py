@@ -1,7 +1,18 @@
-"""Small scene builders shared by the test modules (import them: ``from conftest import ...``)."""
+"""Small scene builders and output checks shared by the test modules (``from conftest import ...``)."""
+from typing import NamedTuple
+
 import numpy as np
 
+from datagen.build.targets import ARNET_MAX_BLUR, arnet_targets, iunet_targets
+from renderers.color import to_display
+from renderers.composite import Composite, composite_all_in_focus
+from renderers.error_map import target_error_map
+from renderers.raytrace import RayBudget, RenderResult, render
+from renderers.scatter import scatter_render
 from renderers.scene import Layer
+
+#: Enough rays for finite, in-range checks on tiny images; not for accuracy.
+LOW_BUDGET = RayBudget(quality=0.05, seed=3)
 
 
 def constant_layer(h, w, colour, alpha=1.0, offset=(0, 0), plane=(0.0, 0.0, 0.2)):
@@ -10,3 +21,48 @@ def constant_layer(h, w, colour, alpha=1.0, offset=(0, 0), plane=(0.0, 0.0, 0.2)
     rgba[..., :3] = np.asarray(colour, np.float32) * alpha
     rgba[..., 3] = alpha
     return Layer(rgba, offset, plane)
+
+
+def background(size, colour, depth, margin):
+    """An opaque fronto-parallel layer covering a ``size`` square frame plus ``margin`` on every side."""
+    return constant_layer(size + 2 * margin, size + 2 * margin, colour, 1.0, (-margin, -margin),
+                          (0.0, 0.0, depth))
+
+
+class Outputs(NamedTuple):
+    """Everything the build derives from one (scene, lens)."""
+
+    traced: RenderResult
+    composite: Composite
+    defocus: np.ndarray
+    classical: np.ndarray
+    dilated: np.ndarray
+    error: np.ndarray
+
+
+def assert_every_output_finite_and_in_range(scene, lens, budget=LOW_BUDGET) -> Outputs:
+    """Ray trace, Alg. 2/3 and Alg. 1 as the build runs them, and the ARNet/IUNet pyramids;
+    check every output is finite and every map lies in its documented range."""
+    traced = render(scene, lens, budget)
+    composite = composite_all_in_focus(scene)
+    defocus = lens.signed_defocus(composite.disparity).astype(np.float32)
+    classical, dilated = scatter_render(to_display(composite.linear, lens.gamma), defocus, lens.gamma,
+                                        lens.aperture)
+    error = target_error_map(composite.disparity, defocus)
+    for name, array in (("ray traced", traced.linear), ("noise", traced.error_estimate),
+                        ("classical", classical), ("dilated", dilated), ("error map", error)):
+        assert np.isfinite(array).all(), name
+    assert traced.linear.min() >= 0.0 and classical.min() >= 0.0 and traced.error_estimate.min() >= 0.0
+    assert 0.0 <= traced.alpha.min() and traced.alpha.max() <= 1.0 + 1e-6
+    assert 0.0 <= error.min() and error.max() <= 1.0
+    assert np.all(dilated >= defocus)
+    arnet = arnet_targets(composite.linear, traced.linear, defocus, error, lens.gamma)
+    steps = iunet_targets(composite.linear, traced.linear, defocus, dilated, lens.gamma)
+    for target in [arnet, *steps]:
+        for name, value in target.items():
+            assert np.isfinite(value).all(), name
+    assert np.abs(arnet["defocus"]).max() <= ARNET_MAX_BLUR * (1 + 1e-5)
+    assert 0.0 <= arnet["error_map"].min() and arnet["error_map"].max() <= 1.0 + 1e-6
+    for step in steps:
+        assert 0.0 <= step["fusion_mask"].min() and step["fusion_mask"].max() <= 1.0 + 1e-6
+    return Outputs(traced, composite, defocus, classical, dilated, error)

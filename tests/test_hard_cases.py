@@ -9,57 +9,21 @@ import math
 
 import numpy as np
 import pytest
-from conftest import constant_layer
+from conftest import LOW_BUDGET, assert_every_output_finite_and_in_range, background, constant_layer
 
 from datagen.assets import load_library
 from datagen.build.scene_job import HALF_MAX, _to_half
-from datagen.build.targets import arnet_targets, iunet_targets
+from datagen.build.targets import iunet_targets
 from datagen.io.exr import read_exr, write_exr
 from datagen.sampler import SamplerConfig, sample_scene
 from renderers import edge_analysis
 from renderers.color import to_display, to_linear
 from renderers.composite import composite_all_in_focus
-from renderers.error_map import target_error_map
 from renderers.errors import InvalidInput
 from renderers.raytrace import RayBudget, render
 from renderers.raytrace.layers import hit_point
 from renderers.scatter import NORM_EPSILON, scatter_render
-from renderers.scene import MAX_PLANE_SLOPE_BLUR, Aperture, Layer, Lens, Scene
-
-LOW_BUDGET = RayBudget(quality=0.05, seed=3)
-
-
-def background(size, colour, depth, margin):
-    """An opaque fronto-parallel layer covering the frame plus ``margin`` on every side."""
-    return constant_layer(size + 2 * margin, size + 2 * margin, colour, 1.0, (-margin, -margin),
-                          (0.0, 0.0, depth))
-
-
-def classical(scene, lens):
-    """Alg. 2, Alg. 3 and Alg. 1 on the scene's all-in-focus composite, as the build runs them."""
-    composite = composite_all_in_focus(scene)
-    defocus = lens.signed_defocus(composite.disparity).astype(np.float32)
-    bokeh, dilated = scatter_render(to_display(composite.linear, lens.gamma), defocus, lens.gamma,
-                                    lens.aperture)
-    error = target_error_map(composite.disparity, defocus)
-    return composite, defocus, bokeh, dilated, error
-
-
-def assert_every_output_finite_and_in_range(scene, lens, budget=LOW_BUDGET):
-    traced = render(scene, lens, budget)
-    composite, defocus, bokeh, dilated, error = classical(scene, lens)
-    for name, array in (("ray traced", traced.linear), ("noise", traced.error_estimate),
-                        ("classical", bokeh), ("dilated", dilated), ("error map", error)):
-        assert np.isfinite(array).all(), name
-    assert traced.linear.min() >= 0.0 and bokeh.min() >= 0.0
-    assert 0.0 <= traced.alpha.min() and traced.alpha.max() <= 1.0 + 1e-6
-    assert 0.0 <= error.min() and error.max() <= 1.0
-    assert np.all(dilated >= defocus)
-    for target in [arnet_targets(composite.linear, traced.linear, defocus, error, lens.gamma),
-                   *iunet_targets(composite.linear, traced.linear, defocus, dilated, lens.gamma)]:
-        for name, value in target.items():
-            assert np.isfinite(value).all(), name
-    return traced, composite, defocus, bokeh, dilated, error
+from renderers.scene import MAX_PLANE_SLOPE_BLUR, Layer, Lens, Scene
 
 
 # -- radii -------------------------------------------------------------------
