@@ -5,6 +5,7 @@ data files and sidecars whatever the worker count, and after SIGKILLs at
 random moments plus a rerun. Only the per-scene timings.json may differ.
 """
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -187,3 +188,18 @@ def test_inspect_prints_channel_table_and_plan_and_writes_sheet(reference, tmp_p
                      "defocus_dilated", "plan:", "K "):
         assert expected in output
     assert sheet.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_hdr_above_half_range_is_clamped_never_inf(tmp_path):
+    # Highlights of 1e5-1e6 linear exceed HALF's 65504: stored clamped, counted in the sidecar.
+    hot = OVERRIDES + ["variants=1", "scene.sampler.highlight_probability=1.0",
+                       "scene.sampler.highlight_intensity=[1e5, 1e6]"]
+    job = BuildJob(str(tmp_path), load_recipe("default", hot, size=32), SEED)
+    assert not build_local(job, 1, workers=1, progress=False).failures
+    scene, _ = read_exr(tmp_path / "scene_000000" / "scene.exr")
+    variant, _ = read_exr(tmp_path / "scene_000000" / "variant_00.exr")
+    sidecar = json.loads((tmp_path / "scene_000000" / "scene.json").read_text())
+    assert sidecar["aif_clamped_values"] > 0
+    assert float(scene["aif_linear"].max()) == 65504.0
+    for array in (scene["aif_linear"], variant["bokeh_linear"], variant["bokeh"], variant["classical"]):
+        assert np.all(np.isfinite(array)) and array.max() <= 65504.0

@@ -152,7 +152,7 @@ def load_recipe(name_or_path: str = "default", overrides: list[str] = (),
                 size: int | None = None) -> Recipe:
     """Read a preset name or a TOML path, apply ``key=value`` overrides and ``size``, validate."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or path.is_file():
         if not path.is_file():
             raise UserError(f"recipe file {path} not found; give a preset ({', '.join(preset_names())}) "
                             "or a path to a .toml file")

@@ -54,12 +54,13 @@ def run(args) -> int:
         if summary.failures:
             raise UserError(f"the benchmark build failed: {summary.format()}")
         per_scene = []
-        spp, max_blur = [], []
+        spp, max_blur, rays = [], [], 0
         for index in range(args.scenes):
             folder = Path(out) / scene_dir(index)
             per_scene.append(json.loads((folder / TIMINGS_NAME).read_text()))
             for variant in read_sidecar(folder)["variants"]:
                 spp.append(variant["render_stats"]["samples_per_pixel"]["mean"])
+                rays += variant["render_stats"]["samples_per_pixel"]["total"]
                 max_blur.append(variant["max_abs_defocus"])
     wall = {stage: float(np.mean([t["stages"].get(stage, 0.0) for t in per_scene])) for stage in STAGES}
     cpu = {stage: float(np.mean([t["cpu_stages"].get(stage, 0.0) for t in per_scene])) for stage in STAGES}
@@ -71,6 +72,10 @@ def run(args) -> int:
     rows.append(["total", sum(wall.values()), cpu_total, 100.0])
     dominant = max(STAGES, key=cpu.get)
     verdict = "meets" if idle_per_scene <= GOAL_SECONDS_PER_SCENE else "misses"
+    ns_per_ray = 1e9 * cpu["raytrace"] * args.scenes / max(rays, 1)
+    # CPU left for ray tracing within the goal, once the other stages are paid.
+    ray_budget = GOAL_SECONDS_PER_SCENE * min(cores, args.workers) - (cpu_total - cpu["raytrace"])
+    ray_factor = cpu["raytrace"] / ray_budget if ray_budget > 0 else float("inf")
     markdown = "\n".join([
         "## build",
         "",
@@ -93,6 +98,12 @@ def run(args) -> int:
         f"- Dominant stage: **{dominant}** ({100.0 * cpu[dominant] / cpu_total:.0f}% of CPU time). Mean rays per pixel over variants: {np.mean(spp):.0f} "
         f"(min {np.min(spp):.0f}, max {np.max(spp):.0f}); max |S| per variant: mean "
         f"{np.mean(max_blur):.1f} px, max {np.max(max_blur):.1f} px.",
+        f"- Ray tracing costs {ns_per_ray:.0f} ns of CPU per ray ({rays / args.scenes / 1e6:.0f} M rays "
+        f"per scene). Rays per pixel grow linearly with `render.quality` and with the blurred "
+        f"footprint 1 + 4r + pi r^2 of the largest reaching blur r (`renderers.raytrace.budget`). "
+        + (f"Meeting the goal with this tracer needs {ray_factor:.1f}x fewer rays per scene, e.g. "
+           f"`--set render.quality={recipe.render.quality / ray_factor:.2g}` (noisier ground truth), "
+           "a smaller K range or fewer variants." if ray_factor > 1 else "The goal is met."),
     ])
     print(markdown)
     if not args.no_write:
