@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from datagen.build.layout import SCENE_FILE, read_sidecar, scene_dir
+from datagen.build.manifest import IDENTITY_NAME, read_manifest
 from datagen.errors import UserError
 
 #: Scenes listed one per line for a dataset; the rest are counted.
@@ -27,14 +29,11 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from datagen.build.layout import read_sidecar, scene_dir
-    from datagen.build.manifest import IDENTITY_NAME, read_manifest
-
     path = Path(args.path)
     if not path.is_dir():
         raise UserError(f"{path} is not a folder; give a scene folder or a dataset folder")
     if (path / IDENTITY_NAME).is_file():
-        folder = _print_dataset(path, read_manifest, args.scene, scene_dir)
+        folder = _print_dataset(path, args.scene)
     else:
         folder = path
     sidecar = read_sidecar(folder)
@@ -48,13 +47,13 @@ def run(args) -> int:
     return 0
 
 
-def _print_dataset(root, read_manifest, scene, scene_dir):
+def _print_dataset(root: Path, scene: int | None) -> Path:
+    """Print the dataset's identity and one line per scene; return the folder of the scene to show."""
     manifest = read_manifest(root)
     counts = manifest["counts"]
     print(f"dataset {root}: recipe {manifest['recipe'].get('name')!r}, seed {manifest['seed']}, "
           f"{counts['scenes']} scenes x {counts['variants_per_scene']} variants, {counts['files']} files")
     print(f"{'scene':<14} {'size':>9}  variants (K / d_f / gamma / blades)")
-    from datagen.build.layout import read_sidecar
     listed = manifest["scenes"][:_LISTED_SCENES]
     for entry in listed:
         sidecar = read_sidecar(root / entry["dir"]) or {}
@@ -73,7 +72,6 @@ def _print_dataset(root, read_manifest, scene, scene_dir):
 
 
 def _print_scene(folder: Path, sidecar: dict) -> None:
-    from datagen.build.layout import SCENE_FILE
     from datagen.build.sheet import channel_rows
 
     print(f"scene {folder}: index {sidecar['index']}, seed {sidecar['seed']}, "
