@@ -27,15 +27,18 @@ compete). ``S^d`` starts as ``S``.
 Traversal range. The soft step has a tail past ``r k``; a source lights
 the pixels with ``l < r + TAIL_MARGIN`` (k <= 1). There the step is
 ``1 / (1 + e^32) = 1.3e-14`` of its peak. The worst ratio of cut-off light
-to W_j is a 200 px pixel (own weight >= 0.5 / (200^2 + 0.2)) ringed by
-sources of tiny radius (weight up to 1 / 0.2): about 2 pi 4.5 of them lose
-<= 1.3e-14 / 0.2 each, 1.4e-7 of the result, inside the 1e-6 budget.
+to W_j is a strongly blurred pixel (own weight 0.5 / (r^2 + 0.2)) ringed by
+sources of tiny radius (weight up to 1 / 0.2): at r = 200 px about 2 pi 4.5
+of them lose <= 1.3e-14 / 0.2 each, 1.4e-7 of the result. Measured on that
+configuration (tests/test_scatter.py) the error is at float32 rounding;
+with a 3 px tail it was 1.5e-6, hence 4.
 Inside ``r cos(pi / n) - CORE_MARGIN`` (the inscribed circle) the step
 equals 1 to within 1 / (1 + e^16) = 1.1e-7 relative, so it is taken as 1 there
 without evaluating tanh or Eq. 33. A source in exact focus (r = 0) is a point:
-it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2,
-so S = 0 everywhere returns the input exactly (the tail would otherwise
-leak 1.4e-4 of each pixel into its neighbours).
+it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2
+(continuous with r -> 0+), so S = 0 everywhere returns the input exactly
+(the tail would otherwise put 6.7e-4 of a pixel's weight into each
+4-neighbour).
 
 Row-span gather. Output rows are independent tasks (numba prange, so the
 result does not depend on the thread count): a row collects the sources of
@@ -47,8 +50,10 @@ around the rim, about ``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per
 source, evaluates the soft step. There the step is tabulated every
 1/4096 px and interpolated linearly (error <= 6.2 / (8 * 4096^2) = 4.6e-8
 of its peak) and Eq. 33's k comes from a table of the window's offsets, so
-neither tanh nor atan2 runs per pixel pair. Source rows farther than the
-largest radius that can reach a row (plus the tail) are not visited.
+neither tanh nor atan2 runs per pixel pair; a run of equal radii along a
+source row (a fronto-parallel layer) reuses one band pattern. Source rows
+farther than the largest radius that can reach a row (plus the tail) are
+not visited.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
@@ -67,7 +72,7 @@ from renderers.errors import InvalidInput
 from renderers.scene import Aperture
 
 #: Pixels past ``r`` where the soft step is cut (step value 1.3e-14 there).
-TAIL_MARGIN = 3.0
+TAIL_MARGIN = 4.0
 #: Pixels inside the inscribed radius where the soft step is taken as 1 (1 - 1.1e-7).
 CORE_MARGIN = 2.0
 #: Samples per pixel of the tabulated soft step.

@@ -30,13 +30,14 @@ def test_fast_equals_scatter_reference(aperture):
     assert np.array_equal(dilated, ref_dilated)
 
 
-def test_truncated_tail_is_below_one_millionth():
+@pytest.mark.parametrize("blurred_radius", [30.0, 200.0])
+def test_truncated_tail_is_below_one_millionth(blurred_radius):
     # The worst case for cutting the tail: a strongly blurred pixel whose own
     # weight is small, ringed by sharp sources whose tails it loses.
     image = np.zeros((31, 31, 3), np.float32)
-    image[::2, ::2] = 5.0
+    image[::2, ::2] = 1.0
     defocus = np.full((31, 31), 0.05, np.float32)
-    defocus[14:17, 14:17] = 30.0
+    defocus[14:17, 14:17] = blurred_radius
     bokeh, _ = scatter_render(image, defocus, 1.0)
     untruncated, _ = scatter_render_reference(image, defocus, 1.0, tail=12.0)
     assert np.abs(bokeh - untruncated).max() < 1e-6
