@@ -185,15 +185,39 @@ def test_film_shift_perturbation_is_exactly_half_a_pixel():
     np.testing.assert_allclose(shifted, 0.5 * (padded[:, 2:12] + padded[:, 3:13]), atol=1e-6)
 
 
-def test_bias_check_passes_and_has_teeth():
-    """Two sampled 48 px scenes (d_f inside, d_f behind): unbiased, and the half-pixel shift is caught."""
-    cases = experiment.sampled_cases(2, 48, master_seed=3, first_index=1, n_foregrounds=(3, 6))
-    for number, case in enumerate(cases):
-        result = experiment.run_case(case, spp=256, seed=number, teeth=True)
-        assert result.comparison.passed, (case.name, result.comparison.ratio)
-        assert result.comparison.tracer_noise_share < 0.05
-        assert not result.perturbed["film + 1/2 px"].passed, case.name
-        assert result.perturbed["K x 1.05"].ratio > result.comparison.ratio
+def _busy_scene(size, seed):
+    """A tilted random texture under three layers of random fractional alpha, no HDR highlights.
+
+    Noise everywhere keeps the MSE ratio steady (sd ~2 % measured at 64 px);
+    the sampler's scenes at this size are dominated by a few highlight pixels
+    and their ratio wanders by 15-20 % from seed to seed.
+    """
+    rng = np.random.default_rng(seed)
+    margin = size // 2
+    layers = []
+    for disparity in (0.85, 0.7, 0.55):
+        height, width = (int(v) for v in rng.integers(size // 4, size // 2, 2))
+        alpha = np.clip(rng.uniform(-0.5, 1.5, (height, width)), 0.0, 1.0).astype(np.float32)
+        rgba = np.zeros((height, width, 4), np.float32)
+        rgba[..., :3] = alpha[..., None] * rng.uniform(0.2, 1.0, 3).astype(np.float32)
+        rgba[..., 3] = alpha
+        offset = tuple(int(v) for v in rng.integers(-size // 8, size - width // 2, 2))
+        layers.append(Layer(rgba, offset, (0.0, 0.0, disparity)))
+    extent = size + 2 * margin
+    layers.append(_textured_background(rng, size, size, margin, (0.4 / extent, -0.2 / extent, 0.3)))
+    return Scene(size, size, tuple(layers))
+
+
+@pytest.mark.parametrize("K_fraction, focus_disparity", [(0.2, 0.6), (0.3, 0.1)])
+def test_bias_check_passes_and_has_teeth(K_fraction, focus_disparity):
+    """d_f among the layers / behind them all: no bias, and a half-pixel film shift is caught."""
+    scene = _busy_scene(48, seed=10)
+    case = experiment.BiasCase("busy", scene, Lens(K=K_fraction * 48, focus_disparity=focus_disparity), "test")
+    result = experiment.run_case(case, spp=128, tracer_samples=16 * 128, teeth=True)
+    assert result.comparison.tracer_noise_share < 0.05
+    assert result.comparison.passed, result.comparison.ratio
+    assert not result.perturbed["film + 1/2 px"].passed
+    assert result.perturbed["K x 1.05"].ratio > result.comparison.ratio
 
 
 def test_verify_command_on_a_scene_file(tmp_path, capsys):
