@@ -7,15 +7,21 @@ ZIP (lossless). Custom header attributes (strings, numbers) round-trip.
 
 OpenEXR's Python API reads every channel of a file, so group what one
 consumer loads together into one file.
+
+The file is encoded in memory and written by ``write_bytes_atomic``: OpenEXR
+writing to a path drops the error of its last buffered write (a small file
+"written" to a full disk comes out short without an exception), while a
+Python write raises ``OSError(ENOSPC)`` and the rename never happens.
 """
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
 import OpenEXR
 
-from datagen.io.atomic import atomic_path
+from datagen.io.atomic import write_bytes_atomic
 
 _ALLOWED = (np.float16, np.float32, np.uint32)
 _RESERVED = {"channels", "compression", "dataWindow", "displayWindow", "lineOrder",
@@ -42,8 +48,9 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray],
         if key in _RESERVED:
             raise ValueError(f"attribute {key!r} is reserved by OpenEXR")
         header[key] = value
-    with atomic_path(path) as tmp:
-        OpenEXR.File(header, prepared).write(str(tmp))
+    encoded = io.BytesIO()
+    OpenEXR.File(header, prepared).write(encoded)
+    write_bytes_atomic(path, encoded.getvalue())
 
 
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
