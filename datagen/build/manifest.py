@@ -21,7 +21,7 @@ from pathlib import Path
 
 from datagen import __version__
 from datagen.errors import UserError
-from datagen.io.atomic import TEMP_PREFIX, remove_temporaries, write_text_atomic
+from datagen.io.atomic import TEMP_PREFIX, make_output_folder, remove_temporaries, write_text_atomic
 
 FORMAT = "bokeh-datagen-dataset"
 VERSION = 1
@@ -59,10 +59,7 @@ def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -
     ``remove_leftovers=False``: shards sharing ``out`` clear only their own
     scene folders). Raises UserError if ``out`` holds another seed or recipe.
     """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out} is a file; give a folder for the dataset")
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_output_folder(out)
     path = out / IDENTITY_NAME
     wanted = identity(job)
     if path.exists():

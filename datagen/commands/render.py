@@ -76,6 +76,7 @@ def _lens(file_lens, args):
 
 
 def run(args) -> int:
+    from datagen.io.atomic import make_output_folder
     from datagen.io.exr import write_exr
     from datagen.io.png import write_png_atomic
     from datagen.io.scene_file import load_scene
@@ -86,6 +87,7 @@ def run(args) -> int:
     scene, file_lens = load_scene(args.scene)
     lens = _lens(file_lens, args)
     scene.validate_for(lens)
+    make_output_folder(args.out.parent)
     channels, info, summary = RENDERERS[args.renderer](scene, lens, args)
     attributes = {"renderer": args.renderer, "lens": json.dumps(lens.to_dict()),
                   "render_info": json.dumps(info, sort_keys=True)}

@@ -32,12 +32,12 @@ def add_arguments(parser):
 
 def run(args) -> int:
     import time
-    from pathlib import Path
 
     import numpy as np
 
     from datagen.assets import load_library
     from datagen.errors import UserError
+    from datagen.io.atomic import make_output_folder
     from datagen.io.exr import write_exr
     from datagen.io.png import write_png_atomic
     from datagen.io.scene_file import save_scene
@@ -50,8 +50,8 @@ def run(args) -> int:
     config = SamplerConfig(width=args.size, height=args.size, K_max=args.K_max,
                            n_foregrounds=args.n_foregrounds)
     library = load_library(args.backgrounds, args.foregrounds)
+    out = make_output_folder(args.out)
     sampled = sample_scene(config, args.seed, args.index, library)
-    out = Path(args.out)
     composite = sampled.composite
     write_exr(out / "composite.exr", {
         "aif": composite.linear, "alpha": composite.alpha, "disparity": composite.disparity,

@@ -11,6 +11,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from datagen.errors import UserError
+
 TEMP_PREFIX = ".tmp-"
 
 
@@ -34,6 +36,27 @@ def atomic_path(path: str | os.PathLike):
     finally:
         if os.path.exists(tmp_name):
             os.unlink(tmp_name)
+
+
+def make_output_folder(folder: str | os.PathLike, flag: str = "--out") -> Path:
+    """Create ``folder`` (and its parents) and check a file can be created in it.
+
+    The check at the boundary, before any work: a path under a regular file,
+    in a read-only or virtual file system (``/proc``) or without permission
+    raises one ``UserError`` line naming ``flag`` instead of a traceback later.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"{flag} {folder} is a file; give a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=TEMP_PREFIX + "probe.", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UserError(f"{flag} {folder}: cannot write there ({exc.strerror}); "
+                        "choose a writable folder") from None
+    return folder
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
