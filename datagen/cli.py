@@ -6,7 +6,8 @@ their heavy dependencies inside ``run`` so that ``--help`` stays fast.
 Grouped commands (``verify``, ``bench``) list their members in ``GROUPS``.
 
 Bad input raises ``UserError`` or ``InvalidInput``; it is printed as one line,
-``datagen: error: ...``, with exit status 2.
+``datagen: error: ...``, with exit status 2. So is a write that finds the disk
+full (every writer writes atomically, so nothing partial is left behind).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-from datagen.errors import USER_ERRORS
+from datagen.errors import USER_ERRORS, disk_full_message, is_disk_full
 
 COMMANDS = {
     "scene": "datagen.commands.scene",
@@ -92,6 +93,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except USER_ERRORS as exc:
         print(f"datagen: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        print(f"datagen: error: {disk_full_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("datagen: interrupted; finished files are kept, rerun to resume", file=sys.stderr)

@@ -12,11 +12,17 @@ generator that yields ``(index, record | SceneFailure)`` as scenes finish.
 3. write ``manifest.json`` (or the shard's manifest) over every complete
    scene, with each failure's error line and traceback.
 
+A scene that fails because the disk is full stops the build instead (a
+``UserError``: one line, exit status 2): the scenes already complete are
+kept, the failed one has no sidecar, the manifest is not rewritten, and
+rerunning the same command once there is space resumes.
+
 Every byte a scene task writes depends only on (recipe, seed, index), so
 the runner, worker count and completion order change nothing.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import traceback
@@ -28,15 +34,21 @@ from datagen.build.layout import scene_dir
 from datagen.build.manifest import prepare_output, write_manifest
 from datagen.build.scene_job import STAGES, BuildJob, build_scene, scene_is_complete
 from datagen.build.shard import Shard, write_shard_manifest
+from datagen.errors import UserError, disk_full_message, is_disk_full
 from datagen.io.atomic import remove_temporaries
 
 
 @dataclass(frozen=True)
 class SceneFailure:
-    """Why a scene was not built: one summary line and the full traceback text."""
+    """Why a scene was not built: one summary line and the full traceback text.
+
+    ``disk_full`` is the user-facing line when the device filled up (else
+    empty): not the scene's fault, and every later write would fail too.
+    """
 
     error: str
     traceback: str = ""
+    disk_full: str = ""
 
     def to_dict(self, index: int) -> dict:
         return {"index": index, "error": self.error, "traceback": self.traceback}
@@ -48,7 +60,8 @@ def describe_failure(exc: BaseException, tb=None) -> SceneFailure:
     frames = traceback.extract_tb(tb)
     where = f" ({os.path.basename(frames[-1].filename)}:{frames[-1].lineno})" if frames else ""
     return SceneFailure(f"{type(exc).__name__}: {exc}{where}",
-                        "".join(traceback.format_exception(type(exc), exc, tb)))
+                        "".join(traceback.format_exception(type(exc), exc, tb)),
+                        disk_full_message(exc) if is_disk_full(exc) else "")
 
 
 def build_scene_task(job: BuildJob, index: int, fault: faults.Fault | None = None) -> dict:
@@ -126,14 +139,20 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
     bar = _progress_bar(len(indices), summary.skipped, progress)
     try:
         if todo:
-            for index, outcome in execute(job, todo, fault):
-                summary.add(index, outcome)
-                if not isinstance(outcome, SceneFailure):
-                    records.append(outcome)
-                bar.update(1)
-                elapsed_min = (time.perf_counter() - start) / 60.0
-                bar.set_postfix_str(f"{summary.built / max(elapsed_min, 1e-9):.1f} scenes/min"
-                                    + (f", {len(summary.failures)} failed" if summary.failures else ""))
+            # Closed on any exit, so a runner cancels the scenes it has not started.
+            with contextlib.closing(execute(job, todo, fault)) as outcomes:
+                for index, outcome in outcomes:
+                    if isinstance(outcome, SceneFailure) and outcome.disk_full:
+                        # Stop: finished scenes stay complete, this one has no sidecar, and the
+                        # manifest is left as it was (writing it would fail too). A rerun resumes.
+                        raise UserError(f"scene {index}: {outcome.disk_full}")
+                    summary.add(index, outcome)
+                    if not isinstance(outcome, SceneFailure):
+                        records.append(outcome)
+                    bar.update(1)
+                    elapsed_min = (time.perf_counter() - start) / 60.0
+                    bar.set_postfix_str(f"{summary.built / max(elapsed_min, 1e-9):.1f} scenes/min"
+                                        + (f", {len(summary.failures)} failed" if summary.failures else ""))
     finally:
         bar.close()
     failures = [failure.to_dict(index) for index, failure in sorted(summary.failures.items())]
