@@ -1,0 +1,296 @@
+"""Bad input through the command line: one clear line, exit status 2, nothing half-written.
+
+Every case runs ``datagen.cli.main`` as a user would and checks three things:
+stderr is one line ``datagen: error: ...`` naming the problem (and its fix),
+the status is 2, and the output location holds nothing new. The library-level
+refusal tables of ``test_scene_file`` and ``test_assets`` are reused here, so
+each of their cases is also checked end to end. A full disk is simulated
+by making every atomic write from the Nth on run out of space halfway.
+"""
+import contextlib
+import errno
+import hashlib
+import os
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from test_assets import BAD_FOLDERS
+from test_scene_file import BAD_FILES
+
+from datagen.build.layout import SIDECAR_NAME, TIMINGS_NAME, read_sidecar
+from datagen.build.manifest import MANIFEST_NAME
+from datagen.build.verify import verify_dataset
+from datagen.cli import main
+from datagen.io import atomic
+from datagen.io.exr import read_exr
+
+#: A dataset of tiny, cheap scenes (16 px, one variant, little blur).
+TINY = ["variants=1", "scene.n_foregrounds=2", "lens.K.low=1.0", "lens.K.high=3.0", "lens.K_max=3.0",
+        "render.quality=0.25", "corruption.count=1"]
+
+
+def build_args(out, scenes=3, extra=(), flags=()):
+    """``datagen build`` of the TINY dataset; ``extra`` overrides and then ``flags`` come last."""
+    args = ["build", "--scenes", str(scenes), "--out", str(out), "--size", "16", "--workers", "1",
+            "--no-progress"]
+    for item in [*TINY, *extra]:
+        args += ["--set", item]
+    return args + list(flags)
+
+
+def one_line_error(capsys, argv) -> str:
+    """Run the CLI; assert status 2 and a single ``datagen: error:`` line; return it."""
+    status = main([str(arg) for arg in argv])
+    error = capsys.readouterr().err.strip()
+    assert status == 2, error
+    assert error.startswith("datagen: error: ") and "\n" not in error, error
+    return error
+
+
+def digests(root: Path) -> dict:
+    """sha256 of every file under ``root`` except the timings, by relative path."""
+    return {str(path.relative_to(root)): hashlib.sha256(path.read_bytes()).hexdigest()
+            for path in sorted(root.rglob("*")) if path.is_file() and path.name != TIMINGS_NAME}
+
+
+# -- recipes and flags ---------------------------------------------------------
+# Cases that tests/test_build_pipeline.py already runs through the CLI (negative K,
+# gamma 0, variants 0, size 0, an unknown field, --scenes 0) are not repeated here.
+
+def bad_recipe_file(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text("[lens\nK = 3\n")
+    return ["--recipe", path]
+
+
+def unknown_field_in_file(tmp_path):
+    path = tmp_path / "typo.toml"
+    path.write_text("[lens]\nfocal_length = 50\n")
+    return ["--recipe", path]
+
+
+BAD_RECIPES = {
+    "K_max above 200": (["--set", "lens.K_max=500"], r"lens\.K_max = 500.0: use 0 < K_max <= 200"),
+    "d_f above 1": (["--set", "lens.focus_range=\"absolute\"", "--set", "lens.focus_disparity.high=1.5"],
+                    r"lens\.focus_disparity can take values in \[0, 1.5\]"),
+    "gamma above 5": (["--set", "lens.gamma.high=6"], r"lens\.gamma .*\[1, 5\]"),
+    "two blades": (["--set", "aperture.blades=2"], r"aperture\.blades .*0 \(circle\) or >= 3"),
+    "quality 0": (["--set", "render.quality=0"], r"render\.quality = 0.0: use a quality > 0"),
+    "negative foregrounds": (["--set", "scene.n_foregrounds=-1"], r"scene\.n_foregrounds = -1"),
+    "wrong type": (["--set", "variants=\"many\""], r"variants must be an integer, got 'many'"),
+    "unknown distribution": (["--set", "lens.K.dist=\"normal\""], r"lens\.K\.dist = 'normal'; use one of"),
+    "loguniform from 0": (["--set", "lens.K={dist=\"loguniform\", low=0, high=3}"],
+                          r"lens\.K\.low = 0.0: a loguniform needs low > 0"),
+    "reversed range": (["--set", "lens.K.low=3.0", "--set", "lens.K.high=1.0"], r"lens\.K: low 3.0 > high 1.0; swap"),
+    "size below 16": (["--size", "8"], r"scene\.size = 8: use scene\.size >= 16"),
+    "override without =": (["--set", "lens.K"], r"--set 'lens\.K': write key=value"),
+    "error map delta2": (["--set", "error_map.delta2=2"], r"error_map\.delta2 <= 1"),
+    "corruption kind": (["--set", "corruption.kinds=[\"smear\"]"], r"corruption\.kinds = \['smear'\]"),
+    "sampler field owned by the recipe": (["--set", "scene.sampler.width=3"],
+                                          r"scene\.sampler\.width is set by the recipe itself"),
+    "unknown preset": (["--recipe", "no-such-preset"], r"unknown recipe 'no-such-preset'; presets are"),
+    "missing recipe file": (["--recipe", "absent.toml"], r"recipe file absent\.toml not found"),
+    "corrupt recipe file": (bad_recipe_file, r"broken\.toml is not valid TOML"),
+    "unknown field in a recipe file": (unknown_field_in_file, r"unknown recipe field lens\.focal_length"),
+    "no workers": (["--workers", "0"], r"--workers 0: use at least one worker"),
+    "negative seed": (["--seed", "-1"], r"--seed -1: seeds are non-negative"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RECIPES))
+def test_bad_recipe_or_flag_is_one_line_and_creates_no_folder(tmp_path, capsys, case):
+    flags, pattern = BAD_RECIPES[case]
+    flags = flags(tmp_path) if callable(flags) else flags
+    out = tmp_path / "out"
+    error = one_line_error(capsys, build_args(out, flags=[str(flag) for flag in flags]))
+    assert re.search(pattern, error), error
+    assert not out.exists()
+
+
+# -- assets --------------------------------------------------------------------
+
+def float_tiff(folder):
+    cv2.imwrite(str(folder / "float.tiff"), np.full((8, 8, 3), 0.5, np.float32))
+
+
+def truncated_png(folder):
+    cv2.imwrite(str(folder / "whole.png"), np.full((16, 16, 3), 90, np.uint8))
+    data = (folder / "whole.png").read_bytes()
+    (folder / "whole.png").write_bytes(data[:len(data) // 2])
+
+
+#: Beyond test_assets' folders: a file whose pixels are floats, one cut off halfway.
+MORE_BAD_FOLDERS = {
+    "float pixels": (float_tiff, "background", r"float\.tiff: float32 pixels; use 8- or 16-bit"),
+    "truncated": (truncated_png, "background", r"whole\.png: cannot be decoded .*re-save it"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FOLDERS) + sorted(MORE_BAD_FOLDERS))
+def test_bad_asset_folder_is_one_line_and_writes_no_scene(tmp_path, capsys, case):
+    fill, role, pattern = {**BAD_FOLDERS, **MORE_BAD_FOLDERS}[case]
+    folder = tmp_path / "assets"
+    folder.mkdir()
+    fill(folder)
+    out = tmp_path / "out"
+    error = one_line_error(capsys, ["scene", "--seed", 0, "--index", 0, "--out", out, "--size", 32,
+                                    "--foregrounds-count", 1, f"--{role}s", folder])
+    assert re.search(pattern, error), error
+    assert not out.exists()
+
+
+def test_missing_asset_folder(tmp_path, capsys):
+    out = tmp_path / "out"
+    error = one_line_error(capsys, ["scene", "--seed", 0, "--index", 0, "--out", out,
+                                    "--backgrounds", tmp_path / "nowhere"])
+    assert "--backgrounds" in error and "no such folder" in error
+    assert not out.exists()
+
+
+# -- scene files ---------------------------------------------------------------
+
+def fill_scene(tmp_path):
+    """A valid 4x4 scene file: one white fill layer reaching 2 px past the frame."""
+    scene = tmp_path / "fill.json"
+    scene.write_text('{"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5}, "layers": '
+                     '[{"fill": [1, 1, 1, 1], "size": [8, 8], "offset": [-2, -2], "disparity_plane": [0, 0, 0.5]}]}')
+    return scene
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_scene_file_is_one_line_and_renders_nothing(tmp_path, capsys, case):
+    make, _, pattern = BAD_FILES[case]
+    scene = make(tmp_path)
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capsys, ["render", scene, "--out", out, "--quality", 0.01])
+    assert re.search(pattern, error), error
+    assert not out.parent.exists()
+
+
+@pytest.mark.parametrize("flags, pattern", [
+    (["--focus", "1.5"], r"focus_disparity = 1.5 is outside \[0, 1\]"),
+    (["--K", "-1"], r"lens.K = -1.0 is negative"),
+    (["--gamma", "0.5"], r"gamma = 0.5: use gamma >= 1"),
+    (["--blades", "2"], r"blades = 2: use 0 for a circle or >= 3"),
+])
+def test_bad_lens_flags_are_one_line_and_render_nothing(tmp_path, capsys, flags, pattern):
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capsys, ["render", fill_scene(tmp_path), "--out", out, *flags])
+    assert re.search(pattern, error), error
+    assert not out.parent.exists()
+
+
+# -- output folders ------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A complete tiny dataset, built once (3 scenes)."""
+    out = tmp_path_factory.mktemp("dataset")
+    assert main(build_args(out)) == 0
+    return out
+
+
+def test_folder_holding_another_recipe_is_refused_untouched(dataset, capsys):
+    before = digests(dataset)
+    error = one_line_error(capsys, build_args(dataset, extra=["lens.K.high=2.0"]))
+    assert "holds a dataset built with another recipe (differs in lens.K.high)" in error
+    assert digests(dataset) == before
+
+
+def test_folder_holding_other_files_is_refused_untouched(tmp_path, capsys):
+    (tmp_path / "thesis.tex").write_text("keep me")
+    error = one_line_error(capsys, build_args(tmp_path))
+    assert "is not empty and holds no dataset.json; choose an empty or new --out" in error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis.tex"]
+
+
+def test_corrupt_dataset_identity_is_refused_untouched(tmp_path, capsys):
+    (tmp_path / "dataset.json").write_text('{"format": ')
+    error = one_line_error(capsys, build_args(tmp_path))
+    assert "dataset identity" in error and "it is corrupt" in error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset.json"]
+
+
+def parent_is_a_file(tmp_path):
+    (tmp_path / "notes.txt").write_text("a file, not a folder")
+    return tmp_path / "notes.txt" / "out"
+
+
+UNWRITABLE = {  # root ignores permissions; these fail for root too
+    "parent is a file": (parent_is_a_file, r"cannot write there \(Not a directory\); choose a writable folder"),
+    "inside /proc": (lambda tmp_path: Path("/proc/datagen-test-out"),
+                     r"/proc/datagen-test-out: cannot write there \(No such file or directory\)"),
+    "out is a file": (lambda tmp_path: parent_is_a_file(tmp_path).parent, r"notes\.txt is a file; give a folder"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(UNWRITABLE))
+@pytest.mark.parametrize("command", ["build", "scene", "render"])
+def test_unwritable_output_is_one_line_before_any_work(tmp_path, capsys, case, command):
+    make, pattern = UNWRITABLE[case]
+    out = make(tmp_path)
+    argv = {"build": build_args(out),
+            "scene": ["scene", "--seed", 0, "--index", 0, "--out", out, "--size", 16, "--foregrounds-count", 1],
+            "render": ["render", fill_scene(tmp_path), "--out", out / "bokeh.exr"]}[command]
+    error = one_line_error(capsys, argv)
+    assert re.search(pattern, error), error
+
+
+# -- the disk filling up ---------------------------------------------------------
+
+class FillingDisk:
+    """From the ``full_from``-th atomic write on, each write gets half its bytes out and then
+    fails with ENOSPC, as a full device does, until ``free()``."""
+
+    def __init__(self, monkeypatch, full_from):
+        self.writes = 0
+        self.full_from = full_from
+        real = atomic.atomic_path
+
+        @contextlib.contextmanager
+        def filling(path):
+            with real(path) as tmp:
+                yield tmp
+                self.writes += 1
+                if self.full_from is not None and self.writes >= self.full_from:
+                    data = Path(tmp).read_bytes()
+                    Path(tmp).write_bytes(data[:len(data) // 2])
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        monkeypatch.setattr(atomic, "atomic_path", filling)
+
+    def free(self):
+        self.full_from = None
+
+
+def test_disk_full_mid_build_stops_with_one_line_keeps_finished_scenes_and_resumes(
+        dataset, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "filling"
+    # Writes: dataset.json, then per scene scene.exr, variant_00.exr, timings.json, scene.json.
+    # Write 7 is scene 1's variant: scene 0 completes, scene 1 is cut off in the middle.
+    disk = FillingDisk(monkeypatch, full_from=7)
+    error = one_line_error(capsys, build_args(out))
+    assert re.search(r"scene 1: no space left on the device; free space and rerun the same command", error)
+    assert not list(out.rglob(".tmp-*"))                       # no partial file anywhere
+    assert read_sidecar(out / "scene_000000") is not None      # the finished scene is kept whole
+    assert not (out / "scene_000001" / SIDECAR_NAME).exists()  # the cut-off scene is not counted done
+    assert not (out / "scene_000002").exists() and not (out / MANIFEST_NAME).exists()
+    for exr in out.rglob("*.exr"):                             # every file under a final name is whole
+        read_exr(exr)
+    assert digests(out / "scene_000000") == digests(dataset / "scene_000000")
+
+    disk.free()
+    assert main(build_args(out)) == 0
+    assert verify_dataset(out).ok
+    assert digests(out) == digests(dataset)
+
+
+def test_disk_full_while_rendering_is_one_line_and_leaves_no_file(tmp_path, capsys, monkeypatch):
+    FillingDisk(monkeypatch, full_from=1)
+    out = tmp_path / "bokeh.exr"
+    error = one_line_error(capsys, ["render", fill_scene(tmp_path), "--out", out, "--quality", 0.05])
+    assert "no space left on the device; free space and rerun the same command" in error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fill.json"]
