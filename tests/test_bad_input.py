@@ -228,13 +228,14 @@ UNWRITABLE = {  # root ignores permissions; these fail for root too
 
 
 @pytest.mark.parametrize("case", sorted(UNWRITABLE))
-@pytest.mark.parametrize("command", ["build", "scene", "render"])
-def test_unwritable_output_is_one_line_before_any_work(tmp_path, capsys, case, command):
+@pytest.mark.parametrize("command", ["build", "scene", "render", "inspect"])
+def test_unwritable_output_is_one_line_before_any_work(dataset, tmp_path, capsys, case, command):
     make, pattern = UNWRITABLE[case]
     out = make(tmp_path)
     argv = {"build": build_args(out),
             "scene": ["scene", "--seed", 0, "--index", 0, "--out", out, "--size", 16, "--foregrounds-count", 1],
-            "render": ["render", fill_scene(tmp_path), "--out", out / "bokeh.exr"]}[command]
+            "render": ["render", fill_scene(tmp_path), "--out", out / "bokeh.exr"],
+            "inspect": ["inspect", dataset / "scene_000000", "--sheet", out / "sheet.png"]}[command]
     error = one_line_error(capsys, argv)
     assert re.search(pattern, error), error
 

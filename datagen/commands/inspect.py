@@ -15,6 +15,7 @@ from pathlib import Path
 from datagen.build.layout import SCENE_FILE, read_sidecar, scene_dir
 from datagen.build.manifest import IDENTITY_NAME, read_manifest
 from datagen.errors import UserError
+from datagen.io.atomic import make_output_folder
 
 #: Scenes listed one per line for a dataset; the rest are counted.
 _LISTED_SCENES = 20
@@ -32,6 +33,8 @@ def run(args) -> int:
     path = Path(args.path)
     if not path.is_dir():
         raise UserError(f"{path} is not a folder; give a scene folder or a dataset folder")
+    if args.sheet:
+        make_output_folder(Path(args.sheet).parent, "--sheet")
     if (path / IDENTITY_NAME).is_file():
         folder = _print_dataset(path, args.scene)
     else:
