@@ -14,6 +14,7 @@ from conftest import LOW_BUDGET, assert_every_output_finite_and_in_range, backgr
 from datagen.assets import load_library
 from datagen.build.scene_job import HALF_MAX, _to_half
 from datagen.build.targets import iunet_targets
+from datagen.cli import main
 from datagen.io.exr import read_exr, write_exr
 from datagen.sampler import SamplerConfig, sample_scene
 from renderers import edge_analysis
@@ -333,3 +334,31 @@ def test_colour_difference_on_the_edges_of_its_domain(case):
     for rendering in (edge_analysis.real_rendering, edge_analysis.scattering_rendering):
         values = rendering(case, alpha, beta)
         assert np.isfinite(values).all() and values.min() >= 0.0 and values.max() <= 1.0 + 1e-15
+
+
+# -- through the build and its writers ---------------------------------------------
+
+def test_build_writes_an_exact_in_focus_variant_and_a_finite_K200_one(tmp_path):
+    # Variant 0: K = 0, d_f = 0, gamma 1; variant 1: K = 200, d_f = 1, gamma 5 (grid draws).
+    out = tmp_path / "extremes"
+    grids = ['lens.K={dist="grid", low=0, high=200, count=2}', "lens.K_max=200.0",
+             'lens.focus_range="absolute"', 'lens.focus_disparity={dist="grid", low=0, high=1, count=2}',
+             'lens.gamma={dist="grid", low=1, high=5, count=2}']
+    argv = ["build", "--scenes", "1", "--out", str(out), "--size", "16", "--workers", "1", "--no-progress"]
+    for item in ["variants=2", "scene.n_foregrounds=3", "render.quality=0.01", "corruption.count=1", *grids]:
+        argv += ["--set", item]
+    assert main(argv) == 0
+    scene, _ = read_exr(out / "scene_000000" / "scene.exr")
+    sharp, _ = read_exr(out / "scene_000000" / "variant_00.exr")
+    np.testing.assert_array_equal(sharp["bokeh_linear"], scene["aif_linear"])
+    np.testing.assert_array_equal(sharp["classical"], scene["aif_linear"])
+    np.testing.assert_array_equal(sharp["image"], scene["aif_linear"])
+    assert not (sharp["defocus"].any() or sharp["defocus_dilated"].any() or sharp["error_map"].any())
+    blurred, attributes = read_exr(out / "scene_000000" / "variant_01.exr")
+    assert (attributes["K"], attributes["focus_disparity"], attributes["gamma"]) == (200.0, 1.0, 5.0)
+    for name, values in blurred.items():
+        assert np.isfinite(values).all(), name
+    assert np.all(blurred["defocus"] <= 0.0) and np.all(blurred["defocus_dilated"] >= blurred["defocus"])
+    assert 0.0 <= blurred["error_map"].min() and blurred["error_map"].max() <= 1.0
+    linear = blurred["bokeh_linear"].astype(np.float32)
+    np.testing.assert_allclose(blurred["bokeh"].astype(np.float32), linear ** (1 / 5), rtol=2e-3, atol=1e-3)
