@@ -43,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import tempfile
+    import time
 
     from datagen.bench.report import REPO_ROOT, markdown_table, write_section
     from datagen.errors import UserError
@@ -76,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     cases += experiment.sampled_cases(args.scenes, args.size, master_seed=args.seed)
     out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="datagen-verify-mitsuba-"))
 
+    started = time.perf_counter()
     results = []
     for number, case in enumerate(cases):
         result = experiment.run_case(case, spp=args.spp, tracer_samples=args.tracer_samples,
@@ -93,17 +95,20 @@ def run(args: argparse.Namespace) -> int:
     sections = [table]
     if args.teeth:
         teeth_header, teeth_rows = experiment.teeth_table(results)
-        teeth = markdown_table(teeth_header, teeth_rows)
-        print("\nDeliberately broken tracer inputs (must fail):\n" + teeth)
-        sections.append("Deliberately broken tracer inputs (must fail, ratio > "
-                        f"{experiment.RATIO_LIMIT}):\n\n" + teeth)
+        caught = sum(not comparison.passed for result in results for comparison in result.perturbed.values())
+        tried = sum(len(result.perturbed) for result in results)
+        teeth = (f"Deliberately broken tracer inputs (must fail, ratio > {experiment.RATIO_LIMIT}): "
+                 f"caught {caught} of {tried}.\n\n" + markdown_table(teeth_header, teeth_rows))
+        print("\n" + teeth)
+        sections.append(teeth)
     failed = [result.case.name for result in results if not result.comparison.passed]
     print(f"\ndifference PNGs: {out}")
     command = (f"datagen verify mitsuba --scenes {args.scenes} --size {args.size} --spp {args.spp}"
                + (" --teeth" if args.teeth else "") + "".join(f" {path}" for path in args.scene_files))
     if args.write_docs:
         summary = (f"`{command}`: {len(results) - len(failed)} of {len(results)} scenes pass "
-                   f"(ratio <= {experiment.RATIO_LIMIT}).")
+                   f"(ratio <= {experiment.RATIO_LIMIT}); the run took "
+                   f"{(time.perf_counter() - started) / 60:.1f} min.")
         write_section(DOCS_SECTION, "\n\n".join([summary, *sections]), REPO_ROOT / "docs" / "verification.md")
     if failed:
         print(f"FAILED: ratio > {experiment.RATIO_LIMIT} on {', '.join(failed)}", file=sys.stderr)

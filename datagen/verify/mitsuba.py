@@ -279,7 +279,7 @@ def teeth_table(results: list[CaseResult]) -> tuple[list[str], list[list]]:
     for result in results:
         if not result.perturbed:
             continue
-        cells = [f"{result.perturbed[name].ratio:.2f}" + ("" if result.perturbed[name].passed else " (caught)")
+        cells = [f"{result.perturbed[name].ratio:.3f}" + ("" if result.perturbed[name].passed else " (caught)")
                  for name in PERTURBATIONS]
         rows.append([result.case.name, describe_lens(result.case.lens), f"{result.comparison.ratio:.3f}", *cells])
     return header, rows
