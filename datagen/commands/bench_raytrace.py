@@ -68,7 +68,7 @@ def run(args) -> int:
             clock, cpu = time.perf_counter(), time.process_time()
             result = render(scene, lens, RayBudget(quality=factor * DEFAULT_QUALITY, seed=1))
             seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
-            ours.append((seconds, psnr_display(result.linear, reference)))
+            ours.append((seconds, psnr_display(result.linear, reference), cpu))
             rows.append([label, "raytrace", f"quality {factor * DEFAULT_QUALITY:g}",
                          f"{result.stats['samples_per_pixel']['mean']:.1f}", seconds, cpu, ours[-1][1]])
             print(rows[-1], flush=True)
@@ -77,26 +77,28 @@ def run(args) -> int:
             clock, cpu = time.perf_counter(), time.process_time()
             image = render_grid(scene, lens, size)
             seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
-            grid.append((seconds, psnr_display(image, reference)))
+            grid.append((seconds, psnr_display(image, reference), cpu))
             rows.append([label, "grid baseline", f"{size}x{size}", "-", seconds, cpu, grid[-1][1]])
             print(rows[-1], flush=True)
-        for target in TARGETS_DB:
-            ours_t, grid_t = time_to_reach(ours, target), time_to_reach(grid, target)
-            ratio = f"{grid_t / ours_t:.1f}x" if ours_t and grid_t else "-"
-            summary.append([label, f"{target:g} dB", _seconds(ours_t), _seconds(grid_t), ratio])
-        best_grid_time, best_grid_psnr = max(grid, key=lambda p: p[1])
-        ours_at_best = time_to_reach(ours, best_grid_psnr)
-        summary.append([label, f"baseline's best, {best_grid_psnr:.1f} dB", _seconds(ours_at_best),
-                        _seconds(best_grid_time),
-                        f"{best_grid_time / ours_at_best:.1f}x" if ours_at_best else "-"])
+        best_grid_psnr = max(p[1] for p in grid)
+        for target, name in [(t, f"{t:g} dB") for t in TARGETS_DB] + \
+                [(best_grid_psnr, f"baseline's best, {best_grid_psnr:.1f} dB")]:
+            row = [label, name]
+            for clock in (0, 2):  # wall, then CPU seconds
+                ours_t = time_to_reach([(p[clock], p[1]) for p in ours], target)
+                grid_t = time_to_reach([(p[clock], p[1]) for p in grid], target)
+                row += [_seconds(ours_t), _seconds(grid_t),
+                        f"{grid_t / ours_t:.1f}x" if ours_t and grid_t else "-"]
+            summary.append(row)
     memory = _peak_memory_1024()
     text = "\n\n".join([
         f"Scene: default sampler, 36 foregrounds (master seed 0, scene 0), {args.size}x{args.size}, "
         f"K = 30, d_f = {focus:.3f} (middle of the scene's disparity range), gamma 2.2. Reference: "
         f"the ray tracer at {REFERENCE_FACTOR}x the default quality ({REFERENCE_FACTOR * DEFAULT_QUALITY:g}), "
         "another seed. PSNR on the display image clip(linear^(1/2.2), 0, 1), peak 1. "
-        "Time to reach (wall seconds): log-time interpolated between the swept budgets; '-' = not reached.",
-        markdown_table(["aperture", "target", "ray tracer (s)", "grid baseline (s)", "speed-up"], summary),
+        "Time to reach: log-time interpolated between the swept budgets; '-' = not reached.",
+        markdown_table(["aperture", "target", "ray tracer wall s", "baseline wall s", "speed-up (wall)",
+                        "ray tracer CPU s", "baseline CPU s", "speed-up (CPU)"], summary),
         markdown_table(["aperture", "renderer", "budget", "rays/pixel", "wall s", "CPU s (all threads)",
                         "PSNR (dB)"], rows),
         f"Load average (1 min) at the end of the sweep: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
