@@ -41,10 +41,10 @@ def build_args(out, scenes=3, extra=(), flags=()):
     return args + list(flags)
 
 
-def one_line_error(capsys, argv) -> str:
+def one_line_error(capfd, argv) -> str:
     """Run the CLI; assert status 2 and a single ``datagen: error:`` line; return it."""
     status = main([str(arg) for arg in argv])
-    error = capsys.readouterr().err.strip()
+    error = capfd.readouterr().err.strip()
     assert status == 2, error
     assert error.startswith("datagen: error: ") and "\n" not in error, error
     return error
@@ -101,11 +101,11 @@ BAD_RECIPES = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_RECIPES))
-def test_bad_recipe_or_flag_is_one_line_and_creates_no_folder(tmp_path, capsys, case):
+def test_bad_recipe_or_flag_is_one_line_and_creates_no_folder(tmp_path, capfd, case):
     flags, pattern = BAD_RECIPES[case]
     flags = flags(tmp_path) if callable(flags) else flags
     out = tmp_path / "out"
-    error = one_line_error(capsys, build_args(out, flags=[str(flag) for flag in flags]))
+    error = one_line_error(capfd, build_args(out, flags=[str(flag) for flag in flags]))
     assert re.search(pattern, error), error
     assert not out.exists()
 
@@ -130,21 +130,21 @@ MORE_BAD_FOLDERS = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_FOLDERS) + sorted(MORE_BAD_FOLDERS))
-def test_bad_asset_folder_is_one_line_and_writes_no_scene(tmp_path, capsys, case):
+def test_bad_asset_folder_is_one_line_and_writes_no_scene(tmp_path, capfd, case):
     fill, role, pattern = {**BAD_FOLDERS, **MORE_BAD_FOLDERS}[case]
     folder = tmp_path / "assets"
     folder.mkdir()
     fill(folder)
     out = tmp_path / "out"
-    error = one_line_error(capsys, ["scene", "--seed", 0, "--index", 0, "--out", out, "--size", 32,
+    error = one_line_error(capfd, ["scene", "--seed", 0, "--index", 0, "--out", out, "--size", 32,
                                     "--foregrounds-count", 1, f"--{role}s", folder])
     assert re.search(pattern, error), error
     assert not out.exists()
 
 
-def test_missing_asset_folder(tmp_path, capsys):
+def test_missing_asset_folder(tmp_path, capfd):
     out = tmp_path / "out"
-    error = one_line_error(capsys, ["scene", "--seed", 0, "--index", 0, "--out", out,
+    error = one_line_error(capfd, ["scene", "--seed", 0, "--index", 0, "--out", out,
                                     "--backgrounds", tmp_path / "nowhere"])
     assert "--backgrounds" in error and "no such folder" in error
     assert not out.exists()
@@ -161,11 +161,11 @@ def fill_scene(tmp_path):
 
 
 @pytest.mark.parametrize("case", sorted(BAD_FILES))
-def test_bad_scene_file_is_one_line_and_renders_nothing(tmp_path, capsys, case):
+def test_bad_scene_file_is_one_line_and_renders_nothing(tmp_path, capfd, case):
     make, _, pattern = BAD_FILES[case]
     scene = make(tmp_path)
     out = tmp_path / "render" / "bokeh.exr"
-    error = one_line_error(capsys, ["render", scene, "--out", out, "--quality", 0.01])
+    error = one_line_error(capfd, ["render", scene, "--out", out, "--quality", 0.01])
     assert re.search(pattern, error), error
     assert not out.parent.exists()
 
@@ -176,9 +176,9 @@ def test_bad_scene_file_is_one_line_and_renders_nothing(tmp_path, capsys, case):
     (["--gamma", "0.5"], r"gamma = 0.5: use gamma >= 1"),
     (["--blades", "2"], r"blades = 2: use 0 for a circle or >= 3"),
 ])
-def test_bad_lens_flags_are_one_line_and_render_nothing(tmp_path, capsys, flags, pattern):
+def test_bad_lens_flags_are_one_line_and_render_nothing(tmp_path, capfd, flags, pattern):
     out = tmp_path / "render" / "bokeh.exr"
-    error = one_line_error(capsys, ["render", fill_scene(tmp_path), "--out", out, *flags])
+    error = one_line_error(capfd, ["render", fill_scene(tmp_path), "--out", out, *flags])
     assert re.search(pattern, error), error
     assert not out.parent.exists()
 
@@ -193,23 +193,23 @@ def dataset(tmp_path_factory):
     return out
 
 
-def test_folder_holding_another_recipe_is_refused_untouched(dataset, capsys):
+def test_folder_holding_another_recipe_is_refused_untouched(dataset, capfd):
     before = digests(dataset)
-    error = one_line_error(capsys, build_args(dataset, extra=["lens.K.high=2.0"]))
+    error = one_line_error(capfd, build_args(dataset, extra=["lens.K.high=2.0"]))
     assert "holds a dataset built with another recipe (differs in lens.K.high)" in error
     assert digests(dataset) == before
 
 
-def test_folder_holding_other_files_is_refused_untouched(tmp_path, capsys):
+def test_folder_holding_other_files_is_refused_untouched(tmp_path, capfd):
     (tmp_path / "thesis.tex").write_text("keep me")
-    error = one_line_error(capsys, build_args(tmp_path))
+    error = one_line_error(capfd, build_args(tmp_path))
     assert "is not empty and holds no dataset.json; choose an empty or new --out" in error
     assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis.tex"]
 
 
-def test_corrupt_dataset_identity_is_refused_untouched(tmp_path, capsys):
+def test_corrupt_dataset_identity_is_refused_untouched(tmp_path, capfd):
     (tmp_path / "dataset.json").write_text('{"format": ')
-    error = one_line_error(capsys, build_args(tmp_path))
+    error = one_line_error(capfd, build_args(tmp_path))
     assert "dataset identity" in error and "it is corrupt" in error
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset.json"]
 
@@ -229,14 +229,14 @@ UNWRITABLE = {  # root ignores permissions; these fail for root too
 
 @pytest.mark.parametrize("case", sorted(UNWRITABLE))
 @pytest.mark.parametrize("command", ["build", "scene", "render", "inspect"])
-def test_unwritable_output_is_one_line_before_any_work(dataset, tmp_path, capsys, case, command):
+def test_unwritable_output_is_one_line_before_any_work(dataset, tmp_path, capfd, case, command):
     make, pattern = UNWRITABLE[case]
     out = make(tmp_path)
     argv = {"build": build_args(out),
             "scene": ["scene", "--seed", 0, "--index", 0, "--out", out, "--size", 16, "--foregrounds-count", 1],
             "render": ["render", fill_scene(tmp_path), "--out", out / "bokeh.exr"],
             "inspect": ["inspect", dataset / "scene_000000", "--sheet", out / "sheet.png"]}[command]
-    error = one_line_error(capsys, argv)
+    error = one_line_error(capfd, argv)
     assert re.search(pattern, error), error
 
 
@@ -268,12 +268,12 @@ class FillingDisk:
 
 
 def test_disk_full_mid_build_stops_with_one_line_keeps_finished_scenes_and_resumes(
-        dataset, tmp_path, capsys, monkeypatch):
+        dataset, tmp_path, capfd, monkeypatch):
     out = tmp_path / "filling"
     # Writes: dataset.json, then per scene scene.exr, variant_00.exr, timings.json, scene.json.
     # Write 7 is scene 1's variant: scene 0 completes, scene 1 is cut off in the middle.
     disk = FillingDisk(monkeypatch, full_from=7)
-    error = one_line_error(capsys, build_args(out))
+    error = one_line_error(capfd, build_args(out))
     assert re.search(r"scene 1: no space left on the device; free space and rerun the same command", error)
     assert not list(out.rglob(".tmp-*"))                       # no partial file anywhere
     assert read_sidecar(out / "scene_000000") is not None      # the finished scene is kept whole
@@ -289,9 +289,9 @@ def test_disk_full_mid_build_stops_with_one_line_keeps_finished_scenes_and_resum
     assert digests(out) == digests(dataset)
 
 
-def test_disk_full_while_rendering_is_one_line_and_leaves_no_file(tmp_path, capsys, monkeypatch):
+def test_disk_full_while_rendering_is_one_line_and_leaves_no_file(tmp_path, capfd, monkeypatch):
     FillingDisk(monkeypatch, full_from=1)
     out = tmp_path / "bokeh.exr"
-    error = one_line_error(capsys, ["render", fill_scene(tmp_path), "--out", out, "--quality", 0.05])
+    error = one_line_error(capfd, ["render", fill_scene(tmp_path), "--out", out, "--quality", 0.05])
     assert "no space left on the device; free space and rerun the same command" in error
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fill.json"]

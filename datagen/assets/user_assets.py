@@ -33,7 +33,13 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 def _decode(path: Path, role: str) -> np.ndarray:
     """Linear RGB (background) or premultiplied linear RGBA (foreground), float32."""
     flags = cv2.IMREAD_UNCHANGED if role == "foreground" else cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH
-    image = cv2.imread(str(path), flags)
+    # OpenCV logs its own decoder errors to stderr; the one line below replaces them.
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        image = cv2.imread(str(path), flags)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if image is None:
         raise UserError(f"{path}: cannot be decoded as an image (empty, corrupt or unsupported file); "
                         "remove it or re-save it as PNG")
