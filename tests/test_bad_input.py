@@ -81,6 +81,7 @@ BAD_RECIPES = {
     "quality 0": (["--set", "render.quality=0"], r"render\.quality = 0.0: use a quality > 0"),
     "negative foregrounds": (["--set", "scene.n_foregrounds=-1"], r"scene\.n_foregrounds = -1"),
     "wrong type": (["--set", "variants=\"many\""], r"variants must be an integer, got 'many'"),
+    "NaN value": (["--set", "lens.gamma.low=nan"], r"lens\.gamma\.low must be a finite number, got nan"),
     "unknown distribution": (["--set", "lens.K.dist=\"normal\""], r"lens\.K\.dist = 'normal'; use one of"),
     "loguniform from 0": (["--set", "lens.K={dist=\"loguniform\", low=0, high=3}"],
                           r"lens\.K\.low = 0.0: a loguniform needs low > 0"),
