@@ -30,7 +30,7 @@ it: pixel (i, j) is the mean over ``[j, j+1) x [i, i+1)``, centre
 
 Disparity and depth. ``Z = D0 / d`` with ``D0 = 1000``: disparity 1 (nearest)
 is at Z = D0 and d -> 0 goes to infinity (d = 0 itself is refused). A layer's
-plane ``d = a x + b y + c`` is then ``1/Z = a x + b y + c``; substituting the
+plane ``d = a x + b y + c`` is then ``D0 / Z = a x + b y + c``; substituting the
 projection and multiplying by Z gives ``a f X + b f Y + (a c_x + b c_y + c) Z
 = D0``, a true 3D plane.
 
@@ -227,6 +227,11 @@ def _overlap_corners(near: Layer, far: Layer):
     x0, y0, x1, y1 = max(nx0, fx0), max(ny0, fy0), min(nx1, fx1), min(ny1, fy1)
     if x0 >= x1 or y0 >= y1:
         return None
+    return _rect_corners(x0, y0, x1, y1)
+
+
+def _rect_corners(x0, y0, x1, y1):
+    """(xs, ys) of a rectangle's four corners: where a plane's extremes over it lie."""
     return np.array([x0, x1, x0, x1], np.float64), np.array([y0, y0, y1, y1], np.float64)
 
 
@@ -245,8 +250,9 @@ def _split_samples(spp: int, pixel_count: int) -> list[int]:
 def scene_dict(mi, scene: Scene, lens: Lens, planes) -> dict:
     """The Mitsuba scene (a ``mi.load_dict`` dict) of ``scene`` through ``lens``, layer k on ``planes[k]``."""
     camera = ThinLensCamera.for_scene(scene, lens)
-    nearest = max(max(_plane_at(plane, *_grid_corners(layer))) for plane, layer in zip(planes, scene.layers))
-    farthest = min(min(_plane_at(plane, *_grid_corners(layer))) for plane, layer in zip(planes, scene.layers))
+    corner_disparities = np.concatenate([_plane_at(plane, *_rect_corners(*layer.bounds))
+                                         for plane, layer in zip(planes, scene.layers)])
+    nearest, farthest = float(corner_disparities.max()), float(corner_disparities.min())
     bounces = len(scene.layers) + 2  # each pass-through of a mask is a bounce; no Russian roulette
     description = {
         "type": "scene",
@@ -272,11 +278,6 @@ def scene_dict(mi, scene: Scene, lens: Lens, planes) -> dict:
         if mesh is not None:
             description[f"layer{index:03d}"] = mesh
     return description
-
-
-def _grid_corners(layer: Layer):
-    x0, y0, x1, y1 = layer.bounds
-    return np.array([x0, x1, x0, x1], np.float64), np.array([y0, y0, y1, y1], np.float64)
 
 
 def _layer_mesh(mi, layer: Layer, plane, camera: ThinLensCamera, name: str):
