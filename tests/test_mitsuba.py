@@ -132,8 +132,8 @@ def test_defocused_edge_matches_the_disc_closed_form(focus_disparity):
     def chi_squared(assumed_radius):
         expected = _disc_fraction_left_of((edge - film_x) / assumed_radius).mean(axis=1)
         variance = np.maximum(expected * (1.0 - expected), 1e-12) / spp  # each sample is 0 or 1
-        blurred = (expected > 1e-6) & (expected < 1.0 - 1e-6)
-        return float(np.mean((profile - expected[None, :]) ** 2 / variance, where=np.broadcast_to(blurred, profile.shape)))
+        blurred = np.broadcast_to((expected > 1e-6) & (expected < 1.0 - 1e-6), profile.shape)
+        return float(np.mean((profile - expected) ** 2 / variance, where=blurred))
 
     assert chi_squared(radius) < 1.5
     assert chi_squared(1.1 * radius) > 3.0  # a 10 % error in the radius is visible
