@@ -12,8 +12,8 @@ best of --repeats, after a warm-up that compiles) and, for the circle,
 ``renderers.scatter_reference`` once; prints and writes the table into the
 ``classical`` section of docs/benchmarks.md. Wall-clock seconds depend on
 what else runs on the machine, so the CPU seconds of the process and the
-1-minute load average are reported too, and the speed ratio is taken
-within the same run.
+1-minute load average are reported too, and the speed ratios (wall and
+CPU) are taken within the same run.
 """
 from __future__ import annotations
 
@@ -83,16 +83,16 @@ def run(args: argparse.Namespace) -> int:
             (fast, _), wall, cpu = min(runs, key=lambda run: run[1])
             row = [name, aperture_name, wall, cpu]
             if aperture.is_circle and not args.no_reference:
-                (reference, _), reference_wall, _ = _timed(scatter_render_reference, image, defocus,
-                                                            gamma, aperture)
-                row += [reference_wall, reference_wall / wall, float(np.abs(fast - reference).max())]
+                (reference, _), reference_wall, reference_cpu = _timed(
+                    scatter_render_reference, image, defocus, gamma, aperture)
+                row += [reference_wall, reference_cpu, reference_wall / wall, reference_cpu / cpu,
+                        float(np.abs(fast - reference).max())]
             else:
-                row += ["-", "-", "-"]
+                row += ["-"] * 5
             rows.append(row)
-            print(markdown_table(["defocus", "aperture", "fast s", "fast CPU s", "reference s",
-                                  "ratio", "max |fast - ref|"], [row]).splitlines()[-1], flush=True)
+            print(" | ".join(str(value) for value in row), flush=True)
     header = ["defocus", "aperture", "Alg. 2 + 3 wall s (best)", "CPU s", "NumPy reference wall s",
-              "speed ratio", "max |fast - ref|"]
+              "reference CPU s", "wall ratio", "CPU ratio", "max |fast - ref|"]
     table = markdown_table(header, rows)
     load = os.getloadavg()[0]
     text = (f"Alg. 2 + Alg. 3 (`renderers.scatter.scatter_render`) at {args.size} x {args.size}, "
@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
             f"the NumPy scatter-form reference (`renderers.scatter_reference`) in the same run. "
             f"Best of {args.repeats} runs after compilation. 1-minute load average at the end: "
             f"{load:.1f} on {os.cpu_count()} cores (other jobs share the machine, so wall seconds are "
-            f"inflated; CPU s / threads is the time without them).\n\n{table}\n\n"
+            f"inflated; CPU s / threads estimates the time without them). The CPU ratio compares "
+            f"work (the reference is single-threaded NumPy).\n\n{table}\n\n"
             f"Command: `datagen bench classical --size {args.size} --radius {args.radius:g} "
             f"--repeats {args.repeats}`")
     print(f"\nload average {load:.1f}")
