@@ -42,6 +42,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from datagen.assets import load_library
+from datagen.sampler import SamplerConfig, sample_scene
 from renderers.color import to_display
 from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
 from renderers.raytrace import RayBudget, render
@@ -133,21 +135,17 @@ def describe_lens(lens: Lens) -> str:
     return f"K={lens.K:.1f} d_f={lens.focus_disparity:.3f}"
 
 
-def sampled_cases(count: int, size: int, master_seed: int = 0, first_index: int = 0,
-                  n_foregrounds: int | tuple[int, int] = 36) -> list[BiasCase]:
-    """``count`` scenes of the Sec. 3 sampler at ``size`` px, each with the next lens family.
+def sampled_cases(count: int, size: int, master_seed: int = 0) -> list[BiasCase]:
+    """Scenes 0 .. count-1 of the Sec. 3 sampler at ``size`` px, scene i with lens family i mod 4.
 
     Foregrounds stop at disparity 0.9 so that "d_f in front" has room in front.
     """
-    from datagen.assets import load_library
-    from datagen.sampler import SamplerConfig, sample_scene
-
     library = load_library()
     # K_max bounds the background's slope and sets the margin for the large-K lens.
     config = SamplerConfig(width=size, height=size, K_max=LARGE_K_FRACTION * size,
-                           foreground_disparity_max=0.9, n_foregrounds=n_foregrounds)
+                           foreground_disparity_max=0.9)
     cases = []
-    for index in range(first_index, first_index + count):
+    for index in range(count):
         scene = sample_scene(config, master_seed, index, library).scene
         family = LENS_FAMILIES[index % len(LENS_FAMILIES)]
         cases.append(BiasCase(f"sampled-{index}", scene, lens_for(scene, family), family))
