@@ -11,6 +11,7 @@ import contextlib
 import errno
 import hashlib
 import os
+import pickle
 import re
 from pathlib import Path
 
@@ -22,8 +23,12 @@ from test_scene_file import BAD_FILES
 
 from datagen.build.layout import SIDECAR_NAME, TIMINGS_NAME, read_sidecar
 from datagen.build.manifest import MANIFEST_NAME
+from datagen.build.recipe import load_recipe
+from datagen.build.runner import describe_failure, run_build
+from datagen.build.scene_job import BuildJob
 from datagen.build.verify import verify_dataset
 from datagen.cli import main
+from datagen.errors import UserError
 from datagen.io import atomic
 from datagen.io.exr import read_exr
 
@@ -288,6 +293,25 @@ def test_disk_full_mid_build_stops_with_one_line_keeps_finished_scenes_and_resum
     assert main(build_args(out)) == 0
     assert verify_dataset(out).ok
     assert digests(out) == digests(dataset)
+
+
+def test_disk_full_reported_by_a_worker_stops_the_build_and_its_runner(tmp_path):
+    # What a pool or Dask worker sends back: describe_failure of its OSError, pickled.
+    def execute(job, indices, fault):
+        try:
+            for index in indices:
+                failure = describe_failure(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+                yield index, pickle.loads(pickle.dumps(failure))
+                asked.append(index)
+        finally:
+            closed.append(True)
+
+    asked, closed = [], []
+    job = BuildJob(str(tmp_path / "out"), load_recipe("default", TINY, size=16))
+    with pytest.raises(UserError, match=r"^scene 0: no space left on the device; free space and rerun"):
+        run_build(job, 3, execute, progress=False)
+    assert closed and not asked  # stopped at the first full-disk failure; the runner was closed
+    assert not (tmp_path / "out" / MANIFEST_NAME).exists()
 
 
 def test_disk_full_while_rendering_is_one_line_and_leaves_no_file(tmp_path, capfd, monkeypatch):
