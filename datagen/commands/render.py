@@ -52,7 +52,8 @@ def add_arguments(parser):
     parser.add_argument("--out", type=Path, required=True, help="output .exr; the PNG goes beside it")
     parser.add_argument("--renderer", choices=sorted(RENDERERS), default="raytrace")
     parser.add_argument("--quality", type=float, default=DEFAULT_QUALITY,
-                        help=f"ray tracer: rays per square pixel of blurred footprint (default {DEFAULT_QUALITY})")
+                        help=f"ray tracer: pilot rays per square pixel of blurred footprint; the error-driven "
+                             f"second pass adds twice as many (default {DEFAULT_QUALITY})")
     parser.add_argument("--seed", type=int, default=0, help="sample seed (ray tracer, mitsuba)")
     parser.add_argument("--spp", type=int, default=1024, help="mitsuba: samples per pixel")
     parser.add_argument("--grid-size", type=int, default=51, help="grid baseline: N x N aperture grid")
