@@ -203,3 +203,13 @@ def test_hdr_above_half_range_is_clamped_never_inf(tmp_path):
     assert float(scene["aif_linear"].max()) == 65504.0
     for array in (scene["aif_linear"], variant["bokeh_linear"], variant["bokeh"], variant["classical"]):
         assert np.all(np.isfinite(array)) and array.max() <= 65504.0
+
+
+def test_verify_reports_a_scene_the_build_failed(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("DATAGEN_FAULT", "raise:1")  # datagen.build.faults test hook
+    out = tmp_path / "failed"
+    assert main(cli_args(out, scenes=2)) == 1
+    monkeypatch.delenv("DATAGEN_FAULT")
+    capsys.readouterr()
+    assert main(["verify", str(out)]) == 1
+    assert "scene_000001: missing, the build failed" in capsys.readouterr().out

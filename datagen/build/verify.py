@@ -3,8 +3,9 @@
 For every file the manifest lists: it exists (else *missing*), has the
 recorded size (shorter: *truncated*) and sha256 (else *corrupt*), and opens
 (EXR stacks are read whole and must hold only finite values; sidecars must
-parse). The manifest must agree with the dataset identity, and every scene
-must hold its sidecar, scene stack and one stack per variant.
+parse). The manifest must agree with the dataset identity, a scene the
+build recorded as failed is reported missing, and every scene must hold its
+sidecar, scene stack and one stack per variant.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.build.layout import SCENE_FILE, SIDECAR_NAME, variant_file
+from datagen.build.layout import SCENE_FILE, SIDECAR_NAME, scene_dir, variant_file
 from datagen.build.manifest import IDENTITY_NAME, file_sha256, read_manifest
 from datagen.io.exr import read_exr
 
@@ -35,8 +36,8 @@ class VerifyReport:
     def verdict(self) -> str:
         if self.ok:
             return f"OK: {self.root}: {self.scenes} scenes, {self.files} files, all checksums match"
-        return (f"FAILED: {self.root}: {len(self.problems)} problems in {len(self.bad_scenes)} of "
-                f"{self.scenes} scenes; rerun datagen build with the same arguments to rebuild them")
+        return (f"FAILED: {self.root}: {len(self.problems)} problems in {len(self.bad_scenes)} "
+                f"scenes (or dataset files); rerun datagen build with the same arguments to rebuild them")
 
 
 def verify_dataset(root: str | os.PathLike) -> VerifyReport:
@@ -46,6 +47,9 @@ def verify_dataset(root: str | os.PathLike) -> VerifyReport:
     report = VerifyReport(root=str(root), scenes=len(manifest.get("scenes", [])))
     _check_identity(root, manifest, report)
     listed = manifest["files"]
+    for failure in manifest.get("failures", []):
+        _problem(report, scene_dir(failure["index"]),
+                 f"{scene_dir(failure['index'])}: missing, the build failed: {failure.get('error', '?')}")
     variants = int(manifest.get("counts", {}).get("variants_per_scene", 0))
     for scene in manifest.get("scenes", []):
         expected = [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(variants)]
