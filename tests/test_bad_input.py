@@ -10,6 +10,7 @@ by making every atomic write from the Nth on run out of space halfway.
 import contextlib
 import errno
 import hashlib
+import json
 import os
 import pickle
 import re
@@ -158,11 +159,15 @@ def test_missing_asset_folder(tmp_path, capfd):
 
 # -- scene files ---------------------------------------------------------------
 
-def fill_scene(tmp_path):
-    """A valid 4x4 scene file: one white fill layer reaching 2 px past the frame."""
+#: One white fill layer reaching 2 px past a 4x4 frame.
+WHITE_FILL = {"fill": [1, 1, 1, 1], "size": [8, 8], "offset": [-2, -2], "disparity_plane": [0, 0, 0.5]}
+
+
+def fill_scene(tmp_path, layers=(WHITE_FILL,)):
+    """A 4x4 scene file with a lens and ``layers`` (valid by default)."""
     scene = tmp_path / "fill.json"
-    scene.write_text('{"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5}, "layers": '
-                     '[{"fill": [1, 1, 1, 1], "size": [8, 8], "offset": [-2, -2], "disparity_plane": [0, 0, 0.5]}]}')
+    scene.write_text(json.dumps({"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5},
+                                 "layers": list(layers)}))
     return scene
 
 
@@ -172,6 +177,17 @@ def test_bad_scene_file_is_one_line_and_renders_nothing(tmp_path, capfd, case):
     scene = make(tmp_path)
     out = tmp_path / "render" / "bokeh.exr"
     error = one_line_error(capfd, ["render", scene, "--out", out, "--quality", 0.01])
+    assert re.search(pattern, error), error
+    assert not out.parent.exists()
+
+
+@pytest.mark.parametrize("layers, pattern", [
+    ([], r"fill\.json: layers: must be a non-empty list of layers, nearest first"),
+    ([{**WHITE_FILL, "size": [0, 8]}], r"fill\.json: layers\[0\]\.size\[0\]: must be >= 1, got 0"),
+])
+def test_scene_file_without_layers_or_with_an_empty_one_renders_nothing(tmp_path, capfd, layers, pattern):
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capfd, ["render", fill_scene(tmp_path, layers), "--out", out])
     assert re.search(pattern, error), error
     assert not out.parent.exists()
 
