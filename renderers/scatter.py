@@ -120,8 +120,11 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     radius = np.abs(defocus).astype(np.float64)
     row_reach = _row_reach(radius.max(axis=1))
     half = int(math.ceil(min(float(row_reach.max()) + TAIL_MARGIN, max(height, width))))
-    factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
-                                   aperture.blades, float(aperture.rotation))
+    if aperture.is_circle:
+        factor = np.ones((1, 1))   # k = 1: the circle's band never reads the table
+    else:
+        factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
+                                       aperture.blades, float(aperture.rotation))
     bokeh_linear = np.empty(image.shape, np.float32)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
@@ -161,17 +164,16 @@ def _row_reach(row_max_radius):
 @numba.njit(cache=True)
 def _polygon_factor_table(half_y, half_x, blades, rotation):
     """Eq. 33's k for every offset (dx, dy) of the window, indexed [dy + half_y, dx + half_x]."""
-    table = np.ones((2 * half_y + 1, 2 * half_x + 1))
-    if blades > 0:
-        for dy in range(-half_y, half_y + 1):
-            for dx in range(-half_x, half_x + 1):
-                table[dy + half_y, dx + half_x] = polygon_radius_factor(float(dx), float(dy), blades, rotation)
+    table = np.empty((2 * half_y + 1, 2 * half_x + 1))
+    for dy in range(-half_y, half_y + 1):
+        for dx in range(-half_x, half_x + 1):
+            table[dy + half_y, dx + half_x] = polygon_radius_factor(float(dx), float(dy), blades, rotation)
     return table
 
 
 @numba.njit(cache=True, inline="always")
 def _soft_step(t, table):
-    """Tabulated 0.5 + 0.5 tanh(4 t): 0 below -TAIL_MARGIN, 1 above CORE_MARGIN."""
+    """Tabulated 0.5 + 0.5 tanh(4 t) for t > -TAIL_MARGIN (callers cut the tail); 1 above CORE_MARGIN."""
     if t >= CORE_MARGIN:
         return 1.0
     position = (t + TAIL_MARGIN) * STEP_TABLE_DENSITY

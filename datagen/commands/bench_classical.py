@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             rows.append(row)
             print(" | ".join(str(value) for value in row), flush=True)
     header = ["defocus", "aperture", "Alg. 2 + 3 wall s (best)", "CPU s", "NumPy reference wall s",
-              "reference CPU s", "wall ratio", "CPU ratio", "max |fast - ref|"]
+              "reference CPU s", "wall ratio", "CPU ratio", "max abs difference"]
     table = markdown_table(header, rows)
     load = os.getloadavg()[0]
     text = (f"Alg. 2 + Alg. 3 (`renderers.scatter.scatter_render`) at {args.size} x {args.size}, "
