@@ -22,6 +22,7 @@ from renderers.color import to_display, to_linear
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
 from renderers.raytrace import RayBudget, render
+from renderers.raytrace.budget import samples_for_radius
 from renderers.raytrace.layers import hit_point
 from renderers.scatter import NORM_EPSILON, scatter_render
 from renderers.scene import MAX_PLANE_SLOPE_BLUR, Layer, Lens, Scene
@@ -52,19 +53,26 @@ def test_focal_plane_exactly_on_a_layer_keeps_that_layer_sharp():
     assert np.all(dilated[inside] == 0.0)  # the blurred background is behind: it never wins
 
 
-def test_sub_half_pixel_blur_moves_colour_by_at_most_the_overlap_of_the_disc():
-    # A radius-0.3 px blur of an opaque square: only pixels touching its border change.
+def test_sub_half_pixel_blur_moves_an_edge_by_the_mean_disc_segment():
+    # A white 4x4 square blurred by r = 0.3 px over black. A film point at distance t from a
+    # straight edge sees the segment of the disc beyond it; over the pixel, the mean
+    # fraction is (2/3) r^3 / (pi r^2) = 2 r / (3 pi), gained outside the edge, lost inside.
+    radius = 0.3
     front = constant_layer(4, 4, (1.0, 1.0, 1.0), 1.0, (4, 4), (0, 0, 0.6))
     scene = Scene(12, 12, (front, background(12, (0.0, 0.0, 0.0), 0.0, 2)))
-    lens = Lens(K=0.5, focus_disparity=0.0, gamma=1.0)  # radius 0.3 px on the square
-    traced, composite, *_ = assert_every_output_finite_and_in_range(scene, lens, RayBudget(quality=4.0))
-    change = np.abs(traced.linear - composite.linear).max(axis=2)
-    border = np.zeros((12, 12), bool)
-    border[3:9, 3:9] = True
-    border[5:7, 5:7] = False
-    assert not change[~border].any()
-    # A pixel straddles the edge over a band 0.3 px wide: at most 0.3 of it can change.
-    assert change.max() <= 0.3 + 3 * math.sqrt(0.25 / traced.plan.samples_per_pixel["min"])
+    lens = Lens(K=radius / 0.6, focus_disparity=0.0, gamma=1.0)
+    budget = RayBudget(quality=64.0)
+    traced, composite, *_ = assert_every_output_finite_and_in_range(scene, lens, budget)
+    change = np.abs(traced.linear[..., 0] - composite.linear[..., 0])
+    edges = np.zeros((12, 12), bool)   # pixels on either side of an edge, > r from its corners
+    edges[5:7, [3, 4, 7, 8]] = edges[[3, 4, 7, 8], 5:7] = True
+    reached = np.zeros((12, 12), bool)  # the square dilated by r, in whole pixels
+    reached[3:9, 3:9] = True
+    assert not change[~reached].any()   # beyond the blur: one exact ray, no change
+    assert not change[5:7, 5:7].any()   # inside the square every ray hits it
+    expected = 2 * radius / (3 * math.pi)
+    rays = int(samples_for_radius(np.array(radius), np.array(True), budget.quality)) * edges.sum()
+    assert abs(change[edges].mean() - expected) < 5 * math.sqrt(expected / rays)
 
 
 def test_blur_larger_than_the_image_spreads_a_square_by_its_area_over_the_disc():
