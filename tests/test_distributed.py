@@ -52,12 +52,14 @@ def test_dask_build_equals_local_build_byte_for_byte(ready, reference, tmp_path)
     assert digests(tmp_path) == digests(reference)
 
 
-def test_task_keys_name_the_scene_and_the_dataset(tmp_path):
+def test_task_keys_name_the_scene_the_dataset_and_the_folder(tmp_path):
     job = make_job(tmp_path)
     other_seed = BuildJob(job.out, job.recipe, SEED + 1)
+    other_folder = BuildJob(str(tmp_path / "other"), job.recipe, SEED)
     assert scene_key(job, 123).startswith("scene-000123-")
-    assert scene_key(job, 123) != scene_key(job, 124)
-    assert scene_key(job, 123) != scene_key(other_seed, 123)
+    assert scene_key(job, 123) == scene_key(make_job(tmp_path), 123)
+    assert len({scene_key(job, 123), scene_key(job, 124), scene_key(other_seed, 123),
+                scene_key(other_folder, 123)}) == 4
 
 
 def test_worker_killed_mid_build_still_gives_the_complete_dataset(ready, reference, tmp_path,
@@ -88,6 +90,15 @@ def test_scene_raising_every_time_is_recorded_and_a_rerun_completes_only_it(read
     rerun = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
     assert (rerun.built, rerun.skipped, rerun.failures) == (1, SCENES - 1, {})
     assert digests(tmp_path) == digests(reference)
+
+
+def test_scene_killing_every_worker_is_given_up_as_killed_worker_and_the_rest_complete(ready, tmp_path,
+                                                                                        monkeypatch):
+    monkeypatch.setenv("DATAGEN_FAULT", "exit:3")
+    summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    assert summary.built == SCENES - 1 and set(summary.failures) == {3}
+    assert summary.failures[3].error.startswith("KilledWorker")
+    assert all(scene_is_complete(tmp_path, index) for index in range(SCENES - 1))
 
 
 def test_cli_on_an_existing_scheduler_reports_failures_and_exits_1(ready, tmp_path, monkeypatch, capsys):

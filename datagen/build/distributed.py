@@ -6,9 +6,9 @@ scene tasks on a cluster:
 
 * ``connect("tcp://HOST:PORT")`` joins an existing scheduler;
   ``connect("local", workers)`` starts a ``LocalCluster`` of ``workers``
-  single-threaded worker processes, each with one numba thread, so that
-  workers never oversubscribe the cores.
-* One task per scene, keyed ``scene-000123-<dataset id>``, submitted with
+  single-threaded worker processes. Each scene task runs with one numba
+  thread, so that workers never oversubscribe the cores.
+* One task per scene, keyed ``scene-000123-<build id>`` (dataset and folder), submitted with
   ``pure=False`` and kept referenced until it is done. Workers write the
   scene's files straight into the output folder (a shared filesystem on a
   real cluster) and return only the small record ``build_scene`` makes.
@@ -30,7 +30,7 @@ import logging
 import re
 
 from datagen.build.manifest import dumps, identity
-from datagen.build.runner import BuildSummary, build_scene_task, describe_failure, run_build
+from datagen.build.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
 from datagen.build.scene_job import BuildJob
 from datagen.build.shard import Shard
 from datagen.errors import UserError
@@ -54,8 +54,7 @@ def connect(scheduler: str, workers: int = 2):
         # Workers log every failed attempt; the build reports each failed scene once instead.
         with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_DEATHS_ALLOWED}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.CRITICAL,
-                                   env={"NUMBA_NUM_THREADS": "1"})
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
         with cluster, Client(cluster) as client:
             yield client
         return
@@ -79,9 +78,13 @@ def build_distributed(job: BuildJob, scenes: int, client, shard: Shard | None = 
 
 
 def scene_key(job: BuildJob, index: int) -> str:
-    """The task key of scene ``index``: distinct per scene and per dataset, stable across runs."""
-    dataset_id = hashlib.sha256(dumps(identity(job)).encode("utf-8")).hexdigest()[:12]
-    return f"scene-{index:06d}-{dataset_id}"
+    """The task key of scene ``index``: distinct per scene, dataset and output folder.
+
+    The folder is part of it: two builds of one dataset into two folders on
+    one cluster must not share a task, since the task writes the files.
+    """
+    build_id = hashlib.sha256(dumps({**identity(job), "out": job.out}).encode("utf-8")).hexdigest()[:12]
+    return f"scene-{index:06d}-{build_id}"
 
 
 def _run_on_cluster(job, indices, fault, client, retries):
@@ -90,15 +93,35 @@ def _run_on_cluster(job, indices, fault, client, retries):
 
     keys = [scene_key(job, index) for index in indices]
     index_of = dict(zip(keys, indices))
-    # Held until the loop ends: a future that is garbage-collected is cancelled.
-    futures = client.map(build_scene_task, [job] * len(indices), indices, fault=fault, key=keys,
-                         pure=False, retries=retries)
+    # Each future is held here until its scene is handled (a future that is garbage-collected is
+    # cancelled), then dropped, so the scheduler forgets the result: were a worker to die later,
+    # the scenes it had finished are not recomputed.
+    pending = {future.key: future for future in client.map(
+        _scene_task, [job] * len(indices), indices, fault=fault, key=keys, pure=False,
+        retries=retries)}
+    # with_results: each record is fetched as soon as its task finishes, while the worker holding
+    # it is alive.
+    finished = as_completed(list(pending.values()), with_results=True, raise_errors=False)
     try:
-        for future in as_completed(futures):
+        for future, result in finished:
             index = index_of[future.key]
             if future.status == "finished":
-                yield index, future.result()
-            else:
-                yield index, describe_failure(future.exception(), future.traceback())
+                outcome = result
+            elif future.status == "error":
+                outcome = describe_failure(future.exception(), future.traceback())
+            else:  # cancelled, e.g. by another client of the same scheduler
+                outcome = SceneFailure(f"the scheduler reports the task {future.status}; rerun to resume")
+            del pending[future.key]
+            yield index, outcome
     finally:
-        client.cancel([future for future in futures if not future.done()])
+        client.cancel(list(pending.values()))
+
+
+def _scene_task(job, index, fault):
+    """A scene task on a Dask worker: one numba thread, since each worker thread runs a scene."""
+    import numba
+
+    # Per calling thread, and not through NUMBA_NUM_THREADS: changing that variable in a worker
+    # whose numba threads are already running makes numba refuse to compile.
+    numba.set_num_threads(1)
+    return build_scene_task(job, index, fault)

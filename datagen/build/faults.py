@@ -5,7 +5,9 @@ Never set in production. ``DATAGEN_FAULT`` holds comma-separated faults:
 * ``raise:INDEX``     scene INDEX raises ``InjectedFault`` on every attempt;
 * ``exit-once:INDEX`` the first attempt at scene INDEX kills its process with
   ``os._exit`` (a dying worker); it leaves a marker file in the output folder
-  so that the retry succeeds, and the retry removes the marker again.
+  so that the retry succeeds, and the retry removes the marker again;
+* ``exit:INDEX``      every attempt at scene INDEX kills its process (a scene
+  that always kills its worker, until the scheduler gives it up).
 
 The variable is read once, by the client (``from_environment``), and the
 parsed ``Fault`` travels with every task, so a long-lived cluster whose
@@ -33,11 +35,14 @@ class InjectedFault(RuntimeError):
 class Fault:
     raise_on: frozenset = frozenset()
     exit_once_on: frozenset = frozenset()
+    exit_on: frozenset = frozenset()
 
     def inject(self, out: str, index: int) -> None:
         """Called at the start of each scene task: raise or exit if ``index`` is targeted."""
         if index in self.raise_on:
             raise InjectedFault(f"{ENVIRONMENT_VARIABLE} asks scene {index} to fail")
+        if index in self.exit_on:
+            os._exit(EXIT_STATUS)
         if index in self.exit_once_on:
             # A .tmp- name: a rerun's cleanup removes it if a test leaves it behind.
             marker = Path(out) / f"{TEMP_PREFIX}fault-exit-once-{index:06d}"
@@ -53,11 +58,11 @@ def from_environment() -> Fault | None:
     text = os.environ.get(ENVIRONMENT_VARIABLE, "").strip()
     if not text:
         return None
-    kinds = {"raise": set(), "exit-once": set()}
+    kinds = {"raise": set(), "exit-once": set(), "exit": set()}
     for item in text.split(","):
         kind, _, index = item.strip().partition(":")
         if kind not in kinds or not index.isdigit():
-            raise UserError(f"{ENVIRONMENT_VARIABLE}={text!r}: use raise:INDEX or exit-once:INDEX, "
-                            "comma-separated (a test hook; unset it for real builds)")
+            raise UserError(f"{ENVIRONMENT_VARIABLE}={text!r}: use raise:INDEX, exit-once:INDEX or "
+                            "exit:INDEX, comma-separated (a test hook; unset it for real builds)")
         kinds[kind].add(int(index))
-    return Fault(frozenset(kinds["raise"]), frozenset(kinds["exit-once"]))
+    return Fault(*(frozenset(kinds[kind]) for kind in ("raise", "exit-once", "exit")))
