@@ -32,9 +32,11 @@ sources of tiny radius (weight up to 1 / 0.2): at r = 200 px about 2 pi 4.5
 of them lose <= 1.3e-14 / 0.2 each, 1.4e-7 of the result. Measured on that
 configuration (tests/test_scatter.py) the error is at float32 rounding;
 with a 3 px tail it was 1.5e-6, hence 4.
-Inside ``r cos(pi / n) - CORE_MARGIN`` (the inscribed circle) the step
-equals 1 to within 1 / (1 + e^16) = 1.1e-7 relative, so it is taken as 1 there
-without evaluating tanh or Eq. 33. A source in exact focus (r = 0) is a point:
+Inside the aperture shrunk by CORE_MARGIN (circle ``r - CORE_MARGIN``; for
+a polygon its edges moved in, so every point is that far from the rim also
+along the ray from the source) the step equals 1 to within
+1 / (1 + e^16) = 1.1e-7 relative, so it is taken as 1 there without
+evaluating tanh or Eq. 33. A source in exact focus (r = 0) is a point:
 it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2
 (continuous with r -> 0+), so S = 0 everywhere returns the input exactly
 (the tail would otherwise put 6.7e-4 of a pixel's weight into each
@@ -42,8 +44,9 @@ it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2
 
 Row-span gather. Output rows are independent tasks (numba prange, so the
 result does not depend on the thread count): a row collects the sources of
-every source row that can reach it. A source crosses the row in one span of
-the circle ``r + TAIL_MARGIN``; the middle of that span, inside the core,
+every source row that can reach it. A source crosses the row in one span
+(of the circle ``r + TAIL_MARGIN``, or of the polygon with its edges moved
+out by TAIL_MARGIN, which contains its tail); the middle of that span, inside the core,
 adds constant weight and is accumulated in O(1) by difference arrays (and,
 for Alg. 3, by an O(1) range-max update of a sparse table); only the band
 around the rim, about ``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per
@@ -128,7 +131,8 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     bokeh_linear = np.empty(image.shape, np.float32)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
-    _gather_rows(linear, defocus, radius, row_reach, factor, aperture.blades, _STEP_TABLE,
+    _gather_rows(linear, defocus, radius, row_reach, factor, aperture.blades, float(aperture.rotation),
+                 _STEP_TABLE,
                  bokeh_linear, dilated, lit_by_itself)
     # A pixel that only its own light reaches is its input: skipping the
     # gamma round trip keeps it bit-exact (in focus returns the input).
@@ -192,12 +196,16 @@ def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, d
 
 
 @numba.njit(cache=True)
-def _band_pattern(r, dy, core_half, outer_half, blades, factor, half_y, half_x, step_table,
-                  steps, covered):
-    """Soft steps and Alg. 3 coverage of one source's band on the row dy away; returns the length."""
+def _band_pattern(r, dy, core_first, core_last, outer_first, outer_last, blades, factor,
+                  half_y, half_x, step_table, steps, covered):
+    """Soft steps and Alg. 3 coverage of one source's band on the row dy away; returns the length.
+
+    Circle: dx = core_last + 1, ... (the band is even in dx). Polygon: dx =
+    outer_first ... outer_last, with the core and the cut tail marked by -1.
+    """
     if blades == 0:
         length = 0
-        for dx in range(core_half + 1, outer_half + 1):
+        for dx in range(_circle_band_start(core_first, core_last), outer_last + 1):
             distance = math.sqrt(dx * dx + dy * dy)
             t = r - distance
             if t <= -TAIL_MARGIN:
@@ -206,17 +214,48 @@ def _band_pattern(r, dy, core_half, outer_half, blades, factor, half_y, half_x, 
             covered[length] = distance < r
             length += 1
         return length
-    for dx in range(-outer_half, outer_half + 1):
-        offset = dx + outer_half
+    for dx in range(outer_first, outer_last + 1):
+        offset = dx - outer_first
         steps[offset] = -1.0
-        if abs(dx) <= core_half or abs(dx) > half_x:
+        if core_first <= dx <= core_last or abs(dx) > half_x:
             continue
         distance = math.sqrt(dx * dx + dy * dy)
         reach = r * factor[dy + half_y, dx + half_x]
         if reach - distance > -TAIL_MARGIN:
             steps[offset] = _soft_step(reach - distance, step_table)
             covered[offset] = distance < reach
-    return 2 * outer_half + 1
+    return outer_last - outer_first + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _circle_band_start(core_first, core_last):
+    """First |dx| of a circle's band: past the core, or 0 when the row has none."""
+    return core_last + 1 if core_first <= core_last else 0
+
+
+@numba.njit(cache=True, inline="always")
+def _polygon_row_span(apothem, dy, normal_x, normal_y, limit):
+    """Integer dx range of row dy inside the polygon {p : p . n_m <= apothem for every edge normal}.
+
+    Returns (1, 0) when empty. With the apothem shrunk by CORE_MARGIN this is
+    the inset polygon, whose points lie >= CORE_MARGIN from the boundary and so
+    radially too; grown by TAIL_MARGIN (mitred) it contains every pixel the
+    tail reaches.
+    """
+    if apothem <= 0.0:
+        return 1, 0
+    low, high = -limit, limit
+    for edge in range(normal_x.shape[0]):
+        bound = apothem - dy * normal_y[edge]
+        if normal_x[edge] > 1e-12:
+            high = min(high, bound / normal_x[edge])
+        elif normal_x[edge] < -1e-12:
+            low = max(low, bound / normal_x[edge])
+        elif bound < 0.0:
+            return 1, 0
+    if low > high:
+        return 1, 0
+    return int(math.ceil(low)), int(math.floor(high))
 
 
 @numba.njit(cache=True, parallel=True)
@@ -234,9 +273,16 @@ def _emitted_light(linear, radius):
 
 
 @numba.njit(cache=True, parallel=True)
-def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
+def _gather_rows(linear, defocus, radius, row_reach, factor, blades, rotation, step_table,
                  out_linear, out_dilated, out_alone):
     height, width = defocus.shape
+    # Outward edge normals of the n-gon whose vertices sit at -rotation + 2 pi m / n.
+    normal_x = np.empty(blades)
+    normal_y = np.empty(blades)
+    for edge in range(blades):
+        angle = -rotation + math.pi * (2 * edge + 1) / blades
+        normal_x[edge] = math.cos(angle)
+        normal_y[edge] = math.sin(angle)
     half_y = (factor.shape[0] - 1) // 2
     half_x = (factor.shape[1] - 1) // 2
     inscribed = math.cos(math.pi / blades) if blades > 0 else 1.0
@@ -274,17 +320,29 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                 outer = r + TAIL_MARGIN
                 if dy * dy > outer * outer:
                     continue
-                outer_half = int(min(math.sqrt(outer * outer - dy * dy), width))
-                lo = max(source_x - outer_half, 0)
-                hi = min(source_x + outer_half, width - 1)
+                # The row's span of the source, and of its core, as dx ranges.
+                if blades == 0:
+                    outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
+                    outer_first = -outer_last
+                    core = r - CORE_MARGIN
+                    core_first, core_last = 1, 0
+                    if core > 0.0 and dy * dy <= core * core:
+                        core_last = int(min(math.sqrt(core * core - dy * dy), width))
+                        core_first = -core_last
+                else:
+                    apothem = r * inscribed
+                    outer_first, outer_last = _polygon_row_span(apothem + TAIL_MARGIN, dy, normal_x,
+                                                                normal_y, width + 1.0)
+                    core_first, core_last = _polygon_row_span(apothem - CORE_MARGIN, dy, normal_x,
+                                                              normal_y, width + 1.0)
+                lo = max(source_x + outer_first, 0)
+                hi = min(source_x + outer_last, width - 1)
+                if lo > hi:
+                    continue
                 source_defocus = defocus[source_y, source_x]
-                core = r * inscribed - CORE_MARGIN
-                core_lo, core_hi, core_half = hi + 1, hi, -1
-                if core > 0.0 and dy * dy <= core * core:
-                    core_half = int(min(math.sqrt(core * core - dy * dy), width))
-                    core_lo = max(source_x - core_half, lo)
-                    core_hi = min(source_x + core_half, hi)
-                if core_lo <= core_hi:
+                core_lo = max(source_x + core_first, 0)
+                core_hi = min(source_x + core_last, width - 1)
+                if core_first <= core_last and core_lo <= core_hi:
                     for channel in range(4):
                         core_differences[core_lo, channel] += source[channel]
                         core_differences[core_hi + 1, channel] -= source[channel]
@@ -299,13 +357,13 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                 # the source row (a fronto-parallel layer) evaluates them once.
                 if r != pattern_radius:
                     pattern_radius = r
-                    pattern_length = _band_pattern(r, dy, core_half, outer_half, blades, factor,
-                                                   half_y, half_x, step_table, pattern_step,
-                                                   pattern_covered)
+                    pattern_length = _band_pattern(r, dy, core_first, core_last, outer_first, outer_last,
+                                                   blades, factor, half_y, half_x, step_table,
+                                                   pattern_step, pattern_covered)
                 if blades == 0:
-                    # A circle's band is even in dx: the pattern holds dx = core_half + 1, ...
+                    start = _circle_band_start(core_first, core_last)
                     for offset in range(pattern_length):
-                        dx = core_half + 1 + offset
+                        dx = start + offset
                         if source_x - dx >= 0:
                             _add_band_pixel(source_x - dx, pattern_step[offset], source,
                                             pattern_covered[offset], source_defocus, sums, band_lit, dilated)
@@ -313,10 +371,12 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, step_table,
                             _add_band_pixel(source_x + dx, pattern_step[offset], source,
                                             pattern_covered[offset], source_defocus, sums, band_lit, dilated)
                 else:
-                    # A polygon's pattern holds dx = -outer_half ... outer_half; core and cut-off
-                    # tail are marked by a negative step.
-                    for x in range(lo, hi + 1):
-                        offset = x - source_x + outer_half
+                    # Left of the core, then right of it (the whole span if there is none).
+                    split = core_lo if core_first <= core_last and core_lo <= core_hi else hi + 1
+                    resume = core_hi + 1 if split <= hi else hi + 1
+                    for index in range(lo, hi + 1 - (resume - split)):
+                        x = index + (resume - split if index >= split else 0)
+                        offset = x - source_x - outer_first
                         if pattern_step[offset] >= 0.0:
                             _add_band_pixel(x, pattern_step[offset], source, pattern_covered[offset],
                                             source_defocus, sums, band_lit, dilated)
