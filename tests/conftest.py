@@ -56,6 +56,9 @@ def assert_every_output_finite_and_in_range(scene, lens, budget=LOW_BUDGET) -> O
     assert 0.0 <= traced.alpha.min() and traced.alpha.max() <= 1.0 + 1e-6
     assert 0.0 <= error.min() and error.max() <= 1.0
     assert np.all(dilated >= defocus)
+    for name in ("alpha", "disparity", "coverage"):
+        values = getattr(composite, name)
+        assert 0.0 <= values.min() and values.max() <= 1.0, name
     arnet = arnet_targets(composite.linear, traced.linear, defocus, error, lens.gamma)
     steps = iunet_targets(composite.linear, traced.linear, defocus, dilated, lens.gamma)
     for target in [arnet, *steps]:
