@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from renderers.color import to_display
 from renderers.error_map import target_error_map
+from renderers.raytrace.layers import hit_point
 from renderers.scatter import scatter_render
 from renderers.scene import MAX_PLANE_SLOPE_BLUR, Aperture, Layer, Lens, Scene
 
@@ -136,6 +137,21 @@ def test_error_map_is_in_unit_range_for_any_disparity(seed, width, height, K, fo
     error = target_error_map(disparity, defocus)
     assert np.isfinite(error).all() and error.min() >= 0.0 and error.max() <= 1.0
     assert not target_error_map(disparity, np.zeros_like(defocus)).any()  # no blur, no error
+
+
+@PROPERTY_SETTINGS
+@given(st.floats(0.01, 200.0), st.floats(0.0, 1.0), st.floats(0.0, 2 * math.pi), st.floats(0.0, 1.0),
+       st.floats(0.0, 2 * math.pi), st.floats(-300.0, 300.0), st.floats(-300.0, 300.0),
+       st.floats(0.0, 1.0), st.floats(0.0, 1.0))
+def test_ray_plane_hit_solves_the_thin_lens_equation_up_to_the_slope_bound(
+        K, bound_fraction, gradient_angle, aperture_radius, aperture_angle, x, y, c, focus):
+    slope = bound_fraction * MAX_PLANE_SLOPE_BLUR / K
+    a, b = slope * math.cos(gradient_angle), slope * math.sin(gradient_angle)
+    ux, uy = aperture_radius * math.cos(aperture_angle), aperture_radius * math.sin(aperture_angle)
+    px, py = hit_point(x, y, ux, uy, K, focus, a, b, c)
+    defocus = K * (a * px + b * py + c - focus)
+    scale = 1.0 + abs(px) + abs(py) + abs(defocus)
+    assert abs(px - (x + defocus * ux)) <= 1e-12 * scale and abs(py - (y + defocus * uy)) <= 1e-12 * scale
 
 
 # -- shrunk failures, kept as regular tests ---------------------------------
