@@ -251,7 +251,7 @@ UNWRITABLE = {  # root ignores permissions; these fail for root too
 
 @pytest.mark.parametrize("case", sorted(UNWRITABLE))
 @pytest.mark.parametrize("command", ["build", "scene", "render", "inspect"])
-def test_unwritable_output_is_one_line_before_any_work(dataset, tmp_path, capfd, case, command):
+def test_unwritable_output_is_refused_with_one_line(dataset, tmp_path, capfd, case, command):
     make, pattern = UNWRITABLE[case]
     out = make(tmp_path)
     argv = {"build": build_args(out),
