@@ -20,7 +20,7 @@ TINY = AccuracyConfig(size=40, scenes=2, quality_factors=(LOW, HIGH), reference_
 def tiny_run(tmp_path_factory):
     results = run_accuracy(TINY)
     out = tmp_path_factory.mktemp("bench") / "accuracy"
-    report = write_report(results, out, "datagen bench accuracy (test)", (0.0, 0.0))
+    report = write_report(results, out, "datagen bench accuracy (test)", "test machine", (0.0, 0.0))
     return results, out, report
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from datagen.bench.metrics import time_to_reach
-from datagen.bench.report import machine_line, markdown_table
+from datagen.bench.report import markdown_table
 
 TARGET_DB = 45.0
 #: Speed-up goals of issue 8 at TARGET_DB: ours against each method.
@@ -57,24 +57,29 @@ def cheapest_quality_reaching(results, target: float = TARGET_DB) -> float | Non
     return None
 
 
-def write_report(results, out_dir: Path, command: str, load_averages: tuple[float, float]) -> Path:
-    """Write the plots into ``out_dir`` and the report beside it as ``<out_dir>.md``; return its path."""
+def write_report(results, out_dir: Path, command: str, machine: str, load_averages: tuple[float, float]) -> Path:
+    """Write the plots into ``out_dir`` and the report beside it as ``<out_dir>.md``; return its path.
+
+    machine: ``datagen.bench.report.machine_line()`` taken when the run started;
+    load_averages: the 1-minute load average at its start and end.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     report = out_dir.parent / f"{out_dir.name}.md"
     plot_error_vs_time(results, out_dir / "error_vs_time.png")
     plot_error_maps(results[-1], out_dir / "error_maps.png")
-    report.write_text(report_markdown(results, out_dir.name, command, load_averages))
+    report.write_text(report_markdown(results, out_dir.name, command, machine, load_averages))
     return report
 
 
-def report_markdown(results, plots_dir: str, command: str, load_averages: tuple[float, float]) -> str:
+def report_markdown(results, plots_dir: str, command: str, machine: str,
+                    load_averages: tuple[float, float]) -> str:
     from renderers.raytrace import DEFAULT_QUALITY
 
     size = results[0].bench.scene.width
     parts = [
         "# Accuracy against time",
         f"Written by `{command}`; every number and plot comes from that one run on "
-        f"{machine_line()}. The machine was shared (load average {load_averages[0]:.1f} at the "
+        f"{machine}. The machine was shared (load average {load_averages[0]:.1f} at the "
         f"start, {load_averages[1]:.1f} at the end, on its CPU count above), so absolute seconds are "
         "noisy; all methods ran interleaved in one process, so ratios are fairer than absolute times.",
         f"**How it is measured.** {len(results)} scenes of {size}x{size} from the Sec. 3 sampler. "
@@ -86,7 +91,10 @@ def report_markdown(results, plots_dir: str, command: str, load_averages: tuple[
         "Seconds are wall clock after a warm-up call (compilation excluded; Mitsuba's per-scene "
         "export included). Grid rows marked * rendered a centred band of rows only; their time is "
         "scaled to the frame (the grid's cost is the same for every pixel) and their error is "
-        "measured on that band.",
+        "measured on that band."
+        + ("" if size == 512 else
+           f" The goals of issue 8 are stated at 512x512; this run is {size}x{size}, so its verdicts "
+           "hold for this size only."),
         "## Scenes and references",
         markdown_table(["scene", "what", "K", "d_f", "aperture", "layers", "hair foregrounds",
                         "edge region", "reference quality", "reference rays/px", "reference s",
@@ -163,9 +171,9 @@ def _versus(result, method: str, ours_seconds: float) -> str:
         return f"{name} not run" + (" (polygonal aperture: Mitsuba's thin lens samples a disc)"
                                     if method == "mitsuba" and not result.bench.lens.aperture.is_circle else "")
     if other.seconds is not None:
-        return f"{name} {other.seconds:.2f} s ({other.seconds / ours_seconds:.1f}x slower)"
+        return f"{name} {other.seconds:.2f} s ({other.seconds / ours_seconds:.1f}x our time)"
     return (f"{name} does not reach it (best {other.best_psnr:.1f} dB, dearest budget {other.at_least:.2f} s, "
-            f"so at least {other.at_least / ours_seconds:.1f}x slower)")
+            f"so more than {other.at_least / ours_seconds:.1f}x our time)")
 
 
 def _dominant_cost(result, ours_seconds: float) -> str:
@@ -180,14 +188,15 @@ def _dominant_cost(result, ours_seconds: float) -> str:
     if len(mitsuba) >= 2:
         cheapest, dearest = mitsuba[0], mitsuba[-1]
         per_spp = (dearest.seconds - cheapest.seconds) / (dearest.budget - cheapest.budget)
-        text += (f"; Mitsuba takes {cheapest.seconds:.2f} s at {cheapest.budget:g} spp (a fixed cost per "
-                 f"render: export of one quad per texel and setup) and about {per_spp * 1000:.2f} s more per "
-                 "1000 spp")
+        text += (f"; Mitsuba takes {cheapest.seconds:.2f} s at {cheapest.budget:g} spp, a fixed cost per "
+                 "render (scene export with one quad per texel, and setup, timed together), and about "
+                 f"{per_spp * 1000:.1f} s more per 1000 spp")
     grid = [m for m in result.measurements if m.method == "grid"]
     if grid:
+        best = max(grid, key=lambda m: m.errors.psnr)
         text += (f"; the grid method traces every grid ray through all {len(result.bench.scene.layers)} "
-                 "layers at every pixel, and samples the pixel centre only, so its error levels off "
-                 f"(best {max(m.errors.psnr for m in grid):.1f} dB)")
+                 "layers at every pixel, and its rays leave the pixel centre only (no footprint "
+                 f"integration), which bounds its accuracy: its best is {best.errors.psnr:.1f} dB, at {best.label}")
     return text + "."
 
 
@@ -299,10 +308,16 @@ def plot_error_vs_time(results, path: Path) -> None:
         axis.set_title(f"{result.bench.spec.name}: K = {result.bench.lens.K:g}", fontsize=10)
         axis.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("RMSE, display [0, 1]")
-    axes[0][0].legend(fontsize=8)
-    figure.text(0.01, 0.01, "black rings: time extrapolated from a band of rows", fontsize=7)
-    figure.tight_layout()
-    figure.savefig(path, dpi=72)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    for axis in axes[0][1:]:  # a method missing from the first panel (Mitsuba on a polygon) still gets a label
+        for handle, label in zip(*axis.get_legend_handles_labels()):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    figure.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    figure.text(0.99, 0.01, "black rings: time extrapolated from a band of rows", fontsize=7, ha="right")
+    figure.tight_layout(rect=(0, 0.07, 1, 1))
+    _save_small_png(figure, path, dpi=72)
     plt.close(figure)
 
 
@@ -313,7 +328,7 @@ def plot_error_maps(result, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     panels = [("reference", result.reference_display)] + list(result.error_maps.items())
-    figure, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9))
+    figure, axes = plt.subplots(1, len(panels), figsize=(2.1 * len(panels) + 0.6, 2.5), layout="constrained")
     shown = None
     for axis, (label, image) in zip(axes, panels):
         if image.ndim == 3:
@@ -325,5 +340,16 @@ def plot_error_maps(result, path: Path) -> None:
             axis.set_title(f"{label}\n{rows[0].seconds:.2f} s, {rows[0].errors.psnr:.1f} dB", fontsize=8)
         axis.set_axis_off()
     figure.colorbar(shown, ax=list(axes), shrink=0.8, pad=0.01)
-    figure.savefig(path, dpi=72)
+    _save_small_png(figure, path, dpi=64)
     plt.close(figure)
+
+
+def _save_small_png(figure, path: Path, dpi: int) -> None:
+    """Save as a 128-colour palette PNG: noise maps barely compress in RGB, and the docs keep PNGs small."""
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    Image.open(buffer).convert("RGB").quantize(colors=128).save(path, optimize=True)

@@ -53,6 +53,7 @@ def run(args) -> int:
 
     from datagen.bench.accuracy import SCENE_LADDER, AccuracyConfig, run_accuracy
     from datagen.bench.accuracy_report import write_report
+    from datagen.bench.report import machine_line
     from datagen.errors import UserError
 
     if not 1 <= args.scenes <= len(SCENE_LADDER):
@@ -75,9 +76,10 @@ def run(args) -> int:
             load_mitsuba(None)
         except ImportError as exc:
             raise UserError(f"Mitsuba 3 is not usable ({exc}); install the mitsuba extra or pass --no-mitsuba")
-    load_at_start = os.getloadavg()[0]
+    machine, load_at_start = machine_line(), os.getloadavg()[0]
     results = run_accuracy(config, progress=lambda line: print(line, flush=True))
-    report = write_report(results, args.out, _command_line(args, config), (load_at_start, os.getloadavg()[0]))
+    report = write_report(results, args.out, _command_line(args, config), machine,
+                          (load_at_start, os.getloadavg()[0]))
     print(f"wrote {report} and plots in {args.out}")
     return 0
 
