@@ -15,8 +15,8 @@ scene tasks on a cluster:
 * A task that raises is retried (``retries``), then recorded as failed with
   its traceback. A worker that dies (killed, out of memory) is survived: the
   scheduler reruns its tasks elsewhere, and gives up on a scene, as
-  ``KilledWorker``, only after it was running on ``WORKER_DEATHS_ALLOWED``
-  dying workers. Writes are atomic, so a rerun task is idempotent.
+  ``KilledWorker``, only after it was running on more than
+  ``WORKER_DEATHS_ALLOWED`` dying workers. Writes are atomic, so a rerun task is idempotent.
 
 For an existing cluster, its scheduler's own ``distributed.scheduler.
 allowed-failures`` setting applies (see docs/scale-out.md).
@@ -37,7 +37,7 @@ from datagen.errors import UserError
 
 #: Extra attempts for a scene task that raises.
 RETRIES = 2
-#: Worker deaths a scene may be involved in before it is given up (LocalCluster).
+#: Worker deaths a scene may be involved in; one more and it is given up (LocalCluster).
 #: Above Dask's default of 3: a dying worker also takes the innocent tasks
 #: queued on it, and a scene is cheap to rerun.
 WORKER_DEATHS_ALLOWED = 5
@@ -51,7 +51,8 @@ def connect(scheduler: str, workers: int = 2):
     from distributed import Client, LocalCluster
 
     if scheduler == "local":
-        # Workers log every failed attempt; the build reports each failed scene once instead.
+        # The scheduler reads allowed-failures when it starts. silence_logs: workers log every
+        # failed attempt, and the build reports each failed scene once instead.
         with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_DEATHS_ALLOWED}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.CRITICAL)
