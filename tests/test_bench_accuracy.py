@@ -1,10 +1,13 @@
 """datagen bench accuracy: a tiny run end to end (ours, grid, Alg. 2; Mitsuba skipped for time)."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from datagen.bench.accuracy import AccuracyConfig, row_band, run_accuracy
+from datagen.assets import load_library
+from datagen.bench.accuracy import SCENE_LADDER, AccuracyConfig, benchmark_scene, converged_reference, row_band, \
+    run_accuracy
 from datagen.bench.accuracy_report import write_report
 from datagen.bench.metrics import depth_edge_region, error_metrics
 from datagen.cli import main
@@ -13,7 +16,7 @@ from renderers.scene import Layer, Lens, Scene
 
 LOW, HIGH = 0.25, 4.0
 TINY = AccuracyConfig(size=40, scenes=2, quality_factors=(LOW, HIGH), reference_factor=16.0,
-                      grid_sizes=(5, 21), grid_seconds_limit=0.05, mitsuba_spp=())
+                      reference_psnr=0.0, grid_sizes=(5, 21), grid_seconds_limit=0.05, mitsuba_spp=())
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +68,17 @@ def test_big_grid_renders_a_band_and_extrapolates_its_time(tiny_run):
     results, _, _ = tiny_run
     big = [m for r in results for m in r.measurements if m.method == "grid" and m.budget == 21]
     assert all(m.extrapolated and m.rows_rendered < TINY.size for m in big)
+
+
+def test_reference_doubles_its_quality_until_its_noise_estimate_meets_the_target():
+    bench = benchmark_scene(SCENE_LADDER[0], 24, load_library())
+    _, first = converged_reference(bench.scene, bench.lens, TINY)
+    wanted = replace(TINY, reference_psnr=first.estimated_psnr + 4.0)
+    _, converged = converged_reference(bench.scene, bench.lens, wanted)
+    assert converged.quality > first.quality
+    assert converged.estimated_psnr >= wanted.reference_psnr
+    _, capped = converged_reference(bench.scene, bench.lens, replace(wanted, reference_seconds_limit=0.0))
+    assert capped.quality == first.quality
 
 
 def test_row_band_renders_the_same_rows_as_the_full_frame():

@@ -8,9 +8,10 @@ circular aperture; a medium blur over HDR highlights; and K = 60 with large
 foregrounds over highlights and a 6-blade aperture. ``--scenes N`` takes the
 first N.
 
-Reference. Our ray tracer (``renderers.raytrace``) at
-``reference_factor x DEFAULT_QUALITY`` with its own seed; its own noise
-estimate is reported (``ReferenceInfo``).
+Reference. Our ray tracer (``renderers.raytrace``) with its own seed, from
+``reference_factor x DEFAULT_QUALITY`` doubled until its own noise estimate
+implies ``reference_psnr`` (``converged_reference``); that estimate is
+reported (``ReferenceInfo``).
 
 Methods, each at a ladder of budgets, each timed by wall clock after a
 warm-up call on the same scene (numba / Dr.Jit compilation is outside the
@@ -72,7 +73,9 @@ SCENE_LADDER = (
 @dataclass(frozen=True)
 class AccuracyConfig:
     """size: frame px (square); scenes: how many of ``SCENE_LADDER``;
-    quality_factors, reference_factor: x ``DEFAULT_QUALITY``; grid_sizes: points per side;
+    quality_factors, reference_factor: x ``DEFAULT_QUALITY`` (the reference's starting point);
+    reference_psnr, reference_seconds_limit: when the reference's doubling stops (``converged_reference``);
+    grid_sizes: points per side;
     grid_seconds_limit: predicted seconds above which a grid renders a band of rows;
     mitsuba_spp: samples per pixel (empty: Mitsuba skipped)."""
 
@@ -81,6 +84,8 @@ class AccuracyConfig:
     quality_factors: tuple[float, ...] = (0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
     reference_factor: float = 32.0
     grid_sizes: tuple[int, ...] = (5, 9, 15, 21, 31, 51, 101)
+    reference_psnr: float = 60.0
+    reference_seconds_limit: float = 300.0
     grid_seconds_limit: float = 120.0
     mitsuba_spp: tuple[int, ...] = (16, 64, 256, 1024)
     seed: int = 1
@@ -178,15 +183,8 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
 
     scene, lens = bench.scene, bench.lens
     edges = depth_edge_region(bench.disparity, lens.signed_defocus(bench.disparity))
-    quality = config.reference_factor * DEFAULT_QUALITY
     render(scene, lens, RayBudget(quality=DEFAULT_QUALITY / 64))  # compile outside the clock
-    clock = time.perf_counter()
-    reference = render(scene, lens, RayBudget(quality=quality, seed=config.seed + 1_000_003))
-    reference_info = ReferenceInfo(
-        quality=quality, samples_per_pixel=reference.stats["samples_per_pixel"]["mean"],
-        seconds=time.perf_counter() - clock,
-        error_estimate_rms=reference.stats["error_estimate"]["rms"],
-        estimated_psnr=_estimated_psnr(reference.linear, reference.error_estimate, lens.gamma))
+    reference, reference_info = converged_reference(scene, lens, config)
     progress(f"{bench.spec.name}: reference {reference_info}")
     truth = display_clipped(reference.linear, lens.gamma)
 
@@ -218,6 +216,30 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
     measurements.append(record(classical))
     error_maps[classical.label] = classical_map
     return SceneResult(bench, reference_info, float(edges.mean()), tuple(measurements), truth, error_maps)
+
+
+def converged_reference(scene, lens, config: AccuracyConfig):
+    """Our tracer from ``reference_factor x DEFAULT_QUALITY`` up, doubling the quality until its own
+    noise estimate implies ``reference_psnr`` dB or a render takes ``reference_seconds_limit``.
+
+    A fixed factor is not enough: the rays a quality buys grow with the blur, so a
+    small-blur scene with HDR highlights stays noisy at a factor that is ample at K = 60.
+    Returns (RenderResult, ReferenceInfo).
+    """
+    from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render
+
+    quality = config.reference_factor * DEFAULT_QUALITY
+    while True:
+        clock = time.perf_counter()
+        reference = render(scene, lens, RayBudget(quality=quality, seed=config.seed + 1_000_003))
+        info = ReferenceInfo(
+            quality=quality, samples_per_pixel=reference.stats["samples_per_pixel"]["mean"],
+            seconds=time.perf_counter() - clock,
+            error_estimate_rms=reference.stats["error_estimate"]["rms"],
+            estimated_psnr=_estimated_psnr(reference.linear, reference.error_estimate, lens.gamma))
+        if info.estimated_psnr >= config.reference_psnr or info.seconds >= config.reference_seconds_limit:
+            return reference, info
+        quality *= 2
 
 
 def _estimated_psnr(linear, error_estimate, gamma) -> float:

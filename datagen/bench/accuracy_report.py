@@ -83,8 +83,10 @@ def report_markdown(results, plots_dir: str, command: str, machine: str,
         f"start, {load_averages[1]:.1f} at the end, on its CPU count above), so absolute seconds are "
         "noisy; all methods ran interleaved in one process, so ratios are fairer than absolute times.",
         f"**How it is measured.** {len(results)} scenes of {size}x{size} from the Sec. 3 sampler. "
-        "The reference is our ray tracer at a very large budget (below, with the PSNR its own "
-        "noise estimate implies). Errors are on the display image clip(linear^(1/2.2), 0, 1) with "
+        "The reference is our ray tracer at a very large budget: from --reference-factor times "
+        "the tracer's default quality, doubled until the PSNR its own noise estimate implies reaches "
+        "--reference-psnr or one render takes --reference-seconds-limit (the budget and estimate "
+        "are below). Errors are on the display image clip(linear^(1/2.2), 0, 1) with "
         "peak 1: PSNR and RMSE over every pixel and channel, SSIM (skimage, 7x7, RGB), max abs "
         "error of any channel, and PSNR near depth edges (pixels where Alg. 1's target error map "
         "E* is non-zero: within the larger blur radius of a depth boundary) and in the smooth rest. "

@@ -35,7 +35,12 @@ def add_arguments(parser):
                         help="ray-tracer ladder, comma-separated multiples of DEFAULT_QUALITY "
                              "(default 0.125,0.25,...,8)")
     parser.add_argument("--reference-factor", type=float,
-                        help="reference quality as a multiple of DEFAULT_QUALITY (default 32)")
+                        help="the reference's starting quality, a multiple of DEFAULT_QUALITY (default 32)")
+    parser.add_argument("--reference-psnr", type=float,
+                        help="double the reference's quality until its own noise estimate implies this "
+                             "PSNR (default 60 dB)...")
+    parser.add_argument("--reference-seconds-limit", type=float,
+                        help="...or until one reference render takes this long (default 300 s)")
     parser.add_argument("--grid-sizes", type=_integers,
                         help="grid points per side, comma-separated (default 5,9,15,21,31,51,101; "
                              "51 and 101 are MPIB's)")
@@ -61,7 +66,8 @@ def run(args) -> int:
     if args.size < 16:
         raise UserError(f"--size {args.size}: use at least 16 px (SSIM needs a 7x7 window and grid bands 16 rows)")
     chosen = {name: getattr(args, name) for name in
-              ("quality_factors", "reference_factor", "grid_sizes", "grid_seconds_limit", "mitsuba_spp")
+              ("quality_factors", "reference_factor", "reference_psnr", "reference_seconds_limit",
+               "grid_sizes", "grid_seconds_limit", "mitsuba_spp")
               if getattr(args, name) is not None}
     config = replace(AccuracyConfig(size=args.size, scenes=args.scenes), **chosen)
     if args.no_mitsuba:
@@ -90,5 +96,6 @@ def _command_line(args, config) -> str:
         return ",".join(f"{value:g}" for value in values)
     return (f"datagen bench accuracy --size {config.size} --scenes {config.scenes} --out {args.out} "
             f"--quality-factors {joined(config.quality_factors)} --reference-factor {config.reference_factor:g} "
+            f"--reference-psnr {config.reference_psnr:g} --reference-seconds-limit {config.reference_seconds_limit:g} "
             f"--grid-sizes {joined(config.grid_sizes)} --grid-seconds-limit {config.grid_seconds_limit:g} "
             + (f"--mitsuba-spp {joined(config.mitsuba_spp)}" if config.mitsuba_spp else "--no-mitsuba"))
