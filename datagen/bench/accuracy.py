@@ -40,6 +40,7 @@ import numpy as np
 
 from datagen.bench.metrics import ErrorMetrics, depth_edge_region, display_clipped, error_metrics
 
+
 @dataclass(frozen=True)
 class SceneSpec:
     """One benchmark scene: what the sampler draws and the lens it is seen through.
