@@ -2,7 +2,7 @@
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
-EXTRAS ?= test,dask
+EXTRAS ?= test,dask,torch
 
 .PHONY: setup demo test clean
 
