@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from datagen.assets import load_library
-from datagen.bench.accuracy import SCENE_LADDER, AccuracyConfig, benchmark_scene, converged_reference, row_band, \
-    run_accuracy
+from datagen.bench.accuracy import (SCENE_LADDER, AccuracyConfig, benchmark_scene, converged_reference,
+                                    measure_grid, row_band, run_accuracy)
 from datagen.bench.accuracy_report import write_report
 from datagen.bench.metrics import depth_edge_region, error_metrics
 from datagen.cli import main
@@ -16,7 +16,7 @@ from renderers.scene import Layer, Lens, Scene
 
 LOW, HIGH = 0.25, 4.0
 TINY = AccuracyConfig(size=40, scenes=2, quality_factors=(LOW, HIGH), reference_factor=16.0,
-                      reference_psnr=0.0, grid_sizes=(5, 21), grid_seconds_limit=0.05, mitsuba_spp=())
+                      reference_psnr=0.0, grid_sizes=(5, 21), grid_seconds_limit=1e9, mitsuba_spp=())
 
 
 @pytest.fixture(scope="module")
@@ -64,10 +64,16 @@ def test_error_falls_as_the_budget_grows(tiny_run):
             assert rows[-1].errors.rmse < rows[0].errors.rmse
 
 
-def test_big_grid_renders_a_band_and_extrapolates_its_time(tiny_run):
+def test_a_grid_predicted_too_slow_renders_a_band_and_scales_its_time(tiny_run):
     results, _, _ = tiny_run
-    big = [m for r in results for m in r.measurements if m.method == "grid" and m.budget == 21]
-    assert all(m.extrapolated and m.rows_rendered < TINY.size for m in big)
+    bench = results[0].bench
+    truth = results[0].reference_display
+    edges = np.zeros(truth.shape[:2], bool)
+    # A zero limit: every grid after the first (which sets the cost per ray) is too slow.
+    full, banded = measure_grid(bench, truth, edges, replace(TINY, grid_seconds_limit=0.0))
+    assert not full.extrapolated and full.rows_rendered == TINY.size
+    assert banded.extrapolated and banded.rows_rendered == 16
+    assert banded.budget == 21 and math.isfinite(banded.errors.psnr)
 
 
 def test_reference_doubles_its_quality_until_its_noise_estimate_meets_the_target():

@@ -210,7 +210,7 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
             phases=result.stats["seconds"])))
         if factor in mapped:
             error_maps[label] = np.abs(shown - truth).max(axis=2)
-    measurements += [record(m) for m in _measure_grid(bench, truth, edges, config)]
+    measurements += [record(m) for m in measure_grid(bench, truth, edges, config)]
     if config.mitsuba_spp and lens.aperture.is_circle:
         measurements += [record(m) for m in _measure_mitsuba(bench, truth, edges, config)]
     classical, classical_map = _measure_classical(bench, truth, edges)
@@ -249,7 +249,9 @@ def _estimated_psnr(linear, error_estimate, gamma) -> float:
     return float(-10.0 * np.log10(np.mean((upper - display_clipped(linear, gamma)) ** 2)))
 
 
-def _measure_grid(bench: BenchmarkScene, truth, edges, config: AccuracyConfig):
+def measure_grid(bench: BenchmarkScene, truth, edges, config: AccuracyConfig):
+    """Yield a Measurement per grid size; a size predicted (from the previous size's cost per ray
+    and pixel) to exceed ``grid_seconds_limit`` renders a centred band of at least 16 rows."""
     from renderers.baseline_grid import aperture_grid, render_grid
 
     scene, lens, height = bench.scene, bench.lens, bench.scene.height

@@ -29,11 +29,15 @@ ERROR_MAP_VMAX = 0.05
 
 @dataclass(frozen=True)
 class TimeToTarget:
-    """Seconds a method needs to reach TARGET_DB; if it never does, ``at_least`` is its dearest time."""
+    """Seconds a method needs to reach TARGET_DB; if it never does, ``at_least`` is its dearest time.
+
+    at_cheapest: its cheapest budget already reaches the target, so ``seconds`` is an upper bound.
+    """
 
     seconds: float | None
     at_least: float | None
     best_psnr: float
+    at_cheapest: bool
 
 
 def time_to_target(result, method: str, target: float = TARGET_DB) -> TimeToTarget | None:
@@ -43,8 +47,21 @@ def time_to_target(result, method: str, target: float = TARGET_DB) -> TimeToTarg
         return None
     seconds = time_to_reach([(m.seconds, m.errors.psnr) for m in rows], target)
     best = max(rows, key=lambda m: m.errors.psnr)
+    cheapest = min(rows, key=lambda m: m.seconds)
     return TimeToTarget(seconds, None if seconds is not None else max(m.seconds for m in rows),
-                        best.errors.psnr)
+                        best.errors.psnr, cheapest.errors.psnr >= target)
+
+
+def speed_ratio(ours: TimeToTarget, other: TimeToTarget) -> tuple[float, str]:
+    """(other's time / ours at the target, qualifier): "" exact, ">=" or "<=" a bound, "~" both bounds.
+
+    A method that never reaches the target gives a lower bound (its dearest time); one
+    that reaches it at its cheapest budget gives an upper bound on its own time.
+    """
+    if other.seconds is None:
+        return other.at_least / ours.seconds, ">= "
+    qualifier = {(False, False): "", (True, False): ">= ", (False, True): "<= ", (True, True): "~ "}
+    return other.seconds / ours.seconds, qualifier[(ours.at_cheapest, other.at_cheapest)]
 
 
 def cheapest_quality_reaching(results, target: float = TARGET_DB) -> float | None:
@@ -130,9 +147,10 @@ def conclusion(results) -> str:
             sentences.append(f"On '{result.bench.spec.name}' ours does not reach {TARGET_DB:g} dB "
                              f"(best {ours.best_psnr:.1f} dB).")
             continue
-        parts = [f"On '{result.bench.spec.name}', to reach {TARGET_DB:g} dB ours needs {ours.seconds:.2f} s"]
+        parts = [f"On '{result.bench.spec.name}', to reach {TARGET_DB:g} dB ours needs {_seconds(ours)} s"
+                 + (" (its cheapest rung already does)" if ours.at_cheapest else "")]
         for method in ("grid", "mitsuba"):
-            parts.append(_versus(result, method, ours.seconds))
+            parts.append(_versus(result, method))
         sentences.append(", ".join(parts) + ".")
         sentences.append(_dominant_cost(result, ours.seconds))
     sentences.append(_goal_text(results))
@@ -166,16 +184,17 @@ def default_quality_text(results, default_quality: float) -> str:
             f"library default, `DEFAULT_QUALITY`, is {default_quality:g}.)")
 
 
-def _versus(result, method: str, ours_seconds: float) -> str:
+def _versus(result, method: str) -> str:
     name = METHOD_NAMES[method]
     other = time_to_target(result, method)
     if other is None:
         return f"{name} not run" + (" (polygonal aperture: Mitsuba's thin lens samples a disc)"
                                     if method == "mitsuba" and not result.bench.lens.aperture.is_circle else "")
+    ratio, qualifier = speed_ratio(time_to_target(result, "ours"), other)
     if other.seconds is not None:
-        return f"{name} {other.seconds:.2f} s ({other.seconds / ours_seconds:.1f}x our time)"
+        return f"{name} {_seconds(other)} s ({qualifier}{ratio:.1f}x our time)"
     return (f"{name} does not reach it (best {other.best_psnr:.1f} dB, dearest budget {other.at_least:.2f} s, "
-            f"so more than {other.at_least / ours_seconds:.1f}x our time)")
+            f"so {qualifier}{ratio:.1f}x our time)")
 
 
 def _dominant_cost(result, ours_seconds: float) -> str:
@@ -184,8 +203,10 @@ def _dominant_cost(result, ours_seconds: float) -> str:
                key=lambda m: abs(math.log(m.seconds / ours_seconds)))
     phases = ours.phases
     traced = phases["trace_pilot"] + phases["trace_refine"]
+    pixels = result.bench.scene.width * result.bench.scene.height
     text = (f"Near that point ({ours.label}, {ours.samples_per_pixel:.0f} rays/px) ours spends "
-            f"{100 * traced / phases['total']:.0f}% of its time tracing rays")
+            f"{100 * traced / phases['total']:.0f}% of its time tracing rays, "
+            f"{ours.samples_per_pixel * pixels / ours.seconds / 1e6:.1f} M rays/s")
     mitsuba = sorted((m for m in result.measurements if m.method == "mitsuba"), key=lambda m: m.budget)
     if len(mitsuba) >= 2:
         cheapest, dearest = mitsuba[0], mitsuba[-1]
@@ -196,9 +217,11 @@ def _dominant_cost(result, ours_seconds: float) -> str:
     grid = [m for m in result.measurements if m.method == "grid"]
     if grid:
         best = max(grid, key=lambda m: m.errors.psnr)
-        text += (f"; the grid method traces every grid ray through all {len(result.bench.scene.layers)} "
-                 "layers at every pixel, and its rays leave the pixel centre only (no footprint "
-                 f"integration), which bounds its accuracy: its best is {best.errors.psnr:.1f} dB, at {best.label}")
+        rays_per_second = max(m.samples_per_pixel * pixels / m.seconds for m in grid)
+        text += (f"; the grid method traces up to {rays_per_second / 1e6:.1f} M rays/s, every ray through all "
+                 f"{len(result.bench.scene.layers)} layers with no culling, from the pixel centre only (no "
+                 f"footprint integration); its best is {best.errors.psnr:.1f} dB, at {best.label}"
+                 + (f", below {TARGET_DB:g} dB" if best.errors.psnr < TARGET_DB else ""))
     return text + "."
 
 
@@ -210,11 +233,11 @@ def _goal_text(results) -> str:
             ours, other = time_to_target(result, "ours"), time_to_target(result, method)
             if ours is None or ours.seconds is None or other is None:
                 continue
-            ratio = (other.seconds or other.at_least) / ours.seconds
-            bound = "" if other.seconds is not None else ">= "
-            verdicts.append(f"'{result.bench.spec.name}' {bound}{ratio:.1f}x "
-                            + ("(met)" if ratio >= goal else
-                               "(not shown)" if other.seconds is None else "(missed)"))
+            ratio, qualifier = speed_ratio(ours, other)
+            met = ratio >= goal and qualifier in ("", ">= ")
+            missed = ratio < goal and qualifier in ("", "<= ")
+            verdicts.append(f"'{result.bench.spec.name}' {qualifier}{ratio:.1f}x "
+                            + ("(met)" if met else "(missed)" if missed else "(not shown)"))
         if verdicts:
             texts.append(f"Goal ours >= {goal:g}x faster than {METHOD_NAMES[method]} at {TARGET_DB:g} dB: "
                          + ", ".join(verdicts) + ".")
@@ -253,10 +276,9 @@ def _summary_row(result) -> list:
         row.append(_seconds(other))
         if ours.seconds is None or other is None:
             row.append("-")
-        elif other.seconds is not None:
-            row.append(f"{other.seconds / ours.seconds:.1f}x")
         else:
-            row.append(f">= {other.at_least / ours.seconds:.1f}x")
+            ratio, qualifier = speed_ratio(ours, other)
+            row.append(f"{qualifier}{ratio:.1f}x")
     (classical,) = [m for m in result.measurements if m.method == "classical"]
     e = classical.errors
     row += [f"{classical.seconds:.2f}", f"{e.psnr:.1f} / {_db(e.psnr_edges)} / {_db(e.psnr_smooth)}"]
@@ -276,7 +298,7 @@ def _seconds(value: TimeToTarget | None) -> str:
     if value is None:
         return "not run"
     if value.seconds is not None:
-        return f"{value.seconds:.2f}"
+        return ("<= " if value.at_cheapest else "") + f"{value.seconds:.2f}"
     return f"> {value.at_least:.2f} (best {value.best_psnr:.1f} dB)"
 
 
