@@ -82,12 +82,12 @@ class AccuracyConfig:
 
     size: int = 512
     scenes: int = 3
-    quality_factors: tuple[float, ...] = (0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
-    reference_factor: float = 32.0
+    quality_factors: tuple[float, ...] = (0.125, 0.25, 0.5, 1.0, 2.0)
+    reference_factor: float = 8.0
     grid_sizes: tuple[int, ...] = (5, 9, 15, 21, 31, 51, 101)
     reference_psnr: float = 60.0
-    reference_seconds_limit: float = 300.0
-    grid_seconds_limit: float = 120.0
+    reference_seconds_limit: float = 400.0
+    grid_seconds_limit: float = 40.0
     mitsuba_spp: tuple[int, ...] = (16, 64, 256, 1024)
     seed: int = 1
 

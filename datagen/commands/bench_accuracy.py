@@ -7,8 +7,8 @@ method at a ladder of budgets, measures PSNR, SSIM, max abs error and the
 error near depth edges against a converged reference (our tracer at a very
 large budget), and writes the plots into OUT and the report beside it as
 OUT.md (``datagen.bench.accuracy`` measures; ``datagen.bench.accuracy_report``
-writes). At 512 px on two cores the full run takes a long time: --size 256
-is the practical choice on a small machine.
+writes). The defaults are the run of docs/accuracy.md (15 minutes
+on the shared 2-core VM); --size 256 or --scenes 2 for a quicker look.
 """
 from __future__ import annotations
 
@@ -33,20 +33,20 @@ def add_arguments(parser):
     # Defaults None: the experiment's own defaults (datagen.bench.accuracy.AccuracyConfig) apply.
     parser.add_argument("--quality-factors", type=_factors,
                         help="ray-tracer ladder, comma-separated multiples of DEFAULT_QUALITY "
-                             "(default 0.125,0.25,...,8)")
+                             "(default 0.125,0.25,0.5,1,2)")
     parser.add_argument("--reference-factor", type=float,
-                        help="the reference's starting quality, a multiple of DEFAULT_QUALITY (default 32)")
+                        help="the reference's starting quality, a multiple of DEFAULT_QUALITY (default 8)")
     parser.add_argument("--reference-psnr", type=float,
                         help="double the reference's quality until its own noise estimate implies this "
                              "PSNR (default 60 dB)...")
     parser.add_argument("--reference-seconds-limit", type=float,
-                        help="...or until one reference render takes this long (default 300 s)")
+                        help="...or until one reference render takes this long (default 400 s)")
     parser.add_argument("--grid-sizes", type=_integers,
                         help="grid points per side, comma-separated (default 5,9,15,21,31,51,101; "
                              "51 and 101 are MPIB's)")
     parser.add_argument("--grid-seconds-limit", type=float,
                         help="a grid render predicted to take longer renders a band of rows, "
-                             "its time scaled to the frame (default 120 s)")
+                             "its time scaled to the frame (default 40 s)")
     parser.add_argument("--mitsuba-spp", type=_integers,
                         help="Mitsuba samples per pixel, comma-separated (default 16,64,256,1024)")
     parser.add_argument("--no-mitsuba", action="store_true", help="skip Mitsuba 3")
