@@ -52,6 +52,14 @@ def test_dask_build_equals_local_build_byte_for_byte(ready, reference, tmp_path)
     assert digests(tmp_path) == digests(reference)
 
 
+def test_build_waits_on_its_own_client_while_another_cluster_exists(ready, reference, tmp_path):
+    # The latest Client made in a process is Dask's default; the build must not wait on its loop.
+    with connect("local", workers=1):
+        summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    assert summary.built == SCENES and not summary.failures
+    assert digests(tmp_path) == digests(reference)
+
+
 def test_task_keys_name_the_scene_the_dataset_and_the_folder(tmp_path):
     job = make_job(tmp_path)
     other_seed = BuildJob(job.out, job.recipe, SEED + 1)

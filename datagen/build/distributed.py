@@ -51,11 +51,12 @@ def connect(scheduler: str, workers: int = 2):
     from distributed import Client, LocalCluster
 
     if scheduler == "local":
-        # The scheduler reads allowed-failures when it starts. silence_logs: workers log every
-        # failed attempt, and the build reports each failed scene once instead.
+        # The scheduler reads allowed-failures when it starts. Its HTTP server takes any free
+        # port (another cluster may hold the default). silence_logs: workers log every failed
+        # attempt, and the build reports each failed scene once instead.
         with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_DEATHS_ALLOWED}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
         with cluster, Client(cluster) as client:
             yield client
         return
@@ -101,8 +102,10 @@ def _run_on_cluster(job, indices, fault, client, retries):
         _scene_task, [job] * len(indices), indices, fault=fault, key=keys, pure=False,
         retries=retries)}
     # with_results: each record is fetched as soon as its task finishes, while the worker holding
-    # it is alive.
-    finished = as_completed(list(pending.values()), with_results=True, raise_errors=False)
+    # it is alive. loop: this client's, not the default client's (the latest one made in this
+    # process, which may be another cluster's: waiting on that loop never ends).
+    finished = as_completed(list(pending.values()), loop=client.loop, with_results=True,
+                            raise_errors=False)
     try:
         for future, result in finished:
             index = index_of[future.key]
