@@ -1,6 +1,6 @@
 """Merge the shard manifests of a sharded build into the dataset's manifest.json.
 
-After every ``datagen build --shard i/n --out DATASET ...`` job has finished
+After every "datagen build --shard i/n --out DATASET ..." job has finished
 (all into one shared DATASET folder, or copied into one), this checks that
 the shards make up exactly one dataset: same seed, recipe and software as
 DATASET/dataset.json, no scene in two shards, no shard missing or with
