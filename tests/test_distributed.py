@@ -52,6 +52,30 @@ def test_dask_build_equals_local_build_byte_for_byte(ready, reference, tmp_path)
     assert digests(tmp_path) == digests(reference)
 
 
+def test_a_window_smaller_than_the_build_tops_up_and_gives_the_same_bytes(ready, reference, tmp_path,
+                                                                         monkeypatch):
+    from datagen.build import distributed, faults
+    from datagen.build.manifest import prepare_output
+
+    monkeypatch.setattr(distributed, "IN_FLIGHT_PER_THREAD", 0)
+    monkeypatch.setattr(distributed, "MIN_IN_FLIGHT", 2)
+    submitted = []
+    real_submit = ready.submit
+    monkeypatch.setattr(ready, "submit", lambda *a, **k: submitted.append(a[2]) or real_submit(*a, **k))
+
+    job = make_job(tmp_path / "window")
+    prepare_output(job.out, job)
+    still_submitted = []
+    for handled, _ in enumerate(distributed._run_on_cluster(job, list(range(SCENES)), faults.from_environment(),
+                                                            ready, retries=0), start=1):
+        still_submitted.append(len(submitted) - handled)
+    assert sorted(submitted) == list(range(SCENES)) and max(still_submitted) <= 2
+
+    summary = build_distributed(make_job(tmp_path / "whole"), SCENES, ready, progress=False)
+    assert summary.built == SCENES and not summary.failures
+    assert digests(tmp_path / "whole") == digests(reference)
+
+
 def test_build_waits_on_its_own_client_while_another_cluster_exists(ready, reference, tmp_path):
     # The latest Client made in a process is Dask's default; the build must not wait on its loop.
     with connect("local", workers=1):

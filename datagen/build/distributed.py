@@ -9,7 +9,8 @@ scene tasks on a cluster:
   single-threaded worker processes. Each scene task runs with one numba
   thread, so that workers never oversubscribe the cores.
 * One task per scene, keyed ``scene-000123-<build id>`` (dataset and folder), submitted with
-  ``pure=False`` and kept referenced until it is done. Workers write the
+  ``pure=False`` and kept referenced until it is done; a bounded window of
+  scenes is in flight, topped up as scenes finish. Workers write the
   scene's files straight into the output folder (a shared filesystem on a
   real cluster) and return only the small record ``build_scene`` makes.
 * A task that raises is retried (``retries``), then recorded as failed with
@@ -26,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import itertools
 import logging
 import re
 
@@ -41,6 +43,9 @@ RETRIES = 2
 #: Above Dask's default of 3: a dying worker also takes the innocent tasks
 #: queued on it, and a scene is cheap to rerun.
 WORKER_DEATHS_ALLOWED = 5
+#: Scenes kept submitted per worker thread, and at least this many in all (workers may join later).
+IN_FLIGHT_PER_THREAD = 4
+MIN_IN_FLIGHT = 32
 _ADDRESS = re.compile(r"^tcp://[^\s/:]+:\d+$")
 
 
@@ -90,35 +95,54 @@ def scene_key(job: BuildJob, index: int) -> str:
 
 
 def _run_on_cluster(job, indices, fault, client, retries):
-    """Yield (index, record dict | SceneFailure) as scene tasks finish on the cluster."""
+    """Yield (index, record dict | SceneFailure) as scene tasks finish on the cluster.
+
+    At most ``_in_flight(client)`` scenes are on the scheduler at a time; each
+    finished scene makes room for the next. A 100,000-scene build then never
+    holds 100,000 tasks (and their pickled jobs) on the scheduler.
+    """
     from distributed import as_completed
 
-    keys = [scene_key(job, index) for index in indices]
-    index_of = dict(zip(keys, indices))
+    remaining = iter(indices)
     # Each future is held here until its scene is handled (a future that is garbage-collected is
     # cancelled), then dropped, so the scheduler forgets the result: were a worker to die later,
     # the scenes it had finished are not recomputed.
-    pending = {future.key: future for future in client.map(
-        _scene_task, [job] * len(indices), indices, fault=fault, key=keys, pure=False,
-        retries=retries)}
+    pending = {}
+
+    def submit(count):
+        futures = []
+        for index in itertools.islice(remaining, count):
+            future = client.submit(_scene_task, job, index, fault, key=scene_key(job, index),
+                                   pure=False, retries=retries)
+            pending[future.key] = (future, index)
+            futures.append(future)
+        return futures
+
     # with_results: each record is fetched as soon as its task finishes, while the worker holding
     # it is alive. loop: this client's, not the default client's (the latest one made in this
     # process, which may be another cluster's: waiting on that loop never ends).
-    finished = as_completed(list(pending.values()), loop=client.loop, with_results=True,
+    finished = as_completed(submit(_in_flight(client)), loop=client.loop, with_results=True,
                             raise_errors=False)
     try:
         for future, result in finished:
-            index = index_of[future.key]
+            _, index = pending.pop(future.key)
             if future.status == "finished":
                 outcome = result
             elif future.status == "error":
                 outcome = describe_failure(future.exception(), future.traceback())
             else:  # cancelled, e.g. by another client of the same scheduler
                 outcome = SceneFailure(f"the scheduler reports the task {future.status}; rerun to resume")
-            del pending[future.key]
+            for new_future in submit(1):
+                finished.add(new_future)
             yield index, outcome
     finally:
-        client.cancel(list(pending.values()))
+        client.cancel([future for future, _ in pending.values()])
+
+
+def _in_flight(client) -> int:
+    """Scenes submitted ahead: enough to keep every worker thread (and late joiners) busy."""
+    threads = sum(client.nthreads().values())
+    return max(IN_FLIGHT_PER_THREAD * threads, MIN_IN_FLIGHT)
 
 
 def _scene_task(job, index, fault):
