@@ -91,43 +91,46 @@ def test_rerun_skips_complete_scenes_and_rebuilds_a_scene_without_sidecar(refere
     assert digests(copy) == digests(reference)
 
 
-def run_and_watch(command, out, kill_after=None):
-    """Run a build in its own process group; return (seconds from its first scene file to exit).
+def file_count(root: Path) -> int:
+    return sum(1 for path in root.rglob("*") if path.is_file()) if root.exists() else 0
 
-    With ``kill_after``, SIGKILL the whole group that many seconds after the
-    first scene file appears (workers take a while to start, so timing from
-    launch would often kill before any scene work).
+
+def run_and_watch(command, out, kill_at_files=None):
+    """Run a build in its own process group, to its end or until a SIGKILL.
+
+    With ``kill_at_files``, SIGKILL the whole group as soon as the output
+    folder holds that many files (temporaries included). Progress, not a
+    clock, picks the moment, so the kill lands mid-build however loaded or
+    idle the machine is.
     """
     process = subprocess.Popen(command, start_new_session=True,
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    first = None
     while process.poll() is None:
-        if first is None and out.exists() and any(out.glob("scene_*/*")):
-            first = time.perf_counter()
-        if first is not None and kill_after is not None and time.perf_counter() - first >= kill_after:
+        if kill_at_files is not None and file_count(out) >= kill_at_files:
             os.killpg(process.pid, signal.SIGKILL)
             break
-        time.sleep(0.005)
+        time.sleep(0.002)
     process.wait()
-    if kill_after is None:
+    if kill_at_files is None:
         assert process.returncode == 0, process.stderr.read().decode()
     process.stderr.close()
-    return time.perf_counter() - (first or time.perf_counter())
 
 
 def test_two_workers_and_sigkill_at_random_moments_give_identical_bytes(reference, tmp_path):
     out = tmp_path / "killed"
     command = [sys.executable, "-m", "datagen", *cli_args(out, workers=2)]
-    work_window = run_and_watch(command, out)
+    run_and_watch(command, out)
     assert digests(out) == digests(reference)  # two worker processes, same bytes as one
     shutil.rmtree(out)
-    interrupted = 0
-    for fraction in np.random.default_rng().uniform(0.05, 0.95, size=3):
-        run_and_watch(command, out, kill_after=fraction * work_window)
-        interrupted += not (out / "manifest.json").exists()
-    assert interrupted >= 1, "no kill landed before the build finished"
+    # Kill points before the last scene's files: each build is cut while scenes remain.
+    files_per_scene = file_count(reference / "scene_000000")
+    last_kill_point = file_count(reference) - files_per_scene - 1
+    kill_points = sorted(np.random.default_rng().choice(np.arange(1, last_kill_point), 3, replace=False))
+    for kill_point in kill_points:
+        run_and_watch(command, out, kill_at_files=kill_point)
+        assert not (out / "manifest.json").exists(), f"kill at {kill_point} files landed after the end"
     run_and_watch(command, out)
-    assert digests(out) == digests(reference)
+    assert digests(out) == digests(reference), f"kill points {kill_points}"
     assert not list(out.rglob(".tmp-*"))
 
 
