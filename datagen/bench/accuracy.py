@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.bench.metrics import ErrorMetrics, depth_edge_region, display_clipped, error_metrics
+from datagen.bench.metrics import ErrorMetrics, depth_edge_region, display_clipped, error_metrics, psnr_from_mse
 
 
 @dataclass(frozen=True)
@@ -246,7 +246,7 @@ def converged_reference(scene, lens, config: AccuracyConfig):
 def _estimated_psnr(linear, error_estimate, gamma) -> float:
     """PSNR (dB) implied by the tracer's own per-pixel error estimate, on the clipped display image."""
     upper = display_clipped(linear + error_estimate[..., None], gamma)
-    return float(-10.0 * np.log10(np.mean((upper - display_clipped(linear, gamma)) ** 2)))
+    return psnr_from_mse(float(np.mean((upper - display_clipped(linear, gamma)) ** 2)))
 
 
 def measure_grid(bench: BenchmarkScene, truth, edges, config: AccuracyConfig):

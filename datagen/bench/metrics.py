@@ -22,8 +22,7 @@ def display_clipped(linear: np.ndarray, gamma: float) -> np.ndarray:
 
 def psnr_display(image, reference, gamma=2.2) -> float:
     """PSNR (dB, peak 1) of ``image`` against ``reference`` on the clipped display image."""
-    mse = float(np.mean((display_clipped(image, gamma) - display_clipped(reference, gamma)) ** 2))
-    return float("inf") if mse == 0.0 else 10.0 * np.log10(1.0 / mse)
+    return psnr_from_mse(float(np.mean((display_clipped(image, gamma) - display_clipped(reference, gamma)) ** 2)))
 
 
 def time_to_reach(points, target):
@@ -68,7 +67,7 @@ def error_metrics(display: np.ndarray, reference: np.ndarray, edge_region: np.nd
     per_pixel = squared.mean(axis=2)
     mse = float(per_pixel.mean())
     return ErrorMetrics(
-        psnr=_psnr_from_mse(mse), rmse=math.sqrt(mse),
+        psnr=psnr_from_mse(mse), rmse=math.sqrt(mse),
         ssim=float(structural_similarity(display, reference, data_range=1.0, channel_axis=2)),
         max_abs=float(np.sqrt(squared.max())),
         psnr_edges=_region_psnr(per_pixel, edge_region), psnr_smooth=_region_psnr(per_pixel, ~edge_region))
@@ -87,8 +86,9 @@ def depth_edge_region(disparity: np.ndarray, signed_defocus: np.ndarray) -> np.n
 
 
 def _region_psnr(per_pixel_mse: np.ndarray, region: np.ndarray) -> float | None:
-    return _psnr_from_mse(float(per_pixel_mse[region].mean())) if region.any() else None
+    return psnr_from_mse(float(per_pixel_mse[region].mean())) if region.any() else None
 
 
-def _psnr_from_mse(mse: float) -> float:
+def psnr_from_mse(mse: float) -> float:
+    """PSNR in dB for peak 1; infinite for a perfect match."""
     return float("inf") if mse == 0.0 else 10.0 * math.log10(1.0 / mse)

@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from datagen.assets import load_library
+from datagen.bench.metrics import psnr_from_mse
 from datagen.sampler import SamplerConfig, sample_scene
 from renderers.color import to_display
 from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
@@ -214,7 +215,7 @@ def compare(ours: TracerImage, m1: np.ndarray, m2: np.ndarray) -> Comparison:
     window = cv2.blur(excess, (WORST_WINDOW, WORST_WINDOW), borderType=cv2.BORDER_CONSTANT)
     row, col = np.unravel_index(int(np.argmax(window)), window.shape)
     return Comparison(ratio=error / mitsuba_noise if mitsuba_noise > 0 else math.inf,
-                      psnr_db=10.0 * math.log10(1.0 / error) if error > 0 else math.inf,
+                      psnr_db=psnr_from_mse(error),
                       worst_xy=(int(col), int(row)),
                       tracer_noise_share=ours.noise_variance / mitsuba_noise if mitsuba_noise > 0 else math.inf)
 
