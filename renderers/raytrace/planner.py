@@ -70,8 +70,6 @@ class WorkArrays:
     """What the kernel needs beyond the layers: per-pixel rays, per-layer reach, tile lists."""
 
     samples: np.ndarray        # (H, W) int32 rays per pixel
-    reach_radius: np.ndarray   # (H, W) float32 largest CoC radius reaching the pixel (px)
-    layer_count: np.ndarray    # (H, W) int32 layers whose reach contains the pixel
     reach: np.ndarray          # (L, 4) int64 pixel rectangle (col0, row0, col1, row1), max exclusive
     tile_start: np.ndarray     # (tiles + 1,) int64 CSR offsets into tile_layers
     tile_layers: np.ndarray    # int64 layer indices per tile, nearest first
@@ -135,9 +133,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     tile_start = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     tile_layers = np.concatenate(tile_lists).astype(np.int64) if lengths.sum() else np.zeros(0, np.int64)
 
-    work = WorkArrays(samples=samples, reach_radius=reach_radius.astype(np.float32),
-                      layer_count=layer_count, reach=reach, tile_start=tile_start,
-                      tile_layers=tile_layers)
+    work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers)
     plan = RenderPlan(
         width=width, height=height, tile_size=tile_size, tiles=len(tile_lists),
         tiles_empty=int((lengths == 0).sum()), layers=count,
