@@ -7,8 +7,9 @@ method at a ladder of budgets, measures PSNR, SSIM, max abs error and the
 error near depth edges against a converged reference (our tracer at a very
 large budget), and writes the plots into OUT and the report beside it as
 OUT.md (``datagen.bench.accuracy`` measures; ``datagen.bench.accuracy_report``
-writes). The defaults are the run of docs/accuracy.md (15 minutes
-on the shared 2-core VM); --size 256 or --scenes 2 for a quicker look.
+writes). The defaults are the run of docs/accuracy.md (its timed renders
+alone add up to about 18 minutes on the shared 2-core VM); --size 256 or
+--scenes 2 for a quicker look.
 """
 from __future__ import annotations
 
