@@ -89,7 +89,7 @@ import numpy as np
 
 from renderers.errors import InvalidInput
 from renderers.mitsuba_variant import VARIANTS, load_mitsuba
-from renderers.scene import Layer, Lens, Scene
+from renderers.scene import Layer, Lens, Scene, grid_overlap, rect_corners
 
 #: Depth scale: Z = DEPTH_SCALE / disparity (scene units); large, so the ray epsilon is relative.
 DEPTH_SCALE = 1000.0
@@ -209,8 +209,9 @@ def separated_planes(layers: tuple[Layer, ...]) -> tuple[list[tuple[float, float
     for far_index in range(1, len(layers)):
         scale = 1.0
         for near_index in range(far_index):
-            corners = _overlap_corners(layers[near_index], layers[far_index])
-            if corners is not None:
+            overlap = grid_overlap(layers[near_index], layers[far_index])
+            if overlap is not None:
+                corners = rect_corners(*overlap)
                 near_d = _plane_at(planes[near_index], *corners)
                 far_d = _plane_at(planes[far_index], *corners)
                 scale = min(scale, float(np.min((1.0 - MIN_RELATIVE_DEPTH_GAP) * near_d / far_d)))
@@ -218,21 +219,6 @@ def separated_planes(layers: tuple[Layer, ...]) -> tuple[list[tuple[float, float
             planes[far_index] = tuple(scale * value for value in planes[far_index])
             pushed += 1
     return planes, pushed
-
-
-def _overlap_corners(near: Layer, far: Layer):
-    """(xs, ys) of the corners of two grids' overlap, or None if they do not overlap."""
-    nx0, ny0, nx1, ny1 = near.bounds
-    fx0, fy0, fx1, fy1 = far.bounds
-    x0, y0, x1, y1 = max(nx0, fx0), max(ny0, fy0), min(nx1, fx1), min(ny1, fy1)
-    if x0 >= x1 or y0 >= y1:
-        return None
-    return _rect_corners(x0, y0, x1, y1)
-
-
-def _rect_corners(x0, y0, x1, y1):
-    """(xs, ys) of a rectangle's four corners: where a plane's extremes over it lie."""
-    return np.array([x0, x1, x0, x1], np.float64), np.array([y0, y0, y1, y1], np.float64)
 
 
 def _plane_at(plane, x, y):
@@ -250,7 +236,7 @@ def _split_samples(spp: int, pixel_count: int) -> list[int]:
 def scene_dict(mi, scene: Scene, lens: Lens, planes) -> dict:
     """The Mitsuba scene (a ``mi.load_dict`` dict) of ``scene`` through ``lens``, layer k on ``planes[k]``."""
     camera = ThinLensCamera.for_scene(scene, lens)
-    corner_disparities = np.concatenate([_plane_at(plane, *_rect_corners(*layer.bounds))
+    corner_disparities = np.concatenate([_plane_at(plane, *rect_corners(*layer.bounds))
                                          for plane, layer in zip(planes, scene.layers)])
     nearest, farthest = float(corner_disparities.max()), float(corner_disparities.min())
     bounces = len(scene.layers) + 2  # each pass-through of a mask is a bounce; no Russian roulette

@@ -204,10 +204,7 @@ class Layer:
 
         A plane's extremes over a rectangle sit at its corners.
         """
-        x_min, y_min, x_max, y_max = rect if rect is not None else self.bounds
-        xs = np.array([x_min, x_max, x_min, x_max], dtype=np.float64)
-        ys = np.array([y_min, y_min, y_max, y_max], dtype=np.float64)
-        d = self.disparity_at(xs, ys)
+        d = self.disparity_at(*rect_corners(*(rect if rect is not None else self.bounds)))
         return float(d.min()), float(d.max())
 
 
@@ -260,16 +257,28 @@ class Scene:
         return radius
 
 
-def _check_order(layers, near_index, far_index):
-    near, far = layers[near_index], layers[far_index]
+def rect_corners(x0, y0, x1, y1) -> tuple[np.ndarray, np.ndarray]:
+    """(xs, ys) float64 of a rectangle's four corners: where a plane's extremes over it lie."""
+    return np.array([x0, x1, x0, x1], np.float64), np.array([y0, y0, y1, y1], np.float64)
+
+
+def grid_overlap(near: Layer, far: Layer) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1) of the intersection of two layers' grids (max exclusive), or None if empty."""
     nx0, ny0, nx1, ny1 = near.bounds
     fx0, fy0, fx1, fy1 = far.bounds
-    rect = (max(nx0, fx0), max(ny0, fy0), min(nx1, fx1), min(ny1, fy1))
-    if rect[0] >= rect[2] or rect[1] >= rect[3]:
+    x0, y0, x1, y1 = max(nx0, fx0), max(ny0, fy0), min(nx1, fx1), min(ny1, fy1)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return x0, y0, x1, y1
+
+
+def _check_order(layers, near_index, far_index):
+    near, far = layers[near_index], layers[far_index]
+    rect = grid_overlap(near, far)
+    if rect is None:
         return
     # d_near - d_far is linear, so its minimum over the overlap is at a corner.
-    xs = np.array([rect[0], rect[2], rect[0], rect[2]], dtype=np.float64)
-    ys = np.array([rect[1], rect[1], rect[3], rect[3]], dtype=np.float64)
+    xs, ys = rect_corners(*rect)
     gap = near.disparity_at(xs, ys) - far.disparity_at(xs, ys)
     # Tolerance: plane coefficients round-trip through JSON as float64.
     if gap.min() < -1e-9:
