@@ -32,7 +32,7 @@ from pathlib import Path
 from datagen.build import faults
 from datagen.build.layout import scene_dir
 from datagen.build.manifest import prepare_output, write_manifest
-from datagen.build.scene_job import STAGES, BuildJob, build_scene, scene_is_complete
+from datagen.build.scene_job import STAGES, BuildJob, build_scene, stored_record
 from datagen.build.shard import Shard, write_shard_manifest
 from datagen.errors import UserError, disk_full_message, is_disk_full
 from datagen.io.atomic import remove_temporaries
@@ -131,8 +131,9 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
                                           if (Path(job.out) / scene_dir(index)).is_dir())
     records, todo = [], []
     for index in indices:
-        if scene_is_complete(job.out, index):
-            records.append(build_scene(job, index))  # returns the stored record, builds nothing
+        record = stored_record(job.out, index)  # the sidecar is read once per complete scene
+        if record is not None:
+            records.append(record)
         else:
             todo.append(index)
     summary.skipped = len(records)

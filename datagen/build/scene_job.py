@@ -51,7 +51,7 @@ from renderers.error_map import target_error_map
 from renderers.raytrace import RayBudget, render
 from renderers.scatter import scatter_render
 
-__all__ = ["BuildJob", "build_scene", "scene_dir", "scene_is_complete"]
+__all__ = ["BuildJob", "build_scene", "scene_dir", "scene_is_complete", "stored_record"]
 
 #: Largest finite HALF value; larger colours are clamped to it.
 HALF_MAX = float(np.finfo(np.float16).max)
@@ -75,10 +75,10 @@ def build_scene(job: BuildJob, index: int) -> dict:
     Returns ``{"index", "dir", "files": {name: {"sha256", "bytes"}}, "timings": {stage: s},
     "skipped": bool}``; a scene already complete is not rebuilt (skipped).
     """
+    stored = stored_record(job.out, index)
+    if stored is not None:
+        return stored
     folder = Path(job.out) / scene_dir(index)
-    sidecar = read_sidecar(folder)
-    if sidecar is not None:
-        return _record(index, folder, sidecar, timings={}, skipped=True)
     folder.mkdir(parents=True, exist_ok=True)
     recipe = job.recipe
     clock = _StageClock()
@@ -141,6 +141,13 @@ def build_scene(job: BuildJob, index: int) -> dict:
     write_text_atomic(folder / TIMINGS_NAME, json.dumps(timings, indent=1, sort_keys=True) + "\n")
     write_text_atomic(folder / SIDECAR_NAME, dumps(sidecar))  # last: the scene is now complete
     return _record(index, folder, sidecar, timings=timings["stages"], skipped=False)
+
+
+def stored_record(out: str, index: int) -> dict | None:
+    """``build_scene``'s record of scene ``index`` if it is complete (``skipped``), else None."""
+    folder = Path(out) / scene_dir(index)
+    sidecar = read_sidecar(folder)
+    return None if sidecar is None else _record(index, folder, sidecar, timings={}, skipped=True)
 
 
 def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity, clock):
