@@ -3,8 +3,8 @@
 The metric the ground truth is judged by is PSNR on the display image
 ``clip(linear ** (1 / gamma), 0, 1)``, and its error concentrates in few
 pixels (rims of blurred HDR highlights, dark occlusion edges: on the
-benchmark scene 1 % of the pixels hold > 90 % of the squared error of a
-CoC-area budget). So after the pilot pass (the CoC-area budget of
+benchmark scene the worst 1 % of the pixels hold most of the squared error
+of a CoC-area budget). So after the pilot pass (the CoC-area budget of
 ``budget.samples_for_radius``) each pixel's per-ray display noise is
 estimated from its two independent halves A and B,
 
