@@ -2,6 +2,6 @@
 
 Stages live apart: ``datagen.assets`` and ``datagen.sampler`` make scenes,
 ``renderers`` renders them (pure functions, no I/O), ``datagen.io`` writes and
-reads files, ``datagen.build`` orchestrates, ``datagen.commands`` is the CLI.
+reads files, ``datagen.pipeline`` orchestrates, ``datagen.commands`` is the CLI.
 """
 __version__ = "0.1.0"

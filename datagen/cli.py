@@ -31,11 +31,11 @@ GROUPS = {
         "error-analysis": "datagen.commands.verify_error_analysis",
     },
     "bench": {
-        "raytrace": "datagen.commands.bench_raytrace",
-        "classical": "datagen.commands.bench_classical",
-        "sampler": "datagen.commands.bench_sampler",
-        "build": "datagen.commands.bench_build",
-        "scale": "datagen.commands.bench_scale",
+        "raytrace": "datagen.bench.raytrace",
+        "classical": "datagen.bench.classical",
+        "sampler": "datagen.bench.sampler",
+        "build": "datagen.bench.build",
+        "scale": "datagen.bench.scale",
         "accuracy": "datagen.commands.bench_accuracy",
     },
 }

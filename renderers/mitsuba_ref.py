@@ -88,7 +88,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from renderers.errors import InvalidInput
-from renderers.mitsuba_variant import VARIANTS, load_mitsuba
+from datagen.verify.mitsuba_runtime import VARIANTS, load_mitsuba
 from renderers.scene import Layer, Lens, Scene, grid_overlap, rect_corners
 
 #: Depth scale: Z = DEPTH_SCALE / disparity (scene units); large, so the ray epsilon is relative.

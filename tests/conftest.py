@@ -3,7 +3,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from datagen.build.targets import ARNET_MAX_BLUR, arnet_targets, iunet_targets
+from datagen.dataset.targets import ARNET_MAX_BLUR, arnet_targets, iunet_targets
 from renderers.color import to_display
 from renderers.composite import Composite, composite_all_in_focus
 from renderers.error_map import target_error_map

@@ -22,12 +22,12 @@ import pytest
 from test_assets import BAD_FOLDERS
 from test_scene_file import BAD_FILES
 
-from datagen.build.layout import SIDECAR_NAME, TIMINGS_NAME, read_sidecar
-from datagen.build.manifest import MANIFEST_NAME
-from datagen.build.recipe import load_recipe
-from datagen.build.runner import describe_failure, run_build
-from datagen.build.scene_job import BuildJob
-from datagen.build.verify import verify_dataset
+from datagen.dataset.layout import SIDECAR_NAME, TIMINGS_NAME, read_sidecar
+from datagen.dataset.manifest import MANIFEST_NAME
+from datagen.pipeline.recipe import load_recipe
+from datagen.pipeline.runner import describe_failure, run_build
+from datagen.pipeline.scene_job import BuildJob
+from datagen.dataset.integrity import verify_dataset
 from datagen.cli import main
 from datagen.errors import UserError
 from datagen.io import atomic

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen.build.layout import TIMINGS_NAME
-from datagen.build.local import build_local
-from datagen.build.recipe import load_recipe
-from datagen.build.scene_job import BuildJob
-from datagen.build.verify import verify_dataset
+from datagen.dataset.layout import TIMINGS_NAME
+from datagen.pipeline.local import build_local
+from datagen.pipeline.recipe import load_recipe
+from datagen.pipeline.scene_job import BuildJob
+from datagen.dataset.integrity import verify_dataset
 from datagen.cli import main
 from datagen.io.exr import read_exr
 
@@ -209,7 +209,7 @@ def test_hdr_above_half_range_is_clamped_never_inf(tmp_path):
 
 
 def test_verify_reports_a_scene_the_build_failed(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("DATAGEN_FAULT", "raise:1")  # datagen.build.faults test hook
+    monkeypatch.setenv("DATAGEN_FAULT", "raise:1")  # datagen.pipeline.faults test hook
     out = tmp_path / "failed"
     assert main(cli_args(out, scenes=2)) == 1
     monkeypatch.delenv("DATAGEN_FAULT")

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from datagen.build.corrupt import corrupt_disparity, draw_corruptions
-from datagen.build.recipe import CorruptionSpec, load_recipe, preset_names, recipe_from_dict
-from datagen.build.variants import draw_variants
+from datagen.pipeline.corrupt import corrupt_disparity, draw_corruptions
+from datagen.pipeline.recipe import CorruptionSpec, load_recipe, preset_names, recipe_from_dict
+from datagen.pipeline.variants import draw_variants
 from datagen.errors import UserError
 
 

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from datagen.build import targets
+from datagen.dataset import targets
 
 
 @pytest.mark.parametrize("max_blur, scale, ratios", [

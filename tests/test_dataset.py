@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from datagen.build import targets
-from datagen.build.local import build_local
-from datagen.build.recipe import load_recipe
-from datagen.build.scene_job import BuildJob
+from datagen.dataset import targets
+from datagen.pipeline.local import build_local
+from datagen.pipeline.recipe import load_recipe
+from datagen.pipeline.scene_job import BuildJob
 from datagen.dataset import SAMPLE_KEYS, BokehDataset
 
 SIZE = 64

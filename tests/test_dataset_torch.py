@@ -4,10 +4,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from datagen.build.local import build_local  # noqa: E402
-from datagen.build.recipe import load_recipe  # noqa: E402
-from datagen.build.scene_job import BuildJob  # noqa: E402
-from datagen.torch_dataset import BokehTrainingSet  # noqa: E402
+from datagen.pipeline.local import build_local  # noqa: E402
+from datagen.pipeline.recipe import load_recipe  # noqa: E402
+from datagen.pipeline.scene_job import BuildJob  # noqa: E402
+from datagen.dataset.torch_loader import BokehTrainingSet  # noqa: E402
 
 OVERRIDES = ["variants=2", "scene.n_foregrounds=3", "lens.K=24.0", "lens.K_max=24.0",
              "lens.focus_disparity=0.0", "lens.focus_range=\"absolute\"", "render.quality=0.2",

@@ -1,7 +1,7 @@
 """The Dask runner on a loopback LocalCluster: same bytes as the local build, and faults survived.
 
 One 2-worker cluster serves the whole module (it takes seconds to start).
-Faults come from the DATAGEN_FAULT test hook (datagen/build/faults.py),
+Faults come from the DATAGEN_FAULT test hook (datagen/pipeline/faults.py),
 which the client reads and sends with every task, so the running cluster
 needs no restart to inject them.
 """
@@ -10,12 +10,12 @@ import json
 import pytest
 from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
-from datagen.build.distributed import build_distributed, connect, scene_key
-from datagen.build.layout import scene_is_complete
-from datagen.build.local import build_local
-from datagen.build.recipe import load_recipe
-from datagen.build.scene_job import BuildJob
-from datagen.build.verify import verify_dataset
+from datagen.pipeline.distributed import build_distributed, connect, scene_key
+from datagen.dataset.layout import scene_is_complete
+from datagen.pipeline.local import build_local
+from datagen.pipeline.recipe import load_recipe
+from datagen.pipeline.scene_job import BuildJob
+from datagen.dataset.integrity import verify_dataset
 from datagen.cli import main
 
 SCENES = 4
@@ -54,8 +54,8 @@ def test_dask_build_equals_local_build_byte_for_byte(ready, reference, tmp_path)
 
 def test_a_window_smaller_than_the_build_tops_up_and_gives_the_same_bytes(ready, reference, tmp_path,
                                                                          monkeypatch):
-    from datagen.build import distributed, faults
-    from datagen.build.manifest import prepare_output
+    from datagen.pipeline import distributed, faults
+    from datagen.pipeline.output import prepare_output
 
     monkeypatch.setattr(distributed, "IN_FLIGHT_PER_THREAD", 0)
     monkeypatch.setattr(distributed, "MIN_IN_FLIGHT", 2)

@@ -12,8 +12,8 @@ import pytest
 from conftest import LOW_BUDGET, assert_every_output_finite_and_in_range, background, constant_layer
 
 from datagen.assets import load_library
-from datagen.build.scene_job import HALF_MAX, _to_half
-from datagen.build.targets import iunet_targets
+from datagen.pipeline.scene_job import HALF_MAX, _to_half
+from datagen.dataset.targets import iunet_targets
 from datagen.cli import main
 from datagen.io.exr import read_exr, write_exr
 from datagen.sampler import SamplerConfig, sample_scene

@@ -1,6 +1,6 @@
 """The Mitsuba 3 reference against closed forms, and the bias check against our tracer.
 
-Runs on whatever variant ``renderers.mitsuba_variant`` finds (llvm_ad_rgb
+Runs on whatever variant ``datagen.verify.mitsuba_runtime`` finds (llvm_ad_rgb
 with libLLVM >= 19, else scalar_rgb); nothing here skips.
 """
 import math
@@ -14,7 +14,7 @@ from datagen.verify import mitsuba as experiment
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
 from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
-from renderers.mitsuba_variant import MIN_LLVM_MAJOR, VARIANTS, find_libllvm, llvm_major, load_mitsuba
+from datagen.verify.mitsuba_runtime import MIN_LLVM_MAJOR, VARIANTS, find_libllvm, llvm_major, load_mitsuba
 from renderers.scene import Aperture, Layer, Lens, Scene
 
 

@@ -10,11 +10,11 @@ import shutil
 import pytest
 from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
-from datagen.build.local import build_local
-from datagen.build.recipe import load_recipe
-from datagen.build.scene_job import BuildJob
-from datagen.build.shard import Shard
-from datagen.build.verify import verify_dataset
+from datagen.pipeline.local import build_local
+from datagen.pipeline.recipe import load_recipe
+from datagen.pipeline.scene_job import BuildJob
+from datagen.pipeline.shard import Shard
+from datagen.dataset.integrity import verify_dataset
 from datagen.cli import main
 
 SCENES = 4

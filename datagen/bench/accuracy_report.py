@@ -160,7 +160,7 @@ def conclusion(results) -> str:
 
 def default_quality_text(results, default_quality: float) -> str:
     """Why the build's quality sits where it does, from the ladder of our tracer."""
-    from datagen.build.recipe import load_recipe
+    from datagen.pipeline.recipe import load_recipe
 
     build_quality = load_recipe("default").render.quality
     cheapest = cheapest_quality_reaching(results)

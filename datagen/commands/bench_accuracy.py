@@ -79,7 +79,7 @@ def run(args) -> int:
                         f"({config.reference_factor:g}), or the reference is no reference")
     if config.mitsuba_spp:
         try:
-            from renderers.mitsuba_variant import load_mitsuba
+            from datagen.verify.mitsuba_runtime import load_mitsuba
             load_mitsuba(None)
         except ImportError as exc:
             raise UserError(f"Mitsuba 3 is not usable ({exc}); install the mitsuba extra or pass --no-mitsuba")

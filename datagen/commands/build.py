@@ -55,19 +55,19 @@ def run(args) -> int:
         raise UserError(f"--workers {args.workers}: use at least one worker")
     if args.seed < 0:
         raise UserError(f"--seed {args.seed}: seeds are non-negative integers")
-    from datagen.build.recipe import load_recipe
-    from datagen.build.scene_job import BuildJob
-    from datagen.build.shard import Shard
+    from datagen.pipeline.recipe import load_recipe
+    from datagen.pipeline.scene_job import BuildJob
+    from datagen.pipeline.shard import Shard
 
     shard = Shard.parse(args.shard) if args.shard is not None else None
     recipe = load_recipe(args.recipe, args.overrides, size=args.size)
     job = BuildJob(out=os.path.abspath(args.out), recipe=recipe, seed=args.seed)
     progress = not args.no_progress
     if args.scheduler is None:
-        from datagen.build.local import build_local
+        from datagen.pipeline.local import build_local
         summary = build_local(job, args.scenes, workers=args.workers, progress=progress, shard=shard)
     else:
-        from datagen.build.distributed import build_distributed, connect
+        from datagen.pipeline.distributed import build_distributed, connect
         with connect(args.scheduler, args.workers) as client:
             summary = build_distributed(job, args.scenes, client, shard=shard, progress=progress)
     print(summary.format())

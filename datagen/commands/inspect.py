@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from datagen.build.layout import SCENE_FILE, read_sidecar, scene_dir
-from datagen.build.manifest import IDENTITY_NAME, read_manifest
+from datagen.dataset.layout import SCENE_FILE, read_sidecar, scene_dir
+from datagen.dataset.manifest import IDENTITY_NAME, read_manifest
 from datagen.errors import UserError
 from datagen.io.atomic import make_output_folder
 
@@ -45,7 +45,7 @@ def run(args) -> int:
                         "finish it with datagen build, or give a scene_NNNNNN folder")
     _print_scene(folder, sidecar)
     if args.sheet:
-        from datagen.build.sheet import write_contact_sheet
+        from datagen.dataset.sheet import write_contact_sheet
         print(f"wrote {write_contact_sheet(folder, sidecar, args.sheet)}")
     return 0
 
@@ -75,7 +75,7 @@ def _print_dataset(root: Path, scene: int | None) -> Path:
 
 
 def _print_scene(folder: Path, sidecar: dict) -> None:
-    from datagen.build.sheet import channel_rows
+    from datagen.dataset.sheet import channel_rows
 
     print(f"scene {folder}: index {sidecar['index']}, seed {sidecar['seed']}, "
           f"size {sidecar['size'][0]}x{sidecar['size'][1]}, {len(sidecar['layers'])} layers, "

@@ -24,7 +24,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from datagen.build.shard import merge_shards
+    from datagen.pipeline.shard import merge_shards
 
     path, scenes = merge_shards(args.dataset)
     print(f"merged {scenes} scenes into {path}")

@@ -15,7 +15,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from datagen.build.verify import verify_dataset
+    from datagen.dataset.integrity import verify_dataset
 
     report = verify_dataset(args.dataset)
     for line in report.problems:

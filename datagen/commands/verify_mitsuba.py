@@ -21,7 +21,7 @@ DOCS_SECTION = "mitsuba-bias"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from renderers.mitsuba_variant import VARIANTS  # light: mitsuba itself is imported on use
+    from datagen.verify.mitsuba_runtime import VARIANTS  # light: mitsuba itself is imported on use
     parser.add_argument("scene_files", nargs="*", metavar="SCENE.json",
                         help="scene files to check as well (their lens, or the next lens family)")
     parser.add_argument("--scenes", type=int, default=8, help="random sampler scenes (default 8)")

@@ -31,10 +31,11 @@ import itertools
 import logging
 import re
 
-from datagen.build.manifest import dumps, identity
-from datagen.build.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
-from datagen.build.scene_job import BuildJob
-from datagen.build.shard import Shard
+from datagen.dataset.manifest import dumps
+from datagen.pipeline.output import identity
+from datagen.pipeline.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
+from datagen.pipeline.scene_job import BuildJob
+from datagen.pipeline.shard import Shard
 from datagen.errors import UserError
 
 #: Extra attempts for a scene task that raises.

@@ -35,13 +35,13 @@ import numpy as np
 
 from datagen import __version__
 from datagen.assets import load_library
-from datagen.build.corrupt import draw_corruptions
-from datagen.build.layout import (SCENE_FILE, SIDECAR_FORMAT, SIDECAR_NAME, TIMINGS_NAME, read_sidecar,
+from datagen.pipeline.corrupt import draw_corruptions
+from datagen.dataset.layout import (SCENE_FILE, SIDECAR_FORMAT, SIDECAR_NAME, TIMINGS_NAME, read_sidecar,
                                   scene_dir, scene_is_complete, variant_file)
-from datagen.build.manifest import dumps, file_entry
-from datagen.build.recipe import Recipe, sampler_config
-from datagen.build.targets import adaptive_scale
-from datagen.build.variants import draw_variants
+from datagen.dataset.manifest import dumps, file_entry
+from datagen.pipeline.recipe import Recipe, sampler_config
+from datagen.dataset.targets import adaptive_scale
+from datagen.pipeline.variants import draw_variants
 from datagen.io.atomic import write_text_atomic
 from datagen.io.exr import write_exr
 from datagen.sampler import sample_scene

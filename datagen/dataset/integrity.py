@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.build.layout import SCENE_FILE, SIDECAR_NAME, scene_dir, variant_file
-from datagen.build.manifest import IDENTITY_NAME, file_sha256, read_manifest
+from datagen.dataset.layout import SCENE_FILE, SIDECAR_NAME, scene_dir, variant_file
+from datagen.dataset.manifest import IDENTITY_NAME, file_sha256, read_manifest
 from datagen.io.exr import read_exr
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.build.layout import SCENE_FILE
+from datagen.dataset.layout import SCENE_FILE
 from datagen.io.atomic import atomic_path
 from datagen.io.exr import read_exr
 from renderers.color import to_display

@@ -38,7 +38,7 @@ def benchmark_scene(size: int):
 def _peak_memory_1024() -> float:
     import subprocess
     import sys
-    code = ("import resource; from datagen.commands.bench_raytrace import benchmark_scene;"
+    code = ("import resource; from datagen.bench.raytrace import benchmark_scene;"
             "from renderers.raytrace import render; from renderers.scene import Lens;"
             "s, f = benchmark_scene(1024); render(s, Lens(K=30, focus_disparity=f, gamma=2.2));"
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")

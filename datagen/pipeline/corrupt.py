@@ -18,7 +18,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from datagen.build.recipe import CorruptionSpec
+from datagen.pipeline.recipe import CorruptionSpec
 
 
 def corrupt_disparity(disparity: np.ndarray, kind: str, amount: float) -> np.ndarray:

@@ -1,56 +1,23 @@
-"""Dataset-level files: the identity written first, the manifest written last.
+"""The dataset folder from the writer's side: identity first, manifest last.
 
-* ``dataset.json`` (identity): format version, master seed and the fully
-  resolved recipe. Written before any scene, so that a rerun with another
-  recipe or seed in the same folder is refused instead of mixing datasets.
-* ``manifest.json``: identity plus counts, the scene list and a sha256 and size per
-  data file (every scene's EXR stacks and sidecar). It holds nothing that
-  varies between runs, so it is byte-identical for the same seed and recipe.
-  Per-scene ``timings.json`` files are excluded from it on purpose.
-
-These functions are the seam for any runner (``datagen.build.local`` or a
-distributed one): ``prepare_output`` once, ``build_scene`` per index,
-``write_manifest`` over the returned records.
+``prepare_output`` once per build (creates the folder or checks it holds the
+same dataset), ``build_scene`` per index, ``write_manifest`` over the
+returned records. The formats are in ``datagen.dataset.manifest``.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 from pathlib import Path
 
 from datagen import __version__
+from datagen.dataset.manifest import FORMAT, IDENTITY_NAME, MANIFEST_NAME, VERSION, dumps, read_json
 from datagen.errors import UserError
 from datagen.io.atomic import TEMP_PREFIX, make_output_folder, remove_temporaries, write_text_atomic
-
-FORMAT = "bokeh-datagen-dataset"
-VERSION = 1
-IDENTITY_NAME = "dataset.json"
-MANIFEST_NAME = "manifest.json"
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def file_entry(path: str | os.PathLike) -> dict:
-    """What the manifest records per file: its sha256 and size (a short file is truncated)."""
-    return {"sha256": file_sha256(path), "bytes": os.path.getsize(path)}
-
-
-def dumps(document: dict) -> str:
-    """Canonical JSON (sorted keys, no NaN), so equal content gives equal bytes."""
-    return json.dumps(document, indent=1, sort_keys=True, allow_nan=False) + "\n"
 
 
 def identity(job) -> dict:
     return {"format": FORMAT, "version": VERSION, "seed": job.seed, "recipe": job.recipe.to_dict(),
             "software": {"bokeh-datagen": __version__}}
-
 
 def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -> int:
     """Create ``out`` or check it holds this job's dataset; clear leftover temporaries.
@@ -79,7 +46,6 @@ def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -
         write_text_atomic(path, dumps(wanted))
     return remove_temporaries(out) if remove_leftovers else 0
 
-
 def write_manifest(out: str | os.PathLike, job, records: list[dict], failures: list[dict] = ()) -> Path:
     """Write ``manifest.json`` over the complete scenes' records (from ``build_scene``).
 
@@ -102,29 +68,6 @@ def write_manifest(out: str | os.PathLike, job, records: list[dict], failures: l
     path = Path(out) / MANIFEST_NAME
     write_text_atomic(path, dumps(document))
     return path
-
-
-def read_manifest(out: str | os.PathLike) -> dict:
-    path = Path(out) / MANIFEST_NAME
-    if not path.is_file():
-        raise UserError(f"{path} not found: the build is unfinished or this is not a dataset; "
-                        "rerun datagen build to complete it")
-    document = read_json(path, "manifest")
-    if document.get("format") != FORMAT or not isinstance(document.get("files"), dict):
-        raise UserError(f"{path} is not a bokeh-datagen manifest")
-    return document
-
-
-def read_json(path: Path, what: str) -> dict:
-    """A JSON object from ``path``; UserError naming ``what`` if it is unreadable or not an object."""
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"{what} {path} cannot be read ({exc}); it is corrupt") from None
-    if not isinstance(document, dict):
-        raise UserError(f"{what} {path} is not a JSON object; it is corrupt")
-    return document
-
 
 def _differences(old, new, prefix=""):
     if isinstance(old, dict) and isinstance(new, dict):

@@ -23,8 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from datagen import __version__
-from datagen.build.layout import scene_is_complete
-from datagen.build.manifest import IDENTITY_NAME, dumps, identity, read_json, write_manifest
+from datagen.dataset.layout import scene_is_complete
+from datagen.dataset.manifest import IDENTITY_NAME, dumps, read_json
+from datagen.pipeline.output import identity, write_manifest
 from datagen.errors import UserError
 from datagen.io.atomic import write_text_atomic
 
@@ -87,8 +88,8 @@ def merge_shards(out: str | os.PathLike) -> tuple[Path, int]:
     Returns (manifest path, scene count). Raises UserError, writing nothing,
     when the shards do not make up exactly one complete dataset.
     """
-    from datagen.build.recipe import recipe_from_dict
-    from datagen.build.scene_job import BuildJob
+    from datagen.pipeline.recipe import recipe_from_dict
+    from datagen.pipeline.scene_job import BuildJob
 
     out = Path(out)
     dataset_identity = _dataset_identity(out)

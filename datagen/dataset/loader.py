@@ -4,7 +4,7 @@
 dataset's manifest; ``ds[i]`` reads only that scene's ``scene.exr`` and the
 variant's ``variant_XX.exr`` and returns a dict of float32 arrays (HALF
 channels are widened), plus the ARNet and IUNet targets derived from them
-(``datagen.build.targets``: BokehMe's adaptive scale s = max(max|S| / 10, 1)
+(``datagen.dataset.targets``: BokehMe's adaptive scale s = max(max|S| / 10, 1)
 and its x2 pyramid). Units: colours linear or display as the key says
 (``display = linear ** (1 / gamma)``), disparity normalised to [0, 1]
 (1 = nearest), defocus in pixels of blur radius, positive in front of the
@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.build import targets
-from datagen.build.manifest import read_manifest
-from datagen.build.layout import SCENE_FILE, read_sidecar, variant_file
+from datagen.dataset import targets
+from datagen.dataset.manifest import read_manifest
+from datagen.dataset.layout import SCENE_FILE, read_sidecar, variant_file
 from datagen.io.exr import read_exr
 
 #: Keys of ``BokehDataset[i]`` (the nested "arnet" and "iunet" are documented in docs/dataset-format.md).

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from datagen.build.recipe import Distribution, Recipe
+from datagen.pipeline.recipe import Distribution, Recipe
 from renderers.scene import Aperture, Lens
 
 

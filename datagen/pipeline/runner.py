@@ -29,11 +29,11 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from datagen.build import faults
-from datagen.build.layout import scene_dir
-from datagen.build.manifest import prepare_output, write_manifest
-from datagen.build.scene_job import STAGES, BuildJob, build_scene, stored_record
-from datagen.build.shard import Shard, write_shard_manifest
+from datagen.pipeline import faults
+from datagen.dataset.layout import scene_dir
+from datagen.pipeline.output import prepare_output, write_manifest
+from datagen.pipeline.scene_job import STAGES, BuildJob, build_scene, stored_record
+from datagen.pipeline.shard import Shard, write_shard_manifest
 from datagen.errors import UserError, disk_full_message, is_disk_full
 from datagen.io.atomic import remove_temporaries
 

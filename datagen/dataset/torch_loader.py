@@ -1,7 +1,7 @@
 """PyTorch wrapper (the ``[torch]`` extra): ready ARNet and IUNet training tuples with random crops.
 
 Built on ``datagen.dataset.BokehDataset`` and the targets of
-``datagen.build.targets`` (BokehMe's adaptive scale s = max(max|S| / 10, 1)
+``datagen.dataset.targets`` (BokehMe's adaptive scale s = max(max|S| / 10, 1)
 and its x2 pyramid), with BokehMe's network normalisations applied:
 
 * defocus in units of 10 px (``S / 10``); IUNet's is also clamped to [-1, 1];
@@ -29,8 +29,8 @@ import os
 import numpy as np
 import torch
 
-from datagen.build import targets
-from datagen.dataset import BokehDataset
+from datagen.dataset import targets
+from datagen.dataset.loader import BokehDataset
 
 #: BokehMe's defocus unit: networks see S / 10 px.
 DEFOCUS_UNIT = 10.0

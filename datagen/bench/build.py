@@ -37,10 +37,10 @@ def run(args) -> int:
     import numpy as np
 
     from datagen.bench.report import markdown_table, write_section
-    from datagen.build.layout import TIMINGS_NAME, read_sidecar, scene_dir
-    from datagen.build.local import build_local
-    from datagen.build.recipe import load_recipe
-    from datagen.build.scene_job import STAGES, BuildJob
+    from datagen.dataset.layout import TIMINGS_NAME, read_sidecar, scene_dir
+    from datagen.pipeline.local import build_local
+    from datagen.pipeline.recipe import load_recipe
+    from datagen.pipeline.scene_job import STAGES, BuildJob
     from datagen.errors import UserError
 
     if args.scenes < 1 or args.workers < 1:

@@ -15,9 +15,9 @@ import functools
 import multiprocessing
 import os
 
-from datagen.build.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
-from datagen.build.scene_job import BuildJob
-from datagen.build.shard import Shard
+from datagen.pipeline.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
+from datagen.pipeline.scene_job import BuildJob
+from datagen.pipeline.shard import Shard
 
 
 def build_local(job: BuildJob, scenes: int, workers: int = 1, progress: bool = True,

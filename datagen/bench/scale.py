@@ -87,10 +87,10 @@ def run(args) -> int:
     from pathlib import Path
 
     from datagen.bench.report import markdown_table, write_section
-    from datagen.build.distributed import build_distributed, connect
-    from datagen.build.local import build_local
-    from datagen.build.recipe import load_recipe
-    from datagen.build.scene_job import BuildJob
+    from datagen.pipeline.distributed import build_distributed, connect
+    from datagen.pipeline.local import build_local
+    from datagen.pipeline.recipe import load_recipe
+    from datagen.pipeline.scene_job import BuildJob
 
     if args.scenes < 2 or args.rounds < 1:
         raise UserError(f"--scenes {args.scenes} --rounds {args.rounds}: use at least 2 scenes and "
@@ -163,7 +163,7 @@ def _cpu_seconds(out: str, scenes: int) -> float:
     import json
     from pathlib import Path
 
-    from datagen.build.layout import TIMINGS_NAME, scene_dir
+    from datagen.dataset.layout import TIMINGS_NAME, scene_dir
 
     return sum(sum(json.loads((Path(out) / scene_dir(index) / TIMINGS_NAME).read_text())
                    ["cpu_stages"].values()) for index in range(scenes))
