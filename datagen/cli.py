@@ -41,7 +41,7 @@ GROUPS = {
 }
 GROUP_HELP = {
     "verify": "check a dataset, or the renderers against references",
-    "bench": "measure speed and accuracy; results go to docs/",
+    "bench": "measure speed and accuracy; reports go to ./benchmarks.md or --docs DIR",
 }
 
 
@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
         group_parser = subparsers.add_parser(group, help=GROUP_HELP[group], description=GROUP_HELP[group])
         group_sub = group_parser.add_subparsers(dest="member", required=True, metavar="WHAT")
         for name, module in _available(members).items():
+            if group == "bench" and hasattr(module, "measure"):
+                from datagen.commands.bench import BenchCommand
+                module = BenchCommand(module)
             _add_command(group_sub, name, module)
     return parser
 

@@ -1,7 +1,8 @@
-"""Write one benchmark's results into its own section of ``docs/benchmarks.md``.
+"""Write one benchmark's results into its own section of a markdown report.
 
-Each bench owns a section between ``<!-- bench:NAME -->`` and
-``<!-- /bench:NAME -->`` markers and rewrites only that, so benches run
+The file is wherever the user points ``datagen bench`` (default
+``./benchmarks.md``; ``--docs docs/`` for the project's own). Each bench
+owns a section between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->`` markers and rewrites only that, so benches run
 independently and the file keeps every other section as it was.
 """
 from __future__ import annotations
@@ -13,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-BENCHMARKS_MD = REPO_ROOT / "docs" / "benchmarks.md"
 _HEADER = "# Benchmarks\n\nWritten by `datagen bench ...`; every figure comes from the run that wrote it.\n"
 
 
@@ -24,7 +23,7 @@ def machine_line() -> str:
             f"numpy {np.__version__}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
 
 
-def write_section(name: str, markdown: str, path: Path = BENCHMARKS_MD) -> Path:
+def write_section(name: str, markdown: str, path: Path) -> Path:
     """Replace (or append) the section ``name`` of ``path`` with ``markdown``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     text = path.read_text() if path.exists() else _HEADER

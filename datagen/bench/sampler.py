@@ -2,12 +2,19 @@
 
 Each repetition samples a different scene index (the cost depends on the
 families drawn), so the median is over scenes, not over one cached scene.
-The all-in-focus composite is also timed alone on the same scenes. Results go
-to the ``sampler`` section of docs/benchmarks.md.
+The all-in-focus composite is also timed alone on the same scenes. The
+report is the ``sampler`` section of benchmarks.md.
 """
 from __future__ import annotations
 
-HELP = "time sampling + compositing a scene; writes docs/benchmarks.md (sampler)"
+import statistics
+import time
+from dataclasses import dataclass
+
+from datagen.bench.report import markdown_table
+
+HELP = "time sampling + compositing a scene (report section 'sampler')"
+SECTION = "sampler"
 
 
 def add_arguments(parser):
@@ -16,15 +23,32 @@ def add_arguments(parser):
                         help="sets the margin, ceil(K_max) px (default 60)")
     parser.add_argument("--foregrounds-count", type=int, default=36, dest="n_foregrounds")
     parser.add_argument("--repeats", type=int, default=9, help="scenes timed (default 9)")
-    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
 
 
-def run(args) -> int:
-    import statistics
-    import time
+@dataclass(frozen=True)
+class SamplerResult:
+    size: int
+    n_foregrounds: int
+    padding: int
+    repeats: int
+    totals_s: tuple[float, ...]       # sample + composite, per scene
+    composites_s: tuple[float, ...]   # of which the composite alone
 
+    def markdown(self) -> str:
+        def row(label, values):
+            return [label, 1e3 * statistics.median(values), 1e3 * min(values), 1e3 * max(values)]
+        table = markdown_table(["step", "median ms", "min ms", "max ms"],
+                               [row("sample + composite (whole scene)", self.totals_s),
+                                row("of which: all-in-focus composite", self.composites_s)])
+        padded = self.size + 2 * self.padding
+        return (f"## Scene sampler (Sec. 3)\n\n`datagen bench sampler`: {self.size}x{self.size} frame, "
+                f"{self.n_foregrounds} foregrounds, margin {self.padding} px (background "
+                f"{padded}x{padded}), bundled procedural families, {self.repeats} scenes (seed 0, "
+                f"indices 1-{self.repeats}), one process, wall-clock time.\n\n{table}\n")
+
+
+def measure(args, progress=lambda line: None) -> SamplerResult:
     from datagen.assets import load_library
-    from datagen.bench.report import markdown_table, write_section
     from datagen.errors import UserError
     from datagen.sampler import SamplerConfig, sample_scene
     from renderers.composite import composite_all_in_focus
@@ -43,17 +67,6 @@ def run(args) -> int:
         started = time.perf_counter()
         composite_all_in_focus(sampled.scene)
         composites.append(time.perf_counter() - started)
-    rows = [["sample + composite (whole scene)", 1e3 * statistics.median(totals), 1e3 * min(totals),
-             1e3 * max(totals)],
-            ["of which: all-in-focus composite", 1e3 * statistics.median(composites), 1e3 * min(composites),
-             1e3 * max(composites)]]
-    table = markdown_table(["step", "median ms", "min ms", "max ms"], rows)
-    padded = args.size + 2 * config.padding
-    text = (f"## Scene sampler (Sec. 3)\n\n`datagen bench sampler`: {args.size}x{args.size} frame, "
-            f"{args.n_foregrounds} foregrounds, margin {config.padding} px (background "
-            f"{padded}x{padded}), bundled procedural families, {args.repeats} scenes (seed 0, "
-            f"indices 1-{args.repeats}), one process, wall-clock time.\n\n{table}\n")
-    print(text)
-    if not args.no_write:
-        print(f"wrote {write_section('sampler', text)}")
-    return 0
+        progress(f"scene {index}: {1e3 * totals[-1]:.0f} ms")
+    return SamplerResult(args.size, args.n_foregrounds, config.padding, args.repeats,
+                         tuple(totals), tuple(composites))

@@ -37,15 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also run the deliberately broken tracer inputs (K x 1.05, half-pixel film shift)")
     parser.add_argument("--out", type=Path, default=None,
                         help="folder for the difference PNGs (default: a new temporary folder)")
-    parser.add_argument("--write-docs", action="store_true",
-                        help=f"write the tables into the '{DOCS_SECTION}' section of docs/verification.md")
+    parser.add_argument("--docs", type=Path, metavar="DIR",
+                        help=f"write the tables into the '{DOCS_SECTION}' section of DIR/verification.md")
 
 
 def run(args: argparse.Namespace) -> int:
     import tempfile
     import time
 
-    from datagen.bench.report import REPO_ROOT, markdown_table, write_section
+    from datagen.bench.report import markdown_table, write_section
     from datagen.errors import UserError
     from datagen.io.png import write_png_atomic
     from datagen.io.scene_file import load_scene
@@ -105,11 +105,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"\ndifference PNGs: {out}")
     command = (f"datagen verify mitsuba --scenes {args.scenes} --size {args.size} --spp {args.spp}"
                + (" --teeth" if args.teeth else "") + "".join(f" {path}" for path in args.scene_files))
-    if args.write_docs:
+    if args.docs is not None:
         summary = (f"`{command}`: {len(results) - len(failed)} of {len(results)} scenes pass "
                    f"(ratio <= {experiment.RATIO_LIMIT}); the run took "
                    f"{(time.perf_counter() - started) / 60:.1f} min.")
-        write_section(DOCS_SECTION, "\n\n".join([summary, *sections]), REPO_ROOT / "docs" / "verification.md")
+        write_section(DOCS_SECTION, "\n\n".join([summary, *sections]), args.docs / "verification.md")
     if failed:
         print(f"FAILED: ratio > {experiment.RATIO_LIMIT} on {', '.join(failed)}", file=sys.stderr)
         return 1
