@@ -95,7 +95,7 @@ BAD_RECIPES = {
     "size below 16": (["--size", "8"], r"scene\.size = 8: use scene\.size >= 16"),
     "override without =": (["--set", "lens.K"], r"--set 'lens\.K': write key=value"),
     "error map delta2": (["--set", "error_map.delta2=2"], r"error_map\.delta2 <= 1"),
-    "corruption kind": (["--set", "corruption.kinds=[\"smear\"]"], r"corruption\.kinds = \['smear'\]"),
+    "corruption kind": (["--set", "corruption.kinds=[\"smear\"]"], r"corruption\.kinds\[0\] = 'smear'; use one of 'blur'"),
     "sampler field owned by the recipe": (["--set", "scene.sampler.width=3"],
                                           r"scene\.sampler\.width is set by the recipe itself"),
     "unknown preset": (["--recipe", "no-such-preset"], r"unknown recipe 'no-such-preset'; presets are"),

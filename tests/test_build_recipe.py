@@ -1,9 +1,11 @@
 """Recipes, variant drawing and disparity corruption: closed forms and refusals."""
+import dataclasses
+
 import numpy as np
 import pytest
 
 from datagen.pipeline.corrupt import corrupt_disparity, draw_corruptions
-from datagen.pipeline.recipe import CorruptionSpec, load_recipe, preset_names, recipe_from_dict
+from datagen.pipeline.recipe import load_recipe, preset_names, recipe_from_dict
 from datagen.pipeline.variants import draw_variants
 from datagen.errors import UserError
 
@@ -32,6 +34,29 @@ def test_overrides_reach_nested_fields_and_size_flag():
 def test_bad_fields_name_the_field(override, field):
     with pytest.raises(UserError, match=field.replace(".", r"\.")):
         load_recipe("default", [override])
+
+
+def test_a_recipe_file_is_read_on_top_of_the_default_preset(tmp_path):
+    """One source of defaults: an empty recipe is the default preset, field by field."""
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    default, read = load_recipe("default"), load_recipe(str(empty))
+    assert read.name == "empty"
+    for field in dataclasses.fields(default):
+        if field.name != "name":
+            assert getattr(read, field.name) == getattr(default, field.name), field.name
+    partial = tmp_path / "two.toml"
+    partial.write_text("variants = 2\n[lens]\nK = 6.0\n")
+    two = load_recipe(str(partial))
+    assert (two.variants, two.lens.K.dist, two.lens.K.value) == (2, "constant", 6.0)
+    assert (two.lens.K_max, two.lens.gamma, two.render) == (default.lens.K_max, default.lens.gamma, default.render)
+
+
+def test_a_stored_recipe_missing_a_field_is_refused():
+    document = load_recipe("default").to_dict()
+    del document["lens"]["K_max"]
+    with pytest.raises(UserError, match=r"lens\.K_max is missing"):
+        recipe_from_dict(document)
 
 
 def test_unknown_preset_lists_the_presets():
@@ -80,5 +105,6 @@ def test_corruptions_move_disparity_the_documented_way():
     assert np.all(dilated >= disparity) and np.all(eroded <= disparity)
     assert 0.2 - 1e-6 <= blurred.min() and blurred.max() <= 0.9 + 1e-6
     assert abs(blurred.mean() - disparity.mean()) < 1e-3  # replicated borders, far from the square
-    drawn = draw_corruptions(disparity, CorruptionSpec(count=5), np.random.default_rng(0))
+    drawn = draw_corruptions(disparity, load_recipe("default", ["corruption.count=5"]).corruption,
+                             np.random.default_rng(0))
     assert len(drawn) == 5 and all(set(p) in ({"kind", "sigma"}, {"kind", "radius"}) for _, p in drawn)

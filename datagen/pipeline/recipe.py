@@ -19,15 +19,23 @@ import copy
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass, field
+import typing
+from dataclasses import dataclass
+from typing import Literal, get_args, get_origin
 from importlib import resources
 from pathlib import Path
 
 from datagen.errors import UserError
 
-DISTRIBUTIONS = ("constant", "uniform", "loguniform", "choice", "grid")
+DistributionKind = Literal["constant", "uniform", "loguniform", "choice", "grid"]
+BlurParameter = Literal["K", "max_blur"]
+FocusRange = Literal["absolute", "scene"]
+CorruptionKind = Literal["blur", "dilate", "erode"]
+DISTRIBUTIONS = get_args(DistributionKind)
 #: Largest K the renderers plan for (docs/conventions.md).
 K_LIMIT = 200.0
+#: The preset every recipe is read on top of: the one source of default values.
+BASE_PRESET = "default"
 
 
 @dataclass(frozen=True)
@@ -40,7 +48,7 @@ class Distribution:
     scene takes point ``j mod count`` (BLB's evenly spaced focal planes).
     """
 
-    dist: str = "constant"
+    dist: DistributionKind = "constant"
     value: float | None = None
     low: float | None = None
     high: float | None = None
@@ -57,15 +65,19 @@ class Distribution:
         return self.low, self.high
 
 
+# The spec classes below have no default values on purpose: every value comes
+# from datagen/recipes/default.toml (or the recipe read on top of it), so a
+# default is stated once and documented where users read it.
+
 @dataclass(frozen=True)
 class SceneSpec:
     """size: width = height in pixels. n_foregrounds: foreground objects per scene.
     sampler: further ``datagen.sampler.SamplerConfig`` fields, passed through
     (lists become tuples); the sampler validates them."""
 
-    size: int = 512
-    n_foregrounds: int = 36
-    sampler: dict = field(default_factory=dict)
+    size: int
+    n_foregrounds: int
+    sampler: dict
 
 
 @dataclass(frozen=True)
@@ -78,12 +90,12 @@ class LensSpec:
     [0, 1] to d_min + t (d_max - d_min) of the frame's disparity, so the
     focal plane lies on the content."""
 
-    K: Distribution = Distribution("uniform", low=4.0, high=32.0)
-    blur_parameter: str = "K"
-    K_max: float = 32.0
-    focus_disparity: Distribution = Distribution("uniform", low=0.0, high=1.0)
-    focus_range: str = "scene"
-    gamma: Distribution = Distribution("uniform", low=1.0, high=5.0)
+    K: Distribution
+    blur_parameter: BlurParameter
+    K_max: float
+    focus_disparity: Distribution
+    focus_range: FocusRange
+    gamma: Distribution
 
 
 @dataclass(frozen=True)
@@ -91,15 +103,15 @@ class ApertureSpec:
     """blades: 0 = circle, n >= 3 = Eq. 33 polygon. rotation_deg: phi in degrees
     (the polygon has a vertex at image angle -phi)."""
 
-    blades: Distribution = Distribution("constant", value=0)
-    rotation_deg: Distribution = Distribution("uniform", low=0.0, high=360.0)
+    blades: Distribution
+    rotation_deg: Distribution
 
 
 @dataclass(frozen=True)
 class RenderSpec:
     """quality: the ray tracer's RayBudget quality (higher = more rays, less noise)."""
 
-    quality: float = 1.0
+    quality: float
 
 
 @dataclass(frozen=True)
@@ -107,11 +119,11 @@ class CorruptionSpec:
     """Sec. 3's disparity augmentation: ``count`` corrupted copies per scene, each a
     Gaussian blur (sigma in px), a grey dilation or an erosion (disc radius in px)."""
 
-    enabled: bool = True
-    count: int = 3
-    kinds: tuple[str, ...] = ("blur", "dilate", "erode")
-    blur_sigma: tuple[float, float] = (1.0, 4.0)
-    radius: tuple[int, int] = (1, 4)
+    enabled: bool
+    count: int
+    kinds: tuple[CorruptionKind, ...]
+    blur_sigma: tuple[float, float]
+    radius: tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -120,21 +132,21 @@ class ErrorMapSpec:
     zeta (threshold of the depth-boundary mask M, in full disparity ranges per
     image size, see ``renderers.error_map``; its default is 4)."""
 
-    delta1: float = 4.0
-    delta2: float = 2.0 / 3.0
-    zeta: float = 4.0
+    delta1: float
+    delta2: float
+    zeta: float
 
 
 @dataclass(frozen=True)
 class Recipe:
-    name: str = "custom"
-    variants: int = 4
-    scene: SceneSpec = SceneSpec()
-    lens: LensSpec = LensSpec()
-    aperture: ApertureSpec = ApertureSpec()
-    render: RenderSpec = RenderSpec()
-    corruption: CorruptionSpec = CorruptionSpec()
-    error_map: ErrorMapSpec = ErrorMapSpec()
+    name: str
+    variants: int
+    scene: SceneSpec
+    lens: LensSpec
+    aperture: ApertureSpec
+    render: RenderSpec
+    corruption: CorruptionSpec
+    error_map: ErrorMapSpec
 
     def to_dict(self) -> dict:
         """Plain JSON-able form; ``recipe_from_dict(r.to_dict()) == r``."""
@@ -148,9 +160,27 @@ def preset_names() -> list[str]:
                   if p.name.endswith(".toml"))
 
 
-def load_recipe(name_or_path: str = "default", overrides: list[str] = (),
+def _preset_text(name: str) -> str | None:
+    resource = resources.files("datagen.recipes") / f"{name}.toml"
+    return resource.read_text(encoding="utf-8") if resource.is_file() else None
+
+
+def _parse_toml(text: str, label: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"recipe {label} is not valid TOML: {exc}") from None
+
+
+def load_recipe(name_or_path: str = BASE_PRESET, overrides: list[str] = (),
                 size: int | None = None) -> Recipe:
-    """Read a preset name or a TOML path, apply ``key=value`` overrides and ``size``, validate."""
+    """Read a preset name or a TOML path on top of the ``default`` preset, apply
+    ``key=value`` overrides and ``size``, validate.
+
+    A recipe file states only what it changes: every field it leaves out has
+    the ``default`` preset's value (tables merge field by field; a
+    distribution is replaced whole).
+    """
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.is_file():
         if not path.is_file():
@@ -158,21 +188,35 @@ def load_recipe(name_or_path: str = "default", overrides: list[str] = (),
                             "or a path to a .toml file")
         text, label = path.read_text(encoding="utf-8"), str(path)
     else:
-        resource = resources.files("datagen.recipes") / f"{name_or_path}.toml"
-        if not resource.is_file():
+        text = _preset_text(name_or_path)
+        if text is None:
             raise UserError(f"unknown recipe {name_or_path!r}; presets are {', '.join(preset_names())}, "
                             "or give a path to a .toml file")
-        text, label = resource.read_text(encoding="utf-8"), f"preset {name_or_path!r}"
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"recipe {label} is not valid TOML: {exc}") from None
-    document.setdefault("name", path.stem if path.suffix == ".toml" else name_or_path)
+        label = f"preset {name_or_path!r}"
+    chosen = _parse_toml(text, label)
+    chosen.setdefault("name", path.stem if path.suffix == ".toml" else name_or_path)
+    document = _parse_toml(_preset_text(BASE_PRESET), f"preset {BASE_PRESET!r}")
+    _merge(document, chosen, Recipe)
     for item in overrides:
         apply_override(document, item)
     if size is not None:
         document.setdefault("scene", {})["size"] = size
     return recipe_from_dict(document)
+
+
+def _merge(base: dict, update: dict, cls) -> None:
+    """Lay ``update`` over ``base`` in place: sub-specs and free tables merge, everything else is replaced."""
+    hints = typing.get_type_hints(cls)
+    for key, value in update.items():
+        hint = hints.get(key)
+        nested = dataclasses.is_dataclass(hint) and hint is not Distribution
+        if isinstance(value, dict) and isinstance(base.get(key), dict) and (nested or hint is dict):
+            if nested:
+                _merge(base[key], value, hint)
+            else:
+                base[key].update(value)
+        else:
+            base[key] = value
 
 
 def apply_override(document: dict, item: str) -> None:
@@ -209,57 +253,65 @@ def recipe_from_dict(document: dict) -> Recipe:
 def _build(cls, data, where):
     if not isinstance(data, dict):
         raise UserError(f"recipe field {where or 'top level'} must be a table, got {data!r}")
-    known = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise UserError(f"unknown recipe field {_join(where, unknown[0])}; "
                         f"fields of {where or 'the recipe'} are {', '.join(known)}")
     values = {}
-    defaults = cls()
-    for name, spec in known.items():
+    for name in known:
         path = _join(where, name)
-        default = getattr(defaults, name)
         if name not in data:
-            values[name] = default
-            continue
-        raw = data[name]
-        if dataclasses.is_dataclass(default):
-            if isinstance(default, Distribution):
-                values[name] = _distribution(raw, path)
-            else:
-                values[name] = _build(type(default), raw, path)
+            raise UserError(f"recipe field {path} is missing; every recipe is read on top of the "
+                            f"{BASE_PRESET!r} preset, which must state it")
+        hint, raw = hints[name], data[name]
+        if hint is Distribution:
+            values[name] = _distribution(raw, path)
+        elif dataclasses.is_dataclass(hint):
+            values[name] = _build(hint, raw, path)
         else:
-            values[name] = _scalar(raw, default, path)
+            values[name] = _scalar(raw, hint, path)
     return cls(**values)
 
 
-def _scalar(raw, default, path):
-    if isinstance(default, bool):
+def _scalar(raw, hint, path):
+    """``raw`` checked against the annotation ``hint`` (bool, int, float, str, dict, Literal, tuple)."""
+    origin = get_origin(hint)
+    if origin is Literal:
+        choices = get_args(hint)
+        if raw not in choices:
+            raise UserError(f"recipe field {path} = {raw!r}; use one of "
+                            f"{', '.join(repr(choice) for choice in choices)}")
+        return raw
+    if origin is tuple:
+        items, ellipsis = get_args(hint), get_args(hint)[-1] is Ellipsis
+        example = "[low, high]" if not ellipsis else "a list"
+        if not isinstance(raw, list) or (not ellipsis and len(raw) != len(items)):
+            raise UserError(f"recipe field {path} must be {example}, got {raw!r}")
+        return tuple(_scalar(item, items[0] if ellipsis else items[i], f"{path}[{i}]")
+                     for i, item in enumerate(raw))
+    if hint is bool:
         if not isinstance(raw, bool):
             raise UserError(f"recipe field {path} must be true or false, got {raw!r}")
         return raw
-    if isinstance(default, int):
+    if hint is int:
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise UserError(f"recipe field {path} must be an integer, got {raw!r}")
         return raw
-    if isinstance(default, float):
+    if hint is float:
         if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
             raise UserError(f"recipe field {path} must be a finite number, got {raw!r}")
         return float(raw)
-    if isinstance(default, str):
+    if hint is str:
         if not isinstance(raw, str):
             raise UserError(f"recipe field {path} must be a string, got {raw!r}")
         return raw
-    if isinstance(default, dict):
+    if hint is dict:
         if not isinstance(raw, dict):
             raise UserError(f"recipe field {path} must be a table, got {raw!r}")
         return copy.deepcopy(raw)
-    if isinstance(default, tuple):
-        if not isinstance(raw, list) or (len(default) == 2 and isinstance(default[0], (int, float))
-                                         and len(raw) != 2):
-            raise UserError(f"recipe field {path} must be a list like {list(default)}, got {raw!r}")
-        return tuple(_scalar(item, default[0], f"{path}[{i}]") for i, item in enumerate(raw))
-    raise AssertionError(f"unhandled recipe field type at {path}")
+    raise AssertionError(f"unhandled recipe field type {hint!r} at {path}")
 
 
 def _distribution(raw, path) -> Distribution:
@@ -272,16 +324,14 @@ def _distribution(raw, path) -> Distribution:
     unknown = sorted(set(raw) - allowed)
     if unknown:
         raise UserError(f"unknown recipe field {path}.{unknown[0]}; a distribution has {', '.join(sorted(allowed))}")
-    dist = raw.get("dist", "constant")
-    if dist not in DISTRIBUTIONS:
-        raise UserError(f"recipe field {path}.dist = {dist!r}; use one of {', '.join(DISTRIBUTIONS)}")
+    dist = _scalar(raw.get("dist", "constant"), DistributionKind, f"{path}.dist")
     needs = {"constant": ("value",), "uniform": ("low", "high"), "loguniform": ("low", "high"),
              "choice": ("values",), "grid": ("low", "high", "count")}[dist]
     for name in needs:
         if name not in raw:
             raise UserError(f"recipe field {path}.{name} is missing: a {dist} distribution needs "
                             f"{', '.join(needs)}")
-    number = lambda v, w: _scalar(v, 0.0, w)  # noqa: E731
+    number = lambda v, w: _scalar(v, float, w)  # noqa: E731
     out = {"dist": dist}
     for name in ("value", "low", "high"):
         if name in raw:
@@ -293,7 +343,7 @@ def _distribution(raw, path) -> Distribution:
                 raise UserError(f"recipe field {path}.{name} must be a non-empty list of numbers")
             out[name] = tuple(number(v, f"{path}.{name}[{i}]") for i, v in enumerate(items))
     if "count" in raw:
-        out["count"] = _scalar(raw["count"], 0, f"{path}.count")
+        out["count"] = _scalar(raw["count"], int, f"{path}.count")
     result = Distribution(**out)
     if dist in ("uniform", "loguniform", "grid") and result.low > result.high:
         raise UserError(f"recipe field {path}: low {result.low} > high {result.high}; swap them")
@@ -335,10 +385,6 @@ def _validate(recipe: Recipe) -> None:
         if name in scene.sampler:
             raise UserError(f"recipe field scene.sampler.{name} is set by the recipe itself; "
                             "use scene.size, lens.K_max or scene.n_foregrounds instead")
-    if lens.blur_parameter not in ("K", "max_blur"):
-        raise UserError(f"recipe field lens.blur_parameter = {lens.blur_parameter!r}; use \"K\" or \"max_blur\"")
-    if lens.focus_range not in ("absolute", "scene"):
-        raise UserError(f"recipe field lens.focus_range = {lens.focus_range!r}; use \"absolute\" or \"scene\"")
     if not 0 < lens.K_max <= K_LIMIT:
         raise UserError(f"recipe field lens.K_max = {lens.K_max}: use 0 < K_max <= {K_LIMIT:g} pixels")
     _in_range("lens.K", lens.K, 0.0, lens.K_max, "K is a blur radius in pixels; keep it in [0, lens.K_max]")
@@ -355,8 +401,7 @@ def _validate(recipe: Recipe) -> None:
         raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
     corruption = recipe.corruption
     _at_least("corruption.count", corruption.count, 0)
-    bad = sorted(set(corruption.kinds) - {"blur", "dilate", "erode"})
-    if bad or not corruption.kinds:
+    if not corruption.kinds:
         raise UserError(f"recipe field corruption.kinds = {list(corruption.kinds)}: "
                         'choose from "blur", "dilate", "erode"')
     if not 0 < corruption.blur_sigma[0] <= corruption.blur_sigma[1]:
