@@ -11,7 +11,7 @@ from skimage.measure import label
 
 from datagen.assets import load_library
 from datagen.assets.backgrounds import add_highlights
-from datagen.assets.library import BUNDLED_SPECS
+from datagen.assets.library import bundled_specs_dir
 from datagen.assets.noise import fbm_noise
 from datagen.assets.patterns import CANVAS_SHIFT, square_wave_coverage, supersampled
 from datagen.assets.registry import generators
@@ -60,7 +60,7 @@ def test_generator_defaults_lie_inside_their_bounds():
 
 
 def test_spec_readme_documents_every_generator_and_bundled_family():
-    readme = (BUNDLED_SPECS / "README.md").read_text()
+    readme = (bundled_specs_dir() / "README.md").read_text()
     for role in ("background", "foreground"):
         for name, generator in generators(role).items():
             assert f"### `{name}`" in readme, f"assets_spec/README.md does not document generator {name}"
@@ -69,7 +69,7 @@ def test_spec_readme_documents_every_generator_and_bundled_family():
                 row = (f"| `{key}` | {param.kind} | {param.bounds[0]:g} – {param.bounds[1]:g} | "
                        f"{param.default[0]:g} – {param.default[1]:g} | {param.doc} |")
                 assert row in section, f"README row of {name}.{key} is out of date; expected {row}"
-    for path in sorted(BUNDLED_SPECS.glob("*/*.toml")):
+    for path in sorted(bundled_specs_dir().glob("*/*.toml")):
         assert f"`{path.parent.name}/{path.name}`" in readme, f"README does not list {path.name}"
 
 
