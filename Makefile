@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 EXTRAS ?= test,dask,torch
 
-.PHONY: setup demo test clean
+.PHONY: setup demo test wheel-check clean
 
 $(BIN)/.installed: pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "need $(PYTHON)"; exit 1; }
@@ -25,3 +25,6 @@ test: setup
 
 clean:
 	rm -rf out .pytest_cache
+
+wheel-check:
+	scripts/wheel-check.sh

@@ -29,7 +29,7 @@ def bundled_specs_dir() -> Path:
     checkout = Path(__file__).resolve().parents[2] / "assets_spec"
     if checkout.is_dir():
         return checkout
-    return Path(str(resources.files("datagen.assets_spec")))
+    return Path(str(resources.files("datagen") / "assets_spec"))
 
 
 @dataclass(frozen=True)
