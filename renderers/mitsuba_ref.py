@@ -88,7 +88,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from renderers.errors import InvalidInput
-from datagen.verify.mitsuba_runtime import VARIANTS, load_mitsuba
 from renderers.scene import Layer, Lens, Scene, grid_overlap, rect_corners
 
 #: Depth scale: Z = DEPTH_SCALE / disparity (scene units); large, so the ray epsilon is relative.
@@ -103,11 +102,10 @@ MAX_SAMPLES_PER_PASS = 1 << 22
 
 @dataclass(frozen=True)
 class MitsubaBudget:
-    """Samples per pixel, the seed, and the variant (None: llvm_ad_rgb if usable, else scalar_rgb)."""
+    """Samples per pixel and the seed."""
 
     spp: int = 1024
     seed: int = 0
-    variant: str | None = None
 
     def __post_init__(self):
         if not isinstance(self.spp, (int, np.integer)) or isinstance(self.spp, bool) or self.spp < 1:
@@ -115,9 +113,6 @@ class MitsubaBudget:
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) \
                 or not 0 <= self.seed < 2**32:
             raise InvalidInput(f"MitsubaBudget.seed = {self.seed!r}: use an integer in [0, 2**32)")
-        if self.variant is not None and self.variant not in VARIANTS:
-            raise InvalidInput(
-                f"MitsubaBudget.variant = {self.variant!r}: use None or one of {', '.join(VARIANTS)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,10 +159,15 @@ class ThinLensCamera:
         return np.stack(np.broadcast_arrays(world_x, world_y, depth), axis=-1)
 
 
-def render_mitsuba(scene: Scene, lens: Lens, budget: MitsubaBudget = MitsubaBudget()) -> MitsubaResult:
-    """Path trace ``scene`` through ``lens`` with Mitsuba 3 (see the module doc for the mapping)."""
+def render_mitsuba(scene: Scene, lens: Lens, budget: MitsubaBudget, mi) -> MitsubaResult:
+    """Path trace ``scene`` through ``lens`` with Mitsuba 3 (see the module doc for the mapping).
+
+    ``mi`` is the mitsuba module with a variant set; the caller configures it
+    (``datagen.verify.mitsuba_runtime.load_mitsuba`` finds a usable libLLVM),
+    so this module reads no environment and touches no system folder.
+    """
     check_exportable(scene, lens)
-    mi, variant = load_mitsuba(budget.variant)
+    variant = mi.variant()
     start = time.perf_counter()
     planes, layers_pushed = separated_planes(scene.layers)
     mitsuba_scene = mi.load_dict(scene_dict(mi, scene, lens, planes))

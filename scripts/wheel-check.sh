@@ -8,7 +8,10 @@ checkout=$(cd "$(dirname "$0")/.." && pwd)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 quiet() { "$@" 2>&1 | { grep -v "^WARNING: Location" || true; }; return "${PIPESTATUS[0]}"; }
-quiet "$python" -m pip wheel -q --no-deps -w "$work/dist" "$checkout"
+# Built from a copy of the tracked tree, so setuptools' build/ stays out of the checkout.
+mkdir "$work/src"
+git -C "$checkout" ls-files -z --cached --others --exclude-standard | (cd "$checkout" && xargs -0 tar -cf - 2>/dev/null) | tar -xf - -C "$work/src"
+quiet "$python" -m pip wheel -q --no-deps -w "$work/dist" "$work/src"
 "$python" -m venv "$work/venv"
 quiet "$work/venv/bin/python" -m pip install -q "$work/dist"/bokeh_datagen-*.whl
 cd "$work"

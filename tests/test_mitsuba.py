@@ -13,9 +13,14 @@ from datagen.io.scene_file import save_scene
 from datagen.verify import mitsuba as experiment
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
-from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
 from datagen.verify.mitsuba_runtime import MIN_LLVM_MAJOR, VARIANTS, find_libllvm, llvm_major, load_mitsuba
+from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
 from renderers.scene import Aperture, Layer, Lens, Scene
+
+
+def _mitsuba():
+    """Mitsuba configured the project's way (LLVM if usable, else scalar_rgb)."""
+    return load_mitsuba()[0]
 
 
 def _opaque(height, width, rgb):
@@ -69,7 +74,7 @@ def test_in_focus_render_is_the_composite_and_the_right_way_up():
         _textured_background(rng, width, height, 4, (0.003, -0.002, 0.3)),
     ))
     expected = composite_all_in_focus(scene).linear
-    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=4, seed=3))
+    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=4, seed=3), _mitsuba())
     assert result.variant in VARIANTS
     _assert_exact_but_for_edge_samples(result.linear, expected)
     # The check can fail: a mirrored or upside-down image is far off.
@@ -82,7 +87,7 @@ def test_in_focus_letter_over_a_blurred_background_keeps_its_orientation():
     width, height = 40, 30
     letter = Layer(_letter_f(), (27, 3), (0.0, 0.0, 0.8), "F")
     scene = Scene(width, height, (letter, _textured_background(rng, width, height, 8, (0.0, 0.0, 0.3))))
-    result = render_mitsuba(scene, Lens(K=12.0, focus_disparity=0.8), MitsubaBudget(spp=16, seed=4))
+    result = render_mitsuba(scene, Lens(K=12.0, focus_disparity=0.8), MitsubaBudget(spp=16, seed=4), _mitsuba())
     inside = letter.rgba[..., 3] == 1.0  # opaque texels of the focused letter are noise-free
     _assert_exact_but_for_edge_samples(result.linear[3:15, 27:36][inside], letter.rgba[inside][:, :3])
     assert not np.array_equal(inside, inside[:, ::-1]) and not np.array_equal(inside, inside[::-1])
@@ -99,7 +104,7 @@ def test_mask_is_premultiplied_over_with_binomial_noise():
     scene = Scene(width, height, (Layer(front, (0, 0), (0.0, 0.0, 0.7)),
                                   Layer(_opaque(height, width, back_rgb), (0, 0), (0.0, 0.0, 0.2))))
     spp = 64
-    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=spp, seed=5))
+    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=spp, seed=5), _mitsuba())
     expected = composite_all_in_focus(scene).linear
     _assert_exact_but_for_edge_samples(result.linear[..., :1], expected[..., :1])  # red is front only
     variance = alpha * (1.0 - alpha) * back_rgb[2] ** 2 / spp
@@ -126,7 +131,7 @@ def test_defocused_edge_matches_the_disc_closed_form(focus_disparity):
     lens = Lens(K=K, focus_disparity=focus_disparity)
     radius = abs(K * (0.6 - focus_disparity))
     spp = 1024
-    profile = render_mitsuba(scene, lens, MitsubaBudget(spp=spp, seed=6)).linear[..., 0]
+    profile = render_mitsuba(scene, lens, MitsubaBudget(spp=spp, seed=6), _mitsuba()).linear[..., 0]
     film_x = np.arange(width)[:, None] + (np.arange(4000)[None, :] + 0.5) / 4000
 
     def chi_squared(assumed_radius):
@@ -147,7 +152,7 @@ def test_coplanar_layers_composite_in_list_order():
     front[..., 0] = 0.5
     scene = Scene(width, height, (Layer(front, (0, 0), (0.0, 0.0, 0.6)),
                                   Layer(_opaque(height, width, (0.0, 1.0, 0.0)), (0, 0), (0.0, 0.0, 0.6))))
-    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=256, seed=7))
+    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=256, seed=7), _mitsuba())
     assert result.layers_pushed == 1
     assert abs(float(result.linear[..., 1].mean()) - 0.5) < 0.02
 
@@ -157,7 +162,7 @@ def test_scalar_variant_agrees_with_the_composite():
     assert variant == "scalar_rgb"
     scene = Scene(12, 10, (Layer(_letter_f(), (2, -1), (0.0, 0.0, 0.5)),
                            Layer(_opaque(10, 12, 0.25), (0, 0), (0.0, 0.0, 0.1))))
-    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=4, variant="scalar_rgb"))
+    result = render_mitsuba(scene, Lens(K=0.0, focus_disparity=0.5), MitsubaBudget(spp=4), mitsuba)
     assert result.variant == "scalar_rgb"
     _assert_exact_but_for_edge_samples(result.linear, composite_all_in_focus(scene).linear)
 
@@ -165,10 +170,11 @@ def test_scalar_variant_agrees_with_the_composite():
 def test_refuses_what_mitsuba_cannot_reproduce():
     layer = Layer(_opaque(4, 4, 1.0), (0, 0), (0.0, 0.0, 0.5))
     with pytest.raises(InvalidInput, match="disc only"):
-        render_mitsuba(Scene(4, 4, (layer,)), Lens(K=2.0, focus_disparity=0.5, aperture=Aperture(blades=6)))
+        render_mitsuba(Scene(4, 4, (layer,)), Lens(K=2.0, focus_disparity=0.5, aperture=Aperture(blades=6)),
+                       MitsubaBudget(), _mitsuba())
     at_infinity = Layer(_opaque(4, 4, 1.0), (0, 0), (0.0, 0.0, 0.0))
     with pytest.raises(InvalidInput, match="infinitely far"):
-        render_mitsuba(Scene(4, 4, (at_infinity,)), Lens(K=2.0, focus_disparity=0.5))
+        render_mitsuba(Scene(4, 4, (at_infinity,)), Lens(K=2.0, focus_disparity=0.5), MitsubaBudget(), _mitsuba())
     with pytest.raises(InvalidInput, match="spp"):
         MitsubaBudget(spp=0)
 

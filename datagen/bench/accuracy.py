@@ -295,12 +295,14 @@ def row_band(scene, top: int, rows: int):
 
 
 def _measure_mitsuba(bench: BenchmarkScene, truth, edges, config: AccuracyConfig):
+    from datagen.verify.mitsuba_runtime import load_mitsuba
     from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
 
-    render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=1))  # JIT compilation outside the clock
+    mi, _ = load_mitsuba()
+    render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=1), mi)  # JIT compilation outside the clock
     for spp in config.mitsuba_spp:
         clock = time.perf_counter()
-        result = render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=spp, seed=config.seed))
+        result = render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=spp, seed=config.seed), mi)
         seconds = time.perf_counter() - clock
         yield Measurement(bench.spec.name, "mitsuba", spp, f"{spp} spp ({result.variant})", seconds, spp,
                           error_metrics(display_clipped(result.linear, bench.lens.gamma), truth, edges))

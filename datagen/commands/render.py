@@ -35,8 +35,9 @@ def _grid(scene, lens, args):
 
 
 def _mitsuba(scene, lens, args):
+    from datagen.verify.mitsuba_runtime import load_mitsuba
     from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
-    result = render_mitsuba(scene, lens, MitsubaBudget(spp=args.spp, seed=args.seed))
+    result = render_mitsuba(scene, lens, MitsubaBudget(spp=args.spp, seed=args.seed), load_mitsuba()[0])
     return {"bokeh": result.linear}, {"spp": args.spp, "variant": result.variant,
                                      "layers_pushed": result.layers_pushed}, \
         f"{result.seconds:.2f} s, {args.spp} spp, {result.variant}"

@@ -46,6 +46,7 @@ from datagen.assets import load_library
 from datagen.bench.metrics import psnr_from_mse
 from datagen.sampler import SamplerConfig, sample_scene
 from renderers.color import to_display
+from datagen.verify.mitsuba_runtime import load_mitsuba
 from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
 from renderers.raytrace import RayBudget, render
 from renderers.scene import Layer, Lens, Scene
@@ -224,8 +225,9 @@ def run_case(case: BiasCase, spp: int = DEFAULT_SPP, tracer_samples: float | Non
              seed: int = 0, teeth: bool = False, variant: str | None = None) -> CaseResult:
     """Mitsuba twice (seeds 2 seed, 2 seed + 1), our tracer once, and optionally the perturbed tracers."""
     samples = TRACER_SAMPLES_PER_SPP * spp if tracer_samples is None else tracer_samples
-    m1 = render_mitsuba(case.scene, case.lens, MitsubaBudget(spp=spp, seed=2 * seed, variant=variant))
-    m2 = render_mitsuba(case.scene, case.lens, MitsubaBudget(spp=spp, seed=2 * seed + 1, variant=variant))
+    mi, _ = load_mitsuba(variant)
+    m1 = render_mitsuba(case.scene, case.lens, MitsubaBudget(spp=spp, seed=2 * seed), mi)
+    m2 = render_mitsuba(case.scene, case.lens, MitsubaBudget(spp=spp, seed=2 * seed + 1), mi)
     ours = trace(case.scene, case.lens, samples, seed)
     perturbed = {}
     if teeth:

@@ -8,8 +8,9 @@ is the one known to work) is ever handed to it. Without one, or when the
 LLVM variant fails to start, Mitsuba runs as ``scalar_rgb``: the same
 integrator, slower. The caller is told which variant it got.
 
-This is the only module that imports mitsuba; ``renderers.mitsuba_ref``
-takes the module from ``load_mitsuba``.
+This is the layer that configures Mitsuba (environment, system folders), so
+that ``renderers.mitsuba_ref`` stays pure: it takes the module that
+``load_mitsuba`` returns.
 """
 from __future__ import annotations
 
