@@ -9,8 +9,8 @@ Two defocus maps at --size x --size with the largest blur --radius px:
 
 Times ``renderers.scatter.scatter_render`` (circle and a 6-blade polygon;
 best of --repeats, after a warm-up that compiles) and, for the circle,
-``renderers.scatter_reference`` once; prints and writes the table into the
-``classical`` section of docs/benchmarks.md. Wall-clock seconds depend on
+``renderers.scatter_reference`` once; the report is the ``classical``
+section of benchmarks.md. Wall-clock seconds depend on
 what else runs on the machine, so the CPU seconds of the process and the
 1-minute load average are reported too, and the speed ratios (wall and
 CPU) are taken within the same run.
@@ -18,9 +18,17 @@ CPU) are taken within the same run.
 from __future__ import annotations
 
 import argparse
+import os
+import time
+from dataclasses import dataclass
+
+from datagen.bench.report import markdown_table
 
 HELP = "time Alg. 2 + Alg. 3 at 512 x 512, max blur 30 px, and the ratio to the NumPy reference"
 SECTION = "classical"
+GAMMA = 2.2
+HEADER = ["defocus", "aperture", "Alg. 2 + 3 wall s (best)", "CPU s", "NumPy reference wall s",
+          "reference CPU s", "wall ratio", "CPU ratio", "max abs difference"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,24 +36,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--radius", type=float, default=30.0, help="largest blur radius, px (default 30)")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs of the fast renderer (default 3)")
     parser.add_argument("--no-reference", action="store_true", help="skip the (slow) NumPy reference")
-    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
 
 
 def _timed(function, *arguments):
-    import time
     wall, cpu = time.perf_counter(), time.process_time()
     result = function(*arguments)
     return result, time.perf_counter() - wall, time.process_time() - cpu
 
 
-def run(args: argparse.Namespace) -> int:
-    import os
+@dataclass(frozen=True)
+class ClassicalResult:
+    size: int
+    radius: float
+    repeats: int
+    threads: int
+    load_average: float
+    rows: tuple[tuple, ...]   # one per (defocus case, aperture), columns as HEADER
 
+    def markdown(self) -> str:
+        return (f"## Classical renderer (Alg. 2 + 3)\n\n"
+                f"Alg. 2 + Alg. 3 (`renderers.scatter.scatter_render`) at {self.size} x {self.size}, "
+                f"max blur radius {self.radius:g} px, gamma {GAMMA}, {self.threads} numba threads; "
+                f"the NumPy scatter-form reference (`renderers.scatter_reference`) in the same run. "
+                f"Best of {self.repeats} runs after compilation. 1-minute load average at the end: "
+                f"{self.load_average:.1f} on {os.cpu_count()} cores (other jobs share the machine, so wall "
+                f"seconds are inflated; CPU s / threads estimates the time without them). The CPU ratio "
+                f"compares work (the reference is single-threaded NumPy).\n\n"
+                f"{markdown_table(HEADER, [list(row) for row in self.rows])}\n\n"
+                f"Command: `datagen bench classical --size {self.size} --radius {self.radius:g} "
+                f"--repeats {self.repeats}`")
+
+
+def measure(args: argparse.Namespace, progress=lambda line: None) -> ClassicalResult:
     import numba
     import numpy as np
 
     from datagen.assets.library import load_library
-    from datagen.bench.report import markdown_table, write_section
     from datagen.errors import UserError
     from datagen.sampler import SamplerConfig, sample_scene
     from renderers.color import to_display
@@ -60,12 +86,11 @@ def run(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise UserError(f"--repeats {args.repeats}: use at least 1")
 
-    gamma = 2.2
     sampled = sample_scene(SamplerConfig(width=args.size, height=args.size, K_max=args.radius * 2),
                            0, 0, load_library())
     offset = sampled.composite.disparity.astype(np.float64) - 0.5
     scene_defocus = (args.radius * offset / np.abs(offset).max()).astype(np.float32)
-    scene_image = to_display(sampled.composite.linear, gamma)
+    scene_image = to_display(sampled.composite.linear, GAMMA)
     rng = np.random.default_rng(0)
     noise_image = rng.random((args.size, args.size, 3)).astype(np.float32)
     cases = [("worst case: all pixels at max radius", noise_image,
@@ -75,37 +100,21 @@ def run(args: argparse.Namespace) -> int:
 
     # Compile outside the timings.
     for _, aperture in apertures:
-        scatter_render(noise_image[:24, :24], cases[0][2][:24, :24], gamma, aperture)
+        scatter_render(noise_image[:24, :24], cases[0][2][:24, :24], GAMMA, aperture)
     rows = []
     for name, image, defocus in cases:
         for aperture_name, aperture in apertures:
-            runs = [_timed(scatter_render, image, defocus, gamma, aperture) for _ in range(args.repeats)]
+            runs = [_timed(scatter_render, image, defocus, GAMMA, aperture) for _ in range(args.repeats)]
             (fast, _), wall, cpu = min(runs, key=lambda run: run[1])
             row = [name, aperture_name, wall, cpu]
             if aperture.is_circle and not args.no_reference:
                 (reference, _), reference_wall, reference_cpu = _timed(
-                    scatter_render_reference, image, defocus, gamma, aperture)
+                    scatter_render_reference, image, defocus, GAMMA, aperture)
                 row += [reference_wall, reference_cpu, reference_wall / wall, reference_cpu / cpu,
                         float(np.abs(fast - reference).max())]
             else:
                 row += ["-"] * 5
-            rows.append(row)
-            print(" | ".join(str(value) for value in row), flush=True)
-    header = ["defocus", "aperture", "Alg. 2 + 3 wall s (best)", "CPU s", "NumPy reference wall s",
-              "reference CPU s", "wall ratio", "CPU ratio", "max abs difference"]
-    table = markdown_table(header, rows)
-    load = os.getloadavg()[0]
-    text = (f"Alg. 2 + Alg. 3 (`renderers.scatter.scatter_render`) at {args.size} x {args.size}, "
-            f"max blur radius {args.radius:g} px, gamma {gamma}, {numba.get_num_threads()} numba threads; "
-            f"the NumPy scatter-form reference (`renderers.scatter_reference`) in the same run. "
-            f"Best of {args.repeats} runs after compilation. 1-minute load average at the end: "
-            f"{load:.1f} on {os.cpu_count()} cores (other jobs share the machine, so wall seconds are "
-            f"inflated; CPU s / threads estimates the time without them). The CPU ratio compares "
-            f"work (the reference is single-threaded NumPy).\n\n{table}\n\n"
-            f"Command: `datagen bench classical --size {args.size} --radius {args.radius:g} "
-            f"--repeats {args.repeats}`")
-    print(f"\nload average {load:.1f}")
-    if not args.no_write:
-        path = write_section(SECTION, text)
-        print(f"wrote section '{SECTION}' of {path}")
-    return 0
+            rows.append(tuple(row))
+            progress(" | ".join(str(value) for value in row))
+    return ClassicalResult(args.size, args.radius, args.repeats, numba.get_num_threads(),
+                           os.getloadavg()[0], tuple(rows))

@@ -16,15 +16,17 @@ worker on 2 cores, overhead < 2 %. Other processes on the machine distort
 both: the load average before and after is reported with the figures, and
 the CPU share (CPU seconds the scenes got / workers x wall, from each
 scene's timings.json) tells waiting for cores apart from Dask's own
-overhead. The result replaces the "scale" section of docs/benchmarks.md.
+overhead. The report is the "scale" section of benchmarks.md.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from datagen.bench.report import markdown_table
 from datagen.errors import UserError
 
-HELP = "scenes/minute on Dask (1 and 2 workers) and the local pool, into docs/benchmarks.md"
+HELP = "scenes/minute on Dask (1 and 2 workers) and the local pool (report section 'scale')"
+SECTION = "scale"
 
 GOAL_SPEEDUP = 1.8
 GOAL_OVERHEAD_PERCENT = 2.0
@@ -40,7 +42,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="master seed of round 0 (default 0)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="recipe override, as for datagen build")
-    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md")
 
 
 @dataclass
@@ -79,14 +80,63 @@ class Measured:
                 "-" if self.startup is None else f"{self.startup:.1f}"]
 
 
-def run(args) -> int:
+@dataclass(frozen=True)
+class ScaleResult:
+    command: str
+    rounds: int
+    scenes: int
+    seed: int
+    size: int
+    variants: int
+    quality: float
+    measured: tuple[Measured, Measured, Measured]   # Dask 1 worker, Dask 2 workers, local pool
+    load_before: float
+    load_after: float
+
+    @property
+    def speedup(self) -> float:
+        one, two, _ = self.measured
+        return two.scenes_per_minute / one.scenes_per_minute
+
+    def markdown(self) -> str:
+        import os
+
+        one, two, pool = self.measured
+        return "\n".join([
+            "## scale",
+            "",
+            f"`{self.command}`: {self.rounds} round(s) of {self.scenes} scenes per configuration (round r: "
+            f"seed {self.seed} + r, the same scenes for every configuration), {self.variants} "
+            f"variant(s) per scene, ray-tracer quality {self.quality:g}, {self.size} px. The "
+            "configurations take turns within each round; figures are sums over rounds. Dask runs follow "
+            "one untimed warm-up scene per worker; cluster start-up is apart. In-task s: wall seconds "
+            "inside the scene's stages. Overhead: worker-seconds per task outside them (workers x wall "
+            "- in-task s, per scene). CPU share: CPU seconds the scenes got / (workers x wall); below "
+            "100 % the workers waited, for Dask or for cores that other processes held.",
+            "",
+            markdown_table(["configuration", "scenes/min", "wall s", "in-task s per scene",
+                            "overhead s per task", "overhead %", "CPU s per scene", "CPU share %",
+                            "start-up s"], [measured.row() for measured in self.measured]),
+            "",
+            f"- Speed-up, 2 Dask workers over 1: **{self.speedup:.2f}x** (goal >= {GOAL_SPEEDUP}x: "
+            f"{'met' if self.speedup >= GOAL_SPEEDUP else 'missed'}); local pool / 2 Dask workers: "
+            f"{pool.scenes_per_minute / two.scenes_per_minute:.2f}.",
+            f"- Dask overhead with 1 worker: **{one.overhead_percent:.1f} %** of scene time (goal < "
+            f"{GOAL_OVERHEAD_PERCENT} %: {'met' if one.overhead_percent < GOAL_OVERHEAD_PERCENT else 'missed'}).",
+            f"- Load average (1 min) before / after: {self.load_before:.1f} / {self.load_after:.1f} on "
+            f"{os.cpu_count()} cores. A load above the core count means other processes shared the "
+            "cores: the speed-up is then understated and the overhead noisy; on a quiet machine rerun "
+            f"`{self.command}`.",
+        ])
+
+
+def measure(args, progress=lambda line: None) -> ScaleResult:
     import contextlib
     import os
     import tempfile
     import time
     from pathlib import Path
 
-    from datagen.bench.report import markdown_table, write_section
     from datagen.pipeline.distributed import build_distributed, connect
     from datagen.pipeline.local import build_local
     from datagen.pipeline.recipe import load_recipe
@@ -121,41 +171,13 @@ def run(args) -> int:
                 measured.add(build_distributed(out, args.scenes, clients[measured.name]), out.out)
             out = job(f"pool-{round_index}", seed)
             pool.add(build_local(out, args.scenes, workers=2), out.out)
+            progress(f"round {round_index + 1} of {args.rounds} done")
     load_after = os.getloadavg()
 
-    speedup = two.scenes_per_minute / one.scenes_per_minute
     command = (f"datagen bench scale --scenes {args.scenes} --rounds {args.rounds} --size {args.size} "
                f"--recipe {args.recipe}" + "".join(f" --set {o}" for o in args.overrides))
-    markdown = "\n".join([
-        "## scale",
-        "",
-        f"`{command}`: {args.rounds} round(s) of {args.scenes} scenes per configuration (round r: "
-        f"seed {args.seed} + r, the same scenes for every configuration), {recipe.variants} "
-        f"variant(s) per scene, ray-tracer quality {recipe.render.quality:g}, {args.size} px. The "
-        "configurations take turns within each round; figures are sums over rounds. Dask runs follow "
-        "one untimed warm-up scene per worker; cluster start-up is apart. In-task s: wall seconds "
-        "inside the scene's stages. Overhead: worker-seconds per task outside them (workers x wall "
-        "- in-task s, per scene). CPU share: CPU seconds the scenes got / (workers x wall); below "
-        "100 % the workers waited, for Dask or for cores that other processes held.",
-        "",
-        markdown_table(["configuration", "scenes/min", "wall s", "in-task s per scene",
-                        "overhead s per task", "overhead %", "CPU s per scene", "CPU share %",
-                        "start-up s"], [measured.row() for measured in (one, two, pool)]),
-        "",
-        f"- Speed-up, 2 Dask workers over 1: **{speedup:.2f}x** (goal >= {GOAL_SPEEDUP}x: "
-        f"{'met' if speedup >= GOAL_SPEEDUP else 'missed'}); local pool / 2 Dask workers: "
-        f"{pool.scenes_per_minute / two.scenes_per_minute:.2f}.",
-        f"- Dask overhead with 1 worker: **{one.overhead_percent:.1f} %** of scene time (goal < "
-        f"{GOAL_OVERHEAD_PERCENT} %: {'met' if one.overhead_percent < GOAL_OVERHEAD_PERCENT else 'missed'}).",
-        f"- Load average (1 min) before / after: {load_before[0]:.1f} / {load_after[0]:.1f} on "
-        f"{os.cpu_count()} cores. A load above the core count means other processes shared the "
-        "cores: the speed-up is then understated and the overhead noisy; on a quiet machine rerun "
-        f"`{command}`.",
-    ])
-    print(markdown)
-    if not args.no_write:
-        print(f"wrote section 'scale' of {write_section('scale', markdown)}")
-    return 0
+    return ScaleResult(command, args.rounds, args.scenes, args.seed, args.size, recipe.variants,
+                       recipe.render.quality, (one, two, pool), load_before[0], load_after[0])
 
 
 def _cpu_seconds(out: str, scenes: int) -> float:
