@@ -36,6 +36,7 @@ GROUPS = {
         "sampler": "datagen.bench.sampler",
         "build": "datagen.bench.build",
         "scale": "datagen.bench.scale",
+        "realism": "datagen.bench.realism",
         "accuracy": "datagen.commands.bench_accuracy",
     },
 }

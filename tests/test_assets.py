@@ -26,7 +26,7 @@ FOREGROUNDS = {family.name: family for family in LIBRARY.foregrounds}
 @pytest.mark.parametrize("name", sorted(BACKGROUNDS))
 @pytest.mark.parametrize("size", [(1, 1), (37, 23), (160, 120)])
 def test_every_background_family_generates_linear_rgb(name, size):
-    rgb, params = BACKGROUNDS[name].generate(np.random.default_rng(0), *size)
+    rgb, params, _ = BACKGROUNDS[name].generate(np.random.default_rng(0), *size)
     assert rgb.shape == (size[1], size[0], 3) and rgb.dtype == np.float32
     assert np.all(np.isfinite(rgb)) and rgb.min() >= 0.0
     for key, (low, high) in BACKGROUNDS[name].ranges.items():
@@ -36,7 +36,7 @@ def test_every_background_family_generates_linear_rgb(name, size):
 @pytest.mark.parametrize("name", sorted(FOREGROUNDS))
 @pytest.mark.parametrize("size", [(3, 4), (37, 23), (128, 96)])
 def test_every_foreground_family_generates_premultiplied_rgba(name, size):
-    rgba, _ = FOREGROUNDS[name].generate(np.random.default_rng(1), *size)
+    rgba, _, _ = FOREGROUNDS[name].generate(np.random.default_rng(1), *size)
     assert rgba.shape == (size[1], size[0], 4) and rgba.dtype == np.float32
     alpha = rgba[..., 3]
     assert np.all(np.isfinite(rgba)) and rgba.min() >= 0.0
@@ -122,7 +122,7 @@ def test_highlight_keeps_its_energy_and_is_hdr():
     add_highlights(np.random.default_rng(4), image, 1, (2.5, 2.5), (20.0, 20.0))
     # The tint's brightest channel is 1, so that channel holds pi r^2 * value.
     assert image.sum(axis=(0, 1)).max() == pytest.approx(math.pi * 2.5 ** 2 * 20.0, rel=0.03)
-    night, _ = BACKGROUNDS["night_lights"].generate(np.random.default_rng(5), 200, 200)
+    night, _, _ = BACKGROUNDS["night_lights"].generate(np.random.default_rng(5), 200, 200)
     assert night.max() >= 5.0 and np.median(night) < 0.2
 
 
@@ -131,7 +131,7 @@ def test_fixed_parameters_are_honoured_by_a_user_written_family(tmp_path):
         'generator = "stripes"\nweight = 3\n[params]\nangle = 0\nperiod = 8\nsoftness = 0\n')
     (family,) = load_specs(tmp_path, "background")
     assert family.weight == 3.0 and family.ranges["angle"] == (0.0, 0.0)
-    rgb, params = family.generate(np.random.default_rng(6), 64, 16)
+    rgb, params, _ = family.generate(np.random.default_rng(6), 64, 16)
     assert params["period"] == 8.0
     assert np.allclose(rgb, rgb[:1])  # angle 0: stripes vary along x only
     assert np.allclose(rgb[:, :8], rgb[:, 8:16])  # period 8 px
@@ -169,19 +169,27 @@ def test_bad_spec_is_refused_naming_file_and_key(tmp_path, case):
 def write_png(path: Path, rgb_or_rgba: np.ndarray) -> Path:
     """Write an RGB(A)-ordered uint8/uint16 array as PNG (OpenCV wants BGR(A))."""
     channels = rgb_or_rgba.shape[2]
-    order = [2, 1, 0, 3][:channels]
+    order = [2, 1, 0, 3][:channels] if channels >= 3 else list(range(channels))
     cv2.imwrite(str(path), np.ascontiguousarray(rgb_or_rgba[..., order]))
     return path
 
 
-def test_user_backgrounds_are_linearised_with_gamma_2_2_in_rgb_order(tmp_path):
+def srgb_decoded(encoded):
+    """IEC 61966-2-1's sRGB decoding, restated here from the standard."""
+    encoded = np.asarray(encoded, np.float64)
+    return np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+
+
+def test_user_backgrounds_are_linearised_with_the_srgb_curve_in_rgb_order(tmp_path):
     image = np.empty((40, 60, 3), np.uint8)
-    image[...] = (200, 100, 50)
+    image[...] = (200, 100, 5)
     write_png(tmp_path / "a.png", image)
     library = load_library(backgrounds_dir=tmp_path)
-    rgb, params = library.backgrounds[0].generate(np.random.default_rng(7), 90, 30)
-    assert rgb.shape == (30, 90, 3) and params["file"] == "a.png"
-    assert np.allclose(rgb, (np.array([200, 100, 50]) / 255.0) ** 2.2, atol=1e-5)
+    rgb, params, source = library.backgrounds[0].generate(np.random.default_rng(7), 90, 30)
+    assert rgb.shape == (30, 90, 3) and source["file"] == "a.png" and source["kind"] == "file"
+    assert source["sha256"] == library.files()["backgrounds"]["a.png"]
+    # 5/255 lies on the curve's linear segment, 100 and 200 on its power segment.
+    assert np.allclose(rgb, srgb_decoded(np.array([200, 100, 5]) / 255.0), atol=1e-6)
     assert [family.name for family in library.foregrounds] == sorted(FOREGROUNDS)  # still bundled
 
 
@@ -192,10 +200,10 @@ def test_user_foregrounds_are_premultiplied_and_fit_keeping_aspect(tmp_path):
     image[:, :5, 3] = 0
     write_png(tmp_path / "wide.png", image)
     library = load_library(foregrounds_dir=tmp_path)
-    rgba, params = library.foregrounds[0].generate(np.random.default_rng(8), 20, 20)
+    rgba, params, _ = library.foregrounds[0].generate(np.random.default_rng(8), 20, 20)
     assert rgba.shape == (10, 20, 4) and params["scale"] == 0.5
     alpha = 32768 / 65535
-    expected = np.array([(60000 / 65535) ** 2.2 * alpha, (30000 / 65535) ** 2.2 * alpha, 0.0, alpha])
+    expected = np.array([*(srgb_decoded([60000 / 65535, 30000 / 65535, 0.0]) * alpha), alpha])
     assert np.allclose(rgba[:, 5:], expected, atol=1e-5)
 
 
@@ -212,7 +220,19 @@ def test_user_folders_drive_the_sampler(tmp_path):
     sampled = sample_scene(SamplerConfig(width=48, height=40, K_max=8, n_foregrounds=5), 0, 0, library)
     assert sampled.metadata["background"]["family"] == "user:bg"
     assert {meta["family"] for meta in sampled.metadata["foregrounds"]} == {"user:fg"}
-    assert json.loads(json.dumps(sampled.metadata))["foregrounds"][0]["params"]["file"] == "disc.png"
+    assert json.loads(json.dumps(sampled.metadata))["foregrounds"][0]["source"]["file"] == "disc.png"
+
+
+def write_bomb(path):
+    """A valid 60000 x 60000 px grey PNG of about 3 MB: decoding it would take 3.6 GB."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    rows = zlib.compress(b"\0" * (60001 * 500), 9)  # the first 500 rows only: truncated data, valid header
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 60000, 60000, 8, 0, 0, 0, 0))
+                     + chunk(b"IDAT", rows) + chunk(b"IEND", b""))
 
 
 def corrupt(folder):
@@ -239,6 +259,15 @@ BAD_FOLDERS = {
     "corrupt": (corrupt, "background", r"bad.png: cannot be decoded"),
     "empty file": (empty_file, "background", r"empty.jpg: cannot be decoded"),
     "no alpha": (no_alpha, "foreground", r"rgb.png: a foreground needs an alpha channel .* 3 channel"),
+    "grey no alpha": (lambda folder: write_png(folder / "grey.png", np.full((8, 8, 1), 90, np.uint8)),
+                      "foreground", r"grey.png: a foreground needs an alpha channel .* 1 channel"),
+    "bomb": (lambda folder: write_bomb(folder / "bomb.png"), "background",
+             r"bomb.png: declares 60000x60000 px, more than the 8192x8192 limit"),
+    "truncated": (lambda folder: (folder / "cut.png").write_bytes(
+        write_png(folder / "whole.png", np.full((64, 64, 3), 90, np.uint8)).read_bytes()[:80]),
+        "background", r"cut.png: cannot be decoded"),
+    "not an exr": (lambda folder: (folder / "fake.exr").write_bytes(b"\x76\x2f\x31\x01" + b"\0" * 40),
+                   "background", r"fake.exr: cannot be decoded"),
     "invisible": (invisible, "foreground", r"clear.png: alpha is 0 everywhere"),
     "no images": (only_text, "background", r"--backgrounds .*: no images"),
     "empty folder": (lambda folder: None, "foreground", r"--foregrounds .*: no images"),

@@ -16,38 +16,75 @@ import math
 import cv2
 import numpy as np
 
+from datagen.assets.dead_leaves import dead_leaves_texture
 from datagen.assets.noise import fbm_noise
 from datagen.assets.palette import linearise, random_colors
+from datagen.assets.photos import photo_crop
 from datagen.assets.patterns import (CANVAS_SHIFT, edge_coverage, pixel_grid, square_wave_coverage,
                                      supersampled)
 from datagen.assets.registry import Param, register
 
-_FILL = {
+FILL_PARAMS = {
     "texture": Param("float", (0.0, 1.0), (0.0, 1.0), "amplitude of the fBm texture of the fill (0 = flat colour)"),
     "saturation": Param("float", (0.0, 1.0), (0.1, 1.0), "fill saturation (HSV S, display space)"),
     "value": Param("float", (0.0, 1.0), (0.15, 1.0), "fill brightness (HSV V, display space)"),
+    "dead_leaves": Param("float", (0.0, 1.0), (0.0, 0.0), "weight of a dead-leaves texture in the fill (linear light)"),
+    "photo": Param("float", (0.0, 1.0), (0.0, 0.0), "weight of a bundled photograph crop in the fill (linear light)"),
 }
 _SOFTNESS = Param("float", (0.0, 32.0), (0.0, 3.0), "half-width of the edge ramp, px (0 = hard, anti-aliased)")
+#: Zoom range of photograph crops used as fill textures (``datagen.assets.photos.photo_crop``).
+PHOTO_TEXTURE_ZOOM = (1.0, 4.0)
 
 
-def _premultiplied(rng, alpha: np.ndarray, params) -> np.ndarray:
-    """Colour the coverage ``alpha`` with the family's fill; premultiplied RGBA."""
+def premultiplied(rng, alpha: np.ndarray, params, shade: np.ndarray | None = None):
+    """Colour the coverage ``alpha`` with the family's fill; return (premultiplied RGBA, source or None).
+
+    The fill is a random display-space colour with an optional fBm texture,
+    linearised, then mixed in linear light with a dead-leaves texture
+    (weight ``dead_leaves``) and a photograph crop (weight ``photo``): a natural
+    texture under a procedural alpha. ``shade`` (optional, per pixel) scales
+    the colour, for families that light their parts differently. The source
+    names the photograph used, if any.
+    """
     height, width = alpha.shape
     display = random_colors(rng, 1, (params["saturation"],) * 2, (params["value"],) * 2)[0]
     display = np.broadcast_to(display, (height, width, 3))
     if params["texture"] > 0:
         scale = max(height, width) * rng.uniform(0.1, 0.5)
         display = display + 0.2 * params["texture"] * fbm_noise(rng, height, width, 3, max(scale, 2.0), 4, 0.5)
+    linear = linearise(display)
+    source = None
+    if params["dead_leaves"] > 0:
+        linear = linear + params["dead_leaves"] * (dead_leaves_texture(rng, width, height) - linear)
+    if params["photo"] > 0:
+        zoom = float(np.exp(rng.uniform(*np.log(PHOTO_TEXTURE_ZOOM))))
+        photo, source = photo_crop(rng, width, height, zoom, bool(rng.integers(2)))
+        linear = linear + params["photo"] * (photo - linear)
+    if shade is not None:
+        linear = linear * shade[..., None]
     rgba = np.empty((height, width, 4), np.float32)
-    rgba[..., :3] = linearise(display) * alpha[..., None]
+    rgba[..., :3] = linear * alpha[..., None]
     rgba[..., 3] = alpha
-    return rgba
+    return rgba, source
 
 
-def _unit_coordinates(width, height):
+def unit_coordinates(width, height):
     """Pixel centres mapped to [-1, 1]^2 over the box, and the px per unit (the shorter half-side)."""
     xs, ys = pixel_grid(height, width)
     return (xs - width / 2) / (width / 2), (ys - height / 2) / (height / 2), min(width, height) / 2
+
+
+def star_outline(rng, theta: np.ndarray, lobes: int, roughness: float) -> np.ndarray:
+    """Radius in (0, 1] of a random star-shaped outline at angles ``theta``: ``lobes`` harmonics.
+
+    ``(1 + sum_k a_k cos(k theta + phi_k)) / (1 + sum_k a_k)`` with
+    ``a_k = roughness * U(0, 1) / k``: at most 1, so the shape fits its box.
+    """
+    harmonics = np.arange(1, lobes + 1)
+    amplitudes = roughness * rng.uniform(0, 1, harmonics.size) / harmonics
+    phases = rng.uniform(0, 2 * math.pi, harmonics.size)
+    wobble = np.cos(harmonics * np.asarray(theta)[..., None] + phases) @ amplitudes
+    return (1.0 + wobble) / (1.0 + amplitudes.sum())
 
 
 @register("foreground", "blob", {
@@ -56,31 +93,27 @@ def _unit_coordinates(width, height):
     "softness": _SOFTNESS,
     "holes": Param("int", (0, 12), (0, 2), "number of holes"),
     "hole_size": Param("float", (0.02, 0.5), (0.08, 0.25), "hole radius, fraction of the box half-size"),
-    **_FILL,
+    **FILL_PARAMS,
 })
 def blob(rng, width, height, params):
     """A star-shaped blob with a hard or soft edge, optionally with holes."""
-    x, y, px_per_unit = _unit_coordinates(width, height)
-    rho, theta = np.hypot(x, y), np.arctan2(y, x)
-    harmonics = np.arange(1, params["lobes"] + 1)
-    amplitudes = params["roughness"] * rng.uniform(0, 1, harmonics.size) / harmonics
-    phases = rng.uniform(0, 2 * math.pi, harmonics.size)
-    wobble = np.cos(harmonics * theta[..., None] + phases) @ amplitudes
+    x, y, px_per_unit = unit_coordinates(width, height)
+    rho = np.hypot(x, y)
     # Keep the soft ramp inside the box so the object is not cut at its border.
     outer = max(0.05, 1.0 - (max(params["softness"], 0.5) + 1.0) / px_per_unit)
-    radius = outer * (1.0 + wobble) / (1.0 + amplitudes.sum())
+    radius = outer * star_outline(rng, np.arctan2(y, x), params["lobes"], params["roughness"])
     alpha = edge_coverage((radius - rho) * px_per_unit, params["softness"])
     for _ in range(params["holes"]):
         angle, distance = rng.uniform(0, 2 * math.pi), rng.uniform(0, 0.5 * outer)
         hole = np.hypot(x - distance * math.cos(angle), y - distance * math.sin(angle))
         alpha *= 1.0 - edge_coverage((params["hole_size"] - hole) * px_per_unit, 0.5)
-    return _premultiplied(rng, alpha, params)
+    return premultiplied(rng, alpha, params)
 
 
 @register("foreground", "polygon", {
     "vertices": Param("int", (3, 64), (3, 12), "number of vertices"),
     "concavity": Param("float", (0.0, 0.9), (0.0, 0.6), "random inward pull of vertices (0 = convex)"),
-    **_FILL,
+    **FILL_PARAMS,
 })
 def polygon(rng, width, height, params):
     """A random polygon with hard straight edges (box-filtered by supersampling)."""
@@ -91,14 +124,14 @@ def polygon(rng, width, height, params):
                        (0.5 + 0.5 * radii * np.sin(angles)) * height], axis=-1)
     alpha = supersampled(height, width, lambda canvas, to_canvas, _: cv2.fillPoly(
         canvas, [to_canvas(points)], 1.0, shift=CANVAS_SHIFT))
-    return _premultiplied(rng, alpha, params)
+    return premultiplied(rng, alpha, params)
 
 
 @register("foreground", "lattice", {
     "bar_width": Param("log", (0.3, 64.0), (1.0, 5.0), "width of the bars, px"),
     "spacing": Param("log", (2.0, 512.0), (6.0, 32.0), "distance between bars, px"),
     "angle": Param("float", (0.0, 90.0), (0.0, 90.0), "rotation of the grid, degrees"),
-    **_FILL,
+    **FILL_PARAMS,
 })
 def lattice(rng, width, height, params):
     """A grid of thin bars (fence, window mesh): thin structures around many holes."""
@@ -112,14 +145,14 @@ def lattice(rng, width, height, params):
     bars_u = square_wave_coverage(u, spacing, duty)
     bars_v = square_wave_coverage(v, spacing, duty)
     alpha = 1.0 - (1.0 - bars_u) * (1.0 - bars_v)
-    return _premultiplied(rng, alpha, params)
+    return premultiplied(rng, alpha, params)
 
 
 @register("foreground", "branches", {
     "thickness": Param("log", (0.25, 32.0), (0.6, 4.0), "trunk thickness, px (children thin by 0.7 per level)"),
     "depth": Param("int", (1, 8), (3, 6), "levels of branching"),
     "spread": Param("float", (0.05, 1.5), (0.25, 0.8), "branching angle, radians"),
-    **_FILL,
+    **FILL_PARAMS,
 })
 def branches(rng, width, height, params):
     """A recursively branching twig: thin structures down to sub-pixel width."""
@@ -151,7 +184,7 @@ def branches(rng, width, height, params):
         for start, stop, thickness in zip(to_canvas(starts), to_canvas(stops), lines[:, 4] * factor):
             cv2.line(canvas, tuple(map(int, start)), tuple(map(int, stop)), 1.0,
                      max(int(round(thickness)), 1), shift=CANVAS_SHIFT)
-    return _premultiplied(rng, supersampled(height, width, draw), params)
+    return premultiplied(rng, supersampled(height, width, draw), params)
 
 
 @register("foreground", "hair", {
@@ -160,7 +193,7 @@ def branches(rng, width, height, params):
     "length": Param("float", (0.05, 1.0), (0.3, 0.8), "strand length, fraction of the box half-size"),
     "curl": Param("float", (0.0, 2.0), (0.0, 0.8), "random turning per strand segment, radians"),
     "core": Param("float", (0.0, 0.9), (0.15, 0.5), "radius of the opaque soft core, fraction of half-size"),
-    **_FILL,
+    **FILL_PARAMS,
 })
 def hair(rng, width, height, params):
     """A furry ball: a soft core with many strands narrower than a pixel (fine hair-like alpha)."""
@@ -175,7 +208,7 @@ def hair(rng, width, height, params):
     reach = max(float(np.abs(path).max()), 1e-6)
     half = np.array([width / 2, height / 2])
     points = half + path / reach * (half - 1.0)
-    x, y, px_per_unit = _unit_coordinates(width, height)
+    x, y, px_per_unit = unit_coordinates(width, height)
     core = edge_coverage((params["core"] / reach - np.hypot(x, y)) * px_per_unit, 2.0)
 
     def draw(canvas, to_canvas, factor):
@@ -184,4 +217,33 @@ def hair(rng, width, height, params):
                       shift=CANVAS_SHIFT)
     strands = supersampled(height, width, draw)
     alpha = 1.0 - (1.0 - core) * (1.0 - strands)
-    return _premultiplied(rng, alpha, params)
+    return premultiplied(rng, alpha, params)
+
+
+@register("foreground", "translucent", {
+    "lobes": Param("int", (1, 16), (2, 6), "number of harmonics of the outline"),
+    "roughness": Param("float", (0.0, 0.45), (0.0, 0.25), "outline harmonic amplitude"),
+    "opacity": Param("float", (0.02, 1.0), (0.15, 0.7), "mean alpha inside the object"),
+    "variation": Param("float", (0.0, 1.0), (0.1, 0.5), "relative amplitude of the smooth alpha variation"),
+    "scale": Param("log", (0.05, 4.0), (0.3, 1.2), "size of the alpha variation, fraction of the box"),
+    "rim": Param("float", (0.0, 1.0), (0.0, 0.7), "extra opacity towards the outline (glass seen edge-on)"),
+    **FILL_PARAMS,
+})
+def translucent(rng, width, height, params):
+    """Glass, smoke, gauze: a crisp anti-aliased outline around a smoothly varying partial alpha.
+
+    Inside, alpha is ``opacity (1 + variation n) + rim (1 - opacity) (rho / R)^4``,
+    clipped to [0, 1], with ``n`` a standardised fBm field of cell ``scale``
+    times the box and ``rho / R`` the relative distance to the outline: the
+    whole object is fractional alpha, not only its edge.
+    """
+    x, y, px_per_unit = unit_coordinates(width, height)
+    rho = np.hypot(x, y)
+    outer = max(0.05, 1.0 - 1.5 / px_per_unit)
+    radius = outer * star_outline(rng, np.arctan2(y, x), params["lobes"], params["roughness"])
+    edge = edge_coverage((radius - rho) * px_per_unit, 0.5)
+    cell = max(2.0, params["scale"] * max(width, height))
+    field = fbm_noise(rng, height, width, 1, cell, 4, 0.5)[..., 0]
+    inside = params["opacity"] * (1.0 + params["variation"] * field) + \
+        params["rim"] * (1.0 - params["opacity"]) * np.minimum(rho / np.maximum(radius, 1e-6), 1.0) ** 4
+    return premultiplied(rng, (edge * np.clip(inside, 0.0, 1.0)).astype(np.float32), params)

@@ -8,11 +8,15 @@ conventions require.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from skimage.color import hsv2rgb
 
 from renderers.color import to_linear
 
+#: Rec. 709 luminance weights of linear RGB (the pivot of saturation changes).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)
 #: Display gamma of asset colours and of user images (linear = display ** 2.2).
 ASSET_GAMMA = 2.2
 
@@ -28,3 +32,43 @@ def random_colors(rng: np.random.Generator, count: int, saturation: tuple[float,
 def linearise(display: np.ndarray) -> np.ndarray:
     """Display values in [0, 1] (clipped) to linear light with ``ASSET_GAMMA``."""
     return to_linear(np.clip(display, 0.0, 1.0, dtype=np.float32), ASSET_GAMMA)
+
+
+def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
+    """The sRGB decoding function (IEC 61966-2-1): encoded values in [0, 1] to linear light.
+
+    .. math:: L = V / 12.92 \\; (V \\le 0.04045), \\quad L = ((V + 0.055) / 1.055)^{2.4} \\; \\text{else}
+
+    Every 8- and 16-bit image file (user assets, the bundled photographs) is
+    decoded with it: such files are sRGB-encoded unless they say otherwise,
+    and the exact curve differs from ``display ** 2.2`` by up to 0.008 (in
+    linear units) in the darks. Float files (EXR, float TIFF) are linear
+    already and are not passed through it.
+    """
+    encoded = np.clip(encoded, 0.0, 1.0, dtype=np.float32)
+    return np.where(encoded <= 0.04045, encoded / 12.92,
+                    ((encoded + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
+    """The sRGB encoding function, the inverse of ``srgb_to_linear``; linear is clipped to [0, 1]."""
+    linear = np.clip(linear, 0.0, 1.0, dtype=np.float32)
+    return np.where(linear <= 0.0031308, 12.92 * linear,
+                    1.055 * linear ** (1.0 / 2.4) - 0.055).astype(np.float32)
+
+
+def colour_matrix(hue_degrees: float, saturation: float, gains) -> np.ndarray:
+    """The colour augmentation as one 3x3 matrix ``M`` applied as ``rgb @ M`` to linear RGB.
+
+    First a hue rotation by ``hue_degrees`` about the grey axis (Rodrigues'
+    formula), then the saturation scale ``luminance + s (rgb - luminance)``
+    (``LUMINANCE`` weights), then a gain per channel. Being linear, it acts
+    the same on straight and on premultiplied colour.
+    """
+    angle = math.radians(hue_degrees)
+    axis = np.full(3, 1.0 / math.sqrt(3.0))
+    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    rotation = math.cos(angle) * np.eye(3) + math.sin(angle) * cross + (1.0 - math.cos(angle)) * np.outer(axis, axis)
+    saturate = saturation * np.eye(3) + (1.0 - saturation) * np.outer(np.ones(3), LUMINANCE)
+    # The three maps act on column vectors right to left; transposed for row vectors.
+    return (np.diag(np.asarray(gains, np.float64)) @ saturate @ rotation).T.astype(np.float32)

@@ -6,6 +6,10 @@ registered under a name and a role:
 * ``"background"``: returns linear HDR RGB, float32 ``(height, width, 3)``, >= 0;
 * ``"foreground"``: returns premultiplied linear RGBA, float32 ``(height, width, 4)``.
 
+A generator that uses a file (a bundled photograph) returns ``(array,
+source)`` instead, ``source`` a JSON-able dict naming the file, so the
+scene's sidecar says what each layer was made from.
+
 It declares every parameter it reads as a ``Param``: the kind of draw, the
 bounds a spec may use, and the default range. A spec file
 (``datagen.assets.spec``) narrows these ranges; the sampler draws one value
@@ -75,5 +79,6 @@ def register(role: str, name: str, params: dict[str, Param]):
 
 def generators(role: str) -> dict[str, Generator]:
     """Every registered generator of ``role``, importing the generator modules on first use."""
-    from datagen.assets import backgrounds, foregrounds  # noqa: F401  (they register themselves)
+    from datagen.assets import (backgrounds, dead_leaves, fine_structure, foregrounds,  # noqa: F401
+                                photos)  # (they register themselves)
     return {name: gen for name, gen in GENERATORS.items() if gen.role == role}

@@ -47,10 +47,16 @@ class FamilySpec:
         return {name: self.generator.params[name].draw(rng, low, high)
                 for name, (low, high) in self.ranges.items()}
 
-    def generate(self, rng: np.random.Generator, width: int, height: int) -> tuple[np.ndarray, dict]:
-        """Draw parameters and make one asset of ``width x height``; return it and the parameters."""
+    def generate(self, rng: np.random.Generator, width: int, height: int) -> tuple[np.ndarray, dict, dict]:
+        """Draw parameters and make one asset of ``width x height``: (array, parameters, source).
+
+        The source says what the asset was made from: this family, and the
+        bundled photograph it used, if any.
+        """
         params = self.draw_params(rng)
-        return self.generator.function(rng, width, height, params), params
+        made = self.generator.function(rng, width, height, params)
+        array, used = made if isinstance(made, tuple) else (made, None)
+        return array, params, {"kind": "procedural", "family": self.name, **(used or {})}
 
 
 def load_spec(path: str | Path, role: str) -> FamilySpec:

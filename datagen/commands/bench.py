@@ -21,8 +21,10 @@ def add_output_arguments(parser) -> None:
     where.add_argument("--no-write", action="store_true", help="print the report only")
 
 
-def report_path(args) -> Path:
-    return (args.docs if args.docs is not None else Path.cwd()) / BENCHMARKS_FILE
+def report_path(args, module=None) -> Path:
+    """Where the report goes: the bench's ``REPORT_FILE`` (default benchmarks.md) in --docs DIR or here."""
+    name = getattr(module, "REPORT_FILE", BENCHMARKS_FILE)
+    return (args.docs if args.docs is not None else Path.cwd()) / name
 
 
 class BenchCommand:
@@ -39,10 +41,16 @@ class BenchCommand:
 
     def run(self, args) -> int:
         from datagen.bench.report import write_section
+        from datagen.io.atomic import write_bytes_atomic
 
         result = self.module.measure(args, progress=lambda line: print(line, flush=True))
         text = result.markdown()
         print(text)
         if not args.no_write:
-            print(f"wrote section '{self.module.SECTION}' of {write_section(self.module.SECTION, text, report_path(args))}")
+            path = write_section(self.module.SECTION, text, report_path(args, self.module))
+            print(f"wrote section '{self.module.SECTION}' of {path}")
+            # A bench may also return figures to write beside its report (``result.files()``).
+            for name, data in (result.files() if hasattr(result, "files") else {}).items():
+                write_bytes_atomic(path.parent / name, data)
+                print(f"wrote {path.parent / name}")
         return 0

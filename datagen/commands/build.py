@@ -5,6 +5,14 @@ finished once its sidecar scene.json is in) and completes the rest. The same
 --seed and recipe give byte-identical data files whatever --workers is.
 A folder that holds another seed or recipe is refused.
 
+Real assets (the paper's setting): --backgrounds DIR (RGB photographs) and
+--foregrounds DIR (RGBA matted objects: PNG, TIFF or EXR, straight or
+premultiplied alpha, see assets_spec/README.md) replace the procedural
+families, or mix with them (recipe assets.background_share and
+assets.foreground_share). Every file is checked before any scene is built;
+dataset.json records each file's sha256 and every layer in a sidecar names
+its source file.
+
 Scale out (docs/scale-out.md): --scheduler tcp://HOST:PORT runs the scenes
 on an existing Dask cluster, --scheduler local on a LocalCluster of
 --workers processes. --shard i/n builds only the scenes with index % n == i
@@ -17,6 +25,7 @@ Examples:
   datagen build --scenes 1000 --out data/train
   datagen build --scenes 8 --size 256 --out out/demo --recipe paper-fig3
   datagen build --scenes 100 --out data/k40 --set lens.K.high=40 --set lens.K_max=40
+  datagen build --scenes 1000 --out data/real --backgrounds photos/ --foregrounds mattes/
   datagen build --scenes 100000 --out /shared/train --scheduler tcp://head:8786
   datagen build --scenes 100000 --out /shared/train --shard 3/16
 """
@@ -38,6 +47,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="worker processes (default: min(2, cores))")
     parser.add_argument("--size", type=int, help="scene width = height in pixels (recipe scene.size)")
+    parser.add_argument("--backgrounds", metavar="DIR",
+                        help="folder of RGB photographs to use as backgrounds (recipe assets.backgrounds)")
+    parser.add_argument("--foregrounds", metavar="DIR",
+                        help="folder of RGBA matted objects (PNG, TIFF, EXR) to use as foregrounds "
+                             "(recipe assets.foregrounds)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a recipe field, dotted key and TOML value (repeatable)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -60,7 +74,11 @@ def run(args) -> int:
     from datagen.pipeline.shard import Shard
 
     shard = Shard.parse(args.shard) if args.shard is not None else None
-    recipe = load_recipe(args.recipe, args.overrides, size=args.size)
+    folders = {role: os.path.abspath(folder) for role in ("backgrounds", "foregrounds")
+               if (folder := getattr(args, role)) is not None}
+    recipe = load_recipe(args.recipe, args.overrides, size=args.size, **folders)
+    from datagen.pipeline.scene_job import recipe_library
+    recipe_library(recipe)  # every asset file checked before any scene is built (UserError)
     job = BuildJob(out=os.path.abspath(args.out), recipe=recipe, seed=args.seed)
     progress = not args.no_progress
     if args.scheduler is None:

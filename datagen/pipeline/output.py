@@ -12,12 +12,18 @@ from pathlib import Path
 from datagen import __version__
 from datagen.dataset.manifest import FORMAT, IDENTITY_NAME, MANIFEST_NAME, VERSION, dumps, read_json
 from datagen.errors import UserError
+from datagen.pipeline.scene_job import asset_files
 from datagen.io.atomic import TEMP_PREFIX, make_output_folder, remove_temporaries, write_text_atomic
 
 
 def identity(job) -> dict:
-    return {"format": FORMAT, "version": VERSION, "seed": job.seed, "recipe": job.recipe.to_dict(),
-            "software": {"bokeh-datagen": __version__}}
+    document = {"format": FORMAT, "version": VERSION, "seed": job.seed, "recipe": job.recipe.to_dict(),
+                "software": {"bokeh-datagen": __version__}}
+    # What the dataset is made from: the sha256 of every user asset file (only when there are any).
+    files = asset_files(job.recipe)
+    if any(files.values()):
+        document["assets"] = files
+    return document
 
 def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -> int:
     """Create ``out`` or check it holds this job's dataset; clear leftover temporaries.
@@ -34,6 +40,10 @@ def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -
         if existing.get("seed") != wanted["seed"]:
             raise UserError(f"{out} holds a dataset built with seed {existing.get('seed')}, not "
                             f"{job.seed}; rerun with --seed {existing.get('seed')} to resume it, "
+                            "or choose another --out")
+        if existing.get("assets") != wanted.get("assets"):
+            raise UserError(f"{out} holds a dataset built from other asset files (their checksums in "
+                            f"{IDENTITY_NAME} differ); rerun with the same folders to resume it, "
                             "or choose another --out")
         if existing.get("recipe") != wanted["recipe"]:
             changed = sorted(_differences(existing.get("recipe", {}), wanted["recipe"]))

@@ -31,6 +31,7 @@ DistributionKind = Literal["constant", "uniform", "loguniform", "choice", "grid"
 BlurParameter = Literal["K", "max_blur"]
 FocusRange = Literal["absolute", "scene"]
 CorruptionKind = Literal["blur", "dilate", "erode"]
+AlphaMode = Literal["auto", "straight", "premultiplied"]
 DISTRIBUTIONS = get_args(DistributionKind)
 #: Largest K the renderers plan for (docs/conventions.md).
 K_LIMIT = 200.0
@@ -138,10 +139,43 @@ class ErrorMapSpec:
 
 
 @dataclass(frozen=True)
+class AssetsSpec:
+    """Where scene content comes from (``datagen.assets.load_library``).
+
+    backgrounds, foregrounds: a folder of RGB photographs / of RGBA matted
+    objects ("" = none: the bundled procedural families only); a relative
+    path is relative to the working directory. background_share,
+    foreground_share: the share of backgrounds / foregrounds drawn from that
+    folder, in [0, 1]; the procedural families share the rest by weight.
+    foreground_alpha: how the foreground files store alpha, "auto",
+    "straight" or "premultiplied" (``datagen.assets.user_assets``).
+    background_weights, foreground_weights: family name -> weight, replacing
+    the weights of ``assets_spec/`` (0 leaves a family out; unlisted
+    families keep theirs): the recipe's family mix.
+    """
+
+    backgrounds: str
+    foregrounds: str
+    background_share: float
+    foreground_share: float
+    foreground_alpha: AlphaMode
+    background_weights: dict
+    foreground_weights: dict
+
+    def library_arguments(self) -> dict:
+        """Keyword arguments of ``datagen.assets.load_library`` for this spec."""
+        return {"backgrounds_dir": self.backgrounds or None, "foregrounds_dir": self.foregrounds or None,
+                "background_share": self.background_share, "foreground_share": self.foreground_share,
+                "background_weights": dict(self.background_weights),
+                "foreground_weights": dict(self.foreground_weights), "alpha_mode": self.foreground_alpha}
+
+
+@dataclass(frozen=True)
 class Recipe:
     name: str
     variants: int
     scene: SceneSpec
+    assets: AssetsSpec
     lens: LensSpec
     aperture: ApertureSpec
     render: RenderSpec
@@ -173,9 +207,10 @@ def _parse_toml(text: str, label: str) -> dict:
 
 
 def load_recipe(name_or_path: str = BASE_PRESET, overrides: list[str] = (),
-                size: int | None = None) -> Recipe:
+                size: int | None = None, backgrounds: str | None = None,
+                foregrounds: str | None = None) -> Recipe:
     """Read a preset name or a TOML path on top of the ``default`` preset, apply
-    ``key=value`` overrides and ``size``, validate.
+    ``key=value`` overrides, ``size`` and the asset folders, validate.
 
     A recipe file states only what it changes: every field it leaves out has
     the ``default`` preset's value (tables merge field by field; a
@@ -201,6 +236,9 @@ def load_recipe(name_or_path: str = BASE_PRESET, overrides: list[str] = (),
         apply_override(document, item)
     if size is not None:
         document.setdefault("scene", {})["size"] = size
+    for role, folder in (("backgrounds", backgrounds), ("foregrounds", foregrounds)):
+        if folder is not None:
+            document.setdefault("assets", {})[role] = folder
     return recipe_from_dict(document)
 
 
@@ -397,6 +435,7 @@ def _validate(recipe: Recipe) -> None:
         raise UserError("recipe field aperture.blades must be a constant or a choice of integers, "
                         "0 (circle) or >= 3")
     sampler_config(recipe)  # the sampler validates its own fields (UserError)
+    _validate_assets(recipe.assets)
     if recipe.render.quality <= 0:
         raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
     corruption = recipe.corruption
@@ -412,6 +451,17 @@ def _validate(recipe: Recipe) -> None:
     if errors.delta1 <= 0 or not 0 < errors.delta2 <= 1 or errors.zeta <= 0:
         raise UserError("recipe fields error_map.delta1 > 0, 0 < error_map.delta2 <= 1 and "
                         "error_map.zeta > 0 are required (the paper's best: 4, 2/3)")
+
+
+def _validate_assets(assets: AssetsSpec) -> None:
+    for name in ("background_share", "foreground_share"):
+        if not 0.0 <= getattr(assets, name) <= 1.0:
+            raise UserError(f"recipe field assets.{name} = {getattr(assets, name)}: use a share in [0, 1]")
+    for name in ("background_weights", "foreground_weights"):
+        for family, weight in getattr(assets, name).items():
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not weight >= 0 \
+                    or not math.isfinite(weight):
+                raise UserError(f"recipe field assets.{name}.{family} = {weight!r}: use a number >= 0")
 
 
 def _at_least(path, value, minimum):

@@ -51,7 +51,8 @@ from renderers.error_map import target_error_map
 from renderers.raytrace import RayBudget, render
 from renderers.scatter import scatter_render
 
-__all__ = ["BuildJob", "build_scene", "scene_dir", "scene_is_complete", "stored_record"]
+__all__ = ["BuildJob", "asset_files", "build_scene", "recipe_library", "scene_dir", "scene_is_complete",
+           "stored_record"]
 
 #: Largest finite HALF value; larger colours are clamped to it.
 HALF_MAX = float(np.finfo(np.float16).max)
@@ -84,7 +85,7 @@ def build_scene(job: BuildJob, index: int) -> dict:
     clock = _StageClock()
 
     with clock("sample"):
-        sampled = sample_scene(sampler_config(recipe), job.seed, index, _library())
+        sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
         scene, composite = sampled.scene, sampled.composite
         aif_linear = _to_half(composite.linear, "all-in-focus")
         aif_linear_f32 = aif_linear.array.astype(np.float32)
@@ -129,7 +130,8 @@ def build_scene(job: BuildJob, index: int) -> dict:
         "sampler": _jsonable(sampled.metadata),
         "layers": [{"name": layer.name, "offset": list(layer.offset),
                     "size": [layer.width, layer.height],
-                    "disparity_plane": list(layer.disparity_plane)} for layer in scene.layers],
+                    "disparity_plane": list(layer.disparity_plane), "source": _jsonable(source)}
+                   for layer, source in zip(scene.layers, _layer_sources(sampled.metadata))],
         "disparity_range": [float(disparity.min()), float(disparity.max())],
         "aif_clamped_values": aif_linear.clamped,
         "corruptions": [params for _, params in corruptions],
@@ -209,10 +211,29 @@ def _finite(values: np.ndarray, what: str) -> np.ndarray:
     return values
 
 
-@functools.lru_cache(maxsize=1)
-def _library():
+def recipe_library(recipe: Recipe):
+    """The asset library of ``recipe``'s ``assets`` (user folders checked, files hashed), once per process.
+
+    The build command calls it before any scene is built, so a broken,
+    oversized or alpha-less asset file stops the build with one line.
+    """
+    return _library(json.dumps(recipe.assets.library_arguments(), sort_keys=True))
+
+
+def asset_files(recipe: Recipe) -> dict:
+    """sha256 of every user asset file the recipe draws from: ``{"backgrounds": {name: sha}, ...}``."""
+    return recipe_library(recipe).files()
+
+
+@functools.lru_cache(maxsize=4)
+def _library(arguments: str):
     # One asset library per process: workers build many scenes.
-    return load_library()
+    return load_library(**json.loads(arguments))
+
+
+def _layer_sources(metadata: dict) -> list:
+    """What each layer was made from, nearest first like ``scene.layers`` (the background last)."""
+    return [fg["source"] for fg in metadata["foregrounds"]] + [metadata["background"]["source"]]
 
 
 def _asset_families(metadata: dict) -> dict:
