@@ -119,8 +119,9 @@ def test_bad_recipe_or_flag_is_one_line_and_creates_no_folder(tmp_path, capfd, c
 
 # -- assets --------------------------------------------------------------------
 
-def float_tiff(folder):
-    cv2.imwrite(str(folder / "float.tiff"), np.full((8, 8, 3), 0.5, np.float32))
+def int32_tiff(folder):
+    import tifffile
+    tifffile.imwrite(folder / "deep.tiff", np.full((8, 8, 3), 5, np.uint32), photometric="rgb")
 
 
 def truncated_png(folder):
@@ -129,9 +130,9 @@ def truncated_png(folder):
     (folder / "whole.png").write_bytes(data[:len(data) // 2])
 
 
-#: Beyond test_assets' folders: a file whose pixels are floats, one cut off halfway.
+#: Beyond test_assets' folders: a file of 32-bit integer pixels, one cut off halfway.
 MORE_BAD_FOLDERS = {
-    "float pixels": (float_tiff, "background", r"float\.tiff: float32 pixels; use 8- or 16-bit"),
+    "int32 pixels": (int32_tiff, "background", r"deep\.tiff: uint32 pixels; use 8- or 16-bit integer"),
     "truncated": (truncated_png, "background", r"whole\.png: cannot be decoded .*re-save it"),
 }
 

@@ -9,10 +9,11 @@ from datagen.pipeline.scene_job import BuildJob
 from datagen.dataset import SAMPLE_KEYS, BokehDataset
 
 SIZE = 64
-# K = 16 with d_f at the far end: max |S| > 10 px, so every variant has IUNet steps.
+# K = 16 with d_f at the far end and every disparity >= 0.65: max |S| >= 10.4 px, so every
+# variant has IUNet steps whatever the sampled content.
 OVERRIDES = ["variants=2", "scene.n_foregrounds=3", "lens.K=16.0", "lens.K_max=16.0",
              "lens.focus_disparity=0.0", "lens.focus_range=\"absolute\"", "render.quality=0.25",
-             "corruption.count=2"]
+             "corruption.count=2", "scene.sampler.background_disparity=[0.65, 0.7]"]
 
 
 @pytest.fixture(scope="module")

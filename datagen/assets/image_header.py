@@ -129,8 +129,11 @@ def _tiff(path: Path) -> ImageHeader:
         with tifffile.TiffFile(path) as tiff:
             page = tiff.pages[0]
             extra = tuple(int(kind) for kind in page.extrasamples)
+            # A sample beyond the colour ones is alpha: associated (1), unassociated (2),
+            # unspecified (0), or (as OpenCV writes it) with no ExtraSamples tag at all.
+            colour = 3 if int(page.photometric) in (2, 6) else 1  # RGB, YCbCr; else grey or palette
             return ImageHeader("TIFF", int(page.imagewidth), int(page.imagelength),
-                               int(page.samplesperpixel), bool(extra) and extra[0] in (1, 2))
+                               int(page.samplesperpixel), bool(extra) or page.samplesperpixel > colour)
     except tifffile.TiffFileError as exc:
         raise ValueError(str(exc)) from None
 

@@ -220,8 +220,9 @@ def photo_stats(size: int) -> tuple[Row, list[np.ndarray]]:
     for name in PHOTOGRAPHS:
         image = load_photograph(name)
         height, width = image.shape[:2]
-        if min(height, width) < size:  # shrink only (enlarging would steepen the spectrum)
-            scale = size / min(height, width)
+        # The whole view, as a scene frames it: shorter side shrunk to ``size`` (area averaging).
+        scale = size / min(height, width)
+        if scale < 1:
             image = cv2.resize(image, (max(size, round(width * scale)), max(size, round(height * scale))),
                                interpolation=cv2.INTER_AREA)
             height, width = image.shape[:2]

@@ -217,7 +217,12 @@ def recipe_library(recipe: Recipe):
     The build command calls it before any scene is built, so a broken,
     oversized or alpha-less asset file stops the build with one line.
     """
-    return _library(json.dumps(recipe.assets.library_arguments(), sort_keys=True))
+    arguments = recipe.assets.library_arguments()
+    # The folders' listings (name, size, mtime) are part of the key, so changed files are reread.
+    listings = [sorted((entry.name, entry.stat().st_size, entry.stat().st_mtime_ns) for entry in Path(folder).iterdir())
+                for folder in (arguments["backgrounds_dir"], arguments["foregrounds_dir"])
+                if folder is not None and Path(folder).is_dir()]
+    return _library(json.dumps(arguments, sort_keys=True), json.dumps(listings))
 
 
 def asset_files(recipe: Recipe) -> dict:
@@ -226,8 +231,8 @@ def asset_files(recipe: Recipe) -> dict:
 
 
 @functools.lru_cache(maxsize=4)
-def _library(arguments: str):
-    # One asset library per process: workers build many scenes.
+def _library(arguments: str, listings: str):
+    # One asset library per process and folder state: workers build many scenes.
     return load_library(**json.loads(arguments))
 
 
