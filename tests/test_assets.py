@@ -36,8 +36,11 @@ def test_every_background_family_generates_linear_rgb(name, size):
 @pytest.mark.parametrize("name", sorted(FOREGROUNDS))
 @pytest.mark.parametrize("size", [(3, 4), (37, 23), (128, 96)])
 def test_every_foreground_family_generates_premultiplied_rgba(name, size):
-    rgba, _, _ = FOREGROUNDS[name].generate(np.random.default_rng(1), *size)
+    rgba, params, source = FOREGROUNDS[name].generate(np.random.default_rng(1), *size)
     assert rgba.shape == (size[1], size[0], 4) and rgba.dtype == np.float32
+    for key, (low, high) in FOREGROUNDS[name].ranges.items():
+        assert low <= params[key] <= high, key
+    assert source["family"] == name and ("photo" in source) == (params["photo"] > 0)
     alpha = rgba[..., 3]
     assert np.all(np.isfinite(rgba)) and rgba.min() >= 0.0
     assert alpha.max() <= 1.0
@@ -298,3 +301,74 @@ def test_square_wave_coverage_is_the_box_filtered_wave(bar_width):
     assert cover.reshape(4, 16).sum(axis=1) == pytest.approx([bar_width] * 4, abs=1e-5)
     if bar_width < 1:  # a sub-pixel bar never covers a pixel more than its width
         assert cover.max() <= bar_width + 1e-6
+
+
+# -- natural-statistics and fine-structure families ------------------------------
+
+def test_new_families_show_the_structure_they_exist_for():
+    from datagen.assets.registry import generators
+
+    rng = np.random.default_rng(11)
+
+    def alpha_of(name, size=160):
+        return FOREGROUNDS[name].generate(rng, size, size)[0][..., 3]
+
+    def partial_fraction(alpha):
+        return np.mean((alpha > 0.02) & (alpha < 0.98)) / max(np.mean(alpha > 0.02), 1e-9)
+
+    assert partial_fraction(alpha_of("translucent")) > 0.8  # the whole object is see-through
+    assert partial_fraction(alpha_of("fur")) > 0.25  # a wide fringe of sub-pixel strands
+    assert label(alpha_of("foliage") < 0.5, connectivity=1).max() >= 2  # gaps between the leaves
+    # A wire's coverage is proportional to its width below a pixel (same geometry, same seed).
+    wires = generators("foreground")["wires"].function
+    params = {"count": 1, "sag": 0.0, "spread": 0.0, "texture": 0.0, "saturation": 0.5, "value": 0.5,
+              "dead_leaves": 0.0, "photo": 0.0}
+    thin = wires(np.random.default_rng(5), 96, 96, {**params, "wire_width": 0.2})[0][..., 3]
+    wide = wires(np.random.default_rng(5), 96, 96, {**params, "wire_width": 0.4})[0][..., 3]
+    assert wide.sum() / thin.sum() == pytest.approx(2.0, rel=0.1)
+    assert thin.max() < 0.5 and thin.sum() > 5
+
+
+def test_power_law_radii_follow_their_distribution():
+    from datagen.assets.dead_leaves import mean_square_radius, power_law_radii
+
+    for exponent in (1.0, 3.0):
+        radii = power_law_radii(np.random.default_rng(12), 400_000, 1.0, 100.0, exponent)
+        assert radii.min() >= 1.0 and radii.max() <= 100.0
+        assert np.mean(radii ** 2) == pytest.approx(mean_square_radius(1.0, 100.0, exponent), rel=0.05)
+        # The CDF of density r^-e on [1, 100], restated: (1 - r^(1-e)) / (1 - 100^(1-e)), or log for e = 1.
+        for r in (2.0, 10.0, 50.0):
+            cdf = math.log(r) / math.log(100.0) if exponent == 1.0 else \
+                (1 - r ** (1 - exponent)) / (1 - 100.0 ** (1 - exponent))
+            assert np.mean(radii <= r) == pytest.approx(cdf, abs=0.01)
+
+
+def test_dead_leaves_background_has_a_natural_spectrum_and_hides_every_pixel():
+    from datagen.bench.realism import display_luma, spectrum_slope
+
+    rgb, params, _ = BACKGROUNDS["dead_leaves"].generate(np.random.default_rng(13), 256, 256)
+    # Scale-invariant occlusion: power falls about as 1/f^2 (photographs: -3 to -1).
+    assert -3.0 < spectrum_slope(display_luma(rgb)) < -1.3
+    # No pixel is left showing the mean-colour fill: each shows the colour of some disc(s).
+    assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 1000
+
+
+def test_photo_background_is_a_crop_of_a_bundled_photograph():
+    from datagen.assets.photos import PHOTOGRAPHS, photo_crop
+
+    rgb, source = photo_crop(np.random.default_rng(14), 80, 60, zoom=1.0, flip=False)
+    assert rgb.shape == (60, 80, 3) and source["photo"].split("/")[-1] in PHOTOGRAPHS
+    _, params, source = BACKGROUNDS["photo"].generate(np.random.default_rng(15), 64, 64)
+    assert source["kind"] == "procedural" and source["photo"].startswith("skimage/data/")
+
+
+def test_colour_matrix_is_the_documented_augmentation():
+    from datagen.assets.palette import LUMINANCE, colour_matrix
+
+    colours = np.random.default_rng(16).uniform(0, 1, (20, 3)).astype(np.float32)
+    assert np.allclose(colours @ colour_matrix(0.0, 1.0, (1, 1, 1)), colours, atol=1e-6)
+    grey = colours @ colour_matrix(0.0, 0.0, (1, 1, 1))
+    assert np.allclose(grey, (colours @ LUMINANCE)[:, None], atol=1e-6)
+    # A 120 degree turn about the grey axis permutes the primaries: red becomes green.
+    assert np.allclose(np.eye(3, dtype=np.float32)[0] @ colour_matrix(120.0, 1.0, (1, 1, 1)), [0, 1, 0], atol=1e-6)
+    assert np.allclose(colours @ colour_matrix(0.0, 1.0, (2, 1, 0.5)), colours * [2, 1, 0.5], atol=1e-6)

@@ -193,3 +193,24 @@ def test_background_plane_stays_in_its_interval_under_the_slope_bound(width, hei
     assert low <= d_min <= d_max <= low + span
     assert K_max * background.slope <= slope_blur + 1e-12
     assert foreground.disparity_plane[2] >= d_max + config.foreground_gap - 1e-12
+
+
+def test_foreground_sizes_follow_the_stated_power_law():
+    from datagen.sampler import power_law
+
+    rng = np.random.default_rng(21)
+    low, high, power = 0.03, 1.2, 1.5
+    sizes = np.array([power_law(rng, (low, high), power) for _ in range(20_000)])
+    assert sizes.min() >= low and sizes.max() <= high
+    k = 1 - power
+    for s in (0.05, 0.2, 0.8):  # CDF of density s^-power, restated
+        assert np.mean(sizes <= s) == pytest.approx((s ** k - low ** k) / (high ** k - low ** k), abs=0.01)
+    assert power_law(rng, (0.2, 0.2), 3.0) == 0.2
+
+
+def test_every_layer_names_its_source():
+    from datagen.assets import load_library
+
+    sampled = sample_scene(SamplerConfig(width=64, height=64, K_max=4, n_foregrounds=6), 0, 2, load_library())
+    metas = sampled.metadata["foregrounds"] + [sampled.metadata["background"]]
+    assert [meta["source"]["family"] for meta in metas] == [meta["family"] for meta in metas]
