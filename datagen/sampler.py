@@ -62,9 +62,10 @@ class SamplerConfig:
         than the frame, cropped to frame + margin).
     foreground_size_power: sizes are drawn with density ``∝ s^-power`` on
         ``foreground_size``: 1 is log-uniform (as many objects per octave of
-        size), 2 favours small objects, 0 is uniform. The default 1.5 gives
-        at 512 px a median of 14 % of the frame (about 70 px), 21 % of
-        objects under 16 px and 11 % above 60 % of the frame.
+        size), 2 favours small objects, 0 is uniform. With the defaults
+        (``power_law``'s inverse CDF): median 9 % of the frame (46 px at
+        512 px, 23 px at 256 px), 2 % of objects under 16 px at 512 px (37 %
+        at 256 px), 8 % above 60 % of the frame.
     foreground_aspect: height / width of a procedural foreground's box (log).
         User foregrounds keep their own aspect ratio.
     exposure: colour augmentation, linear gain of a foreground (log).

@@ -3,9 +3,9 @@
 ``datagen bench realism`` samples ``--scenes`` scenes (``--size`` px, the
 default recipe's sampler and asset mix) and compares their all-in-focus
 images with the photographs bundled in scikit-image
-(``datagen.assets.photos.PHOTOGRAPHS``, a centre crop of each at its own
-resolution, shrunk with area averaging only if it is smaller than the
-crop). It does so for the default mix, for the mix of the previous default
+(``datagen.assets.photos.PHOTOGRAPHS``, each shrunk with area averaging so
+its shorter side is ``--size``, then centre-cropped: the whole view, framed
+like a scene). It does so for the default mix, for the mix of the previous default
 (the original procedural families, sizes log-uniform in 1-50 % of the
 frame), and for each family alone (that family as the only background, or
 the only foreground, with the default mix for the other role).
@@ -137,7 +137,7 @@ class RealismResult:
         return (f"## Sampled scenes against photographs\n\n`datagen bench realism --size {self.size} "
                 f"--scenes {self.scenes}`: {self.scenes} scenes per row (seed 0), {self.size}x{self.size} "
                 f"px, all-in-focus images; photographs: {len(self.photographs.images)} bundled scikit-image "
-                f"photographs, one {self.size} px centre crop each. Median [min, max] per row; fine "
+                f"photographs, each shrunk to {self.size} px on its shorter side and centre-cropped. Median [min, max] per row; fine "
                 f"structure pooled over the row's depth-edge pixels.\n\n"
                 f"{markdown_table(header, rows)}\n\nThe default recipe against the done-when targets:\n\n"
                 + "\n".join(self.verdict()) +
@@ -211,7 +211,7 @@ def scene_stats(composite) -> ImageStats:
 
 
 def photo_stats(size: int) -> tuple[Row, list[np.ndarray]]:
-    """The reference row: one centre crop per bundled photograph (linear RGB crops returned too)."""
+    """The reference row: each bundled photograph shrunk and centre-cropped (the linear crops returned too)."""
     import cv2
 
     from datagen.assets.photos import PHOTOGRAPHS, load_photograph
