@@ -2,9 +2,11 @@
 
 Procedural colours and textures are designed like photographs, in display
 space, and converted to linear light with ``ASSET_GAMMA`` (2.2, the sRGB
-approximation), the same transfer used for user images
-(``datagen.assets.user_assets``). Layers then hold linear light, as the
-conventions require.
+approximation): a design choice for colours that were never encoded. Image
+files (user assets, the bundled photographs) are sRGB-encoded and are
+decoded with the exact curve, ``srgb_to_linear``. Layers then hold linear
+light, as the conventions require. ``colour_matrix`` is the colour
+augmentation shared by the sampler and the photo backgrounds.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from renderers.color import to_linear
 
 #: Rec. 709 luminance weights of linear RGB (the pivot of saturation changes).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)
-#: Display gamma of asset colours and of user images (linear = display ** 2.2).
+#: Display gamma of procedural asset colours (linear = display ** 2.2).
 ASSET_GAMMA = 2.2
 
 
@@ -41,8 +43,9 @@ def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
 
     Every 8- and 16-bit image file (user assets, the bundled photographs) is
     decoded with it: such files are sRGB-encoded unless they say otherwise,
-    and the exact curve differs from ``display ** 2.2`` by up to 0.008 (in
-    linear units) in the darks. Float files (EXR, float TIFF) are linear
+    and the exact curve differs from ``display ** 2.2`` by up to 0.0085
+    (linear units, near V = 0.75) and by a large factor in the deep darks
+    (V = 0.01: 7.7e-4 against 4.0e-5). Float files (EXR, float TIFF) are linear
     already and are not passed through it.
     """
     encoded = np.clip(encoded, 0.0, 1.0, dtype=np.float32)

@@ -8,7 +8,7 @@ scenes (brick, camera, coins, grass, gravel, moon). They are read straight
 from the installed package folder with OpenCV, never through ``skimage.data``'s
 fetchers, so nothing is ever downloaded; a missing file is a ``UserError``
 naming it. Each is decoded with the sRGB curve (``srgb_to_linear``) once per
-process and kept in memory (about 20 MB in all).
+process and kept in memory (41 MB for all twelve).
 
 ``photo_crop`` is the augmentation: a random photograph, mirrored or not,
 rescaled by a random zoom over the scale that just covers the asked box, and
@@ -56,6 +56,7 @@ def load_photograph(name: str) -> np.ndarray:
     return linear
 
 
+@functools.lru_cache(maxsize=None)
 def is_grey(name: str) -> bool:
     """Whether bundled photograph ``name`` is a grey image."""
     image = load_photograph(name)
