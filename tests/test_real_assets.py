@@ -218,3 +218,18 @@ def test_a_missing_photograph_is_one_clear_line(monkeypatch):
     load_photograph.cache_clear()
     with pytest.raises(UserError, match=r"skimage/data/nothing\.png is missing"):
         load_photograph("nothing.png")
+
+
+@pytest.mark.parametrize("setting, pattern", [
+    ("assets.foreground_weights.nosuch=1", r"foreground family 'nosuch' in the weights is not one of"),
+    ("assets.background_share=1.5", r"assets.background_share = 1.5: use a share in \[0, 1\]"),
+    ('assets.foreground_alpha="linear"', r"assets.foreground_alpha = 'linear'; use one of"),
+    ("assets.background_weights.photo=-1", r"assets.background_weights.photo = -1: use a number >= 0"),
+])
+def test_bad_asset_recipe_fields_are_one_line_before_any_scene(tmp_path, capfd, setting, pattern):
+    out = tmp_path / "D"
+    capfd.readouterr()
+    assert main(["build", "--scenes", "1", "--out", str(out), *TINY, "--set", setting]) == 2
+    error = capfd.readouterr().err.strip()
+    assert "\n" not in error and re.search(pattern, error), error
+    assert not out.exists()

@@ -145,18 +145,23 @@ def foliage(rng, width, height, params):
     angles = rng.uniform(0, 2 * math.pi, count)
     lengths = size * rng.uniform(0.6, 1.0, count)
     shades = np.clip(1.0 - params["shading"] * rng.uniform(0, 1, count), 0.05, 1.0)
+    # Leaf outlines, all at once: (count, 18, 2) points, petiole at the base point.
     outline_t = np.linspace(-1.0, 1.0, 9)
-    leaves = []
-    for k in range(count):
-        path = stem_paths[which[k]]
-        position = where[k] * (len(path) - 1)
-        base = path[int(position)] + (position % 1.0) * (path[min(int(position) + 1, len(path) - 1)] - path[int(position)])
-        half_length, half_width = lengths[k] / 2, lengths[k] / (2 * params["elongation"])
-        along = half_length * (1.0 + outline_t)  # from the petiole to the tip
-        bulge = half_width * (1.0 - outline_t ** 2)
-        local = np.concatenate([np.stack([along, bulge], axis=-1), np.stack([along[::-1], -bulge[::-1]], axis=-1)])
-        c, s_ = math.cos(angles[k]), math.sin(angles[k])
-        leaves.append(base + local @ np.array([[c, s_], [-s_, c]]))
+    along = (lengths / 2)[:, None] * (1.0 + outline_t)  # from the petiole to the tip
+    bulge = (lengths / (2 * params["elongation"]))[:, None] * (1.0 - outline_t ** 2)
+    local = np.concatenate([np.stack([along, bulge], axis=-1),
+                            np.stack([along[:, ::-1], -bulge[:, ::-1]], axis=-1)], axis=1)
+    cos, sin = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    turned = np.stack([local[..., 0] * cos - local[..., 1] * sin, local[..., 0] * sin + local[..., 1] * cos],
+                      axis=-1)
+    bases = np.empty((count, 2))
+    for stem in range(stems):  # the base point: linear interpolation along the leaf's stem
+        chosen = which == stem
+        path = stem_paths[stem]
+        position = where[chosen] * (len(path) - 1)
+        bases[chosen] = np.stack([np.interp(position, np.arange(len(path)), path[:, axis]) for axis in (0, 1)],
+                                 axis=-1)
+    leaves = list(bases[:, None, :] + turned)
     # Everything is fitted into the box (keeping px sizes), like branches.
     everything = np.concatenate(stem_paths + leaves)
     low, span = everything.min(axis=0), np.maximum(np.ptp(everything, axis=0), 1e-6)

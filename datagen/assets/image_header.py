@@ -41,9 +41,10 @@ def read_header(path: Path) -> ImageHeader:
             header = _parse(path, head, stream)
     except OSError as exc:
         raise UserError(f"{path}: cannot be read ({exc.strerror}); check the file's permissions") from None
-    except (struct.error, ValueError, IndexError) as exc:
-        header = None
-        reason = str(exc)
+    except (struct.error, IndexError, KeyError):
+        header, reason = None, "truncated or invalid header"
+    except ValueError as exc:  # tifffile's and OpenEXR's own reasons
+        header, reason = None, str(exc)
     else:
         reason = "unrecognised or truncated header"
     if header is None or header.width < 1 or header.height < 1:
