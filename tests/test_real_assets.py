@@ -198,7 +198,8 @@ def test_straight_png_premultiplied_tiff_and_linear_exr_of_one_object_decode_ali
         assert np.all(rgba[..., :3][alpha == 0] == 0), name
     # Forcing the mode: a straight file read as premultiplied comes out brighter (divided by alpha).
     forced = decode(tmp_path / "straight.png", "foreground", "premultiplied")
-    assert np.all(forced[..., :3][alpha > 0.1] >= decode(tmp_path / "straight.png", "foreground")[..., :3][alpha > 0.1] - 1e-6)
+    read_as_stored = decode(tmp_path / "straight.png", "foreground")
+    assert np.all(forced[..., :3][alpha > 0.1] >= read_as_stored[..., :3][alpha > 0.1] - 1e-6)
 
 
 def test_bundled_photographs_load_offline_without_fetching(monkeypatch):

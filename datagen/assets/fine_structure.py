@@ -101,7 +101,8 @@ def wires(rng, width, height, params):
         offset = rng.uniform(-0.5, 0.5) * min(width, height)
         # A parabola (the shallow-sag form of the catenary) across the box and beyond it.
         sag = params["sag"] * span * (1.0 - 4.0 * t * t)
-        curves.append(centre + offset * across + (t * span)[:, None] * along + sag[:, None] * np.array([0.0, 1.0]))  # sags downwards
+        down = sag[:, None] * np.array([0.0, 1.0])  # image y points down: wires sag downwards
+        curves.append(centre + offset * across + (t * span)[:, None] * along + down)
         widths.append(params["wire_width"] * rng.uniform(0.3, 1.0))
 
     def draw(canvas, to_canvas, factor):

@@ -137,8 +137,8 @@ class RealismResult:
         return (f"## Sampled scenes against photographs\n\n`datagen bench realism --size {self.size} "
                 f"--scenes {self.scenes}`: {self.scenes} scenes per row (seed 0), {self.size}x{self.size} "
                 f"px, all-in-focus images; photographs: {len(self.photographs.images)} bundled scikit-image "
-                f"photographs, each shrunk to {self.size} px on its shorter side and centre-cropped. Median [min, max] per row; fine "
-                f"structure pooled over the row's depth-edge pixels.\n\n"
+                f"photographs, each shrunk to {self.size} px on its shorter side and centre-cropped. "
+                f"Median [min, max] per row; fine structure pooled over the row's depth-edge pixels.\n\n"
                 f"{markdown_table(header, rows)}\n\nThe default recipe against the done-when targets:\n\n"
                 + "\n".join(self.verdict()) +
                 f"\n\n![default scenes (top) and photographs (bottom)]({MONTAGE_FILE})\n\n"
