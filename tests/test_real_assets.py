@@ -15,6 +15,7 @@ from datagen.assets.photos import PHOTOGRAPHS, load_photograph
 from datagen.assets.user_assets import decode
 from datagen.cli import main
 from datagen.errors import UserError
+from test_assets import srgb_decoded
 
 
 def srgb_encoded(linear):
@@ -234,3 +235,19 @@ def test_bad_asset_recipe_fields_are_one_line_before_any_scene(tmp_path, capfd, 
     error = capfd.readouterr().err.strip()
     assert "\n" not in error and re.search(pattern, error), error
     assert not out.exists()
+
+
+def test_float_backgrounds_are_linear_as_stored_and_integer_ones_srgb_decoded(tmp_path):
+    import tifffile
+
+    rng = np.random.default_rng(4)
+    linear = rng.uniform(0, 4, (10, 12, 3)).astype(np.float32)  # HDR: above 1 is kept
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": linear}).write(str(tmp_path / "hdr.exr"))
+    tifffile.imwrite(tmp_path / "float.tiff", linear, photometric="rgb")
+    encoded = rng.integers(0, 256, (10, 12, 3), dtype=np.uint8)
+    tifffile.imwrite(tmp_path / "eight.tiff", encoded, photometric="rgb")
+    assert np.array_equal(decode(tmp_path / "hdr.exr", "background"), linear)
+    assert np.array_equal(decode(tmp_path / "float.tiff", "background"), linear)
+    decoded = decode(tmp_path / "eight.tiff", "background")
+    assert np.allclose(decoded, srgb_decoded(encoded / 255.0), atol=1e-6)

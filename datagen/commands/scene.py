@@ -27,7 +27,8 @@ def add_arguments(parser):
     parser.add_argument("--foregrounds-count", type=int, default=36, dest="n_foregrounds",
                         help="foreground objects (default 36, as in the paper)")
     parser.add_argument("--backgrounds", metavar="DIR", help="folder of RGB images to use as backgrounds")
-    parser.add_argument("--foregrounds", metavar="DIR", help="folder of RGBA PNGs to use as foregrounds")
+    parser.add_argument("--foregrounds", metavar="DIR",
+                        help="folder of RGBA matted objects (PNG, TIFF, EXR) to use as foregrounds")
 
 
 def run(args) -> int:
