@@ -14,7 +14,7 @@ from datagen.assets.backgrounds import add_highlights
 from datagen.assets.library import bundled_specs_dir
 from datagen.assets.noise import fbm_noise
 from datagen.assets.patterns import CANVAS_SHIFT, square_wave_coverage, supersampled
-from datagen.assets.registry import generators
+from datagen.assets.catalog import generators
 from datagen.assets.spec import load_spec, load_specs
 from datagen.errors import UserError
 
@@ -306,7 +306,7 @@ def test_square_wave_coverage_is_the_box_filtered_wave(bar_width):
 # -- natural-statistics and fine-structure families ------------------------------
 
 def test_new_families_show_the_structure_they_exist_for():
-    from datagen.assets.registry import generators
+    from datagen.assets.catalog import generators
 
     rng = np.random.default_rng(11)
 

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from datagen.assets.foregrounds import FILL_PARAMS, unit_coordinates, premultiplied, star_outline
-from datagen.assets.patterns import CANVAS_SHIFT, SUPERSAMPLING, edge_coverage, supersampled
+from datagen.assets.patterns import CANVAS_SHIFT, edge_coverage, supersampled
 from datagen.assets.registry import Param, register
 
 

@@ -75,10 +75,3 @@ def register(role: str, name: str, params: dict[str, Param]):
         return function
 
     return decorate
-
-
-def generators(role: str) -> dict[str, Generator]:
-    """Every registered generator of ``role``, importing the generator modules on first use."""
-    from datagen.assets import (backgrounds, dead_leaves, fine_structure, foregrounds,  # noqa: F401
-                                photos)  # (they register themselves)
-    return {name: gen for name, gen in GENERATORS.items() if gen.role == role}

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.assets.registry import Generator, generators
+from datagen.assets.catalog import generators
+from datagen.assets.registry import Generator
 from datagen.errors import UserError
 
 _SPEC_KEYS = {"generator", "weight", "description", "params"}
