@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from datagen import draws
 from datagen.assets.backgrounds import add_highlights
 from datagen.assets.library import Library
 from datagen.assets.palette import colour_matrix
@@ -238,8 +239,8 @@ def _background_plane(rng, config: SamplerConfig) -> tuple[float, float, float]:
 
 def _foreground(rng, config: SamplerConfig, library: Library, draw: int, background_max: float):
     source = library.pick(rng, library.foregrounds)
-    longest = min(config.width, config.height) * power_law(rng, config.foreground_size,
-                                                           config.foreground_size_power)
+    longest = min(config.width, config.height) * draws.power_law(
+        rng.uniform(), *config.foreground_size, config.foreground_size_power)
     aspect = _log_uniform(rng, config.foreground_aspect)
     box_width = max(1, round(longest / max(aspect, 1.0)))
     box_height = max(1, round(longest * min(aspect, 1.0)))
@@ -266,19 +267,7 @@ def _foreground(rng, config: SamplerConfig, library: Library, draw: int, backgro
 
 
 def _log_uniform(rng, bounds) -> float:
-    return float(math.exp(rng.uniform(math.log(bounds[0]), math.log(bounds[1]))))
-
-
-def power_law(rng, bounds, power: float) -> float:
-    """One draw with density ``∝ s^-power`` on ``bounds`` (inverse CDF; power 1 is log-uniform)."""
-    low, high = bounds
-    u = rng.uniform()
-    if low == high:
-        return float(low)
-    if abs(power - 1.0) < 1e-9:
-        return float(low * (high / low) ** u)
-    k = 1.0 - power
-    return float((low ** k + u * (high ** k - low ** k)) ** (1.0 / k))
+    return draws.log_uniform(rng.uniform(), *bounds)
 
 
 def augment_colour(rgba: np.ndarray, exposure: float, saturation: float, channel_gain) -> np.ndarray:

@@ -196,16 +196,16 @@ def test_background_plane_stays_in_its_interval_under_the_slope_bound(width, hei
 
 
 def test_foreground_sizes_follow_the_stated_power_law():
-    from datagen.sampler import power_law
+    from datagen.draws import power_law
 
     rng = np.random.default_rng(21)
     low, high, power = 0.03, 1.2, 1.5
-    sizes = np.array([power_law(rng, (low, high), power) for _ in range(20_000)])
+    sizes = np.array([power_law(rng.uniform(), low, high, power) for _ in range(20_000)])
     assert sizes.min() >= low and sizes.max() <= high
     k = 1 - power
     for s in (0.05, 0.2, 0.8):  # CDF of density s^-power, restated
         assert np.mean(sizes <= s) == pytest.approx((s ** k - low ** k) / (high ** k - low ** k), abs=0.01)
-    assert power_law(rng, (0.2, 0.2), 3.0) == 0.2
+    assert power_law(rng.uniform(), 0.2, 0.2, 3.0) == 0.2
 
 
 def test_every_layer_names_its_source():

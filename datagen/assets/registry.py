@@ -17,11 +17,12 @@ per parameter per asset and records it in the scene's metadata.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+
+from datagen import draws
 
 ROLES = ("background", "foreground")
 
@@ -49,8 +50,8 @@ class Param:
         if self.kind == "int":
             return int(rng.integers(int(low), int(high), endpoint=True))
         if self.kind == "log":
-            return float(math.exp(rng.uniform(math.log(low), math.log(high))))
-        return float(rng.uniform(low, high))
+            return draws.log_uniform(rng.uniform(), low, high)
+        return draws.uniform(rng.uniform(), low, high)
 
 
 @dataclass(frozen=True)

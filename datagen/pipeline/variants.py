@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from datagen import draws
 from datagen.pipeline.recipe import Distribution, Recipe
 from renderers.scene import Aperture, Lens
 
@@ -30,10 +31,9 @@ def draw(distribution: Distribution, rng: np.random.Generator, variant: int) -> 
     if distribution.dist == "constant":
         return float(distribution.value)
     if distribution.dist == "uniform":
-        return float(distribution.low + u * (distribution.high - distribution.low))
+        return draws.uniform(u, distribution.low, distribution.high)
     if distribution.dist == "loguniform":
-        log_low, log_high = math.log(distribution.low), math.log(distribution.high)
-        return float(math.exp(log_low + u * (log_high - log_low)))
+        return draws.log_uniform(u, distribution.low, distribution.high)
     if distribution.dist == "choice":
         values = distribution.values
         weights = np.asarray(distribution.weights or [1.0] * len(values), dtype=np.float64)
