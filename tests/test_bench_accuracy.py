@@ -9,7 +9,7 @@ from datagen.assets import load_library
 from datagen.bench.accuracy import (SCENE_LADDER, AccuracyConfig, benchmark_scene, converged_reference,
                                     measure_grid, row_band, run_accuracy)
 from datagen.bench.accuracy_report import write_report
-from datagen.bench.metrics import depth_edge_region, error_metrics
+from datagen.metrics import depth_edge_region, error_metrics
 from datagen.cli import main
 from renderers.baseline_grid import render_grid
 from renderers.scene import Layer, Lens, Scene

@@ -28,7 +28,7 @@ clock; Mitsuba's per-scene export is inside it, as a user pays it):
 * ``classical``: Alg. 2 (``renderers.scatter.scatter_render``) on the
   all-in-focus composite and its disparity, one budget.
 
-Errors (``datagen.bench.metrics``) are on the clipped display image, peak 1,
+Errors (``datagen.metrics``) are on the clipped display image, peak 1,
 over the frame and split into depth-edge and smooth regions.
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.bench.metrics import ErrorMetrics, depth_edge_region, display_clipped, error_metrics, psnr_from_mse
+from datagen.metrics import ErrorMetrics, depth_edge_region, display_clipped, error_metrics, psnr_from_mse
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 Everything in the report, the conclusion sentences included, is computed
 from the ``SceneResult`` list it is given. "Time to reach" a PSNR target
 interpolates log(seconds) linearly in PSNR between the swept budgets of a
-method (``datagen.bench.metrics.time_to_reach``); a method that never
+method (``datagen.metrics.time_to_reach``); a method that never
 reaches the target gets a lower bound from its most expensive budget, never
 an extrapolation.
 """
@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from datagen.bench.metrics import time_to_reach
+from datagen.metrics import time_to_reach
 from datagen.bench.report import markdown_table
 
 TARGET_DB = 45.0

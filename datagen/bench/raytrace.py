@@ -50,7 +50,7 @@ def run(args) -> int:
     import os
     import time
 
-    from datagen.bench.metrics import psnr_display, time_to_reach
+    from datagen.metrics import psnr_display, time_to_reach
     from datagen.bench.report import markdown_table, write_section
     from renderers.baseline_grid import render_grid
     from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render

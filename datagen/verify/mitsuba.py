@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from datagen.assets import load_library
-from datagen.bench.metrics import psnr_from_mse
+from datagen.metrics import psnr_from_mse
 from datagen.sampler import SamplerConfig, sample_scene
 from renderers.color import to_display
 from datagen.verify.mitsuba_runtime import load_mitsuba

@@ -1,4 +1,4 @@
-"""Image-error and cost metrics shared by the benches.
+"""Image-error and cost metrics shared by the benches and the verification experiments.
 
 Every error is measured on the *display* image ``clip(linear ** (1/gamma), 0, 1)``
 (``renderers.color.to_display``, then clipped to [0, 1]), the image a
