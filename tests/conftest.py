@@ -59,8 +59,9 @@ def assert_every_output_finite_and_in_range(scene, lens, budget=LOW_BUDGET) -> O
     for name in ("alpha", "disparity", "coverage"):
         values = getattr(composite, name)
         assert 0.0 <= values.min() and values.max() <= 1.0, name
-    arnet = arnet_targets(composite.linear, traced.linear, defocus, error, lens.gamma)
-    steps = iunet_targets(composite.linear, traced.linear, defocus, dilated, lens.gamma)
+    image, bokeh = to_display(composite.linear, lens.gamma), to_display(traced.linear, lens.gamma)
+    arnet = arnet_targets(image, bokeh, defocus, error, lens.gamma)
+    steps = iunet_targets(image, bokeh, defocus, dilated, lens.gamma)
     for target in [arnet, *steps]:
         for name, value in target.items():
             assert np.isfinite(value).all(), name

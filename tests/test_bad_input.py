@@ -314,7 +314,7 @@ def test_disk_full_mid_build_stops_with_one_line_keeps_finished_scenes_and_resum
 
 def test_disk_full_reported_by_a_worker_stops_the_build_and_its_runner(tmp_path):
     # What a pool or Dask worker sends back: describe_failure of its OSError, pickled.
-    def execute(job, indices, fault):
+    def execute(job, indices, fault, progress):
         try:
             for index in indices:
                 failure = describe_failure(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))

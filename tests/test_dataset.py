@@ -7,6 +7,8 @@ from datagen.pipeline.local import build_local
 from datagen.pipeline.recipe import load_recipe
 from datagen.pipeline.scene_job import BuildJob
 from datagen.dataset import SAMPLE_KEYS, BokehDataset
+from renderers.scatter import scatter_render
+from renderers.scene import Aperture
 
 SIZE = 64
 # K = 16 with d_f at the far end and every disparity >= 0.65: max |S| >= 10.4 px, so every
@@ -49,8 +51,15 @@ def test_stored_channels_follow_the_conventions(dataset_root):
     lens = sample["lens"]
     np.testing.assert_allclose(sample["defocus"], lens["K"] * (sample["disparity"] - lens["focus_disparity"]),
                                atol=1e-5)
-    # image = aif_linear ** (1 / gamma), up to HALF rounding of the stored image.
-    np.testing.assert_allclose(sample["image"], sample["aif_linear"] ** (1 / sample["gamma"]), rtol=2e-3)
+    # image = what an 8-bit camera gives: aif_linear ** (1 / gamma) clipped to [0, 1], in steps of 1/255.
+    expected = np.rint(np.clip(sample["aif_linear"] ** (1 / sample["gamma"]), 0, 1) * 255) / 255
+    assert np.abs(sample["image"] - expected).max() <= 1 / 255 + 1e-6
+    assert np.mean(sample["image"] == expected.astype(np.float32)) > 0.999  # float rounding at .5 aside
+    np.testing.assert_array_equal(np.rint(sample["image"] * 255) / np.float32(255), sample["image"])
+    # Alg. 2 runs on that input, as at inference (not on the HDR all-in-focus).
+    classical, _ = scatter_render(sample["image"], sample["defocus"], sample["gamma"],
+                                  Aperture(sample["aperture_blades"], sample["aperture_rotation"]))
+    np.testing.assert_allclose(sample["classical"], classical, rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(sample["bokeh"], sample["bokeh_linear"] ** (1 / sample["gamma"]),
                                rtol=2e-3, atol=1e-3)
     # Dilated defocus is the largest S reaching a pixel: never below S itself.
@@ -64,9 +73,11 @@ def test_targets_are_the_documented_derivation(dataset_root):
     assert arnet["scale"] == pytest.approx(max(np.abs(sample["defocus"]).max() / 10, 1))
     assert arnet["scale"] > 1
     assert np.abs(arnet["defocus"]).max() <= 10 + 1e-4
-    size = targets.size_at(sample["defocus"].shape, 1 / arnet["scale"])
-    np.testing.assert_allclose(arnet["bokeh"], targets.colour_at(sample["bokeh_linear"], sample["gamma"], size))
+    size = targets.arnet_size(sample["defocus"].shape, arnet["scale"])
+    assert size == (int(SIZE / arnet["scale"]),) * 2
+    np.testing.assert_allclose(arnet["bokeh"], targets.resize_bilinear(sample["bokeh"], size))
     steps = sample["iunet"]
-    assert len(steps) == len(targets.iunet_ratios(arnet["scale"])) >= 1
+    assert len(steps) == int(np.log2(arnet["scale"])) + 1
     assert steps[-1]["bokeh"].shape == (SIZE, SIZE, 3)
-    np.testing.assert_allclose(steps[-1]["bokeh"], sample["bokeh_linear"] ** (1 / sample["gamma"]), rtol=1e-5)
+    np.testing.assert_array_equal(steps[-1]["bokeh"], sample["bokeh"])
+    np.testing.assert_array_equal(steps[-1]["image"], sample["image"])

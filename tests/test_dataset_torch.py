@@ -32,11 +32,11 @@ def test_arnet_tuples_batch_with_normalised_inputs(root):
     assert defocus.abs().max() <= 1.0 + 1e-5  # ARNet sees at most 10 px, in units of 10 px
 
 
-def test_iunet_tuples_have_a_coarse_gt_at_half_size(root):
+def test_iunet_tuples_have_the_coarse_gt_upsampled_to_the_step(root):
     torch.manual_seed(1)
     dataset = BokehTrainingSet(root, "iunet", crop=16, corrupt_probability=1.0)
-    assert len(dataset) == 2  # K = 24, d_f = 0: both variants need IUNet steps
+    assert len(dataset) == 2  # every variant has IUNet steps (at least the final one)
     image, defocus, coarse, gamma, bokeh, mask = dataset[0]
-    assert image.shape == bokeh.shape == (3, 16, 16) and coarse.shape == (3, 8, 8)
+    assert image.shape == bokeh.shape == coarse.shape == (3, 16, 16)
     assert defocus.abs().max() <= 1.0 and mask.min() >= 0 and mask.max() <= 1
     assert np.isfinite(coarse.numpy()).all()

@@ -258,7 +258,8 @@ def test_tiny_images_through_every_renderer_map_pyramid_and_writer(tmp_path, wid
     scene = Scene(width, height, (front, background(max(width, height), (0.1, 0.2, 0.3), 0.1, 30)))
     lens = Lens(K=30.0, focus_disparity=0.1, gamma=2.2)  # 24 px of blur on a 1-9 px image
     traced, composite, defocus, bokeh, dilated, error = assert_every_output_finite_and_in_range(scene, lens)
-    steps = iunet_targets(composite.linear, traced.linear, defocus, dilated, lens.gamma)
+    steps = iunet_targets(to_display(composite.linear, lens.gamma), to_display(traced.linear, lens.gamma),
+                          defocus, dilated, lens.gamma)
     assert steps and all(min(step["image"].shape[:2]) >= 1 for step in steps)
     write_exr(tmp_path / "tiny.exr", {"bokeh": _to_half(traced.linear, "test").array, "defocus": defocus})
     read, _ = read_exr(tmp_path / "tiny.exr")

@@ -3,9 +3,11 @@
 ``BokehDataset(root)`` indexes every (scene, variant) pair listed in the
 dataset's manifest; ``ds[i]`` reads only that scene's ``scene.exr`` and the
 variant's ``variant_XX.exr`` and returns a dict of float32 arrays (HALF
-channels are widened), plus the ARNet and IUNet targets derived from them
-(``datagen.dataset.targets``: BokehMe's adaptive scale s = max(max|S| / 10, 1)
-and its x2 pyramid). Units: colours linear or display as the key says
+channels are widened; the channels are those of ``datagen.dataset.channels``),
+the lens and aperture from the variant's header, plus the ARNet and IUNet
+targets derived from them (``datagen.dataset.targets``: BokehMe's adaptive
+scale s = max(max|S| / 10, 1) and its pyramid, resampled as demo.py does by
+default, ``resampling="area"`` for area averaging in linear light). Units: colours linear or display as the key says
 (``display = linear ** (1 / gamma)``), disparity normalised to [0, 1]
 (1 = nearest), defocus in pixels of blur radius, positive in front of the
 focal plane.
@@ -17,22 +19,27 @@ from pathlib import Path
 
 import numpy as np
 
+from datagen.dataset import channels as ch
 from datagen.dataset import targets
 from datagen.dataset.manifest import read_manifest
 from datagen.dataset.layout import SCENE_FILE, read_sidecar, variant_file
 from datagen.io.exr import read_exr
 
-#: Keys of ``BokehDataset[i]`` (the nested "arnet" and "iunet" are documented in docs/dataset-format.md).
-SAMPLE_KEYS = ("scene_index", "variant", "lens", "gamma", "aif_linear", "disparity",
-               "disparity_corrupted", "layer_id", "coverage", "image", "bokeh_linear", "bokeh",
-               "classical", "defocus", "defocus_dilated", "error_map", "bokeh_noise",
-               "arnet", "iunet")
+#: Keys of ``BokehDataset[i]``: the lens, then one per channel of the table (numbered
+#: channels stacked under their name), then the targets (the nested "arnet" and "iunet"
+#: are documented in docs/dataset-format.md).
+SAMPLE_KEYS = (("scene_index", "variant", "lens", "gamma", "aperture_blades", "aperture_rotation")
+               + tuple(channel.name for channel in ch.CHANNELS) + ("arnet", "iunet"))
 
 
 class BokehDataset:
     """Random access to the samples of a finished dataset; nothing is loaded up front."""
 
-    def __init__(self, root: str | os.PathLike, with_targets: bool = True):
+    def __init__(self, root: str | os.PathLike, with_targets: bool = True,
+                 resampling: targets.Resampling = "bilinear"):
+        if resampling not in targets.RESAMPLINGS:
+            raise ValueError(f"resampling = {resampling!r}: use one of {', '.join(targets.RESAMPLINGS)}")
+        self.resampling = resampling
         self.root = Path(root)
         manifest = read_manifest(self.root)
         self.scene_dirs = [entry["dir"] for entry in manifest["scenes"]]
@@ -58,33 +65,25 @@ class BokehDataset:
         folder, variant = self.locate(i)
         scene_channels, _ = read_exr(self.root / folder / SCENE_FILE)
         variant_channels, attributes = read_exr(self.root / folder / variant_file(variant))
-        corrupted = sorted(name for name in scene_channels if name.startswith("disparity_corrupted_"))
-        height, width = scene_channels["disparity"].shape
-        gamma = float(attributes["gamma"])
+        gamma = float(attributes[ch.GAMMA.name])
+        blades, rotation = int(attributes[ch.APERTURE_BLADES.name]), float(attributes[ch.APERTURE_ROTATION.name])
         sample = {
             "scene_index": int(folder.split("_")[-1]),
             "variant": variant,
-            "lens": {"K": float(attributes["K"]), "focus_disparity": float(attributes["focus_disparity"]),
-                     "gamma": gamma, "aperture": {"blades": int(attributes["aperture_blades"]),
-                                                  "rotation": float(attributes["aperture_rotation"])}},
+            "lens": {"K": float(attributes[ch.K.name]),
+                     "focus_disparity": float(attributes[ch.FOCUS_DISPARITY.name]),
+                     "gamma": gamma, "aperture": {"blades": blades, "rotation": rotation}},
             "gamma": gamma,
-            "aif_linear": _f32(scene_channels["aif_linear"]),
-            "disparity": _f32(scene_channels["disparity"]),
-            "disparity_corrupted": (np.stack([_f32(scene_channels[n]) for n in corrupted])
-                                    if corrupted else np.zeros((0, height, width), np.float32)),
-            "layer_id": scene_channels["layer_id"],
-            "coverage": _f32(scene_channels["coverage"]),
+            "aperture_blades": blades,
+            "aperture_rotation": rotation,
         }
-        for name in ("image", "bokeh_linear", "bokeh", "classical", "defocus", "defocus_dilated",
-                     "error_map", "bokeh_noise"):
-            sample[name] = _f32(variant_channels[name])
+        for channel in ch.SCENE_CHANNELS:
+            sample[channel.name] = ch.decode(channel, scene_channels)
+        for channel in ch.VARIANT_CHANNELS:
+            sample[channel.name] = ch.decode(channel, variant_channels)
         if self.with_targets:
-            sample["arnet"] = targets.arnet_targets(sample["aif_linear"], sample["bokeh_linear"],
-                                                    sample["defocus"], sample["error_map"], gamma)
-            sample["iunet"] = targets.iunet_targets(sample["aif_linear"], sample["bokeh_linear"],
-                                                    sample["defocus"], sample["defocus_dilated"], gamma)
+            sample["arnet"] = targets.arnet_targets(sample["image"], sample["bokeh"], sample["defocus"],
+                                                    sample["error_map"], gamma, self.resampling)
+            sample["iunet"] = targets.iunet_targets(sample["image"], sample["bokeh"], sample["defocus"],
+                                                    sample["defocus_dilated"], gamma, self.resampling)
         return sample
-
-
-def _f32(array: np.ndarray) -> np.ndarray:
-    return array.astype(np.float32, copy=False)

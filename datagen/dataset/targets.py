@@ -1,47 +1,68 @@
 """Training targets of BokehMe's neural renderer (ARNet and IUNet), derived from full-resolution data.
 
 The dataset stores every variant at full resolution only; these functions
-derive the multi-scale targets exactly and deterministically, so the loader
+derive the multi-scale samples exactly and deterministically, so the loader
 (``datagen.dataset``) yields them and no consumer reimplements them.
-``docs/dataset-format.md`` states the same rules.
+``docs/dataset-format.md`` states the same rules. By default every number
+follows BokehMe's inference code (``demo.py`` of the public release), so a
+network trained on these samples sees at training what it sees at inference.
 
-Scales (BokehMe's adaptive rendering):
+Scales (BokehMe's adaptive rendering), with S the full-resolution signed
+defocus in pixels and H x W the full size:
 
-* ARNet runs at ``1/s`` of the full resolution with ``s = max(max|S| / 10, 1)``
-  (S the full-resolution signed defocus, pixels), so it never sees more than
+* ``s = max(max|S| / 10, 1)`` (``adaptive_scale``). ARNet runs on an
+  ``floor(H / s) x floor(W / s)`` level (demo.py's ``scale_factor = 1/s``
+  resize) with defocus ``S / s``, so it never sees more than
   ``ARNET_MAX_BLUR`` = 10 px of blur.
-* IUNet upsamples x2 per step: steps ``k = 1 .. ceil(log2 s)`` have ratio
-  ``r_k = min(2^k / s, 1)`` of the full resolution (the last step ends at full
-  resolution; that is floor(log2 s) + 1 steps unless s is a power of 2). Step
-  k's input bokeh is the ground truth at ratio ``r_k / 2`` (for k < n that is
-  step k-1's scale, for k = 1 ARNet's), so every step is an exact x2 pair.
+* IUNet runs ``int(log2 s)`` intermediate steps ``k = 0, 1, ...`` at ratio
+  ``r_k = 2^(k+1) / s``, size ``int(r_k H) x int(r_k W)``, then one final
+  step at full resolution, always, also when s = 1 (``iunet_levels``). Each
+  step's coarse input is the previous level's bokeh (ARNet's level for the
+  first step), so consecutive sizes are about, not exactly, x2 apart (and
+  equal at s = 1, or twice full resolution when s is a power of 2, as in
+  demo.py). Levels are at least 1 px (demo.py would fail on an empty one).
+* Defocus at ratio r is ``r * resize(S)`` (pixels at that scale).
 
-Resampling: a ground truth rendered at full resolution and area-averaged is
-the right ground truth at a coarser scale (a coarser pixel is the mean of
-the light over its footprint). So colours are area-averaged in *linear*
-light (``cv2.INTER_AREA``) and only then turned into display values with the
-variant's gamma. Maps (defocus, dilated defocus, error map) are area-averaged
-too; defocus is in pixels, so at ratio r it is also multiplied by r (S / s).
-Sizes at ratio r are ``max(1, round(r * H)) x max(1, round(r * W))``.
+Resampling (``Resampling``):
 
-The fusion mask of a step is BokehMe's trust region of IUNet: the indicator
-of ``|S_dilated| < 10`` px at that scale, Gaussian-blurred with
-``sigma = FUSION_SIGMA_FRACTION * (h + w)`` pixels (our choice; the paper
-gives no value), in [0, 1].
+* ``"bilinear"`` (default, demo.py's): bilinear interpolation with
+  ``align_corners=True`` (PyTorch's convention: the corner pixel centres of
+  both grids coincide; a 1-pixel axis samples the first pixel) on display
+  values and on the maps. The ground truth at a level is the full-resolution
+  ground truth resized the same way as the input, so an in-focus region's
+  target equals its input at every level.
+* ``"area"``: area averaging (``cv2.INTER_AREA``) in linear light
+  (``display ** gamma``, averaged, back to display) and of the maps: the
+  mean of the light over a coarser pixel's footprint.
+
+Fusion mask of a step (demo.py's trust region of IUNet): the indicator of
+``|S_dilated| < 10`` px at that level, blurred by a normalised Gaussian of
+kernel radius ``r = round(0.005 (h + w))`` px (half to even, as Python
+rounds) and ``sigma = 0.3 (r - 1) + 0.8``, over a ``(2r + 1)^2`` window with
+replicated borders; r = 0 leaves the indicator as it is. At the final step
+with s = 1 it is all ones (IUNet's output is used everywhere).
+
+References: Peng et al., BokehMe: When Neural Rendering Meets Classical
+Rendering, CVPR 2022 (adaptive rendering, Sec. 3.3 of the paper), and its
+public ``demo.py``.
 """
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import cv2
 import numpy as np
 
-from renderers.color import to_display
+from renderers.color import to_display, to_linear
 
 #: Largest blur (px) ARNet sees; s = max(max|S| / ARNET_MAX_BLUR, 1).
 ARNET_MAX_BLUR = 10.0
-#: Fusion-mask blur, as a fraction of (height + width) at the step's scale.
-FUSION_SIGMA_FRACTION = 0.005
+#: Fusion-mask kernel radius, as a fraction of (height + width) at the step's level (demo.py).
+FUSION_RADIUS_FRACTION = 0.005
+
+Resampling = Literal["bilinear", "area"]
+RESAMPLINGS: tuple[Resampling, ...] = ("bilinear", "area")
 
 
 def adaptive_scale(signed_defocus: np.ndarray) -> float:
@@ -49,18 +70,48 @@ def adaptive_scale(signed_defocus: np.ndarray) -> float:
     return max(float(np.abs(signed_defocus).max()) / ARNET_MAX_BLUR, 1.0)
 
 
-def iunet_ratios(scale: float) -> list[float]:
-    """Resolution ratios r_k = min(2^k / s, 1), k = 1 .. ceil(log2 s), of IUNet's steps."""
-    steps = math.ceil(math.log2(scale) - 1e-12) if scale > 1.0 else 0
-    return [min(2.0 ** k / scale, 1.0) for k in range(1, steps + 1)]
+def arnet_size(shape: tuple[int, ...], scale: float) -> tuple[int, int]:
+    """(height, width) of ARNet's level: ``floor(H / s) x floor(W / s)`` (demo.py's
+    ``scale_factor = 1 / s``), at least 1 px."""
+    factor = 1.0 / scale
+    return max(1, math.floor(shape[0] * factor)), max(1, math.floor(shape[1] * factor))
 
 
-def size_at(shape: tuple[int, ...], ratio: float) -> tuple[int, int]:
-    """(height, width) of a full-resolution ``shape`` at resolution ``ratio``."""
-    return max(1, round(ratio * shape[0])), max(1, round(ratio * shape[1]))
+def iunet_levels(shape: tuple[int, ...], scale: float) -> list[tuple[float, tuple[int, int]]]:
+    """IUNet's steps, coarse to fine, as ``(ratio, (height, width))``: ``int(log2 s)``
+    steps at ``r_k = 2^(k+1) / s``, size ``int(r_k H) x int(r_k W)`` (at least 1 px),
+    then the final full-resolution step ``(1.0, (H, W))``."""
+    levels = []
+    for k in range(int(np.log2(scale))):
+        ratio = 2 ** (k + 1) / scale
+        levels.append((ratio, (max(1, int(ratio * shape[0])), max(1, int(ratio * shape[1])))))
+    levels.append((1.0, (int(shape[0]), int(shape[1]))))
+    return levels
 
 
-def area_resize(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def resize_bilinear(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Bilinear resize of ``array`` ((H, W) or (H, W, C)) to ``size`` with ``align_corners=True``.
+
+    Output pixel i of n samples input coordinate ``i (N - 1) / (n - 1)`` (0 when
+    n = 1), interpolated linearly between its two neighbours, along each axis.
+    """
+    array = np.asarray(array, dtype=np.float32)
+    if array.shape[:2] == tuple(size):
+        return array.copy()
+    for axis, (old, new) in enumerate(zip(array.shape[:2], size)):
+        if old == new:
+            continue
+        position = np.arange(new, dtype=np.float64) * ((old - 1) / (new - 1) if new > 1 else 0.0)
+        low = np.minimum(np.floor(position).astype(np.intp), old - 1)
+        high = np.minimum(low + 1, old - 1)
+        weight = (position - low).astype(np.float32)
+        weight = weight.reshape((-1,) + (1,) * (array.ndim - 1 - axis))
+        array = (np.take(array, low, axis=axis) * (1 - weight)
+                 + np.take(array, high, axis=axis) * weight)
+    return np.ascontiguousarray(array, dtype=np.float32)
+
+
+def resize_area(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Area-average ``array`` ((H, W) or (H, W, C)) to ``size`` = (height, width), float32."""
     array = np.ascontiguousarray(array, dtype=np.float32)
     if array.shape[:2] == tuple(size):
@@ -68,45 +119,85 @@ def area_resize(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(array, (size[1], size[0]), interpolation=cv2.INTER_AREA)
 
 
-def colour_at(linear: np.ndarray, gamma: float, size: tuple[int, int]) -> np.ndarray:
-    """Display colour at ``size``: area average in linear light, then ``** (1 / gamma)``."""
-    return to_display(area_resize(linear, size), gamma)
+def resize_map(array: np.ndarray, size: tuple[int, int], resampling: Resampling = "bilinear") -> np.ndarray:
+    """A map (error map, mask, defocus in full-resolution px) resized to ``size``."""
+    if resampling == "bilinear":
+        return resize_bilinear(array, size)
+    if resampling == "area":
+        return resize_area(array, size)
+    raise ValueError(f"resampling = {resampling!r}: use one of {', '.join(RESAMPLINGS)}")
 
 
-def defocus_at(defocus: np.ndarray, ratio: float, size: tuple[int, int]) -> np.ndarray:
-    """Signed (or dilated) defocus at resolution ``ratio``: area average times ratio (px at that scale)."""
-    return area_resize(defocus, size) * np.float32(ratio)
+def colour_at(display: np.ndarray, gamma: float, size: tuple[int, int],
+              resampling: Resampling = "bilinear") -> np.ndarray:
+    """Display colour at ``size``: bilinear on display values, or area-averaged in linear light."""
+    if resampling == "area":
+        return to_display(resize_area(to_linear(display, gamma), size), gamma)
+    return resize_map(display, size, resampling)
+
+
+def defocus_at(defocus: np.ndarray, ratio: float, size: tuple[int, int],
+               resampling: Resampling = "bilinear") -> np.ndarray:
+    """Signed (or dilated) defocus at resolution ``ratio``: ``ratio * resize(S)``, px at that level."""
+    return resize_map(defocus, size, resampling) * np.float32(ratio)
 
 
 def fusion_mask(dilated_defocus: np.ndarray) -> np.ndarray:
-    """Blurred indicator of |S_dilated| < 10 px (IUNet's trust region), for a map at its own scale."""
+    """demo.py's fusion mask for a dilated defocus map at its own level (px): the indicator of
+    |S_dilated| < 10 px blurred by the Gaussian of radius round(0.005 (h + w)), in [0, 1]."""
     mask = (np.abs(dilated_defocus) < ARNET_MAX_BLUR).astype(np.float32)
-    sigma = FUSION_SIGMA_FRACTION * (mask.shape[0] + mask.shape[1])
-    return cv2.GaussianBlur(mask, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REPLICATE)
+    radius = int(round(FUSION_RADIUS_FRACTION * (mask.shape[0] + mask.shape[1])))
+    if radius == 0:
+        return mask
+    sigma = 0.3 * (radius - 1) + 0.8
+    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
+    kernel = np.exp(-offsets ** 2 / (2 * sigma ** 2))
+    # The 2-D kernel exp(-(x^2 + y^2) / 2 sigma^2) normalised over the square is this product.
+    kernel = (kernel / kernel.sum()).astype(np.float32)
+    return cv2.sepFilter2D(mask, cv2.CV_32F, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
 
 
-def arnet_targets(aif_linear, bokeh_linear, defocus, error_map, gamma) -> dict:
-    """ARNet's sample at scale 1/s: display image, defocus (px, |S/s| <= 10), display GT, error map."""
+def arnet_targets(image, bokeh, defocus, error_map, gamma, resampling: Resampling = "bilinear") -> dict:
+    """ARNet's sample on its level (ratio 1/s): display input ``image``, ``defocus``
+    (px at that level, |S / s| <= 10), display ground truth ``bokeh``, ``error_map``.
+
+    ``image`` and ``bokeh`` are the full-resolution display channels of the
+    variant, ``defocus`` its signed defocus (px), ``error_map`` Alg. 1's E*.
+    """
     scale = adaptive_scale(defocus)
-    size = size_at(defocus.shape, 1.0 / scale)
+    size = arnet_size(defocus.shape, scale)
     return {"scale": scale,
-            "image": colour_at(aif_linear, gamma, size),
-            "defocus": defocus_at(defocus, 1.0 / scale, size),
-            "bokeh": colour_at(bokeh_linear, gamma, size),
-            "error_map": area_resize(error_map, size)}
+            "image": colour_at(image, gamma, size, resampling),
+            "defocus": defocus_at(defocus, 1.0 / scale, size, resampling),
+            "bokeh": colour_at(bokeh, gamma, size, resampling),
+            "error_map": resize_map(error_map, size, resampling)}
 
 
-def iunet_targets(aif_linear, bokeh_linear, defocus, defocus_dilated, gamma) -> list[dict]:
-    """IUNet's steps, coarse to fine: each a dict of ratio, display image, defocus (px at that
-    scale), the display GT at half that resolution (``bokeh_coarse``), the display GT target
-    and the fusion mask."""
-    steps = []
-    for ratio in iunet_ratios(adaptive_scale(defocus)):
-        size = size_at(defocus.shape, ratio)
-        steps.append({"ratio": ratio,
-                      "image": colour_at(aif_linear, gamma, size),
-                      "defocus": defocus_at(defocus, ratio, size),
-                      "bokeh_coarse": colour_at(bokeh_linear, gamma, size_at(defocus.shape, ratio / 2)),
-                      "bokeh": colour_at(bokeh_linear, gamma, size),
-                      "fusion_mask": fusion_mask(defocus_at(defocus_dilated, ratio, size))})
-    return steps
+def iunet_step(image, bokeh, defocus, defocus_dilated, gamma, step: int,
+               resampling: Resampling = "bilinear") -> dict:
+    """IUNet's step ``step`` (0-based index into ``iunet_levels``; -1 = the final one).
+
+    A dict of ``ratio``, display ``image``, ``defocus`` (px at that level),
+    ``bokeh_coarse`` (the display ground truth on the previous level: the
+    step's coarse input), the display ground truth ``bokeh`` (its target) and
+    the ``fusion_mask``, all on the step's level except ``bokeh_coarse``.
+    """
+    scale = adaptive_scale(defocus)
+    levels = iunet_levels(defocus.shape, scale)
+    step = range(len(levels))[step]
+    ratio, size = levels[step]
+    coarse_size = levels[step - 1][1] if step else arnet_size(defocus.shape, scale)
+    return {"ratio": ratio,
+            "image": colour_at(image, gamma, size, resampling),
+            "defocus": defocus_at(defocus, ratio, size, resampling),
+            "bokeh_coarse": colour_at(bokeh, gamma, coarse_size, resampling),
+            "bokeh": colour_at(bokeh, gamma, size, resampling),
+            "fusion_mask": fusion_mask(defocus_at(defocus_dilated, ratio, size, resampling))}
+
+
+def iunet_targets(image, bokeh, defocus, defocus_dilated, gamma,
+                  resampling: Resampling = "bilinear") -> list[dict]:
+    """Every IUNet step of the variant, coarse to fine (``iunet_step`` for each level)."""
+    count = len(iunet_levels(defocus.shape, adaptive_scale(defocus)))
+    return [iunet_step(image, bokeh, defocus, defocus_dilated, gamma, step, resampling)
+            for step in range(count)]

@@ -10,10 +10,11 @@ and its x2 pyramid), with BokehMe's network normalisations applied:
 
 ``network="arnet"`` yields ``(image[3,c,c], defocus[1,c,c], gamma[1], bokeh[3,c,c],
 error_map[1,c,c])`` at ARNet's scale 1/s. ``network="iunet"`` picks one pyramid
-step at random and yields ``(image[3,c,c], defocus[1,c,c], bokeh_coarse[3,c/2,c/2],
-gamma[1], bokeh[3,c,c], fusion_mask[1,c,c])``; the coarse crop covers the same
-image region (crop corners are even, ``c`` must be even). Only variants with
-s > 1 have IUNet steps, so the IUNet index holds just those.
+step at random (every variant has one: the final full-resolution step) and yields
+``(image[3,c,c], defocus[1,c,c], bokeh_coarse[3,c,c], gamma[1], bokeh[3,c,c],
+fusion_mask[1,c,c])``; ``bokeh_coarse`` is the ground truth on the previous level
+upsampled to the step's level (bilinear, ``align_corners=True``: demo.py's
+upsample) and cropped at the same window.
 
 ``corrupt_probability``: chance that the input defocus is computed from one
 of the scene's corrupted disparities (``K (d_corrupted - d_f)``, Sec. 3's
@@ -48,11 +49,6 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         self.samples = BokehDataset(root, with_targets=False)
         self.network, self.crop, self.corrupt_probability = network, crop, corrupt_probability
         self.indices = list(range(len(self.samples)))
-        if network == "iunet":
-            per_scene = self.samples.variants_per_scene
-            scales = [variant["arnet_scale"] for i in range(0, len(self.samples), per_scene)
-                      for variant in self.samples.sidecar(i)["variants"]]
-            self.indices = [i for i, scale in enumerate(scales) if scale > 1.0]
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -66,7 +62,7 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         return self._iunet(sample, input_defocus, gamma)
 
     def _arnet(self, sample, input_defocus, gamma):
-        arnet = targets.arnet_targets(sample["aif_linear"], sample["bokeh_linear"], sample["defocus"],
+        arnet = targets.arnet_targets(sample["image"], sample["bokeh"], sample["defocus"],
                                       sample["error_map"], sample["gamma"])
         ratio = 1.0 / arnet["scale"]
         defocus = targets.defocus_at(input_defocus, ratio, arnet["defocus"].shape)
@@ -76,19 +72,17 @@ class BokehTrainingSet(torch.utils.data.Dataset):
                 _chw(arnet["bokeh"][window]), _chw(arnet["error_map"][window]))
 
     def _iunet(self, sample, input_defocus, gamma):
-        steps = targets.iunet_targets(sample["aif_linear"], sample["bokeh_linear"], sample["defocus"],
-                                      sample["defocus_dilated"], sample["gamma"])
-        step = steps[int(torch.randint(len(steps), (1,)))]
-        defocus = targets.defocus_at(input_defocus, step["ratio"], step["defocus"].shape)
+        steps = len(targets.iunet_levels(sample["defocus"].shape, targets.adaptive_scale(sample["defocus"])))
+        step = targets.iunet_step(sample["image"], sample["bokeh"], sample["defocus"],
+                                  sample["defocus_dilated"], sample["gamma"], int(torch.randint(steps, (1,))))
+        size = step["bokeh"].shape[:2]
+        defocus = targets.defocus_at(input_defocus, step["ratio"], size)
         defocus = np.clip(defocus / DEFOCUS_UNIT, -1.0, 1.0)
-        half = self.crop // 2
-        # Coarse pixel (y, x) covers fine pixels 2y, 2y+1: keep the fine window inside the fine level.
-        coarse_shape = [min(c, f // 2) for c, f in zip(step["bokeh_coarse"].shape[:2], step["bokeh"].shape[:2])]
-        top, left = self._corner(coarse_shape, half)
-        fine = (slice(2 * top, 2 * top + self.crop), slice(2 * left, 2 * left + self.crop))
-        coarse = (slice(top, top + half), slice(left, left + half))
-        return (_chw(step["image"][fine]), _chw(defocus[fine]), _chw(step["bokeh_coarse"][coarse]),
-                gamma, _chw(step["bokeh"][fine]), _chw(step["fusion_mask"][fine]))
+        coarse = targets.resize_bilinear(step["bokeh_coarse"], size)
+        top, left = self._corner(size, self.crop)
+        window = (slice(top, top + self.crop), slice(left, left + self.crop))
+        return (_chw(step["image"][window]), _chw(defocus[window]), _chw(coarse[window]),
+                gamma, _chw(step["bokeh"][window]), _chw(step["fusion_mask"][window]))
 
     def _input_defocus(self, sample):
         corrupted = sample["disparity_corrupted"]

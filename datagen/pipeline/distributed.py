@@ -95,8 +95,11 @@ def scene_key(job: BuildJob, index: int) -> str:
     return f"scene-{index:06d}-{build_id}"
 
 
-def _run_on_cluster(job, indices, fault, client, retries):
+def _run_on_cluster(job, indices, fault, progress, client, retries):
     """Yield (index, record dict | SceneFailure) as scene tasks finish on the cluster.
+
+    ``progress`` is not called: Dask workers report whole scenes (the build's bar
+    advances by a scene's variants when it finishes).
 
     At most ``_in_flight(client)`` scenes are on the scheduler at a time; each
     finished scene makes room for the next. A 100,000-scene build then never

@@ -3,7 +3,8 @@
 The order of work, resume, progress, failures and the manifest are
 ``runner.run_build``'s; this module only executes scene tasks: in this
 process for one worker, else in a ``forkserver`` process pool (numba and
-OpenEXR are not fork-safe once threads exist). Each worker uses
+OpenEXR are not fork-safe once threads exist). Pool workers send their
+per-variant progress through a manager queue, read here between results. Each worker uses
 ``cpu_count // workers`` numba threads so the machine is not oversubscribed;
 results do not depend on it. Worker count and completion order change no
 byte: each scene's files depend only on (recipe, seed, index).
@@ -14,6 +15,7 @@ import concurrent.futures
 import functools
 import multiprocessing
 import os
+import queue
 
 from datagen.pipeline.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
 from datagen.pipeline.scene_job import BuildJob
@@ -27,35 +29,56 @@ def build_local(job: BuildJob, scenes: int, workers: int = 1, progress: bool = T
                      progress=progress)
 
 
-def _run(job, indices, fault, workers):
-    """Yield (index, record dict | SceneFailure) as scenes finish."""
+def _run(job, indices, fault, progress, workers):
+    """Yield (index, record dict | SceneFailure) as scenes finish; pass variants to ``progress``."""
     if workers <= 1:
         for index in indices:
-            yield index, _guarded(job, index, fault)
+            yield index, _guarded(job, index, fault, progress)
         return
     context = multiprocessing.get_context("forkserver")
     threads = max(1, (os.cpu_count() or 1) // workers)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                                initializer=_init_worker, initargs=(threads,)) as pool:
-        futures = {pool.submit(_guarded, job, index, fault): index for index in indices}
+    with context.Manager() as manager, concurrent.futures.ProcessPoolExecutor(
+            max_workers=workers, mp_context=context, initializer=_init_worker,
+            initargs=(threads,)) as pool:
+        events = manager.Queue()
+        futures = {pool.submit(_guarded, job, index, fault, events.put): index for index in indices}
+        pending = set(futures)
         try:
-            for future in concurrent.futures.as_completed(futures):
-                try:
-                    outcome = future.result()
-                except concurrent.futures.process.BrokenProcessPool:
-                    # A worker died (killed, out of memory): its scenes stay unfinished.
-                    outcome = SceneFailure("a worker process died; rerun to resume")
-                yield futures[future], outcome
+            while pending:
+                done, pending = concurrent.futures.wait(
+                    pending, timeout=_POLL_SECONDS, return_when=concurrent.futures.FIRST_COMPLETED)
+                # A worker puts a scene's events before it returns: drained before its outcome.
+                _drain(events, progress)
+                for future in done:
+                    try:
+                        outcome = future.result()
+                    except concurrent.futures.process.BrokenProcessPool:
+                        # A worker died (killed, out of memory): its scenes stay unfinished.
+                        outcome = SceneFailure("a worker process died; rerun to resume")
+                    yield futures[future], outcome
         except BaseException:
             for future in futures:
                 future.cancel()
             raise
 
 
-def _guarded(job, index, fault):
+#: How often the pool loop passes variant progress on while no scene finishes.
+_POLL_SECONDS = 0.5
+
+
+def _drain(events, progress):
+    while True:
+        try:
+            event = events.get_nowait()
+        except queue.Empty:
+            return
+        progress(event)
+
+
+def _guarded(job, index, fault, progress):
     # A failing scene is reported, not fatal: the other scenes still get built.
     try:
-        return build_scene_task(job, index, fault)
+        return build_scene_task(job, index, fault, progress)
     except Exception as exc:  # noqa: BLE001 - any renderer failure becomes a recorded failure
         return describe_failure(exc)
 

@@ -5,7 +5,8 @@ size and foreground count, the number of variants per scene, the
 distributions of K (pixels of blur radius per unit disparity), of the focal
 disparity d_f (normalised, [0, 1], 1 = nearest), of gamma (BokehMe's
 ``linear = display ** gamma``, [1, 5]) and of the aperture (circle or
-Eq. 33 polygon and its rotation), the ray tracer's quality, the disparity
+Eq. 33 polygon and its rotation), the network input's quantisation, the
+ray tracer's quality, the disparity
 corruption (Sec. 3's augmentation) and Alg. 1's error-map parameters. The
 presets in ``datagen/recipes/*.toml`` document each choice.
 
@@ -109,6 +110,15 @@ class ApertureSpec:
 
 
 @dataclass(frozen=True)
+class InputSpec:
+    """The network input ``image``, made as a camera makes it: display values
+    clipped to [0, 1], then quantised to ``bits`` bits (``round(v (2^bits - 1)) /
+    (2^bits - 1)``; 0 = not quantised, bits <= 16). BokehMe's demo feeds 8-bit photos."""
+
+    bits: int
+
+
+@dataclass(frozen=True)
 class RenderSpec:
     """quality: the ray tracer's RayBudget quality (higher = more rays, less noise)."""
 
@@ -178,6 +188,7 @@ class Recipe:
     assets: AssetsSpec
     lens: LensSpec
     aperture: ApertureSpec
+    input: InputSpec
     render: RenderSpec
     corruption: CorruptionSpec
     error_map: ErrorMapSpec
@@ -436,6 +447,9 @@ def _validate(recipe: Recipe) -> None:
                         "0 (circle) or >= 3")
     sampler_config(recipe)  # the sampler validates its own fields (UserError)
     _validate_assets(recipe.assets)
+    if not 0 <= recipe.input.bits <= 16:
+        raise UserError(f"recipe field input.bits = {recipe.input.bits}: use 0 (not quantised) "
+                        "or 1..16 bits (8 = an 8-bit photo, as BokehMe's demo reads)")
     if recipe.render.quality <= 0:
         raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
     corruption = recipe.corruption

@@ -1,14 +1,17 @@
 """What every build runner shares: the order of work, progress, failures and the summary.
 
 A runner (``local``: a process pool; ``distributed``: a Dask cluster) only
-says how scene tasks are executed: an ``execute(job, indices, fault)``
-generator that yields ``(index, record | SceneFailure)`` as scenes finish.
+says how scene tasks are executed: an ``execute(job, indices, fault, progress)``
+generator that yields ``(index, record | SceneFailure)`` as scenes finish and
+may call ``progress(VariantDone)`` (in this process) as variants finish.
 ``run_build`` does the rest the same way for both:
 
 1. ``prepare_output`` (refuse another dataset in the folder; clear leftover
    ``.tmp-*`` files: only this shard's scene folders for a shard, since
    other shards may be writing into the same folder right now);
-2. skip the scenes that are complete, execute the others, with one tqdm bar;
+2. skip the scenes that are complete, execute the others, with one tqdm bar
+   counting variants (a large-blur variant can take minutes), with the scenes
+   done and the ray tracer's rays per second (all workers) beside it;
 3. write ``manifest.json`` (or the shard's manifest) over every complete
    scene, with each failure's error line and traceback.
 
@@ -32,7 +35,7 @@ from pathlib import Path
 from datagen.pipeline import faults
 from datagen.dataset.layout import scene_dir
 from datagen.pipeline.output import prepare_output, write_manifest
-from datagen.pipeline.scene_job import STAGES, BuildJob, build_scene, stored_record
+from datagen.pipeline.scene_job import STAGES, BuildJob, VariantDone, build_scene, stored_record
 from datagen.pipeline.shard import Shard, write_shard_manifest
 from datagen.errors import UserError, disk_full_message, is_disk_full
 from datagen.io.atomic import remove_temporaries
@@ -64,11 +67,13 @@ def describe_failure(exc: BaseException, tb=None) -> SceneFailure:
                         disk_full_message(exc) if is_disk_full(exc) else "")
 
 
-def build_scene_task(job: BuildJob, index: int, fault: faults.Fault | None = None) -> dict:
-    """The body of every runner's scene task: the test hook (if set), then ``build_scene``."""
+def build_scene_task(job: BuildJob, index: int, fault: faults.Fault | None = None,
+                     progress=None) -> dict:
+    """The body of every runner's scene task: the test hook (if set), then ``build_scene``
+    (``progress`` receives its ``VariantDone`` events)."""
     if fault is not None:
         fault.inject(job.out, index)
-    return build_scene(job, index)
+    return build_scene(job, index, progress)
 
 
 @dataclass
@@ -137,11 +142,11 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
         else:
             todo.append(index)
     summary.skipped = len(records)
-    bar = _progress_bar(len(indices), summary.skipped, progress)
+    bar = _VariantBar(len(indices), job.recipe.variants, summary, progress)
     try:
         if todo:
             # Closed on any exit, so a runner cancels the scenes it has not started.
-            with contextlib.closing(execute(job, todo, fault)) as outcomes:
+            with contextlib.closing(execute(job, todo, fault, bar.variant_done)) as outcomes:
                 for index, outcome in outcomes:
                     if isinstance(outcome, SceneFailure) and outcome.disk_full:
                         # Stop: finished scenes stay complete, this one has no sidecar, and the
@@ -150,10 +155,7 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
                     summary.add(index, outcome)
                     if not isinstance(outcome, SceneFailure):
                         records.append(outcome)
-                    bar.update(1)
-                    elapsed_min = (time.perf_counter() - start) / 60.0
-                    bar.set_postfix_str(f"{summary.built / max(elapsed_min, 1e-9):.1f} scenes/min"
-                                        + (f", {len(summary.failures)} failed" if summary.failures else ""))
+                    bar.scene_done(index)
     finally:
         bar.close()
     failures = [failure.to_dict(index) for index, failure in sorted(summary.failures.items())]
@@ -166,7 +168,40 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
     return summary
 
 
-def _progress_bar(total, done, enabled):
-    from tqdm import tqdm
-    return tqdm(total=total, initial=done, unit="scene", desc="build", disable=not enabled,
-                dynamic_ncols=True)
+class _VariantBar:
+    """The build's tqdm bar: variants done of all requested (complete scenes count in full),
+    with ``scenes done/requested`` and the ray tracer's rays per second since the start.
+
+    A runner that reports no variants (or loses a scene's events) still advances the
+    bar by the scene's remaining variants when the scene finishes.
+    """
+
+    def __init__(self, scenes: int, variants: int, summary: BuildSummary, enabled: bool):
+        from tqdm import tqdm
+        self.scenes, self.variants, self.summary = scenes, variants, summary
+        self.counted = {}  # scene index -> variants counted so far (scenes in flight)
+        self.rays = 0
+        self.start = time.perf_counter()
+        self.bar = tqdm(total=scenes * variants, initial=summary.skipped * variants, unit="variant",
+                        desc="build", disable=not enabled, dynamic_ncols=True)
+        self._postfix()
+
+    def variant_done(self, event: VariantDone) -> None:
+        self.counted[event.index] = self.counted.get(event.index, 0) + 1
+        self.rays += event.rays
+        self.bar.update(1)
+        self._postfix()
+
+    def scene_done(self, index: int) -> None:
+        self.bar.update(self.variants - self.counted.pop(index, 0))
+        self._postfix()
+
+    def close(self) -> None:
+        self.bar.close()
+
+    def _postfix(self):
+        summary = self.summary
+        done = summary.built + summary.skipped + len(summary.failures)
+        rate = self.rays / max(time.perf_counter() - self.start, 1e-9)
+        self.bar.set_postfix_str(f"scenes {done}/{self.scenes}, {rate:.3g} rays/s"
+                                 + (f", {len(summary.failures)} failed" if summary.failures else ""))

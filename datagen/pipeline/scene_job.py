@@ -15,8 +15,15 @@ the dilated defocus of Alg. 3; Alg. 1's target error map), and writes::
 Each file is written under a temporary name and renamed into place, and every
 byte of the EXR files and the sidecar is a function of (recipe, seed, index)
 alone. So the function is idempotent and can be retried or run in any order
-on any worker; it returns small JSON-able metadata. The channel layout is
-specified in ``docs/dataset-format.md``.
+on any worker; it returns small JSON-able metadata. The channels and header
+attributes are those of the table ``datagen.dataset.channels`` (documented in
+``docs/dataset-format.md``).
+
+The network input ``image`` is what a camera gives, as at BokehMe's
+inference: the all-in-focus display values clipped to [0, 1] and quantised to
+``recipe.input.bits`` bits. The ground truth is ray traced from the HDR
+scene, and Alg. 2's ``classical`` is computed from the clipped, quantised
+``image``, as BokehMe's demo computes it from its 8-bit photo.
 
 HDR: EXR HALF holds at most 65504. Colours are clamped to [0, 65504] before
 they are stored as HALF (the count of clamped values is in the sidecar), and
@@ -35,6 +42,7 @@ import numpy as np
 
 from datagen import __version__
 from datagen.assets import load_library
+from datagen.dataset import channels as ch
 from datagen.pipeline.corrupt import draw_corruptions
 from datagen.dataset.layout import (SCENE_FILE, SIDECAR_FORMAT, SIDECAR_NAME, TIMINGS_NAME, read_sidecar,
                                   scene_dir, scene_is_complete, variant_file)
@@ -51,8 +59,8 @@ from renderers.error_map import target_error_map
 from renderers.raytrace import RayBudget, render
 from renderers.scatter import scatter_render
 
-__all__ = ["BuildJob", "asset_files", "build_scene", "recipe_library", "scene_dir", "scene_is_complete",
-           "stored_record"]
+__all__ = ["BuildJob", "VariantDone", "asset_files", "build_scene", "camera_input", "recipe_library",
+           "scene_dir", "scene_is_complete", "stored_record"]
 
 #: Largest finite HALF value; larger colours are clamped to it.
 HALF_MAX = float(np.finfo(np.float16).max)
@@ -70,11 +78,25 @@ class BuildJob:
     seed: int = 0
 
 
-def build_scene(job: BuildJob, index: int) -> dict:
+@dataclass(frozen=True)
+class VariantDone:
+    """Progress of a scene task: variant ``variant`` (0-based) of ``variants`` of scene
+    ``index`` is written; the ray tracer traced ``rays`` rays for it in ``seconds`` (wall)."""
+
+    index: int
+    variant: int
+    variants: int
+    rays: int
+    seconds: float
+
+
+def build_scene(job: BuildJob, index: int, progress=None) -> dict:
     """Render scene ``index`` of ``job`` into ``job.out/scene_dir(index)``; idempotent.
 
     Returns ``{"index", "dir", "files": {name: {"sha256", "bytes"}}, "timings": {stage: s},
-    "skipped": bool}``; a scene already complete is not rebuilt (skipped).
+    "skipped": bool}``; a scene already complete is not rebuilt (skipped). ``progress``,
+    if given, is called with a ``VariantDone`` after each variant (a large-blur variant
+    can take minutes; the build's bar shows them).
     """
     stored = stored_record(job.out, index)
     if stored is not None:
@@ -93,26 +115,29 @@ def build_scene(job: BuildJob, index: int) -> dict:
     with clock("corrupt"):
         corruptions = draw_corruptions(disparity, recipe.corruption,
                                        scene_rng(job.seed, index, "corruption"))
-    scene_channels = {"aif_linear": aif_linear.array, "disparity": disparity,
-                      "layer_id": np.where(composite.layer_id < 0, NO_LAYER,
-                                           composite.layer_id).astype(np.uint32),
-                      "coverage": np.clip(composite.coverage, 0.0, 1.0).astype(np.float16)}
-    for number, (corrupted, _) in enumerate(corruptions):
-        scene_channels[f"disparity_corrupted_{number:02d}"] = corrupted
+    scene_channels = {ch.AIF_LINEAR: aif_linear.array, ch.DISPARITY: disparity,
+                      ch.LAYER_ID: np.where(composite.layer_id < 0, NO_LAYER, composite.layer_id),
+                      ch.COVERAGE: np.clip(composite.coverage, 0.0, 1.0),
+                      ch.DISPARITY_CORRUPTED: [corrupted for corrupted, _ in corruptions]}
     with clock("write"):
-        write_exr(folder / SCENE_FILE, scene_channels, {"bokeh_datagen": __version__})
+        write_exr(folder / SCENE_FILE, ch.encode("scene", scene_channels),
+                  ch.attributes({ch.SOFTWARE: __version__}))
 
     lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
     variant_records, variant_timings = [], []
     for number, lens in enumerate(lenses):
         before = dict(clock.totals)
         seed = scene_int_seed(job.seed, index, f"render/{number}")
-        record, render_seconds = _build_variant(folder / variant_file(number), scene, lens, seed,
-                                                recipe, aif_linear_f32, disparity, clock)
+        record, stats = _build_variant(folder / variant_file(number), scene, lens, seed,
+                                       recipe, aif_linear_f32, disparity, clock)
         variant_records.append({"file": variant_file(number), **record})
+        render_seconds = _jsonable(stats.get("seconds", {}))
         variant_timings.append({"seconds": {stage: clock.totals[stage] - before.get(stage, 0.0)
                                             for stage in clock.totals},
                                 "render": render_seconds})
+        if progress is not None:
+            progress(VariantDone(index, number, len(lenses), int(stats["samples_per_pixel"]["total"]),
+                                 float(render_seconds.get("total", 0.0))))
 
     with clock("write"):
         files = {name: file_entry(folder / name)
@@ -153,30 +178,29 @@ def stored_record(out: str, index: int) -> dict | None:
 
 
 def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity, clock):
-    """Render one variant (ground truth, Alg. 2 + 3, Alg. 1), write its stack; return (record, seconds)."""
+    """Render one variant (ground truth, Alg. 2 + 3, Alg. 1), write its stack; return (record, stats)."""
     with clock("raytrace"):
         result = render(scene, lens, RayBudget(quality=recipe.render.quality, seed=render_seed))
         bokeh_linear = _to_half(result.linear, "ray-traced bokeh")
         bokeh_display = _to_half(to_display(result.linear, lens.gamma), "bokeh display")
     with clock("classical"):
         signed_defocus = lens.signed_defocus(disparity).astype(np.float32)
-        image_display = to_display(aif_linear, lens.gamma)
-        classical, dilated_defocus = scatter_render(image_display, signed_defocus, lens.gamma,
-                                                    lens.aperture)
+        image, clipped = camera_input(aif_linear, lens.gamma, recipe.input.bits)
+        classical, dilated_defocus = scatter_render(image, signed_defocus, lens.gamma, lens.aperture)
         classical = _to_half(classical, "classical bokeh")
     with clock("error_map"):
         errors = recipe.error_map
         error_map = target_error_map(disparity, signed_defocus, delta1=errors.delta1,
                                      delta2=errors.delta2, zeta=errors.zeta)
     with clock("write"):
-        channels = {"image": _to_half(image_display, "input image").array,
-                    "bokeh_linear": bokeh_linear.array, "bokeh": bokeh_display.array,
-                    "classical": classical.array,
-                    "defocus": signed_defocus,
-                    "defocus_dilated": _finite(dilated_defocus, "dilated defocus").astype(np.float32),
-                    "error_map": _finite(error_map, "error map").astype(np.float16),
-                    "bokeh_noise": _to_half(result.error_estimate, "noise estimate").array}
-        write_exr(path, channels, _lens_attributes(lens))
+        channels = {ch.IMAGE: _finite(image, "input image"),
+                    ch.BOKEH_LINEAR: bokeh_linear.array, ch.BOKEH: bokeh_display.array,
+                    ch.CLASSICAL: classical.array,
+                    ch.DEFOCUS: signed_defocus,
+                    ch.DEFOCUS_DILATED: _finite(dilated_defocus, "dilated defocus"),
+                    ch.ERROR_MAP: _finite(error_map, "error map"),
+                    ch.BOKEH_NOISE: _to_half(result.error_estimate, "noise estimate").array}
+        write_exr(path, ch.encode("variant", channels), _lens_attributes(lens, recipe.input.bits))
     record = {
         "lens": lens.to_dict(), "render_seed": render_seed,
         "plan": result.plan.to_dict(),
@@ -184,9 +208,27 @@ def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity
         "render_stats": _jsonable({k: v for k, v in result.stats.items() if k != "seconds"}),
         "max_abs_defocus": float(np.abs(signed_defocus).max()),
         "arnet_scale": adaptive_scale(signed_defocus),
+        "input_clipped_values": clipped,
         "clamped_values": {"bokeh_linear": bokeh_linear.clamped, "bokeh": bokeh_display.clamped,
                            "classical": classical.clamped}}
-    return record, _jsonable(result.stats.get("seconds", {}))
+    return record, result.stats
+
+
+def camera_input(aif_linear: np.ndarray, gamma: float, bits: int) -> tuple[np.ndarray, int]:
+    """The network input from the linear all-in-focus image, as a camera gives it.
+
+    ``clip(aif_linear ** (1 / gamma), 0, 1)``, then with ``bits > 0``
+    ``round(v (2^bits - 1)) / (2^bits - 1)`` (round half to even), float32;
+    the values equal BokehMe's demo's ``uint8 / 255.0`` at 8 bits. Returns the
+    image and how many values the clip lowered (HDR highlights above 1).
+    """
+    display = to_display(aif_linear, gamma)
+    clipped = int(np.count_nonzero(display > 1.0))
+    image = np.clip(display, 0.0, 1.0).astype(np.float32)
+    if bits:
+        levels = np.float32(2 ** bits - 1)
+        image = np.rint(image * levels) / levels
+    return image, clipped
 
 
 # -- helpers ---------------------------------------------------------------
@@ -246,11 +288,12 @@ def _asset_families(metadata: dict) -> dict:
             "foregrounds": sorted({fg.get("family") for fg in metadata.get("foregrounds", [])})}
 
 
-def _lens_attributes(lens) -> dict:
+def _lens_attributes(lens, input_bits: int) -> dict:
     # Header attributes let OpenEXR tools show the lens without the sidecar.
-    return {"K": float(lens.K), "focus_disparity": float(lens.focus_disparity),
-            "gamma": float(lens.gamma), "aperture_blades": int(lens.aperture.blades),
-            "aperture_rotation": float(lens.aperture.rotation), "bokeh_datagen": __version__}
+    return ch.attributes({ch.K: lens.K, ch.FOCUS_DISPARITY: lens.focus_disparity, ch.GAMMA: lens.gamma,
+                          ch.APERTURE_BLADES: lens.aperture.blades,
+                          ch.APERTURE_ROTATION: lens.aperture.rotation, ch.INPUT_BITS: input_bits,
+                          ch.SOFTWARE: __version__})
 
 
 def _jsonable(value):
