@@ -91,8 +91,7 @@ def test_default_variant_draws_stay_in_their_ranges():
     K = np.array([lens.K for lens in lenses])
     assert 2.0 <= K.min() and K.max() <= 24.0 and K.std() > 3  # uniform on [2, 24]: std 6.35
     assert all(0.3 - 1e-6 <= lens.focus_disparity <= 0.8 + 1e-6 for lens in lenses)
-    blades = {lens.aperture.blades for lens in lenses}
-    assert blades <= {0, 5, 6, 7, 8} and 0 in blades and len(blades) > 2
+    assert {lens.aperture.blades for lens in lenses} == {0}  # circles: BokehMe's networks take no aperture
 
 
 def test_corruptions_move_disparity_the_documented_way():

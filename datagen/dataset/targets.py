@@ -101,10 +101,12 @@ def resize_bilinear(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     for axis, (old, new) in enumerate(zip(array.shape[:2], size)):
         if old == new:
             continue
-        position = np.arange(new, dtype=np.float64) * ((old - 1) / (new - 1) if new > 1 else 0.0)
-        low = np.minimum(np.floor(position).astype(np.intp), old - 1)
+        # float32 coordinates, as PyTorch computes them for float32 input (same rounding).
+        step = np.float32(old - 1) / np.float32(new - 1) if new > 1 else np.float32(0.0)
+        position = np.arange(new, dtype=np.float32) * step
+        low = np.minimum(position.astype(np.intp), old - 1)
         high = np.minimum(low + 1, old - 1)
-        weight = (position - low).astype(np.float32)
+        weight = position - low.astype(np.float32)
         weight = weight.reshape((-1,) + (1,) * (array.ndim - 1 - axis))
         array = (np.take(array, low, axis=axis) * (1 - weight)
                  + np.take(array, high, axis=axis) * weight)
@@ -154,7 +156,8 @@ def fusion_mask(dilated_defocus: np.ndarray) -> np.ndarray:
     kernel = np.exp(-offsets ** 2 / (2 * sigma ** 2))
     # The 2-D kernel exp(-(x^2 + y^2) / 2 sigma^2) normalised over the square is this product.
     kernel = (kernel / kernel.sum()).astype(np.float32)
-    return cv2.sepFilter2D(mask, cv2.CV_32F, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
+    blurred = cv2.sepFilter2D(mask, cv2.CV_32F, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
+    return np.clip(blurred, 0.0, 1.0)  # the float32 kernel sums to 1 only within rounding
 
 
 def arnet_targets(image, bokeh, defocus, error_map, gamma, resampling: Resampling = "bilinear") -> dict:

@@ -209,8 +209,8 @@ def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity
         "max_abs_defocus": float(np.abs(signed_defocus).max()),
         "arnet_scale": adaptive_scale(signed_defocus),
         "input_clipped_values": clipped,
-        "clamped_values": {"bokeh_linear": bokeh_linear.clamped, "bokeh": bokeh_display.clamped,
-                           "classical": classical.clamped}}
+        "clamped_values": {ch.BOKEH_LINEAR.name: bokeh_linear.clamped, ch.BOKEH.name: bokeh_display.clamped,
+                           ch.CLASSICAL.name: classical.clamped}}
     return record, result.stats
 
 
