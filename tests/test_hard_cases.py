@@ -360,8 +360,10 @@ def test_build_writes_an_exact_in_focus_variant_and_a_finite_K200_one(tmp_path):
     scene, _ = read_exr(out / "scene_000000" / "scene.exr")
     sharp, _ = read_exr(out / "scene_000000" / "variant_00.exr")
     np.testing.assert_array_equal(sharp["bokeh_linear"], scene["aif_linear"])
-    np.testing.assert_array_equal(sharp["classical"], scene["aif_linear"])
-    np.testing.assert_array_equal(sharp["image"], scene["aif_linear"])
+    # The input is the 8-bit camera image of the all-in-focus; in focus, Alg. 2 returns it.
+    camera = np.rint(np.clip(scene["aif_linear"].astype(np.float32), 0, 1) * 255) / np.float32(255)
+    np.testing.assert_array_equal(sharp["image"], camera)
+    np.testing.assert_array_equal(sharp["classical"], camera.astype(np.float16))
     assert not (sharp["defocus"].any() or sharp["defocus_dilated"].any() or sharp["error_map"].any())
     blurred, attributes = read_exr(out / "scene_000000" / "variant_01.exr")
     assert (attributes["K"], attributes["focus_disparity"], attributes["gamma"]) == (200.0, 1.0, 5.0)

@@ -95,7 +95,7 @@ def scene_key(job: BuildJob, index: int) -> str:
     return f"scene-{index:06d}-{build_id}"
 
 
-def _run_on_cluster(job, indices, fault, progress, client, retries):
+def _run_on_cluster(job, indices, fault, client, retries, progress=None):
     """Yield (index, record dict | SceneFailure) as scene tasks finish on the cluster.
 
     ``progress`` is not called: Dask workers report whole scenes (the build's bar

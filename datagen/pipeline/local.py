@@ -29,7 +29,7 @@ def build_local(job: BuildJob, scenes: int, workers: int = 1, progress: bool = T
                      progress=progress)
 
 
-def _run(job, indices, fault, progress, workers):
+def _run(job, indices, fault, workers, progress=None):
     """Yield (index, record dict | SceneFailure) as scenes finish; pass variants to ``progress``."""
     if workers <= 1:
         for index in indices:

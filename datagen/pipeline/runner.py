@@ -1,7 +1,7 @@
 """What every build runner shares: the order of work, progress, failures and the summary.
 
 A runner (``local``: a process pool; ``distributed``: a Dask cluster) only
-says how scene tasks are executed: an ``execute(job, indices, fault, progress)``
+says how scene tasks are executed: an ``execute(job, indices, fault, progress=...)``
 generator that yields ``(index, record | SceneFailure)`` as scenes finish and
 may call ``progress(VariantDone)`` (in this process) as variants finish.
 ``run_build`` does the rest the same way for both:
@@ -146,7 +146,7 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
     try:
         if todo:
             # Closed on any exit, so a runner cancels the scenes it has not started.
-            with contextlib.closing(execute(job, todo, fault, bar.variant_done)) as outcomes:
+            with contextlib.closing(execute(job, todo, fault, progress=bar.variant_done)) as outcomes:
                 for index, outcome in outcomes:
                     if isinstance(outcome, SceneFailure) and outcome.disk_full:
                         # Stop: finished scenes stay complete, this one has no sidecar, and the
