@@ -5,10 +5,10 @@ size and foreground count, the number of variants per scene, the
 distributions of K (pixels of blur radius per unit disparity), of the focal
 disparity d_f (normalised, [0, 1], 1 = nearest), of gamma (BokehMe's
 ``linear = display ** gamma``, [1, 5]) and of the aperture (circle or
-Eq. 33 polygon and its rotation), the network input's quantisation, the
-ray tracer's quality, the disparity
-corruption (Sec. 3's augmentation) and Alg. 1's error-map parameters. The
-presets in ``datagen/recipes/*.toml`` document each choice.
+Eq. 33 polygon and its rotation), the network input's quantisation, the ray
+tracer's quality, the disparity corruption (Sec. 3's augmentation) and
+Alg. 1's error-map parameters. The presets in ``datagen/recipes/*.toml``
+document each choice.
 
 Overrides use dotted keys with TOML values: ``--set lens.K.high=40``,
 ``--set variants=2``, ``--set 'aperture.blades={dist="constant", value=6}'``.
