@@ -95,6 +95,9 @@ def test_levels_resampling_and_mask_equal_demo_py(max_blur):
     np.testing.assert_allclose(arnet["defocus"] / 10, demo_arnet["defocus"], atol=5e-7)
     steps = targets.iunet_targets(image, bokeh, defocus, dilated, 2.2)
     assert [s["ratio"] for s in steps] == pytest.approx([s["ratio"] for s in demo_steps])
+    levels = targets.iunet_levels(defocus.shape, arnet["scale"])  # sizes from the shape alone
+    assert [(lv.size, lv.coarse_size) for lv in levels] == [(s["bokeh"].shape[:2], s["bokeh_coarse"].shape[:2])
+                                                           for s in demo_steps]
     for step, demo in zip(steps, demo_steps):
         for key in ("image", "bokeh_coarse", "bokeh", "fusion_mask"):
             assert step[key].shape == demo[key].shape, key
@@ -172,4 +175,6 @@ def test_arnet_sample_never_exceeds_ten_pixels_of_blur():
 def test_tiny_levels_keep_at_least_one_pixel():
     defocus = np.full((2, 3), 45.0, np.float32)  # s = 4.5: demo.py's floor(2 / 4.5) would be 0
     assert targets.arnet_size(defocus.shape, 4.5) == (1, 1)
-    assert [size for _, size in targets.iunet_levels(defocus.shape, 4.5)] == [(1, 1), (1, 2), (2, 3)]
+    levels = targets.iunet_levels(defocus.shape, 4.5)
+    assert [level.size for level in levels] == [(1, 1), (1, 2), (2, 3)]
+    assert [level.coarse_size for level in levels] == [(1, 1), (1, 1), (1, 2)]

@@ -49,7 +49,7 @@ public ``demo.py``.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -77,15 +77,26 @@ def arnet_size(shape: tuple[int, ...], scale: float) -> tuple[int, int]:
     return max(1, math.floor(shape[0] * factor)), max(1, math.floor(shape[1] * factor))
 
 
-def iunet_levels(shape: tuple[int, ...], scale: float) -> list[tuple[float, tuple[int, int]]]:
-    """IUNet's steps, coarse to fine, as ``(ratio, (height, width))``: ``int(log2 s)``
-    steps at ``r_k = 2^(k+1) / s``, size ``int(r_k H) x int(r_k W)`` (at least 1 px),
-    then the final full-resolution step ``(1.0, (H, W))``."""
-    levels = []
+class IUNetLevel(NamedTuple):
+    """One IUNet step: its resolution ``ratio``, its ``size`` (height, width) and the
+    ``coarse_size`` of its coarse input (the previous step's size, ARNet's for the first)."""
+
+    ratio: float
+    size: tuple[int, int]
+    coarse_size: tuple[int, int]
+
+
+def iunet_levels(shape: tuple[int, ...], scale: float) -> list[IUNetLevel]:
+    """IUNet's steps, coarse to fine: ``int(log2 s)`` steps at ``r_k = 2^(k+1) / s``,
+    size ``int(r_k H) x int(r_k W)`` (at least 1 px), then the final full-resolution
+    step (ratio 1, size H x W). Depends on the shape and s only (no pixels needed)."""
+    levels, coarse = [], arnet_size(shape, scale)
     for k in range(int(np.log2(scale))):
         ratio = 2 ** (k + 1) / scale
-        levels.append((ratio, (max(1, int(ratio * shape[0])), max(1, int(ratio * shape[1])))))
-    levels.append((1.0, (int(shape[0]), int(shape[1]))))
+        size = (max(1, int(ratio * shape[0])), max(1, int(ratio * shape[1])))
+        levels.append(IUNetLevel(ratio, size, coarse))
+        coarse = size
+    levels.append(IUNetLevel(1.0, (int(shape[0]), int(shape[1])), coarse))
     return levels
 
 
@@ -185,11 +196,7 @@ def iunet_step(image, bokeh, defocus, defocus_dilated, gamma, step: int,
     step's coarse input), the display ground truth ``bokeh`` (its target) and
     the ``fusion_mask``, all on the step's level except ``bokeh_coarse``.
     """
-    scale = adaptive_scale(defocus)
-    levels = iunet_levels(defocus.shape, scale)
-    step = range(len(levels))[step]
-    ratio, size = levels[step]
-    coarse_size = levels[step - 1][1] if step else arnet_size(defocus.shape, scale)
+    ratio, size, coarse_size = iunet_levels(defocus.shape, adaptive_scale(defocus))[step]
     return {"ratio": ratio,
             "image": colour_at(image, gamma, size, resampling),
             "defocus": defocus_at(defocus, ratio, size, resampling),
