@@ -203,5 +203,5 @@ class _VariantBar:
         summary = self.summary
         done = summary.built + summary.skipped + len(summary.failures)
         rate = self.rays / max(time.perf_counter() - self.start, 1e-9)
-        self.bar.set_postfix_str(f"scenes {done}/{self.scenes}, {rate:.3g} rays/s"
+        self.bar.set_postfix_str(f"scenes {done}/{self.scenes}, {self.bar.format_sizeof(rate)} rays/s"
                                  + (f", {len(summary.failures)} failed" if summary.failures else ""))
