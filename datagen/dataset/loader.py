@@ -7,10 +7,10 @@ channels are widened; the channels are those of ``datagen.dataset.channels``),
 the lens and aperture from the variant's header, plus the ARNet and IUNet
 targets derived from them (``datagen.dataset.targets``: BokehMe's adaptive
 scale s = max(max|S| / 10, 1) and its pyramid, resampled as demo.py does by
-default, ``resampling="area"`` for area averaging in linear light). Units: colours linear or display as the key says
-(``display = linear ** (1 / gamma)``), disparity normalised to [0, 1]
-(1 = nearest), defocus in pixels of blur radius, positive in front of the
-focal plane.
+default, ``resampling="area"`` for area averaging in linear light). Units:
+colours linear or display as the key says (``display = linear ** (1 / gamma)``),
+disparity normalised to [0, 1] (1 = nearest), defocus in pixels of blur
+radius, positive in front of the focal plane.
 """
 from __future__ import annotations
 
@@ -66,7 +66,8 @@ class BokehDataset:
         scene_channels, _ = read_exr(self.root / folder / SCENE_FILE)
         variant_channels, attributes = read_exr(self.root / folder / variant_file(variant))
         gamma = float(attributes[ch.GAMMA.name])
-        blades, rotation = int(attributes[ch.APERTURE_BLADES.name]), float(attributes[ch.APERTURE_ROTATION.name])
+        blades = int(attributes[ch.APERTURE_BLADES.name])
+        rotation = float(attributes[ch.APERTURE_ROTATION.name])
         sample = {
             "scene_index": int(folder.split("_")[-1]),
             "variant": variant,

@@ -4,9 +4,9 @@ The order of work, resume, progress, failures and the manifest are
 ``runner.run_build``'s; this module only executes scene tasks: in this
 process for one worker, else in a ``forkserver`` process pool (numba and
 OpenEXR are not fork-safe once threads exist). Pool workers send their
-per-variant progress through a manager queue, read here between results. Each worker uses
-``cpu_count // workers`` numba threads so the machine is not oversubscribed;
-results do not depend on it. Worker count and completion order change no
+per-variant progress through a manager queue, read here between results.
+Each worker uses ``cpu_count // workers`` numba threads so the machine is not
+oversubscribed; results do not depend on it. Worker count and completion order change no
 byte: each scene's files depend only on (recipe, seed, index).
 """
 from __future__ import annotations
