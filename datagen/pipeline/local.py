@@ -4,7 +4,7 @@ The order of work, resume, progress, failures and the manifest are
 ``runner.run_build``'s; this module only executes scene tasks: in this
 process for one worker, else in a ``forkserver`` process pool (numba and
 OpenEXR are not fork-safe once threads exist). Pool workers send their
-per-variant progress through a manager queue, read here between results.
+per-variant progress through a queue, read here between results.
 Each worker uses ``cpu_count // workers`` numba threads so the machine is not
 oversubscribed; results do not depend on it. Worker count and completion order change no
 byte: each scene's files depend only on (recipe, seed, index).
@@ -37,17 +37,18 @@ def _run(job, indices, fault, workers, progress=None):
         return
     context = multiprocessing.get_context("forkserver")
     threads = max(1, (os.cpu_count() or 1) // workers)
-    with context.Manager() as manager, concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers, mp_context=context, initializer=_init_worker,
-            initargs=(threads,)) as pool:
-        events = manager.Queue()
-        futures = {pool.submit(_guarded, job, index, fault, events.put): index for index in indices}
+    # Handed to each worker as it starts (a multiprocessing queue travels only that way); no
+    # manager process: starting one re-imports the CLI and delayed every pool build by seconds.
+    events = context.Queue()
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                                initializer=_init_worker,
+                                                initargs=(threads, events)) as pool:
+        futures = {pool.submit(_pooled, job, index, fault): index for index in indices}
         pending = set(futures)
         try:
             while pending:
                 done, pending = concurrent.futures.wait(
                     pending, timeout=_POLL_SECONDS, return_when=concurrent.futures.FIRST_COMPLETED)
-                # A worker puts a scene's events before it returns: drained before its outcome.
                 _drain(events, progress)
                 for future in done:
                     try:
@@ -56,6 +57,7 @@ def _run(job, indices, fault, workers, progress=None):
                         # A worker died (killed, out of memory): its scenes stay unfinished.
                         outcome = SceneFailure("a worker process died; rerun to resume")
                     yield futures[future], outcome
+            _drain(events, progress)
         except BaseException:
             for future in futures:
                 future.cancel()
@@ -64,15 +66,24 @@ def _run(job, indices, fault, workers, progress=None):
 
 #: How often the pool loop passes variant progress on while no scene finishes.
 _POLL_SECONDS = 0.5
+#: In a pool worker: the queue its scene tasks put their ``VariantDone`` events on.
+_worker_events = None
 
 
 def _drain(events, progress):
+    """Pass on the events that have arrived (a scene's may come after its outcome: the runner
+    counts them only for scenes still running)."""
     while True:
         try:
             event = events.get_nowait()
         except queue.Empty:
             return
-        progress(event)
+        if progress is not None:
+            progress(event)
+
+
+def _pooled(job, index, fault):
+    return _guarded(job, index, fault, _worker_events.put)
 
 
 def _guarded(job, index, fault, progress):
@@ -83,6 +94,10 @@ def _guarded(job, index, fault, progress):
         return describe_failure(exc)
 
 
-def _init_worker(threads: int) -> None:
+def _init_worker(threads: int, events) -> None:
+    global _worker_events
+    # Progress is best effort: a worker exits without waiting to flush undelivered events.
+    events.cancel_join_thread()
+    _worker_events = events
     import numba
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))

@@ -180,6 +180,7 @@ class _VariantBar:
         from tqdm import tqdm
         self.scenes, self.variants, self.summary = scenes, variants, summary
         self.counted = {}  # scene index -> variants counted so far (scenes in flight)
+        self.finished = set()
         self.rays = 0
         self.start = time.perf_counter()
         self.bar = tqdm(total=scenes * variants, initial=summary.skipped * variants, unit="variant",
@@ -187,12 +188,14 @@ class _VariantBar:
         self._postfix()
 
     def variant_done(self, event: VariantDone) -> None:
-        self.counted[event.index] = self.counted.get(event.index, 0) + 1
         self.rays += event.rays
-        self.bar.update(1)
+        if event.index not in self.finished:  # a late event of a finished scene is counted already
+            self.counted[event.index] = self.counted.get(event.index, 0) + 1
+            self.bar.update(1)
         self._postfix()
 
     def scene_done(self, index: int) -> None:
+        self.finished.add(index)
         self.bar.update(self.variants - self.counted.pop(index, 0))
         self._postfix()
 
