@@ -23,7 +23,7 @@ from test_assets import BAD_FOLDERS
 from test_scene_file import BAD_FILES
 
 from datagen.dataset.layout import SIDECAR_NAME, TIMINGS_NAME, read_sidecar
-from datagen.dataset.manifest import MANIFEST_NAME
+from datagen.dataset.index import ROOT_NAME
 from datagen.pipeline.recipe import load_recipe
 from datagen.pipeline.runner import describe_failure, run_build
 from datagen.pipeline.scene_job import BuildJob
@@ -301,7 +301,7 @@ def test_disk_full_mid_build_stops_with_one_line_keeps_finished_scenes_and_resum
     assert not list(out.rglob(".tmp-*"))                       # no partial file anywhere
     assert read_sidecar(out / "scene_000000") is not None      # the finished scene is kept whole
     assert not (out / "scene_000001" / SIDECAR_NAME).exists()  # the cut-off scene is not counted done
-    assert not (out / "scene_000002").exists() and not (out / MANIFEST_NAME).exists()
+    assert not (out / "scene_000002").exists() and not (out / ROOT_NAME).exists()
     for exr in out.rglob("*.exr"):                             # every file under a final name is whole
         read_exr(exr)
     assert digests(out / "scene_000000") == digests(dataset / "scene_000000")
@@ -328,7 +328,7 @@ def test_disk_full_reported_by_a_worker_stops_the_build_and_its_runner(tmp_path)
     with pytest.raises(UserError, match=r"^scene 0: no space left on the device; free space and rerun"):
         run_build(job, 3, execute, progress=False)
     assert closed and not asked  # stopped at the first full-disk failure; the runner was closed
-    assert not (tmp_path / "out" / MANIFEST_NAME).exists()
+    assert not (tmp_path / "out" / ROOT_NAME).exists()
 
 
 def test_disk_full_while_rendering_is_one_line_and_leaves_no_file(tmp_path, capfd, monkeypatch):

@@ -128,7 +128,7 @@ def test_two_workers_and_sigkill_at_random_moments_give_identical_bytes(referenc
     kill_points = sorted(np.random.default_rng().choice(np.arange(1, last_kill_point), 3, replace=False))
     for kill_point in kill_points:
         run_and_watch(command, out, kill_at_files=kill_point)
-        assert not (out / "manifest.json").exists(), f"kill at {kill_point} files landed after the end"
+        assert not (out / "index.json").exists(), f"kill at {kill_point} files landed after the end"
     run_and_watch(command, out)
     assert digests(out) == digests(reference), f"kill points {kill_points}"
     assert not list(out.rglob(".tmp-*"))
@@ -178,9 +178,9 @@ def test_verify_reports_damaged_files(reference, tmp_path, capsys, damage, word)
     assert f"scene_000002/variant_01.exr: {word}" in output and "FAILED" in output
 
 
-def test_verify_without_manifest_is_a_user_error(tmp_path, capsys):
+def test_verify_without_index_is_a_user_error(tmp_path, capsys):
     assert main(["verify", str(tmp_path)]) == 2
-    assert "manifest.json not found" in capsys.readouterr().err
+    assert "index.json not found" in capsys.readouterr().err
 
 
 def test_inspect_prints_channel_table_and_plan_and_writes_sheet(reference, tmp_path, capsys):

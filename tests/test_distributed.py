@@ -5,12 +5,12 @@ Faults come from the DATAGEN_FAULT test hook (datagen/pipeline/faults.py),
 which the client reads and sends with every task, so the running cluster
 needs no restart to inject them.
 """
-import json
 
 import pytest
 from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
 from datagen.pipeline.distributed import build_distributed, connect, scene_key
+from datagen.dataset.index import open_index
 from datagen.dataset.layout import scene_is_complete
 from datagen.pipeline.local import build_local
 from datagen.pipeline.recipe import load_recipe
@@ -112,9 +112,9 @@ def test_scene_raising_every_time_is_recorded_and_a_rerun_completes_only_it(read
     summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
     assert summary.built == SCENES - 1 and set(summary.failures) == {2}
     assert "InjectedFault" in summary.failures[2].error and "FAILED scene 2" in summary.format()
-    manifest = json.loads((tmp_path / "manifest.json").read_text())
-    assert [scene["index"] for scene in manifest["scenes"]] == [0, 1, 3]
-    [failure] = manifest["failures"]
+    index = open_index(tmp_path)
+    assert [index.scene_at(position) for position in range(index.scenes)] == [0, 1, 3]
+    [failure] = index.failures
     assert failure["index"] == 2 and "faults.py" in failure["traceback"]
     assert not scene_is_complete(tmp_path, 2)
 

@@ -1,103 +1,135 @@
-"""Sharded builds (--shard i/n) and datagen merge: the merged shards are the whole dataset.
+"""Sharded builds (--shard i/n) and datagen merge: the merged jobs are the whole dataset.
 
 Shards here run on the local runner (the Dask runner shares the same
-orchestration, tested in test_distributed.py). Every refusal must name the
-problem in one line and write no manifest.
+orchestration, tested in test_distributed.py), with index shards of 2
+scenes so that 4 scenes make 2 index shards and each of 2 jobs owns one.
+Every refusal must name the problem in one line, exit 2 and write no root;
+the tampered job records and shard files are the cases of issue 12 item 8.
 """
+import hashlib
 import json
 import shutil
 
 import pytest
 from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
+from datagen.cli import main
+from datagen.dataset.index import ROOT_NAME
+from datagen.dataset.integrity import verify_dataset
 from datagen.pipeline.local import build_local
 from datagen.pipeline.recipe import load_recipe
 from datagen.pipeline.scene_job import BuildJob
 from datagen.pipeline.shard import Shard
-from datagen.dataset.integrity import verify_dataset
-from datagen.cli import main
 
 SCENES = 4
+PER_SHARD = 2
+SHARD_0 = "index/scenes-000000000-000000002.json"
+SHARD_1 = "index/scenes-000000002-000000004.json"
+
+
+def make_job(out, seed=SEED):
+    return BuildJob(str(out), load_recipe("default", OVERRIDES, size=SIZE), seed, scenes_per_shard=PER_SHARD)
 
 
 def build_shard(out, shard, seed=SEED):
-    job = BuildJob(str(out), load_recipe("default", OVERRIDES, size=SIZE), seed)
-    return build_local(job, SCENES, workers=1, progress=False, shard=Shard.parse(shard))
+    return build_local(make_job(out, seed), SCENES, workers=1, progress=False, shard=Shard.parse(shard))
 
 
-def without_shard_manifests(root):
-    return {path: digest for path, digest in digests(root).items() if not path.startswith("shards/")}
+def without_job_records(root):
+    return {path: digest for path, digest in digests(root).items() if not path.startswith("index/job-")}
 
 
 def refusal(out, capsys):
-    """Run datagen merge on ``out``, expect exit 2 and no manifest; return the one-line error."""
+    """Run datagen merge on ``out``, expect exit 2 and no root; return the one-line error."""
     assert main(["merge", str(out)]) == 2
     error = capsys.readouterr().err.strip()
     assert error.startswith("datagen: error:") and "\n" not in error
-    assert not (out / "manifest.json").exists()
+    assert not (out / ROOT_NAME).exists()
     return error
 
 
 @pytest.fixture(scope="module")
 def whole(tmp_path_factory):
     out = tmp_path_factory.mktemp("whole")
-    job = BuildJob(str(out), load_recipe("default", OVERRIDES, size=SIZE), SEED)
-    assert not build_local(job, SCENES, workers=1, progress=False).failures
+    assert not build_local(make_job(out), SCENES, workers=1, progress=False).failures
     return out
 
 
 @pytest.fixture(scope="module")
 def half(tmp_path_factory):
-    """Shard 0/2 alone in a folder; tests copy it and add what they need."""
+    """Job 0/2 alone in a folder; tests copy it and add what they need."""
     out = tmp_path_factory.mktemp("half")
     summary = build_shard(out, "0/2")
     assert summary.built == 2 and not summary.failures
     return out
 
 
-def test_shard_selects_index_mod_n():
-    assert Shard.parse("1/3").indices(10) == [1, 4, 7]
-    assert Shard.parse(" 0 / 1 ").indices(3) == [0, 1, 2]
-
-
-def test_shards_merged_equal_the_whole_build(half, whole, tmp_path, capsys):
-    out = tmp_path / "merged"
+@pytest.fixture(scope="module")
+def both(half, tmp_path_factory):
+    """Jobs 0/2 and 1/2 in one folder, not merged."""
+    out = tmp_path_factory.mktemp("both") / "dataset"
     shutil.copytree(half, out)
-    assert main(cli_args(out, scenes=SCENES) + ["--shard", "1/2"]) == 0
-    assert not (out / "manifest.json").exists()  # a shard writes only its shard manifest
-    assert sorted(p.name for p in (out / "shards").iterdir()) == ["shard-0-of-2.json", "shard-1-of-2.json"]
+    assert not build_shard(out, "1/2").failures
+    return out
+
+
+def test_a_job_builds_whole_index_ranges():
+    assert list(Shard.parse("1/3").indices(10, 2)) == [2, 3, 8, 9]
+    assert list(Shard.parse(" 0 / 1 ").indices(3, 2)) == [0, 1, 2]
+    assert list(Shard.parse("1/2").numbers(5, 2)) == [1]
+
+
+def test_jobs_merged_equal_the_whole_build(both, whole, tmp_path, capsys):
+    out = tmp_path / "merged"
+    shutil.copytree(both, out)
+    assert not (out / ROOT_NAME).exists()  # a job writes its shards and its record, not the root
+    assert sorted(p.name for p in (out / "index").iterdir()) == [
+        "job-0-of-2.json", "job-1-of-2.json", SHARD_0.split("/")[1], SHARD_1.split("/")[1]]
     assert main(["merge", str(out)]) == 0
     assert f"merged {SCENES} scenes" in capsys.readouterr().out
-    assert without_shard_manifests(out) == digests(whole)
+    assert without_job_records(out) == digests(whole)  # data files, shard files and root, byte for byte
     assert verify_dataset(out).ok
 
 
-def test_a_shard_clears_leftover_temporaries_only_in_its_own_scene_folders(half, tmp_path):
+def test_merge_reads_index_files_not_scene_folders(both, tmp_path, monkeypatch):
+    out = tmp_path / "merged"
+    shutil.copytree(both, out)
+    for folder in out.glob("scene_*"):
+        shutil.rmtree(folder)  # merge must not need them (verify reports them missing)
+    assert main(["merge", str(out)]) == 0
+    report = verify_dataset(out)
+    assert not report.ok and "scene_000000/scene.exr: missing" in report.problems
+
+
+def test_a_job_clears_leftover_temporaries_only_in_its_own_scene_folders(half, tmp_path):
     out = tmp_path / "shared"
     shutil.copytree(half, out)
-    (out / "scene_000000" / "scene.json").unlink()  # shard 0/2 must rebuild scene 0
+    (out / "scene_000000" / "scene.json").unlink()  # job 0/2 must rebuild scene 0
     own = out / "scene_000000" / ".tmp-variant_00.exr.abc.exr"
     own.write_bytes(b"left by a killed writer")
-    other = out / "scene_000001" / ".tmp-variant_00.exr.def.exr"  # shard 1/2 may be writing it now
+    other = out / "scene_000002" / ".tmp-variant_00.exr.def.exr"  # job 1/2 may be writing it now
     other.parent.mkdir()
-    other.write_bytes(b"being written by shard 1/2")
+    other.write_bytes(b"being written by job 1/2")
     summary = build_shard(out, "0/2")
     assert (summary.built, summary.skipped, summary.temporaries_removed) == (1, 1, 1)
     assert not own.exists() and other.exists()
 
 
-def test_merge_refuses_overlapping_shards(half, tmp_path, capsys):
-    out = tmp_path / "overlap"
-    shutil.copytree(half, out)
-    build_shard(out, "0/3")  # scenes 0, 3: scene 0 is also in shard 0/2
-    error = refusal(out, capsys)
-    assert "scene 0" in error and "overlap" in error
+def test_more_jobs_than_index_shards_is_refused(tmp_path, capsys):
+    out = tmp_path / "many"
+    argv = cli_args(out, scenes=SCENES) + ["--index-shard-size", str(PER_SHARD), "--shard", "2/3"]
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip()
+    assert "2 index shards" in error and "at most 2 jobs" in error and "\n" not in error
+    assert not out.exists()
 
 
-def test_merge_refuses_a_split_with_another_shard_count(half, tmp_path, capsys):
+def test_merge_refuses_a_split_with_another_job_count(both, tmp_path, capsys):
     out = tmp_path / "splits"
-    shutil.copytree(half, out)
-    build_shard(out, "1/3")  # scene 1: no overlap with 0/2 = {0, 2}, but another split
+    shutil.copytree(both, out)
+    record = json.loads((out / "index/job-1-of-2.json").read_text())
+    record["job"] = {"index": 1, "count": 3}
+    (out / "index/job-1-of-3.json").write_text(json.dumps(record))
     assert "mismatched splits" in refusal(out, capsys)
 
 
@@ -105,29 +137,116 @@ def test_merge_refuses_a_shard_with_another_seed(half, tmp_path, capsys):
     out, elsewhere = tmp_path / "mixed", tmp_path / "elsewhere"
     shutil.copytree(half, out)
     build_shard(elsewhere, "1/2", seed=SEED + 1)
-    shutil.copytree(elsewhere / "shards", out / "shards", dirs_exist_ok=True)
+    shutil.copy(elsewhere / "index/job-1-of-2.json", out / "index")
     error = refusal(out, capsys)
     assert "shard 1/2" in error and "another seed" in error and "mismatched" in error
 
 
-def test_merge_refuses_a_missing_shard_or_one_with_failures(half, tmp_path, capsys, monkeypatch):
+def test_merge_refuses_a_missing_job_or_one_with_failures(half, tmp_path, capsys, monkeypatch):
     out = tmp_path / "incomplete"
     shutil.copytree(half, out)
     assert "shard 1/2 is missing" in refusal(out, capsys)
     monkeypatch.setenv("DATAGEN_FAULT", "raise:3")
     summary = build_shard(out, "1/2")
     assert set(summary.failures) == {3}
-    shard_manifest = json.loads((out / "shards" / "shard-1-of-2.json").read_text())
-    assert shard_manifest["failures"][0]["index"] == 3
+    record = json.loads((out / "index" / "job-1-of-2.json").read_text())
+    assert record["failures"][0]["index"] == 3
+    assert (out / "index/scenes-000000002-000000004.partial.json").is_file()
     assert "shard 1/2 has failed scenes (3" in refusal(out, capsys)
 
 
-def test_merge_refuses_a_listed_scene_whose_folder_is_absent(half, tmp_path, capsys):
-    out = tmp_path / "uncopied"
-    shutil.copytree(half, out)
-    build_shard(out, "1/2")
-    shutil.rmtree(out / "scene_000003")
-    assert "scene 3" in refusal(out, capsys)
+def tamper_shard(out, name, change):
+    """Edit shard file ``name``'s first block with ``change(block)``, keep the file self-consistent
+    (header lengths) and record its new checksum in its job: only merge's content checks can catch it."""
+    def line(document):
+        return (json.dumps(document, sort_keys=True, separators=(",", ":")) + "\n").encode()
+    path = out / name
+    header, *blocks = [json.loads(text) for text in path.read_text().splitlines()]
+    change(blocks[0])
+    encoded = [line(block) for block in blocks]
+    header["block_bytes"] = [len(block) for block in encoded]
+    data = line(header) + b"".join(encoded)
+    path.write_bytes(data)
+    for record_path in (out / "index").glob("job-*.json"):
+        record = json.loads(record_path.read_text())
+        for entry in record["shards"]:
+            if f"scenes-{entry['first']:09d}-{entry['stop']:09d}.json" == path.name:
+                entry.update(sha256=hashlib.sha256(data).hexdigest(), bytes=len(data))
+        record_path.write_text(json.dumps(record))
+
+
+def set_first_dir(document):
+    document["dir"][0] = "../../etc"
+
+
+def set_index_out_of_range(document):
+    document["index"][1] = 7
+    document["dir"][1] = "scene_000007"
+
+
+def set_string_index(document):
+    document["index"][0] = "0"
+
+
+def drop_a_scene(document):
+    document["index"].pop()
+    document["dir"].pop()
+    for columns in document["files"].values():
+        for column in columns.values():
+            column.pop()
+
+
+def set_escaping_file_name(document):
+    document["files"]["../../../etc/passwd"] = document["files"].pop("scene.exr")
+
+
+@pytest.mark.parametrize("change, words", [
+    (set_first_dir, "'../../etc' that is not scene_NNNNNN"),
+    (set_index_out_of_range, "outside [0, 2)"),
+    (set_string_index, "not an integer"),
+    (drop_a_scene, "does not list every scene"),
+    (set_escaping_file_name, "not a plain file name"),
+])
+def test_merge_refuses_a_tampered_shard_file(both, tmp_path, capsys, change, words):
+    out = tmp_path / "tampered"
+    shutil.copytree(both, out)
+    tamper_shard(out, SHARD_0, change)
+    error = refusal(out, capsys)
+    assert words in error and SHARD_0 in error
+
+
+def test_merge_refuses_a_shard_file_that_does_not_match_its_checksum(both, tmp_path, capsys):
+    out = tmp_path / "flipped"
+    shutil.copytree(both, out)
+    data = bytearray((out / SHARD_1).read_bytes())
+    data[len(data) // 2] ^= 0x01
+    (out / SHARD_1).write_bytes(bytes(data))
+    assert "does not match the sha256" in refusal(out, capsys)
+    (out / SHARD_1).unlink()
+    assert "cannot be read" in refusal(out, capsys)
+
+
+@pytest.mark.parametrize("job, words", [({"index": 0, "count": 0}, "n >= 1 jobs"),
+                                        ({"index": 2, "count": 2}, "0 <= i < n"),
+                                        ({"index": "0", "count": 2}, "0 <= i < n")])
+def test_merge_refuses_a_bad_job_split(both, tmp_path, capsys, job, words):
+    out = tmp_path / "split"
+    shutil.copytree(both, out)
+    record = json.loads((out / "index/job-0-of-2.json").read_text())
+    record["job"] = job
+    (out / "index/job-0-of-2.json").unlink()
+    (out / f"index/job-{job['index']}-of-{job['count']}.json").write_text(json.dumps(record))
+    assert words in refusal(out, capsys)
+
+
+def test_merge_refuses_a_job_that_lists_another_range(both, tmp_path, capsys):
+    out = tmp_path / "ranges"
+    shutil.copytree(both, out)
+    record = json.loads((out / "index/job-0-of-2.json").read_text())
+    other = json.loads((out / "index/job-1-of-2.json").read_text())
+    record["shards"] = other["shards"]  # job 0 claims job 1's range
+    (out / "index/job-0-of-2.json").write_text(json.dumps(record))
+    assert "does not list exactly its complete index ranges" in refusal(out, capsys)
 
 
 @pytest.mark.parametrize("spec", ["2/2", "1", "a/b", "0/0"])

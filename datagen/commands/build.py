@@ -15,11 +15,13 @@ its source file.
 
 Scale out (docs/scale-out.md): --scheduler tcp://HOST:PORT runs the scenes
 on an existing Dask cluster, --scheduler local on a LocalCluster of
---workers processes. --shard i/n builds only the scenes with index % n == i
-(one job of a SLURM array, say) and writes shards/shard-i-of-n.json;
-datagen merge then writes the dataset manifest. Scenes that fail are
-retried (on Dask), then listed with their tracebacks in the manifest, and
-the exit status is 1.
+--workers processes. The index is written in shards of fixed scene ranges
+(--index-shard-size, default 10000 scenes), each as soon as its range is
+complete, and a small root index.json. --shard i/n (one job of a SLURM
+array, say) builds only the index shards i, i+n, i+2n, ... and writes
+index/job-i-of-n.json; datagen merge then writes the root. Scenes that
+fail are retried (on Dask), then listed with their tracebacks in the root
+(or job record), and the exit status is 1.
 
 Examples:
   datagen build --scenes 1000 --out data/train
@@ -59,7 +61,9 @@ def add_arguments(parser) -> None:
                         help="run on a Dask cluster: an existing scheduler, or 'local' for a "
                              "LocalCluster of --workers processes (default: a local process pool)")
     parser.add_argument("--shard", metavar="I/N",
-                        help="build only scenes with index %% N == I; then datagen merge OUT")
+                        help="build only index shards I, I+N, I+2N, ...; then datagen merge OUT")
+    parser.add_argument("--index-shard-size", type=int, metavar="SCENES", dest="scenes_per_shard",
+                        help="scenes per index shard, fixed when the dataset is started (default 10000)")
 
 
 def run(args) -> int:
@@ -67,6 +71,8 @@ def run(args) -> int:
         raise UserError(f"--scenes {args.scenes}: build at least one scene (--scenes 1 or more)")
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: use at least one worker")
+    if args.scenes_per_shard is not None and args.scenes_per_shard < 1:
+        raise UserError(f"--index-shard-size {args.scenes_per_shard}: use at least 1 scene per shard")
     if args.seed < 0:
         raise UserError(f"--seed {args.seed}: seeds are non-negative integers")
     from datagen.pipeline.recipe import load_recipe
@@ -79,7 +85,8 @@ def run(args) -> int:
     recipe = load_recipe(args.recipe, args.overrides, size=args.size, **folders)
     from datagen.pipeline.scene_job import recipe_library
     recipe_library(recipe)  # every asset file checked before any scene is built (UserError)
-    job = BuildJob(out=os.path.abspath(args.out), recipe=recipe, seed=args.seed)
+    job = BuildJob(out=os.path.abspath(args.out), recipe=recipe, seed=args.seed,
+                   scenes_per_shard=args.scenes_per_shard)
     progress = not args.no_progress
     if args.scheduler is None:
         from datagen.pipeline.local import build_local

@@ -3,8 +3,9 @@
 Given a scene folder (scene_000123/): the channel table of every EXR stack
 (name, pixel type, size, min/max/mean, NaN count), the sidecar's key
 parameters and each variant's render plan. Given a dataset folder: its
-identity and counts, one line per scene, then the first scene (or --scene N)
-in full. --sheet OUT.png writes a labelled contact sheet of that scene:
+identity and counts, one line per scene of the first index shard (up to
+20), then the first scene (or --scene N, which reads one index shard) in
+full. --sheet OUT.png writes a labelled contact sheet of that scene:
 all-in-focus, disparity, then per variant the ground truth, the classical
 output, the error map and the signed defocus.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from datagen.dataset.layout import SCENE_FILE, read_sidecar, scene_dir
-from datagen.dataset.manifest import IDENTITY_NAME, read_manifest
+from datagen.dataset.index import IDENTITY_NAME, open_index
 from datagen.errors import UserError
 from datagen.io.atomic import make_output_folder
 
@@ -52,24 +53,28 @@ def run(args) -> int:
 
 def _print_dataset(root: Path, scene: int | None) -> Path:
     """Print the dataset's identity and one line per scene; return the folder of the scene to show."""
-    manifest = read_manifest(root)
-    counts = manifest["counts"]
-    print(f"dataset {root}: recipe {manifest['recipe'].get('name')!r}, seed {manifest['seed']}, "
-          f"{counts['scenes']} scenes x {counts['variants_per_scene']} variants, {counts['files']} files")
+    index = open_index(root)
+    counts = index.counts
+    print(f"dataset {root}: recipe {index.identity['recipe'].get('name')!r}, seed {index.identity['seed']}, "
+          f"{index.scenes} scenes x {index.variants_per_scene} variants, {counts['files']} files, "
+          f"{len(index.shards)} index shards of up to {index.scenes_per_shard} scenes")
+    if not index.scenes:
+        raise UserError(f"{root} has no complete scenes yet")
     print(f"{'scene':<14} {'size':>9}  variants (K / d_f / gamma / blades)")
-    listed = manifest["scenes"][:_LISTED_SCENES]
-    for entry in listed:
-        sidecar = read_sidecar(root / entry["dir"]) or {}
+    listed = [index.scene_at(position) for position in range(min(_LISTED_SCENES, index.scenes))]
+    for listed_index in listed:
+        sidecar = read_sidecar(root / scene_dir(listed_index)) or {}
         lenses = "  ".join(f"{v['lens']['K']:.1f}/{v['lens']['focus_disparity']:.2f}/"
                            f"{v['lens']['gamma']:.1f}/{v['lens']['aperture']['blades']}"
                            for v in sidecar.get("variants", []))
         size = "x".join(str(n) for n in sidecar.get("size", []))
-        print(f"{entry['dir']:<14} {size:>9}  {lenses}")
-    if len(manifest["scenes"]) > len(listed):
-        print(f"... and {len(manifest['scenes']) - len(listed)} more scenes")
-    if not manifest["scenes"]:
-        raise UserError(f"{root} has no complete scenes yet")
-    chosen = manifest["scenes"][0]["dir"] if scene is None else scene_dir(scene)
+        print(f"{scene_dir(listed_index):<14} {size:>9}  {lenses}")
+    if index.scenes > len(listed):
+        print(f"... and {index.scenes - len(listed)} more scenes")
+    if scene is not None and index.entry(scene) is None:
+        raise UserError(f"scene {scene} is not in the index of {root} (not built, or failed); "
+                        f"give --scene with an index the dataset lists, e.g. {listed[0]}")
+    chosen = scene_dir(listed[0] if scene is None else scene)
     print()
     return root / chosen
 

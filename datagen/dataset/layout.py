@@ -4,7 +4,7 @@ Light on purpose (no renderer imports) so loaders, ``inspect`` and ``verify``
 can use it::
 
     DATASET/dataset.json              identity, written first
-    DATASET/manifest.json             checksums, written last
+    DATASET/index.json                root of the sharded index (index/scenes-*.json)
     DATASET/scene_000123/scene.exr    per-scene channels
     DATASET/scene_000123/variant_00.exr ...
     DATASET/scene_000123/timings.json not checksummed (varies run to run)

@@ -1,7 +1,11 @@
 """NumPy loader for datasets written by ``datagen build`` (format: docs/dataset-format.md).
 
 ``BokehDataset(root)`` indexes every (scene, variant) pair listed in the
-dataset's manifest; ``ds[i]`` reads only that scene's ``scene.exr`` and the
+dataset's index: it opens the root ``index.json`` only (a few hundred bytes
+per index shard) and reads a shard file only for a range with missing
+scenes, so start-up time and each DataLoader worker's memory do not grow
+with the dataset (datasets of format version 1, with one ``manifest.json``,
+load too); ``ds[i]`` reads only that scene's ``scene.exr`` and the
 variant's ``variant_XX.exr`` and returns a dict of float32 arrays (HALF
 channels are widened; the channels are those of ``datagen.dataset.channels``),
 the lens and aperture from the variant's header, plus the ARNet and IUNet
@@ -21,8 +25,8 @@ import numpy as np
 
 from datagen.dataset import channels as ch
 from datagen.dataset import targets
-from datagen.dataset.manifest import read_manifest
-from datagen.dataset.layout import SCENE_FILE, read_sidecar, variant_file
+from datagen.dataset.index import open_index
+from datagen.dataset.layout import SCENE_FILE, read_sidecar, scene_dir, variant_file
 from datagen.io.exr import read_exr
 
 #: Keys of ``BokehDataset[i]``: the lens, then one per channel of the table (numbered
@@ -41,20 +45,19 @@ class BokehDataset:
             raise ValueError(f"resampling = {resampling!r}: use one of {', '.join(targets.RESAMPLINGS)}")
         self.resampling = resampling
         self.root = Path(root)
-        manifest = read_manifest(self.root)
-        self.scene_dirs = [entry["dir"] for entry in manifest["scenes"]]
-        self.variants_per_scene = int(manifest["counts"]["variants_per_scene"])
+        self.index = open_index(self.root)
+        self.variants_per_scene = self.index.variants_per_scene
         self.with_targets = with_targets
 
     def __len__(self) -> int:
-        return len(self.scene_dirs) * self.variants_per_scene
+        return self.index.scenes * self.variants_per_scene
 
     def locate(self, i: int) -> tuple[str, int]:
         """(scene folder name, variant number) of sample ``i``."""
         if not -len(self) <= i < len(self):
             raise IndexError(f"sample {i} out of range for {len(self)} samples")
         scene, variant = divmod(i % len(self), self.variants_per_scene)
-        return self.scene_dirs[scene], variant
+        return scene_dir(self.index.scene_at(scene)), variant
 
     def sidecar(self, i: int) -> dict:
         """The scene's JSON sidecar (all parameters, seeds, render plans)."""

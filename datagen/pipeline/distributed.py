@@ -1,6 +1,6 @@
 """The Dask runner: one scene task per scene on a Dask distributed cluster.
 
-The order of work, resume, progress, failures and the manifest are
+The order of work, resume, progress, failures and the index are
 ``runner.run_build``'s, as for the local runner; this module only executes
 scene tasks on a cluster:
 
@@ -31,7 +31,7 @@ import itertools
 import logging
 import re
 
-from datagen.dataset.manifest import dumps
+from datagen.dataset.index import dumps
 from datagen.pipeline.output import identity
 from datagen.pipeline.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
 from datagen.pipeline.scene_job import BuildJob

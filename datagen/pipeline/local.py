@@ -1,6 +1,6 @@
 """The local runner: scene tasks in a process pool on one machine.
 
-The order of work, resume, progress, failures and the manifest are
+The order of work, resume, progress, failures and the index are
 ``runner.run_build``'s; this module only executes scene tasks: in this
 process for one worker, else in a ``forkserver`` process pool (numba and
 OpenEXR are not fork-safe once threads exist). Pool workers send their

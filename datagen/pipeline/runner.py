@@ -12,12 +12,14 @@ may call ``progress(VariantDone)`` (in this process) as variants finish.
 2. skip the scenes that are complete, execute the others, with one tqdm bar
    counting variants (a large-blur variant can take minutes), with the scenes
    done and the ray tracer's rays per second (all workers) beside it;
-3. write ``manifest.json`` (or the shard's manifest) over every complete
-   scene, with each failure's error line and traceback.
+3. feed every complete scene's record to the ``IndexWriter``: each index
+   shard is written as soon as its scene range is complete, and at the end
+   the root ``index.json`` (or the job record of a ``--shard i/n`` job),
+   with each failure's error line and traceback.
 
 A scene that fails because the disk is full stops the build instead (a
 ``UserError``: one line, exit status 2): the scenes already complete are
-kept, the failed one has no sidecar, the manifest is not rewritten, and
+kept, the failed one has no sidecar, the root is not rewritten, and
 rerunning the same command once there is space resumes.
 
 Every byte a scene task writes depends only on (recipe, seed, index), so
@@ -34,9 +36,9 @@ from pathlib import Path
 
 from datagen.pipeline import faults
 from datagen.dataset.layout import scene_dir
-from datagen.pipeline.output import prepare_output, write_manifest
+from datagen.pipeline.output import IndexWriter, prepare_output, with_index_layout
 from datagen.pipeline.scene_job import STAGES, BuildJob, VariantDone, build_scene, stored_record
-from datagen.pipeline.shard import Shard, write_shard_manifest
+from datagen.pipeline.shard import Shard
 from datagen.errors import UserError, disk_full_message, is_disk_full
 from datagen.io.atomic import remove_temporaries
 
@@ -86,7 +88,7 @@ class BuildSummary:
     failures: dict = field(default_factory=dict)   # index -> SceneFailure
     stage_seconds: dict = field(default_factory=dict)  # stage -> total seconds over built scenes
     wall_seconds: float = 0.0
-    manifest: str = ""
+    manifest: str = ""  # the root index.json, or the job record of a --shard job
 
     @property
     def scene_seconds(self) -> float:
@@ -122,10 +124,16 @@ class BuildSummary:
 
 def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None,
               progress: bool = True) -> BuildSummary:
-    """Build scenes ``0 .. scenes-1`` (or this shard's share) with ``execute``; write the manifest."""
+    """Build scenes ``0 .. scenes-1`` (or this shard's share) with ``execute``; write the index."""
     start = time.perf_counter()
     fault = faults.from_environment()  # before any write: a bad value is refused up front
-    indices = shard.indices(scenes) if shard else list(range(scenes))
+    job = with_index_layout(job)
+    size = job.scenes_per_shard
+    if shard is None:
+        numbers, indices = range(-(-scenes // size)), range(scenes)
+    else:
+        shard.check_fits(scenes, size)
+        numbers, indices = shard.numbers(scenes, size), list(shard.indices(scenes, size))
     summary = BuildSummary(requested=len(indices), shard=shard)
     if shard is None:
         summary.temporaries_removed = prepare_output(job.out, job)
@@ -134,14 +142,15 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
         summary.temporaries_removed = sum(remove_temporaries(Path(job.out) / scene_dir(index))
                                           for index in indices
                                           if (Path(job.out) / scene_dir(index)).is_dir())
-    records, todo = [], []
+    index_writer = IndexWriter(job, scenes, numbers, shard)
+    todo = []
     for index in indices:
         record = stored_record(job.out, index)  # the sidecar is read once per complete scene
         if record is not None:
-            records.append(record)
+            index_writer.add(record)
+            summary.skipped += 1
         else:
             todo.append(index)
-    summary.skipped = len(records)
     bar = _VariantBar(len(indices), job.recipe.variants, summary, progress)
     try:
         if todo:
@@ -150,20 +159,16 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
                 for index, outcome in outcomes:
                     if isinstance(outcome, SceneFailure) and outcome.disk_full:
                         # Stop: finished scenes stay complete, this one has no sidecar, and the
-                        # manifest is left as it was (writing it would fail too). A rerun resumes.
+                        # root is left as it was (writing it would fail too). A rerun resumes.
                         raise UserError(f"scene {index}: {outcome.disk_full}")
                     summary.add(index, outcome)
                     if not isinstance(outcome, SceneFailure):
-                        records.append(outcome)
+                        index_writer.add(outcome)
                     bar.scene_done(index)
     finally:
         bar.close()
     failures = [failure.to_dict(index) for index, failure in sorted(summary.failures.items())]
-    if shard is None:
-        path = write_manifest(job.out, job, records, failures)
-    else:
-        path = write_shard_manifest(job.out, job, shard, scenes, records, failures)
-    summary.manifest = str(path)
+    summary.manifest = str(index_writer.finish(failures))
     summary.wall_seconds = time.perf_counter() - start
     return summary
 

@@ -46,7 +46,7 @@ from datagen.dataset import channels as ch
 from datagen.pipeline.corrupt import draw_corruptions
 from datagen.dataset.layout import (SCENE_FILE, SIDECAR_FORMAT, SIDECAR_NAME, TIMINGS_NAME, read_sidecar,
                                   scene_dir, scene_is_complete, variant_file)
-from datagen.dataset.manifest import dumps, file_entry
+from datagen.dataset.index import dumps, file_entry
 from datagen.pipeline.recipe import Recipe, sampler_config
 from datagen.dataset.targets import adaptive_scale
 from datagen.pipeline.variants import draw_variants
@@ -71,11 +71,16 @@ STAGES = ("sample", "corrupt", "raytrace", "classical", "error_map", "write")
 
 @dataclass(frozen=True)
 class BuildJob:
-    """What every scene of one dataset shares; small and picklable (sent to workers)."""
+    """What every scene of one dataset shares; small and picklable (sent to workers).
+
+    ``scenes_per_shard``: the index's fixed shard size (``datagen build
+    --index-shard-size``); None takes the folder's, else the default.
+    """
 
     out: str
     recipe: Recipe
     seed: int = 0
+    scenes_per_shard: int | None = None
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,283 @@
+"""The sharded index at scale, by simulation: a synthetic index of N scenes (no images).
+
+Writes ``dataset.json`` and, as ``--jobs`` separate ``--shard i/n`` jobs
+would, every index shard file and job record through the build's own
+``IndexWriter``, fed synthetic records of the shape ``build_scene`` returns
+(a sidecar, a scene stack and ``--variants`` variant stacks per scene, each
+with a sha256 and a size). Then it times, with wall and CPU seconds:
+
+* merging the jobs (``datagen merge``: reads every job record and shard file);
+* opening the index (the root only) and reading one scene's entry (one
+  shard), each on a freshly opened index, at random scene indices;
+* streaming verification of the index (``datagen verify --index-only``:
+  every shard file read, checked against the root and decoded, one at a time);
+* the loader's start-up (``BokehDataset(root)``) and a DataLoader worker's
+  memory: in a child process, its resident memory after opening the
+  dataset and locating 1000 random samples, and the growth over the
+  interpreter with the loader imported;
+* parsing one shard in its columnar form against the same entries as JSON
+  Lines of per-scene objects (the format's justification).
+
+Merge and verify also run in child processes, so their peak resident memory
+is their own. The report is the ``index`` section of benchmarks.md.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from datagen.bench.report import markdown_table
+
+HELP = "time the sharded index on a synthetic dataset of N scenes (report section 'index')"
+SECTION = "index"
+
+#: Targets of issue 17 at 10^7 scenes.
+TARGETS = {"loader start-up s": 1.0, "loader worker MB": 100.0, "one entry ms": 10.0,
+           "merge s": 60.0, "root MB": 1.0}
+
+
+def add_arguments(parser):
+    parser.add_argument("--scenes", type=int, default=1_000_000, help="synthetic scenes (default 10^6)")
+    parser.add_argument("--index-shard-size", type=int, default=10_000, dest="scenes_per_shard",
+                        help="scenes per index shard (default 10000, the build's default)")
+    parser.add_argument("--jobs", type=int, default=100, help="--shard i/n jobs that write it (default 100)")
+    parser.add_argument("--variants", type=int, default=4, help="variants per scene (default 4)")
+    parser.add_argument("--repeats", type=int, default=20, help="random scenes for open / one entry (default 20)")
+    parser.add_argument("--workdir", type=Path,
+                        help="where to write the synthetic dataset (default: a temporary folder; removed after)")
+
+
+@dataclass(frozen=True)
+class Timing:
+    wall_s: float
+    cpu_s: float
+    peak_mb: float | None = None
+
+
+@dataclass(frozen=True)
+class IndexResult:
+    scenes: int
+    scenes_per_shard: int
+    jobs: int
+    variants: int
+    shards: int
+    index_bytes: int
+    root_bytes: int
+    write: Timing
+    merge: Timing
+    open_ms: tuple[float, ...]
+    entry_ms: tuple[float, ...]
+    entry_cpu_ms: tuple[float, ...]
+    verify: Timing
+    loader_startup: Timing
+    loader_rss_mb: float
+    loader_growth_mb: float
+    parse_columnar_ms: float
+    parse_lines_ms: float
+    shard_bytes_columnar: int
+    shard_bytes_lines: int
+
+    def checks(self) -> list[list]:
+        measured = {"loader start-up s": self.loader_startup.wall_s, "loader worker MB": self.loader_rss_mb,
+                    "one entry ms": max(self.entry_ms), "merge s": self.merge.wall_s,
+                    "root MB": self.root_bytes / 1e6}
+        return [[name, f"< {limit:g}", f"{measured[name]:.4g}", "yes" if measured[name] < limit else "NO"]
+                for name, limit in TARGETS.items()]
+
+    def markdown(self) -> str:
+        def ms(values):
+            return f"{statistics.median(values):.3g} (max {max(values):.3g})"
+        rows = [
+            ["write the index (as 100 jobs would; synthetic records)", self.write.wall_s, self.write.cpu_s, "-"],
+            [f"merge {self.jobs} jobs (`datagen merge`)", self.merge.wall_s, self.merge.cpu_s, self.merge.peak_mb],
+            ["streaming verification of the index (`verify --index-only`)", self.verify.wall_s,
+             self.verify.cpu_s, self.verify.peak_mb],
+            ["loader start-up (`BokehDataset(root)`, child process)", self.loader_startup.wall_s,
+             self.loader_startup.cpu_s, self.loader_startup.peak_mb],
+        ]
+        table = markdown_table(["step", "wall s", "CPU s", "peak memory MB"], rows)
+        reads = markdown_table(["read", "median ms (max), wall", "median CPU ms"], [
+            ["open the index (root only)", ms(self.open_ms), "-"],
+            ["one scene's entry (freshly opened index: reads one shard)", ms(self.entry_ms),
+             f"{statistics.median(self.entry_cpu_ms):.3g}"],
+        ])
+        checks = markdown_table(["at this size", "target (issue 17, at 10^7)", "measured", "met"], self.checks())
+        per_scene = self.index_bytes / self.scenes
+        formats = markdown_table(["one shard of {:,} scenes".format(self.scenes_per_shard), "bytes", "json.loads ms"], [
+            ["columnar JSON (the format)", self.shard_bytes_columnar, self.parse_columnar_ms],
+            ["JSON Lines, one object per scene", self.shard_bytes_lines, self.parse_lines_ms]])
+        return (f"## Sharded index at scale (synthetic)\n\n`datagen bench index --scenes {self.scenes} "
+                f"--index-shard-size {self.scenes_per_shard} --jobs {self.jobs} --variants {self.variants}`: "
+                f"{self.scenes:,} synthetic scenes ({2 + self.variants} files each), {self.shards} index "
+                f"shards written by {self.jobs} `--shard i/n` jobs through the build's `IndexWriter`; no images. "
+                f"Index: {self.index_bytes / 1e9:.3g} GB ({per_scene:.0f} bytes per scene), root "
+                f"`index.json` {self.root_bytes / 1e3:.4g} kB. Merge, verify and the loader run in child "
+                f"processes (peak memory is the child's VmHWM). Open and one entry: {len(self.open_ms)} random "
+                f"scenes, each on a freshly opened index. The loader worker's resident memory after opening "
+                f"and locating 1000 random samples is {self.loader_rss_mb:.1f} MB, of which "
+                f"{self.loader_growth_mb:.2f} MB over the interpreter with the loader imported.\n\n{table}\n\n"
+                f"{reads}\n\n{checks}\n\nWhy columnar: parsing one shard, the format against JSON Lines of "
+                f"the same entries.\n\n{formats}\n")
+
+
+def measure(args, progress=lambda line: None) -> IndexResult:
+    from datagen.errors import UserError
+
+    if args.scenes < 1 or args.scenes_per_shard < 1 or args.jobs < 1 or args.variants < 1 or args.repeats < 1:
+        raise UserError("--scenes, --index-shard-size, --jobs, --variants and --repeats must be >= 1")
+    if args.jobs > -(-args.scenes // args.scenes_per_shard):
+        raise UserError(f"--jobs {args.jobs}: more jobs than the {-(-args.scenes // args.scenes_per_shard)} "
+                        "index shards; use fewer jobs or a smaller --index-shard-size")
+    parent = args.workdir if args.workdir is not None else Path(tempfile.gettempdir())
+    parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bench-index-", dir=parent))
+    try:
+        return _measure(args, work / "dataset", progress)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _measure(args, out: Path, progress) -> IndexResult:
+    from datagen.dataset.index import ROOT_NAME, open_index
+
+    write = _write_synthetic(args, out, progress)
+    progress(f"wrote the index in {write.wall_s:.1f} s")
+    merge = _child(out, "from datagen.pipeline.shard import merge_shards\nmerge_shards(root)")
+    progress(f"merged {args.jobs} jobs in {merge.wall_s:.1f} s")
+    index_bytes = sum(entry.stat().st_size for entry in os.scandir(out / "index"))
+    root_bytes = (out / ROOT_NAME).stat().st_size
+    rng = random.Random(0)
+    opened, entries, entries_cpu = [], [], []
+    for _ in range(args.repeats):
+        scene = rng.randrange(args.scenes)
+        started = time.perf_counter()
+        index = open_index(out)
+        opened.append(1e3 * (time.perf_counter() - started))
+        started, cpu = time.perf_counter(), time.process_time()
+        entry = index.entry(scene)
+        entries.append(1e3 * (time.perf_counter() - started))
+        entries_cpu.append(1e3 * (time.process_time() - cpu))
+        assert entry is not None and entry["index"] == scene and len(entry["files"]) == 2 + args.variants
+    progress(f"one entry: median {statistics.median(entries):.2f} ms")
+    verify = _child(out, textwrap.dedent(f"""\
+        from datagen.dataset.integrity import verify_dataset
+        report = verify_dataset(root, files=False)
+        assert report.ok and report.scenes == {args.scenes}, report.problems[:3]"""))
+    progress(f"verified the index in {verify.wall_s:.1f} s")
+    loader = _loader_child(out, args)
+    columnar, lines = _formats(open_index(out))
+    return IndexResult(args.scenes, args.scenes_per_shard, args.jobs, args.variants,
+                       -(-args.scenes // args.scenes_per_shard), index_bytes, root_bytes, write, merge,
+                       tuple(opened), tuple(entries), tuple(entries_cpu), verify, loader["startup"],
+                       loader["rss_mb"], loader["growth_mb"], columnar[0], lines[0], columnar[1], lines[1])
+
+
+def _write_synthetic(args, out: Path, progress) -> Timing:
+    """dataset.json, then each job's shard files and record, as ``--shard i/n`` builds write them."""
+    import hashlib
+
+    from datagen.dataset.layout import SCENE_FILE, SIDECAR_NAME, scene_dir, variant_file
+    from datagen.pipeline.output import IndexWriter, prepare_output, with_index_layout
+    from datagen.pipeline.recipe import load_recipe
+    from datagen.pipeline.scene_job import BuildJob
+    from datagen.pipeline.shard import Shard
+
+    recipe = load_recipe("default", [f"variants={args.variants}"])
+    job = with_index_layout(BuildJob(str(out), recipe, 0, scenes_per_shard=args.scenes_per_shard))
+    names = [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(args.variants)]
+    started, cpu = time.perf_counter(), time.process_time()
+    prepare_output(out, job)
+    for number in range(args.jobs):
+        shard = Shard(number, args.jobs)
+        writer = IndexWriter(job, args.scenes, shard.numbers(args.scenes, args.scenes_per_shard), shard)
+        for index in shard.indices(args.scenes, args.scenes_per_shard):
+            # Distinct, reproducible digests and plausible sizes (a 512 px scene: MBs per stack).
+            seed = hashlib.sha256(index.to_bytes(8, "little")).digest()
+            files = {name: {"sha256": hashlib.sha256(seed + name.encode()).hexdigest(),
+                            "bytes": 1_000_000 + (seed[k] << 12) + k} for k, name in enumerate(names)}
+            writer.add({"index": index, "dir": scene_dir(index), "files": files})
+        writer.finish([])
+        if number % max(1, args.jobs // 10) == 0:
+            progress(f"job {number + 1}/{args.jobs} written")
+    return Timing(time.perf_counter() - started, time.process_time() - cpu)
+
+
+_CHILD = """\
+import json, sys, time
+from pathlib import Path
+root = Path(sys.argv[1])
+def vm(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) / 1024
+"""
+
+
+def _run_child(code: str, out: Path) -> dict:
+    import datagen
+
+    env = {**os.environ, "PYTHONPATH": str(Path(datagen.__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, "-c", _CHILD + code, str(out)], capture_output=True, text=True,
+                          env=env, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench child failed: {done.stderr.strip()[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _child(out: Path, body: str) -> Timing:
+    """Run ``body`` (with ``root``) in a child process: its wall and CPU seconds and peak memory."""
+    code = ("import datagen.pipeline.shard, datagen.dataset.integrity\n"
+            "started, cpu = time.perf_counter(), time.process_time()\n" + body +
+            "\nprint(json.dumps({'wall': time.perf_counter() - started, 'cpu': time.process_time() - cpu,"
+            " 'peak': vm('VmHWM')}))")
+    result = _run_child(code, out)
+    return Timing(result["wall"], result["cpu"], result["peak"])
+
+
+def _loader_child(out: Path, args) -> dict:
+    code = textwrap.dedent(f"""\
+        import random
+        from datagen.dataset.loader import BokehDataset
+        before = vm('VmRSS')
+        started, cpu = time.perf_counter(), time.process_time()
+        dataset = BokehDataset(root)
+        startup, startup_cpu = time.perf_counter() - started, time.process_time() - cpu
+        assert len(dataset) == {args.scenes * args.variants}
+        rng = random.Random(1)
+        for _ in range(1000):
+            dataset.locate(rng.randrange(len(dataset)))
+        print(json.dumps({{'startup': startup, 'cpu': startup_cpu, 'rss': vm('VmRSS'),
+                          'peak': vm('VmHWM'), 'growth': vm('VmRSS') - before}}))""")
+    result = _run_child(code, out)
+    return {"startup": Timing(result["startup"], result["cpu"], result["peak"]), "rss_mb": result["rss"],
+            "growth_mb": result["growth"]}
+
+
+def _formats(index) -> tuple[tuple[float, int], tuple[float, int]]:
+    """(ms, bytes) of json.loads on the first shard as stored (columnar) and as JSON Lines of its entries."""
+    from datagen.dataset.index import compact_dumps, read_shard_bytes
+
+    info = index.shards[0]
+    columnar = read_shard_bytes(index.root, info)
+    table = index.table(info)
+    lines = "".join(compact_dumps(table.entry(p)) for p in range(len(table.indices))).encode()
+
+    def best_ms(parse):
+        times = []
+        for _ in range(3):
+            started = time.perf_counter()
+            parse()
+            times.append(1e3 * (time.perf_counter() - started))
+        return min(times)
+    return ((best_ms(lambda: json.loads(columnar)), len(columnar)),
+            (best_ms(lambda: [json.loads(line) for line in lines.splitlines()]), len(lines)))
