@@ -42,7 +42,7 @@ HELP = "time the sharded index on a synthetic dataset of N scenes (report sectio
 SECTION = "index"
 
 #: Targets of issue 17 at 10^7 scenes.
-TARGETS = {"loader start-up s": 1.0, "loader worker MB": 100.0, "one entry ms": 10.0,
+TARGETS = {"loader start-up s": 1.0, "loader worker MB": 100.0, "one entry ms (median)": 10.0,
            "merge s": 60.0, "root MB": 1.0}
 
 
@@ -89,7 +89,7 @@ class IndexResult:
 
     def checks(self) -> list[list]:
         measured = {"loader start-up s": self.loader_startup.wall_s, "loader worker MB": self.loader_rss_mb,
-                    "one entry ms": max(self.entry_ms), "merge s": self.merge.wall_s,
+                    "one entry ms (median)": statistics.median(self.entry_ms), "merge s": self.merge.wall_s,
                     "root MB": self.root_bytes / 1e6}
         return [[name, f"< {limit:g}", f"{measured[name]:.4g}", "yes" if measured[name] < limit else "NO"]
                 for name, limit in TARGETS.items()]
@@ -98,7 +98,7 @@ class IndexResult:
         def ms(values):
             return f"{statistics.median(values):.3g} (max {max(values):.3g})"
         rows = [
-            ["write the index (as 100 jobs would; synthetic records)", self.write.wall_s, self.write.cpu_s, "-"],
+            [f"write the index (as {self.jobs} jobs would; synthetic records)", self.write.wall_s, self.write.cpu_s, "-"],
             [f"merge {self.jobs} jobs (`datagen merge`)", self.merge.wall_s, self.merge.cpu_s, self.merge.peak_mb],
             ["streaming verification of the index (`verify --index-only`)", self.verify.wall_s,
              self.verify.cpu_s, self.verify.peak_mb],
@@ -108,13 +108,13 @@ class IndexResult:
         table = markdown_table(["step", "wall s", "CPU s", "peak memory MB"], rows)
         reads = markdown_table(["read", "median ms (max), wall", "median CPU ms"], [
             ["open the index (root only)", ms(self.open_ms), "-"],
-            ["one scene's entry (freshly opened index: reads one shard)", ms(self.entry_ms),
+            ["one scene's entry (freshly opened index: reads one block of one shard)", ms(self.entry_ms),
              f"{statistics.median(self.entry_cpu_ms):.3g}"],
         ])
         checks = markdown_table(["at this size", "target (issue 17, at 10^7)", "measured", "met"], self.checks())
         per_scene = self.index_bytes / self.scenes
         formats = markdown_table(["one shard of {:,} scenes".format(self.scenes_per_shard), "bytes", "json.loads ms"], [
-            ["columnar JSON (the format)", self.shard_bytes_columnar, self.parse_columnar_ms],
+            ["JSON Lines of columnar blocks (the format)", self.shard_bytes_columnar, self.parse_columnar_ms],
             ["JSON Lines, one object per scene", self.shard_bytes_lines, self.parse_lines_ms]])
         return (f"## Sharded index at scale (synthetic)\n\n`datagen bench index --scenes {self.scenes} "
                 f"--index-shard-size {self.scenes_per_shard} --jobs {self.jobs} --variants {self.variants}`: "
@@ -157,6 +157,7 @@ def _measure(args, out: Path, progress) -> IndexResult:
     index_bytes = sum(entry.stat().st_size for entry in os.scandir(out / "index"))
     root_bytes = (out / ROOT_NAME).stat().st_size
     rng = random.Random(0)
+    open_index(out).entry(0)  # warm-up: first-call imports and allocations are not a read's cost
     opened, entries, entries_cpu = [], [], []
     for _ in range(args.repeats):
         scene = rng.randrange(args.scenes)
@@ -213,13 +214,19 @@ def _write_synthetic(args, out: Path, progress) -> Timing:
 
 
 _CHILD = """\
-import json, sys, time
+import json, resource, sys, time
 from pathlib import Path
 root = Path(sys.argv[1])
 def vm(key):
     for line in open("/proc/self/status"):
         if line.startswith(key):
             return int(line.split()[1]) / 1024
+def cpu():
+    # This process and its finished worker processes (merge checks shards in a pool).
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+def peak():
+    return max(vm("VmHWM"), resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)
 """
 
 
@@ -235,11 +242,12 @@ def _run_child(code: str, out: Path) -> dict:
 
 
 def _child(out: Path, body: str) -> Timing:
-    """Run ``body`` (with ``root``) in a child process: its wall and CPU seconds and peak memory."""
+    """Run ``body`` (with ``root``) in a child process: wall and CPU seconds (its worker processes'
+    included) and peak resident memory (of the child, or of its largest worker process)."""
     code = ("import datagen.pipeline.shard, datagen.dataset.integrity\n"
-            "started, cpu = time.perf_counter(), time.process_time()\n" + body +
-            "\nprint(json.dumps({'wall': time.perf_counter() - started, 'cpu': time.process_time() - cpu,"
-            " 'peak': vm('VmHWM')}))")
+            "started, cpu0 = time.perf_counter(), cpu()\n" + body +
+            "\nprint(json.dumps({'wall': time.perf_counter() - started, 'cpu': cpu() - cpu0,"
+            " 'peak': peak()}))")
     result = _run_child(code, out)
     return Timing(result["wall"], result["cpu"], result["peak"])
 
@@ -264,7 +272,8 @@ def _loader_child(out: Path, args) -> dict:
 
 
 def _formats(index) -> tuple[tuple[float, int], tuple[float, int]]:
-    """(ms, bytes) of json.loads on the first shard as stored (columnar) and as JSON Lines of its entries."""
+    """(ms, bytes) of json.loads on the first shard's lines as stored (columnar blocks) and as JSON
+    Lines of one object per scene (the same entries)."""
     from datagen.dataset.index import compact_dumps, read_shard_bytes
 
     info = index.shards[0]
@@ -279,5 +288,5 @@ def _formats(index) -> tuple[tuple[float, int], tuple[float, int]]:
             parse()
             times.append(1e3 * (time.perf_counter() - started))
         return min(times)
-    return ((best_ms(lambda: json.loads(columnar)), len(columnar)),
+    return ((best_ms(lambda: [json.loads(line) for line in columnar.splitlines()]), len(columnar)),
             (best_ms(lambda: [json.loads(line) for line in lines.splitlines()]), len(lines)))

@@ -4,7 +4,7 @@ Layout (docs/dataset-format.md)::
 
     DATASET/dataset.json                          identity, written before any scene
     DATASET/index.json                            root: identity, counts, shard list (atomic)
-    DATASET/index/scenes-000000000-000010000.json scenes [0, 10000): written once, when complete
+    DATASET/index/scenes-000000000-000010000.json scenes [0, 10000), written once, when complete
     DATASET/index/scenes-000010000-000020000.partial.json   a range with failed scenes
     DATASET/index/job-3-of-16.json                a ``--shard 3/16`` job's record (merge input)
 
@@ -16,13 +16,13 @@ Layout (docs/dataset-format.md)::
   rewritten: a rerun produces the same bytes and leaves it alone. A range
   that still has failed scenes at the end of a run is written as a
   ``.partial.json`` file listing the complete ones; it is replaced by the
-  complete file once the range completes. The content is columnar JSON
-  (one list per field, the per-scene records of ``build_scene`` transposed):
-  ``{"format", "first", "stop", "index": [...], "dir": [...],
-  "files": {name: {"sha256": [...], "bytes": [...]}}}``. Parsing one shard
-  of 10^4 scenes as columns is about 3x faster than as JSON Lines of
-  per-scene objects (measured by ``datagen bench index``), and merge and
-  verify parse every shard.
+  complete file once the range completes. A shard file is JSON Lines: a
+  header line (range and the byte length of each block), then one line per
+  block of 250 scene indices, each columnar (one list per field: the
+  per-scene records of ``build_scene`` transposed), see ``encode_shard``.
+  Columns parse about 3x faster than one JSON object per scene (measured by
+  ``datagen bench index``), which matters because merge and verify parse
+  every shard; blocks let a reader parse one block to get one scene's entry.
 * The **root** ``index.json``: the identity, S, the counts and one entry per
   shard file with its range, scene count, sha256 and size. About 200 bytes a
   shard: 10^7 scenes in 1000 shards give a root of about 0.2 MB. It is

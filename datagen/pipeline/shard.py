@@ -23,6 +23,9 @@ would, byte for byte. Data files are checked by ``datagen verify``.
 """
 from __future__ import annotations
 
+import concurrent.futures
+import functools
+import multiprocessing
 import os
 import re
 from dataclasses import dataclass
@@ -35,6 +38,9 @@ from datagen.dataset.index import (DEFAULT_SCENES_PER_SHARD, IDENTITY_NAME, INDE
 from datagen.pipeline.output import write_root
 from datagen.errors import UserError
 
+#: Merge checks shard files in worker processes from this many shards on (below, start-up costs more).
+PARALLEL_FROM_SHARDS = 16
+MAX_MERGE_PROCESSES = 8
 _SHARD_SPEC = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
 _JOB_FILE = re.compile(r"^job-(\d+)-of-(\d+)\.json$")
 
@@ -105,12 +111,9 @@ def merge_shards(out: str | os.PathLike) -> tuple[Path, int]:
         _check_identity(job, wanted, out)
     _check_split(jobs, out)
     first = jobs[0]
-    shards = []
-    for job in sorted(jobs, key=lambda job: job.shard.index):
-        for info in job.shards:
-            _check_shard_file(out, job, info)
-            shards.append(info)
-    shards.sort(key=lambda info: info.first)
+    owned = [(job, info) for job in sorted(jobs, key=lambda job: job.shard.index) for info in job.shards]
+    _check_shard_files(out, owned)
+    shards = sorted((info for _, info in owned), key=lambda info: info.first)
     path = write_root(out, wanted, size, first.scenes_requested, first.document["variants_per_scene"],
                       shards, [])
     return path, sum(info.scenes for info in shards)
@@ -200,17 +203,42 @@ def _check_split(jobs: list[_JobRecord], out: Path) -> None:
                             f"ranges (scenes {_describe(expected)}); rerun its build to complete it, then merge")
 
 
-def _check_shard_file(out: Path, job: _JobRecord, info: ShardInfo) -> None:
-    """The shard file is the one the job recorded and holds exactly its range (reads only it)."""
+def _check_shard_files(out: Path, owned: list) -> None:
+    """Each (job, shard) pair's file is the one the job recorded and holds exactly its range.
+
+    Shard files are checked in parallel processes (each reads and decodes
+    one file at a time), in order, and the first problem is reported.
+    """
+    check = functools.partial(_shard_problem, out)
+    infos = [info for _, info in owned]
+    if len(infos) < PARALLEL_FROM_SHARDS:
+        problems = map(check, infos)
+        pool = None
+    else:
+        workers = max(1, min(os.cpu_count() or 1, MAX_MERGE_PROCESSES))
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+        problems = pool.map(check, infos, chunksize=4)
+    try:
+        for (job, info), problem in zip(owned, problems):
+            if problem:
+                raise UserError(f"{out / info.file} (shard {job.shard}) {problem}; rerun that shard's build "
+                                "(with the files copied from where it ran), then merge")
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _shard_problem(out: Path, info: ShardInfo) -> str | None:
+    """What is wrong with ``info``'s shard file (reads only it), or None."""
     try:
         table = decode_shard(read_shard_bytes(out, info), info.first, info.stop)
         if table.indices != list(range(info.first, info.stop)):
-            raise IndexFileError(f"does not list every scene of [{info.first}, {info.stop})")
+            return f"does not list every scene of [{info.first}, {info.stop})"
         if table.file_count != info.files:
-            raise IndexFileError(f"lists {table.file_count} files, not the {info.files} its job recorded")
+            return f"lists {table.file_count} files, not the {info.files} its job recorded"
     except IndexFileError as exc:
-        raise UserError(f"{out / info.file} (shard {job.shard}) {exc}; rerun that shard's build "
-                        "(with the files copied from where it ran), then merge") from None
+        return str(exc)
+    return None
 
 
 def _describe(ranges) -> str:
