@@ -52,6 +52,9 @@ def add_arguments(parser):
                         help="scenes per index shard (default 10000, the build's default)")
     parser.add_argument("--jobs", type=int, default=100, help="--shard i/n jobs that write it (default 100)")
     parser.add_argument("--variants", type=int, default=4, help="variants per scene (default 4)")
+    parser.add_argument("--real-scene-size", type=int, default=512, metavar="PX",
+                        help="first build one real scene of the default recipe at PX px; its files' sizes "
+                             "become the synthetic ones and give the storage per scene (0: skip; default 512)")
     parser.add_argument("--repeats", type=int, default=20, help="random scenes for open / one entry (default 20)")
     parser.add_argument("--workdir", type=Path,
                         help="where to write the synthetic dataset (default: a temporary folder; removed after)")
@@ -86,6 +89,9 @@ class IndexResult:
     parse_lines_ms: float
     shard_bytes_columnar: int
     shard_bytes_lines: int
+    real_scene_size: int
+    scene_bytes: int | None  # indexed files of one real scene, or None when none was built
+    load_average: tuple[float, float]  # 1-minute load average before and after the run
 
     def checks(self) -> list[list]:
         measured = {"loader start-up s": self.loader_startup.wall_s, "loader worker MB": self.loader_rss_mb,
@@ -116,6 +122,15 @@ class IndexResult:
         formats = markdown_table(["one shard of {:,} scenes".format(self.scenes_per_shard), "bytes", "json.loads ms"], [
             ["JSON Lines of columnar blocks (the format)", self.shard_bytes_columnar, self.parse_columnar_ms],
             ["JSON Lines, one object per scene", self.shard_bytes_lines, self.parse_lines_ms]])
+        scale = markdown_table(["scenes", "index shards", "index GB", "root kB", "data TB"], [
+            [f"10^{exponent}", -(-10 ** exponent // self.scenes_per_shard),
+             f"{10 ** exponent * per_scene / 1e9:.3g}",
+             f"{self.root_bytes / self.shards * -(-10 ** exponent // self.scenes_per_shard) / 1e3:.3g}",
+             f"{10 ** exponent * self.scene_bytes / 1e12:.3g}" if self.scene_bytes else "-"]
+            for exponent in (6, 7)])
+        storage = (f"One real scene of the default recipe at {self.real_scene_size} px ({self.variants} "
+                   f"variants) holds {self.scene_bytes / 1e6:.3g} MB in its indexed files; the synthetic "
+                   "records carry its file sizes. " if self.scene_bytes else "")
         return (f"## Sharded index at scale (synthetic)\n\n`datagen bench index --scenes {self.scenes} "
                 f"--index-shard-size {self.scenes_per_shard} --jobs {self.jobs} --variants {self.variants}`: "
                 f"{self.scenes:,} synthetic scenes ({2 + self.variants} files each), {self.shards} index "
@@ -125,9 +140,13 @@ class IndexResult:
                 f"processes (peak memory is the child's VmHWM). Open and one entry: {len(self.open_ms)} random "
                 f"scenes, each on a freshly opened index. The loader worker's resident memory after opening "
                 f"and locating 1000 random samples is {self.loader_rss_mb:.1f} MB, of which "
-                f"{self.loader_growth_mb:.2f} MB over the interpreter with the loader imported.\n\n{table}\n\n"
+                f"{self.loader_growth_mb:.2f} MB over the interpreter with the loader imported. 1-minute "
+                f"load average {self.load_average[0]:.1f} before and {self.load_average[1]:.1f} after, on "
+                f"{os.cpu_count()} cores: wall seconds include waiting for a core, CPU seconds do not."
+                f"\n\n{table}\n\n"
                 f"{reads}\n\n{checks}\n\nWhy columnar: parsing one shard, the format against JSON Lines of "
-                f"the same entries.\n\n{formats}\n")
+                f"the same entries.\n\n{formats}\n\n{storage}Projected from these figures (index and root "
+                f"bytes scale with the scene and shard counts; data with the real scene's size):\n\n{scale}\n")
 
 
 def measure(args, progress=lambda line: None) -> IndexResult:
@@ -135,6 +154,8 @@ def measure(args, progress=lambda line: None) -> IndexResult:
 
     if args.scenes < 1 or args.scenes_per_shard < 1 or args.jobs < 1 or args.variants < 1 or args.repeats < 1:
         raise UserError("--scenes, --index-shard-size, --jobs, --variants and --repeats must be >= 1")
+    if args.real_scene_size and args.real_scene_size < 16:
+        raise UserError(f"--real-scene-size {args.real_scene_size}: use 0 (skip) or at least 16 px")
     if args.jobs > -(-args.scenes // args.scenes_per_shard):
         raise UserError(f"--jobs {args.jobs}: more jobs than the {-(-args.scenes // args.scenes_per_shard)} "
                         "index shards; use fewer jobs or a smaller --index-shard-size")
@@ -150,7 +171,9 @@ def measure(args, progress=lambda line: None) -> IndexResult:
 def _measure(args, out: Path, progress) -> IndexResult:
     from datagen.dataset.index import ROOT_NAME, open_index
 
-    write = _write_synthetic(args, out, progress)
+    load_before = os.getloadavg()[0]
+    sizes = _real_scene_sizes(args, out.parent / "real", progress) if args.real_scene_size else None
+    write = _write_synthetic(args, out, sizes, progress)
     progress(f"wrote the index in {write.wall_s:.1f} s")
     merge = _child(out, "from datagen.pipeline.shard import merge_shards\nmerge_shards(root)")
     progress(f"merged {args.jobs} jobs in {merge.wall_s:.1f} s")
@@ -180,10 +203,26 @@ def _measure(args, out: Path, progress) -> IndexResult:
     return IndexResult(args.scenes, args.scenes_per_shard, args.jobs, args.variants,
                        -(-args.scenes // args.scenes_per_shard), index_bytes, root_bytes, write, merge,
                        tuple(opened), tuple(entries), tuple(entries_cpu), verify, loader["startup"],
-                       loader["rss_mb"], loader["growth_mb"], columnar[0], lines[0], columnar[1], lines[1])
+                       loader["rss_mb"], loader["growth_mb"], columnar[0], lines[0], columnar[1], lines[1],
+                       args.real_scene_size, sum(sizes.values()) if sizes else None,
+                       (load_before, os.getloadavg()[0]))
 
 
-def _write_synthetic(args, out: Path, progress) -> Timing:
+def _real_scene_sizes(args, out: Path, progress) -> dict:
+    """Bytes of each indexed file of scene 0 of the default recipe at ``--real-scene-size`` px."""
+    from datagen.pipeline.output import prepare_output, with_index_layout
+    from datagen.pipeline.recipe import load_recipe
+    from datagen.pipeline.scene_job import BuildJob, build_scene
+
+    recipe = load_recipe("default", [f"variants={args.variants}"], size=args.real_scene_size)
+    job = with_index_layout(BuildJob(str(out), recipe, 0))
+    prepare_output(out, job)
+    record = build_scene(job, 0)
+    progress(f"one real scene at {args.real_scene_size} px: {sum(e['bytes'] for e in record['files'].values())} bytes")
+    return {name: entry["bytes"] for name, entry in record["files"].items()}
+
+
+def _write_synthetic(args, out: Path, sizes: dict | None, progress) -> Timing:
     """dataset.json, then each job's shard files and record, as ``--shard i/n`` builds write them."""
     import hashlib
 
@@ -195,17 +234,18 @@ def _write_synthetic(args, out: Path, progress) -> Timing:
 
     recipe = load_recipe("default", [f"variants={args.variants}"])
     job = with_index_layout(BuildJob(str(out), recipe, 0, scenes_per_shard=args.scenes_per_shard))
-    names = [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(args.variants)]
+    names = sorted(sizes) if sizes else [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(args.variants)]
     started, cpu = time.perf_counter(), time.process_time()
     prepare_output(out, job)
     for number in range(args.jobs):
         shard = Shard(number, args.jobs)
         writer = IndexWriter(job, args.scenes, shard.numbers(args.scenes, args.scenes_per_shard), shard)
         for index in shard.indices(args.scenes, args.scenes_per_shard):
-            # Distinct, reproducible digests and plausible sizes (a 512 px scene: MBs per stack).
+            # Distinct, reproducible digests; the real scene's sizes (else MBs, as at 512 px).
             seed = hashlib.sha256(index.to_bytes(8, "little")).digest()
             files = {name: {"sha256": hashlib.sha256(seed + name.encode()).hexdigest(),
-                            "bytes": 1_000_000 + (seed[k] << 12) + k} for k, name in enumerate(names)}
+                            "bytes": sizes[name] if sizes else 1_000_000 + (seed[k] << 12) + k}
+                     for k, name in enumerate(names)}
             writer.add({"index": index, "dir": scene_dir(index), "files": files})
         writer.finish([])
         if number % max(1, args.jobs // 10) == 0:
