@@ -88,7 +88,7 @@ class BuildSummary:
     failures: dict = field(default_factory=dict)   # index -> SceneFailure
     stage_seconds: dict = field(default_factory=dict)  # stage -> total seconds over built scenes
     wall_seconds: float = 0.0
-    manifest: str = ""  # the root index.json, or the job record of a --shard job
+    index_file: str = ""  # the root index.json, or the job record of a --shard job
 
     @property
     def scene_seconds(self) -> float:
@@ -117,7 +117,7 @@ class BuildSummary:
         for index, failure in sorted(self.failures.items()):
             lines.append(f"FAILED scene {index}: {failure.error}")
         if self.failures:
-            lines.append(f"tracebacks are in {self.manifest}; rerun the same command to retry the "
+            lines.append(f"tracebacks are in {self.index_file}; rerun the same command to retry the "
                          "failed scenes (finished ones are kept)")
         return "\n".join(lines)
 
@@ -168,7 +168,7 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
     finally:
         bar.close()
     failures = [failure.to_dict(index) for index, failure in sorted(summary.failures.items())]
-    summary.manifest = str(index_writer.finish(failures))
+    summary.index_file = str(index_writer.finish(failures))
     summary.wall_seconds = time.perf_counter() - start
     return summary
 
