@@ -131,6 +131,7 @@ def test_two_workers_and_sigkill_at_random_moments_give_identical_bytes(referenc
         assert not (out / "index.json").exists(), f"kill at {kill_point} files landed after the end"
     run_and_watch(command, out)
     assert digests(out) == digests(reference), f"kill points {kill_points}"
+    assert verify_dataset(out).ok
     assert not list(out.rglob(".tmp-*"))
 
 

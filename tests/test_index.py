@@ -184,6 +184,15 @@ def test_verify_reports_a_damaged_or_missing_shard_file(per_scene, tmp_path, cap
     assert digests(out) == digests(per_scene)
 
 
+def test_verify_does_not_follow_a_symbolic_link_out_of_the_dataset(per_scene, tmp_path, capsys):
+    out, outside = tmp_path / "linked", tmp_path / "outside"
+    shutil.copytree(per_scene, out)
+    shutil.move(out / "scene_000001", outside)
+    (out / "scene_000001").symlink_to(outside)
+    assert main(["verify", str(out)]) == 1
+    assert "scene_000001/scene.exr: points outside the dataset" in capsys.readouterr().out
+
+
 def make_version_1(source, out):
     """Copy ``source`` and give it the version-1 layout: the old writer's manifest.json, no index,
     a dataset.json without the index layout (what bokeh-datagen wrote before the sharded index)."""

@@ -4,7 +4,8 @@ The root must agree with the dataset identity and cover every scene range
 [0, N); each shard file must have the size and sha256 the root records and
 hold what its range must (``datagen.dataset.index.decode_shard``: scene
 folders are ``scene_NNNNNN`` of their index and file names plain names, so
-nothing outside the dataset is ever read). Then, for every scene the shard
+nothing outside the dataset is ever read, nor followed through a symbolic
+link). Then, for every scene the shard
 lists: it holds its sidecar, scene stack and one stack per variant, and
 every file exists (else *missing*), has the recorded size (shorter:
 *truncated*) and sha256 (else *corrupt*), and opens (EXR stacks are read
@@ -117,13 +118,17 @@ def verify_dataset(root: str | os.PathLike, shard: int | None = None, sample: in
 
 def _check_scene(root: Path, entry: dict, variants: int, files: bool, report: VerifyReport) -> None:
     folder = entry["dir"]
+    inside = root.resolve()
     for name in [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(variants)]:
         if name not in entry["files"]:
             _problem(report, folder, f"{folder}/{name}: not in the index")
     for name, recorded in sorted(entry["files"].items()):
         report.files += 1
         if files:
-            problem = _check_file(root / folder / name, recorded)
+            path = root / folder / name
+            # Names are plain and folders scene_NNNNNN, but a symbolic link could still lead out.
+            problem = ("points outside the dataset (a symbolic link); not read"
+                       if path.exists() and not path.resolve().is_relative_to(inside) else _check_file(path, recorded))
             if problem:
                 _problem(report, folder, f"{folder}/{name}: {problem}")
 
