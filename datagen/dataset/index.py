@@ -402,6 +402,7 @@ class DatasetIndex:
         self.failures = document.get("failures", [])
         self.shards = shards
         self.legacy = legacy
+        self._firsts = [info.first for info in shards]
         self._cumulative = [0]
         for info in shards:
             self._cumulative.append(self._cumulative[-1] + info.scenes)
@@ -442,7 +443,7 @@ class DatasetIndex:
         return self._table_or_error(info).indices[offset]
 
     def shard_of(self, index: int) -> ShardInfo | None:
-        number = bisect.bisect_right([info.first for info in self.shards], index) - 1
+        number = bisect.bisect_right(self._firsts, index) - 1
         if number >= 0 and index < self.shards[number].stop:
             return self.shards[number]
         return None
