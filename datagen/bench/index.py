@@ -137,7 +137,9 @@ class IndexResult:
                 f"shards written by {self.jobs} `--shard i/n` jobs through the build's `IndexWriter`; no images. "
                 f"Index: {self.index_bytes / 1e9:.3g} GB ({per_scene:.0f} bytes per scene), root "
                 f"`index.json` {self.root_bytes / 1e3:.4g} kB. Merge, verify and the loader run in child "
-                f"processes (peak memory is the child's VmHWM). Open and one entry: {len(self.open_ms)} random "
+                f"processes: wall s is the step's own; CPU s is the child's and its worker processes' "
+                f"(merge checks shards in {os.cpu_count()} processes), interpreter start-up included; "
+                f"peak memory is the child's VmHWM (each merge worker holds one shard, like verify). Open and one entry: {len(self.open_ms)} random "
                 f"scenes, each on a freshly opened index. The loader worker's resident memory after opening "
                 f"and locating 1000 random samples is {self.loader_rss_mb:.1f} MB, of which "
                 f"{self.loader_growth_mb:.2f} MB over the interpreter with the loader imported. 1-minute "
@@ -241,10 +243,11 @@ def _write_synthetic(args, out: Path, sizes: dict | None, progress) -> Timing:
         shard = Shard(number, args.jobs)
         writer = IndexWriter(job, args.scenes, shard.numbers(args.scenes, args.scenes_per_shard), shard)
         for index in shard.indices(args.scenes, args.scenes_per_shard):
-            # Distinct, reproducible digests; the real scene's sizes (else MBs, as at 512 px).
-            seed = hashlib.sha256(index.to_bytes(8, "little")).digest()
-            files = {name: {"sha256": hashlib.sha256(seed + name.encode()).hexdigest(),
-                            "bytes": sizes[name] if sizes else 1_000_000 + (seed[k] << 12) + k}
+            # Distinct, reproducible digests (one sha256 per scene, rotated per file); the real
+            # scene's sizes (else MBs, as at 512 px).
+            digest = hashlib.sha256(index.to_bytes(8, "little")).hexdigest()
+            files = {name: {"sha256": digest[k:] + digest[:k],
+                            "bytes": sizes[name] if sizes else 1_000_000 + 4096 * k}
                      for k, name in enumerate(names)}
             writer.add({"index": index, "dir": scene_dir(index), "files": files})
         writer.finish([])
@@ -261,35 +264,37 @@ def vm(key):
     for line in open("/proc/self/status"):
         if line.startswith(key):
             return int(line.split()[1]) / 1024
-def cpu():
-    # This process and its finished worker processes (merge checks shards in a pool).
-    children = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.process_time() + children.ru_utime + children.ru_stime
-def peak():
-    return max(vm("VmHWM"), resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)
 """
 
 
 def _run_child(code: str, out: Path) -> dict:
+    """The child's last stdout line (JSON), plus ``total_cpu``: CPU seconds of the child and of
+    every process under it (merge's pool workers belong to a forkserver, not to the child),
+    interpreter start-up and imports included."""
+    import resource
+
     import datagen
 
     env = {**os.environ, "PYTHONPATH": str(Path(datagen.__file__).resolve().parents[1])}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run([sys.executable, "-c", _CHILD + code, str(out)], capture_output=True, text=True,
                           env=env, check=False)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise RuntimeError(f"bench child failed: {done.stderr.strip()[-2000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    result["total_cpu"] = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    return result
 
 
 def _child(out: Path, body: str) -> Timing:
-    """Run ``body`` (with ``root``) in a child process: wall and CPU seconds (its worker processes'
-    included) and peak resident memory (of the child, or of its largest worker process)."""
+    """Run ``body`` (with ``root``) in a child process: its wall seconds, the CPU seconds of the
+    child and its worker processes (start-up included) and the child's peak resident memory."""
     code = ("import datagen.pipeline.shard, datagen.dataset.integrity\n"
-            "started, cpu0 = time.perf_counter(), cpu()\n" + body +
-            "\nprint(json.dumps({'wall': time.perf_counter() - started, 'cpu': cpu() - cpu0,"
-            " 'peak': peak()}))")
+            "started = time.perf_counter()\n" + body +
+            "\nprint(json.dumps({'wall': time.perf_counter() - started, 'peak': vm('VmHWM')}))")
     result = _run_child(code, out)
-    return Timing(result["wall"], result["cpu"], result["peak"])
+    return Timing(result["wall"], result["total_cpu"], result["peak"])
 
 
 def _loader_child(out: Path, args) -> dict:

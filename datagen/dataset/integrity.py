@@ -108,12 +108,26 @@ def verify_dataset(root: str | os.PathLike, shard: int | None = None, sample: in
         if unlisted:
             _problem(report, f"scenes {first}-{stop - 1}",
                      f"{info.file}: {len(unlisted)} scenes missing (not built yet), first {unlisted[0]}")
+        if not files and chosen is None and _every_scene_lists(table, index.variants_per_scene):
+            # The index alone, and every scene has its files: count by columns, not per scene.
+            report.scenes += len(table.indices)
+            report.files += table.file_count
+            continue
         for position, scene in enumerate(table.indices):
             if chosen is not None and scene not in chosen[number]:
                 continue
             report.scenes += 1
             _check_scene(root, table.entry(position), index.variants_per_scene, files, report)
     return report
+
+
+def _every_scene_lists(table, variants: int) -> bool:
+    """True when every scene of ``table`` lists its sidecar, scene stack and each variant stack."""
+    for name in [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(variants)]:
+        columns = table.files.get(name)
+        if not columns or any(None in columns.get(key, [None]) for key in ("sha256", "bytes")):
+            return False
+    return True
 
 
 def _check_scene(root: Path, entry: dict, variants: int, files: bool, report: VerifyReport) -> None:
