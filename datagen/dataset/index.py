@@ -380,7 +380,7 @@ def check_shard_list(shards: list, scenes_per_shard: int, scenes_requested: int)
         number = info.first // scenes_per_shard
         if (info.first, info.stop) != shard_range(number, scenes_per_shard, scenes_requested):
             raise IndexFileError(f"lists a shard [{info.first}, {info.stop}) that is not a range of "
-                              f"{scenes_per_shard} scenes of a {scenes_requested}-scene dataset")
+                                 f"{scenes_per_shard} scenes of a {scenes_requested}-scene dataset")
         numbers.append(number)
     if numbers != sorted(set(numbers)):
         raise IndexFileError("lists shards out of order or twice")
@@ -489,8 +489,10 @@ def open_index(root: str | os.PathLike) -> DatasetIndex:
         if (type(size) is not int or size < 1 or not isinstance(counts, dict)
                 or type(counts.get("scenes_requested")) is not int or type(counts.get("variants_per_scene")) is not int
                 or not isinstance(document.get("identity"), dict) or not isinstance(document.get("shards"), list)
-                or not isinstance(document.get("failures", []), list)):
-            raise IndexFileError("lacks its identity, scenes_per_shard, counts or shard list")
+                or not isinstance(document.get("failures", []), list)
+                or not all(isinstance(failure, dict) and type(failure.get("index")) is int
+                           for failure in document.get("failures", []))):
+            raise IndexFileError("lacks its identity, scenes_per_shard, counts, shard list or failures")
         shards = check_shard_list(document["shards"], size, counts["scenes_requested"])
     except IndexFileError as exc:
         raise UserError(f"{path} {exc}; it is corrupt: rerun datagen build with the same arguments "
@@ -531,5 +533,6 @@ def _open_legacy(root: Path) -> DatasetIndex:
               "scenes_per_shard": max(stop, 1),
               "counts": {"scenes": len(records), "scenes_requested": stop,
                          "variants_per_scene": int(counts.get("variants_per_scene", 0)), "files": files},
-              "failures": document.get("failures", [])}
+              "failures": [failure for failure in document.get("failures", []) if isinstance(failure, dict)]
+              if isinstance(document.get("failures"), list) else []}
     return DatasetIndex(root, opened, [info] if records else [], legacy={0: table})

@@ -87,7 +87,7 @@ def verify_dataset(root: str | os.PathLike, shard: int | None = None, sample: in
     if shard is None and sample is None:
         _check_identity(root, index, report)
         for failure in index.failures:
-            where = scene_dir(failure["index"]) if isinstance(failure.get("index"), int) else "?"
+            where = scene_dir(failure["index"]) if type(failure.get("index")) is int else "?"
             _problem(report, where, f"{where}: missing, the build failed: {failure.get('error', '?')}")
     failed = {failure.get("index") for failure in index.failures}
     for number in numbers:
