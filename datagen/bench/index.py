@@ -269,8 +269,7 @@ def vm(key):
 
 def _run_child(code: str, out: Path) -> dict:
     """The child's last stdout line (JSON), plus ``total_cpu``: CPU seconds of the child and of
-    every process under it (merge's pool workers belong to a forkserver, not to the child),
-    interpreter start-up and imports included."""
+    the worker processes it waited for (merge's pool), interpreter start-up and imports included."""
     import resource
 
     import datagen

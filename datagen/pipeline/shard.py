@@ -216,7 +216,9 @@ def _check_shard_files(out: Path, owned: list) -> None:
         pool = None
     else:
         workers = max(1, min(os.cpu_count() or 1, MAX_MERGE_PROCESSES))
-        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+        # spawn: the workers are this process's own children (waited for, their CPU time counted
+        # in its rusage), and nothing is forked from a process that may hold threads.
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
         problems = pool.map(check, infos, chunksize=4)
     try:
         for (job, info), problem in zip(owned, problems):
