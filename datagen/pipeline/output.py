@@ -59,12 +59,15 @@ def with_index_layout(job):
         raise UserError(f"index shard size {size!r}: use --index-shard-size N with N >= 1 scenes")
     return dataclasses.replace(job, scenes_per_shard=size)
 
+
 def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -> int:
     """Create ``out`` or check it holds this job's dataset; clear leftover temporaries.
 
     Returns how many ``.tmp-*`` files a killed writer had left (0 with
     ``remove_leftovers=False``: shards sharing ``out`` clear only their own
     scene folders). Raises UserError if ``out`` holds another seed or recipe.
+    A new ``dataset.json`` records ``job.scenes_per_shard`` (resolve it with
+    ``with_index_layout`` first).
     """
     out = make_output_folder(out)
     path = out / IDENTITY_NAME
@@ -90,6 +93,7 @@ def prepare_output(out: str | os.PathLike, job, remove_leftovers: bool = True) -
     else:
         write_text_atomic(path, dumps({**wanted, **layout}))
     return remove_temporaries(out) if remove_leftovers else 0
+
 
 class IndexWriter:
     """Writes a build's index as it goes: each shard file once its range is complete, then the root.
