@@ -529,7 +529,8 @@ def _open_legacy(root: Path) -> DatasetIndex:
     counts = document.get("counts", {})
     files = sum(len(record["files"]) for record in records.values())
     info = ShardInfo(0, max(stop, 1), len(records), files, "0" * 64, 0)
-    opened = {"identity": {key: document.get(key) for key in ("format", "version", "seed", "recipe", "software")},
+    opened = {"identity": {key: value for key, value in document.items()
+                           if key not in ("counts", "scenes", "files", "failures")},
               "scenes_per_shard": max(stop, 1),
               "counts": {"scenes": len(records), "scenes_requested": stop,
                          "variants_per_scene": int(counts.get("variants_per_scene", 0)), "files": files},

@@ -224,7 +224,7 @@ def migrate_legacy_manifest(out: str | os.PathLike) -> tuple[Path, int]:
     if not (out / IDENTITY_NAME).is_file():
         raise UserError(f"{out / IDENTITY_NAME} not found: the dataset has no identity; it cannot be migrated")
     stored = read_json(out / IDENTITY_NAME, "dataset identity")
-    dataset_identity = {key: stored.get(key) for key in ("format", "version", "seed", "recipe", "software")}
+    dataset_identity = {key: value for key, value in stored.items() if key != "index"}
     if dataset_identity != index.identity:
         raise UserError(f"{out / IDENTITY_NAME} and {LEGACY_MANIFEST_NAME} disagree on the dataset identity; "
                         "the folder mixes datasets: rebuild it")

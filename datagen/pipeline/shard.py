@@ -165,10 +165,11 @@ def _read_job(path: Path, size: int) -> _JobRecord:
 
 
 def _check_identity(job: _JobRecord, wanted: dict, out: Path) -> None:
-    for key in ("format", "version", "seed", "recipe", "software"):
-        got = job.document.get("identity", {}).get(key) if isinstance(job.document.get("identity"), dict) else None
+    got_identity = job.document.get("identity") if isinstance(job.document.get("identity"), dict) else {}
+    for key in ("format", "version", "seed", "recipe", "software", "assets"):
+        got = got_identity.get(key)
         if got != wanted.get(key):
-            detail = "" if key == "recipe" else f" ({got}, not {wanted.get(key)})"
+            detail = "" if key in ("recipe", "assets") else f" ({got}, not {wanted.get(key)})"
             raise UserError(f"shard {job.shard} ({job.path.name}) was built with another {key} "
                             f"than {out / IDENTITY_NAME}{detail}: the shards are mismatched; rebuild "
                             "that shard with the dataset's --seed and recipe")
