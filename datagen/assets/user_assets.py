@@ -42,7 +42,7 @@ import numpy as np
 
 from datagen.assets.image_header import ImageHeader, read_header
 from datagen.assets.palette import srgb_to_linear
-from datagen.dataset.manifest import file_sha256
+from datagen.dataset.index import file_sha256
 from datagen.errors import UserError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
