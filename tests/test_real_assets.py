@@ -14,6 +14,8 @@ from datagen.assets.image_header import read_header
 from datagen.assets.photos import PHOTOGRAPHS, load_photograph
 from datagen.assets.user_assets import decode
 from datagen.cli import main
+from datagen.dataset.index import open_index
+from datagen.dataset.layout import scene_dir
 from datagen.errors import UserError
 from test_assets import srgb_decoded
 
@@ -74,11 +76,11 @@ def test_build_from_skimage_pngs_records_every_file_and_each_layers_source(tmp_p
     expected = {role: {path.name: hashlib.sha256(path.read_bytes()).hexdigest() for path in sorted(folder.iterdir())}
                 for role, folder in zip(("backgrounds", "foregrounds"), folders)}
     assert identity["assets"] == expected
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["counts"]["scenes"] == 8
+    index = open_index(out)
+    assert index.scenes == 8
     used = set()
-    for scene in manifest["scenes"]:
-        sidecar = json.loads((out / scene["dir"] / "scene.json").read_text())
+    for position in range(index.scenes):
+        sidecar = json.loads((out / scene_dir(index.scene_at(position)) / "scene.json").read_text())
         for layer in sidecar["layers"]:
             source = layer["source"]
             role = "backgrounds" if layer["name"].startswith("background") else "foregrounds"
@@ -91,8 +93,9 @@ def test_build_from_skimage_pngs_records_every_file_and_each_layers_source(tmp_p
 def test_real_asset_builds_are_byte_identical_across_worker_counts(tmp_path, folders):
     assert build(tmp_path / "one", folders, workers=1, extra=["--set", "scene.n_foregrounds=2"]) == 0
     assert build(tmp_path / "two", folders, workers=2, extra=["--set", "scene.n_foregrounds=2"]) == 0
-    files = [json.loads((tmp_path / name / "manifest.json").read_text())["files"] for name in ("one", "two")]
-    assert files[0] == files[1] and len(files[0]) == 8 * 3  # scene.exr, variant_00.exr, scene.json per scene
+    roots = [(tmp_path / name / "index.json").read_bytes() for name in ("one", "two")]
+    # The root holds each index shard's sha256, and each shard every data file's.
+    assert roots[0] == roots[1] and open_index(tmp_path / "one").counts["files"] == 8 * 3  # scene.exr, variant_00.exr, scene.json per scene
     assert (tmp_path / "one" / "dataset.json").read_bytes() == (tmp_path / "two" / "dataset.json").read_bytes()
 
 
