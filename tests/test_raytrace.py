@@ -204,17 +204,3 @@ def test_refinement_shares_rays_in_proportion_to_display_noise():
     # One-ray (exact) pixels are never refined.
     samples[:, :5] = 1
     assert np.all(refined_samples(sums, samples, gamma=1.0)[:, :5] == 1)
-
-
-def test_grid_baseline_in_focus_is_exact_and_uncovered_pixels_are_zero_not_nan():
-    from renderers.baseline_grid import MPIB_GRID_SIZES, render_grid
-    scene = textured_scene()
-    np.testing.assert_array_equal(render_grid(scene, Lens(K=0.0, focus_disparity=0.5), 5),
-                                  composite_all_in_focus(scene).linear)
-    sparse = Scene(20, 20, (constant_layer(4, 4, (1, 1, 1), 1.0, (2, 2), (0, 0, 0.9)),))
-    image = render_grid(sparse, Lens(K=5.0, focus_disparity=0.5), MPIB_GRID_SIZES[0])
-    assert np.isfinite(image).all() and image[15:, 15:].max() == 0.0
-    # On a blurred scene it agrees with the tracer up to its own grid error.
-    lens = Lens(K=8.0, focus_disparity=0.5)
-    traced = render(scene, lens, RayBudget(quality=1.0)).linear
-    assert np.sqrt(np.mean((render_grid(scene, lens, 21) - traced) ** 2)) < 0.03

@@ -26,11 +26,12 @@ def test_render_writes_linear_exr_and_display_png(tmp_path, capsys):
     assert channels["bokeh"].shape == (24, 24, 3) and channels["error_estimate"].shape == (24, 24)
     assert np.isfinite(channels["bokeh"]).all() and channels["bokeh"].max() > 1.0  # HDR kept
     assert '"plan"' in attributes["render_info"] and (tmp_path / "out" / "bokeh.png").exists()
-    # Lens overrides: K = 0 gives exactly the in-focus composite; the grid baseline too.
-    for renderer in ("raytrace", "grid"):
-        assert main(["render", str(path), "--out", str(out), "--renderer", renderer, "--K", "0"]) == 0
+    # Lens overrides: K = 0 gives exactly the in-focus composite; the grid methods too.
+    for renderer in ("raytrace", "mpib", "grid-fair"):
+        assert main(["render", str(path), "--out", str(out), "--renderer", renderer, "--K", "0",
+                     "--grid-size", "5"]) == 0
         np.testing.assert_array_equal(read_exr(out)[0]["bokeh"], composite_all_in_focus(small_scene()).linear)
-    assert "grid" in capsys.readouterr().out
+    assert "grid-fair grid 5x5 (13 rays/pixel)" in capsys.readouterr().out
 
 
 def test_render_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys):
@@ -40,6 +41,9 @@ def test_render_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys):
     assert "--K and --focus" in capsys.readouterr().err
     assert main(["render", str(path), "--out", str(out), "--K", "5", "--focus", "0.5", "--quality", "-1"]) == 2
     assert "quality" in capsys.readouterr().err
+    assert main(["render", str(path), "--out", str(out), "--K", "5", "--focus", "0.5", "--renderer", "mpib",
+                 "--grid-size", "2"]) == 2
+    assert "samples per side = 2" in capsys.readouterr().err
     assert main(["render", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
     assert main(["render", str(path), "--out", str(tmp_path / "bokeh.png"), "--K", "5", "--focus", "0.5"]) == 2
     assert not list(tmp_path.glob("bokeh*"))

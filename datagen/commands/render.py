@@ -1,53 +1,31 @@
 """Render a scene file: linear EXR (bokeh RGB, alpha, error estimate) plus a display PNG.
 
-    datagen render SCENE.json --renderer raytrace|grid|mitsuba --out bokeh.exr [--quality Q] [--spp N]
-                   [--K K] [--focus D_F] [--gamma G] [--blades N] [--rotation PHI]
+    datagen render SCENE.json --renderer raytrace|mpib|grid-fair|mitsuba --out bokeh.exr [--quality Q]
+                   [--spp N] [--grid-size N] [--K K] [--focus D_F] [--gamma G] [--blades N] [--rotation PHI]
 
 The lens comes from the scene file; flags override its fields (a file with no
 lens needs at least --K and --focus). The EXR holds linear HDR light
 (premultiplied over black); the PNG beside it (same stem) is
 ``renderers.color.to_display(linear, gamma)`` clipped to 8 bits. The ray
-tracer's plan and statistics go into the EXR header as JSON.
+tracer's plan and statistics go into the EXR header as JSON. The renderers
+are the table ``datagen.render_adapters.RENDERERS``; the grid methods (mpib,
+grid-fair) write NaN where no ray met a layer, as MPIB does, and say how many
+such pixels there are (black in the PNG).
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
+
 from datagen.errors import UserError
 
 HELP = "render a scene file with a chosen renderer to linear EXR + display PNG"
 
 
-def _raytrace(scene, lens, args):
-    from renderers.raytrace import RayBudget, render
-    result = render(scene, lens, RayBudget(quality=args.quality, seed=args.seed))
-    channels = {"bokeh": result.linear, "alpha": result.alpha, "error_estimate": result.error_estimate}
-    info = {"plan": result.plan.to_dict(), "stats": result.stats}
-    return channels, info, f"{result.stats['seconds']['total']:.2f} s, " \
-                           f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel"
-
-
-def _grid(scene, lens, args):
-    from renderers.baseline_grid import render_grid
-    return {"bokeh": render_grid(scene, lens, args.grid_size)}, {"grid_size": args.grid_size}, \
-        f"grid {args.grid_size}x{args.grid_size}"
-
-
-def _mitsuba(scene, lens, args):
-    from datagen.verify.mitsuba_runtime import load_mitsuba
-    from renderers.mitsuba_ref import MitsubaBudget, render_mitsuba
-    result = render_mitsuba(scene, lens, MitsubaBudget(spp=args.spp, seed=args.seed), load_mitsuba()[0])
-    return {"bokeh": result.linear}, {"spp": args.spp, "variant": result.variant,
-                                     "layers_pushed": result.layers_pushed}, \
-        f"{result.seconds:.2f} s, {args.spp} spp, {result.variant}"
-
-
-#: Renderer name -> function(scene, lens, args) -> (EXR channels with "bokeh", header info, summary).
-RENDERERS = {"raytrace": _raytrace, "grid": _grid, "mitsuba": _mitsuba}
-
-
 def add_arguments(parser):
+    from datagen.render_adapters import RENDERERS
     from renderers.raytrace import DEFAULT_QUALITY
     parser.add_argument("scene", type=Path, help="scene JSON (docs/scene-format.md)")
     parser.add_argument("--out", type=Path, required=True, help="output .exr; the PNG goes beside it")
@@ -57,7 +35,8 @@ def add_arguments(parser):
                              f"second pass adds twice as many (default {DEFAULT_QUALITY})")
     parser.add_argument("--seed", type=int, default=0, help="sample seed (ray tracer, mitsuba)")
     parser.add_argument("--spp", type=int, default=1024, help="mitsuba: samples per pixel")
-    parser.add_argument("--grid-size", type=int, default=51, help="grid baseline: N x N aperture grid")
+    parser.add_argument("--grid-size", type=int, default=51,
+                        help="mpib, grid-fair: N x N aperture grid with end points (default 51, MPIB's)")
     parser.add_argument("--K", type=float, help="override lens K (px of blur per unit disparity)")
     parser.add_argument("--focus", type=float, help="override lens focus disparity d_f in [0, 1]")
     parser.add_argument("--gamma", type=float, help="override lens gamma (display transfer)")
@@ -82,6 +61,7 @@ def run(args) -> int:
     from datagen.io.exr import write_exr
     from datagen.io.png import write_png_atomic
     from datagen.io.scene_file import load_scene
+    from datagen.render_adapters import RENDERERS, RenderOptions
     from renderers.color import to_display
 
     if args.out.suffix.lower() != ".exr":
@@ -90,11 +70,13 @@ def run(args) -> int:
     lens = _lens(file_lens, args)
     scene.validate_for(lens)
     make_output_folder(args.out.parent)
-    channels, info, summary = RENDERERS[args.renderer](scene, lens, args)
+    options = RenderOptions(quality=args.quality, seed=args.seed, spp=args.spp, samples_per_side=args.grid_size)
+    output = RENDERERS[args.renderer](scene, lens, options)
     attributes = {"renderer": args.renderer, "lens": json.dumps(lens.to_dict()),
-                  "render_info": json.dumps(info, sort_keys=True)}
-    write_exr(args.out, channels, attributes)
+                  "render_info": json.dumps(output.info, sort_keys=True)}
+    write_exr(args.out, output.channels, attributes)
     png = args.out.with_suffix(".png")
-    write_png_atomic(png, to_display(channels["bokeh"], lens.gamma))
-    print(f"{args.renderer}: {args.out} and {png} ({scene.width}x{scene.height}, {summary})")
+    # NaN (a grid pixel no ray covered) shows black; the EXR keeps it.
+    write_png_atomic(png, np.nan_to_num(to_display(output.channels["bokeh"], lens.gamma), nan=0.0))
+    print(f"{args.renderer}: {args.out} and {png} ({scene.width}x{scene.height}, {output.summary})")
     return 0
