@@ -1,4 +1,4 @@
-"""datagen bench accuracy: a tiny run end to end (ours, grid, Alg. 2; Mitsuba skipped for time)."""
+"""datagen bench accuracy: a tiny run end to end (ours, grid-fair, Alg. 2; Mitsuba skipped for time)."""
 import math
 from dataclasses import replace
 
@@ -11,7 +11,7 @@ from datagen.bench.accuracy import (SCENE_LADDER, AccuracyConfig, benchmark_scen
 from datagen.bench.accuracy_report import write_report
 from datagen.metrics import depth_edge_region, error_metrics
 from datagen.cli import main
-from renderers.baseline_grid import render_grid
+from renderers.baselines import render_grid_fair
 from renderers.scene import Layer, Lens, Scene
 
 LOW, HIGH = 0.25, 4.0
@@ -44,11 +44,12 @@ def test_every_method_ran_and_numbers_are_finite(tiny_run):
     results, _, _ = tiny_run
     for result in results:
         methods = {m.method for m in result.measurements}
-        assert methods == {"ours", "grid", "classical"}
+        assert methods == {"ours", "grid-fair", "classical"}
+        assert result.mpib_check.max_abs_difference < 1e-5 and result.mpib_check.nan_pixels == 0
         assert math.isfinite(result.reference.estimated_psnr)
         for m in result.measurements:
             e = m.errors
-            assert m.seconds > 0
+            assert m.seconds > 0 and m.cpu_seconds > 0
             assert all(math.isfinite(v) for v in (e.psnr, e.rmse, e.ssim, e.max_abs))
             assert 0.0 <= e.max_abs <= 1.0 and -1.0 <= e.ssim <= 1.0
             for region in (e.psnr_edges, e.psnr_smooth):
@@ -58,7 +59,7 @@ def test_every_method_ran_and_numbers_are_finite(tiny_run):
 def test_error_falls_as_the_budget_grows(tiny_run):
     results, _, _ = tiny_run
     for result in results:
-        for method in ("ours", "grid"):
+        for method in ("ours", "grid-fair"):
             rows = sorted((m for m in result.measurements if m.method == method), key=lambda m: m.budget)
             assert rows[-1].errors.psnr > rows[0].errors.psnr + 1.0, (result.bench.spec.name, method)
             assert rows[-1].errors.rmse < rows[0].errors.rmse
@@ -96,8 +97,8 @@ def test_row_band_renders_the_same_rows_as_the_full_frame():
     scene = Scene(24, 24, (Layer(rgba, (-2, -3), (0.0, 0.0, 0.9)),
                            Layer(background, (-10, -10), (0.002, 0.004, 0.3))))
     lens = Lens(K=6.0, focus_disparity=0.5)
-    full = render_grid(scene, lens, 7)
-    band = render_grid(row_band(scene, 9, 5), lens, 7)
+    full = render_grid_fair(scene, lens, 7).linear
+    band = render_grid_fair(row_band(scene, 9, 5), lens, 7).linear
     np.testing.assert_allclose(band, full[9:14], atol=1e-6)
 
 
@@ -124,3 +125,21 @@ def test_region_psnr_splits_the_error():
 def test_cli_refuses_a_scene_count_outside_the_ladder(capsys):
     assert main(["bench", "accuracy", "--scenes", "9", "--no-mitsuba"]) == 2
     assert "--scenes 9" in capsys.readouterr().err
+
+
+def test_cli_writes_the_report_where_told(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    args = ["bench", "accuracy", "--size", "24", "--scenes", "1", "--quality-factors", "0.5,2",
+            "--reference-factor", "4", "--reference-psnr", "0", "--grid-sizes", "3,5", "--no-mitsuba"]
+    assert main(args) == 0
+    text = (tmp_path / "accuracy.md").read_text()
+    assert "datagen bench accuracy --size 24 --scenes 1" in text and "grid-fair" in text
+    assert (tmp_path / "accuracy" / "error_vs_time.png").exists()
+    docs = tmp_path / "docs"
+    assert main([*args, "--docs", str(docs)]) == 0
+    assert (docs / "accuracy.md").exists() and (docs / "accuracy" / "error_maps.png").exists()
+
+
+def test_cli_refuses_a_grid_without_its_end_points(capsys):
+    assert main(["bench", "accuracy", "--grid-sizes", "2,5", "--no-mitsuba"]) == 2
+    assert "--grid-sizes" in capsys.readouterr().err

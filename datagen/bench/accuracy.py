@@ -1,6 +1,9 @@
-"""The accuracy experiment: error against a converged reference, and the wall time it cost.
+"""The accuracy experiment: error against a converged reference, and the wall and CPU time it cost.
 
-Pure measurement: no files, no Markdown (``accuracy_report`` writes those).
+``datagen bench accuracy`` (``datagen.commands.bench_accuracy``) runs
+``measure``; the ``AccuracyResult`` it returns renders its report and plots
+(``datagen.bench.accuracy_report``), which the command writes to
+``./accuracy.md`` + ``./accuracy/`` or ``DIR/accuracy.md`` with ``--docs DIR``.
 
 Scenes. ``SCENE_LADDER`` spans easy to hard, all from the Sec. 3 sampler
 (``datagen.sampler``) with the bundled asset library: a small blur with a
@@ -13,16 +16,22 @@ Reference. Our ray tracer (``renderers.raytrace``) with its own seed, from
 implies ``reference_psnr`` (``converged_reference``); that estimate is
 reported (``ReferenceInfo``).
 
-Methods, each at a ladder of budgets, each timed by wall clock after a
-warm-up call on the same scene (numba / Dr.Jit compilation is outside the
-clock; Mitsuba's per-scene export is inside it, as a user pays it):
+Methods, each at a ladder of budgets, each timed by wall clock and by the
+process's CPU time (all threads) after a warm-up call on the same scene
+(numba / Dr.Jit compilation is outside the clock; Mitsuba's per-scene
+export is inside it, as a user pays it):
 
 * ``ours``: the ray tracer at ``quality_factors x DEFAULT_QUALITY``.
-* ``grid``: the fixed-grid baseline (``renderers.baseline_grid``). Its cost
-  is the same for every pixel (every grid ray through every layer, no
-  culling), so a grid predicted to take longer than ``grid_seconds_limit``
-  renders only a centred band of rows; its time is then extrapolated to the
-  frame (``Measurement.extrapolated``) and its error is measured on that band.
+* ``grid-fair``: MPIB's fixed-grid method written for speed
+  (``renderers.baselines.grid_fair``), the speed baseline, at
+  ``grid_sizes`` points per side. A grid predicted (from the previous size's
+  seconds per ray) to take longer than ``grid_seconds_limit`` renders only a
+  centred band of rows; its times are then scaled to the frame
+  (``Measurement.extrapolated``; per-tile culling makes the cost vary a
+  little across the frame, so the scaled time is an estimate) and its error
+  is measured on that band. On every scene the faithful port
+  (``renderers.baselines.mpib``) renders a band of rows at the smallest
+  grid too, and ``MpibCheck`` records how far grid-fair's image is from it.
 * ``mitsuba``: Mitsuba 3 (``renderers.mitsuba_ref``) at ``mitsuba_spp``;
   circular apertures only (Mitsuba's thin lens samples a disc).
 * ``classical``: Alg. 2 (``renderers.scatter.scatter_render``) on the
@@ -35,10 +44,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from datagen.metrics import ErrorMetrics, depth_edge_region, display_clipped, error_metrics, psnr_from_mse
+
+HELP = "error vs time (wall and CPU) for ours, grid-fair (MPIB's method), Mitsuba 3 and Alg. 2; report + plots"
+#: The report's file name (in the current directory or --docs DIR); its plots go into the folder of its stem.
+REPORT = "accuracy.md"
 
 
 @dataclass(frozen=True)
@@ -76,15 +90,15 @@ class AccuracyConfig:
     """size: frame px (square); scenes: how many of ``SCENE_LADDER``;
     quality_factors, reference_factor: x ``DEFAULT_QUALITY`` (the reference's starting point);
     reference_psnr, reference_seconds_limit: when the reference's doubling stops (``converged_reference``);
-    grid_sizes: points per side;
-    grid_seconds_limit: predicted seconds above which a grid renders a band of rows;
+    grid_sizes: grid-fair's points per side (MPIB's grid, end points included);
+    grid_seconds_limit: predicted wall seconds above which a grid renders a band of rows;
     mitsuba_spp: samples per pixel (empty: Mitsuba skipped)."""
 
     size: int = 512
     scenes: int = 3
-    quality_factors: tuple[float, ...] = (0.125, 0.25, 0.5, 1.0, 2.0)
+    quality_factors: tuple[float, ...] = (0.0625, 0.125, 0.25, 0.5, 1.0, 2.0)
     reference_factor: float = 8.0
-    grid_sizes: tuple[int, ...] = (5, 9, 15, 21, 31, 51, 101)
+    grid_sizes: tuple[int, ...] = (5, 7, 9, 11, 15, 21, 31, 51)
     reference_psnr: float = 60.0
     reference_seconds_limit: float = 400.0
     grid_seconds_limit: float = 40.0
@@ -124,8 +138,9 @@ class Measurement:
     """One render of one method at one budget, and its errors against the reference.
 
     budget: the method's own knob (quality, grid points per side, spp; 0 for classical).
+    seconds, cpu_seconds: wall clock, and CPU time of the process over all its threads.
     samples_per_pixel: rays per pixel (mean for ours; grid points inside the aperture).
-    extrapolated: seconds scaled up from a band of ``rows_rendered`` rows.
+    extrapolated: both times scaled up from a band of ``rows_rendered`` rows.
     phases: the ray tracer's own seconds per phase (plan, pilot, refine), ours only.
     """
 
@@ -134,11 +149,23 @@ class Measurement:
     budget: float
     label: str
     seconds: float
+    cpu_seconds: float
     samples_per_pixel: float | None
     errors: ErrorMetrics
     extrapolated: bool = False
     rows_rendered: int | None = None
     phases: dict | None = None
+
+
+@dataclass(frozen=True)
+class MpibCheck:
+    """grid-fair against the faithful MPIB port on ``rows`` centred rows at ``samples_per_side``:
+    the largest |difference| of any linear channel, and pixels NaN (no hit) in either."""
+
+    samples_per_side: int
+    rows: int
+    max_abs_difference: float
+    nan_pixels: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,6 +180,7 @@ class SceneResult:
     reference_display: np.ndarray
     #: measurement label -> |display error| (H, W), max over RGB: ours at three rungs, and Alg. 2.
     error_maps: dict
+    mpib_check: MpibCheck | None = None
 
 
 def benchmark_scene(spec: SceneSpec, size: int, library) -> BenchmarkScene:
@@ -168,6 +196,118 @@ def benchmark_scene(spec: SceneSpec, size: int, library) -> BenchmarkScene:
                 aperture=Aperture(spec.blades, spec.rotation))
     families = tuple(item["family"] for item in sampled.metadata["foregrounds"])
     return BenchmarkScene(spec, sampled.scene, lens, sampled.composite.linear, disparity, families)
+
+
+def _factors(text: str) -> tuple[float, ...]:
+    return tuple(float(item) for item in text.split(","))
+
+
+def _integers(text: str) -> tuple[int, ...]:
+    return tuple(int(item) for item in text.split(",") if item)
+
+
+def add_arguments(parser):
+    defaults = AccuracyConfig()
+
+    def joined(values):
+        return ",".join(f"{value:g}" for value in values)
+    parser.add_argument("--size", type=int, default=defaults.size, help=f"frame width = height, px (default {defaults.size})")
+    parser.add_argument("--scenes", type=int, default=defaults.scenes,
+                        help=f"how many scenes of the easy-to-hard ladder (1-{len(SCENE_LADDER)})")
+    parser.add_argument("--quality-factors", type=_factors, default=defaults.quality_factors,
+                        help="ray-tracer ladder, comma-separated multiples of DEFAULT_QUALITY "
+                             f"(default {joined(defaults.quality_factors)})")
+    parser.add_argument("--reference-factor", type=float, default=defaults.reference_factor,
+                        help="the reference's starting quality, a multiple of DEFAULT_QUALITY "
+                             f"(default {defaults.reference_factor:g})")
+    parser.add_argument("--reference-psnr", type=float, default=defaults.reference_psnr,
+                        help="double the reference's quality until its own noise estimate implies this "
+                             f"PSNR (default {defaults.reference_psnr:g} dB)...")
+    parser.add_argument("--reference-seconds-limit", type=float, default=defaults.reference_seconds_limit,
+                        help=f"...or until one reference render takes this long (default {defaults.reference_seconds_limit:g} s)")
+    parser.add_argument("--grid-sizes", type=_integers, default=defaults.grid_sizes,
+                        help="grid-fair points per side, comma-separated, each >= 3 "
+                             f"(default {joined(defaults.grid_sizes)}; MPIB uses 51, its demo 101)")
+    parser.add_argument("--grid-seconds-limit", type=float, default=defaults.grid_seconds_limit,
+                        help="a grid render predicted to take longer renders a band of rows, "
+                             f"its time scaled to the frame (default {defaults.grid_seconds_limit:g} s)")
+    parser.add_argument("--mitsuba-spp", type=_integers, default=defaults.mitsuba_spp,
+                        help=f"Mitsuba samples per pixel, comma-separated (default {joined(defaults.mitsuba_spp)})")
+    parser.add_argument("--no-mitsuba", action="store_true", help="skip Mitsuba 3")
+
+
+def config_from_args(args) -> AccuracyConfig:
+    """The AccuracyConfig the flags ask for; bad values raise UserError."""
+    from datagen.errors import UserError
+
+    if not 1 <= args.scenes <= len(SCENE_LADDER):
+        raise UserError(f"--scenes {args.scenes}: choose 1 to {len(SCENE_LADDER)} scenes of the ladder")
+    if args.size < 16:
+        raise UserError(f"--size {args.size}: use at least 16 px (SSIM needs a 7x7 window and grid bands 16 rows)")
+    if not args.quality_factors or min(args.quality_factors) <= 0 \
+            or max(args.quality_factors) >= args.reference_factor:
+        raise UserError("--quality-factors must be > 0 and below --reference-factor "
+                        f"({args.reference_factor:g}), or the reference is no reference")
+    if not args.grid_sizes or min(args.grid_sizes) < 3:
+        raise UserError(f"--grid-sizes {args.grid_sizes}: give one or more sizes >= 3 "
+                        "(MPIB's grid spans [-1, 1] with its end points)")
+    config = AccuracyConfig(
+        size=args.size, scenes=args.scenes, quality_factors=tuple(args.quality_factors),
+        reference_factor=args.reference_factor, grid_sizes=tuple(args.grid_sizes),
+        reference_psnr=args.reference_psnr, reference_seconds_limit=args.reference_seconds_limit,
+        grid_seconds_limit=args.grid_seconds_limit, mitsuba_spp=() if args.no_mitsuba else tuple(args.mitsuba_spp),
+        seed=AccuracyConfig.seed)
+    if config.mitsuba_spp:
+        try:
+            from datagen.verify.mitsuba_runtime import load_mitsuba
+            load_mitsuba(None)
+        except ImportError as exc:
+            raise UserError(f"Mitsuba 3 is not usable ({exc}); install the mitsuba extra or pass --no-mitsuba")
+    return config
+
+
+def command_line(config: AccuracyConfig) -> str:
+    """The command with every setting spelt out, for the report's first line."""
+    def joined(values):
+        return ",".join(f"{value:g}" for value in values)
+    return (f"datagen bench accuracy --size {config.size} --scenes {config.scenes} "
+            f"--quality-factors {joined(config.quality_factors)} --reference-factor {config.reference_factor:g} "
+            f"--reference-psnr {config.reference_psnr:g} --reference-seconds-limit {config.reference_seconds_limit:g} "
+            f"--grid-sizes {joined(config.grid_sizes)} --grid-seconds-limit {config.grid_seconds_limit:g} "
+            + (f"--mitsuba-spp {joined(config.mitsuba_spp)}" if config.mitsuba_spp else "--no-mitsuba"))
+
+
+@dataclass(frozen=True, eq=False)
+class AccuracyResult:
+    """One run: its scenes' results, the command that ran it, the machine line and the 1-minute load
+    average at its start and end."""
+
+    results: list
+    command: str
+    machine: str
+    load_averages: tuple[float, float]
+
+    def markdown(self, plots_dir: str = "accuracy") -> str:
+        from datagen.bench.accuracy_report import report_markdown
+        return report_markdown(self.results, plots_dir, self.command, self.machine, self.load_averages)
+
+    def write(self, folder) -> Path:
+        """Write ``folder/accuracy.md`` and its plots into ``folder/accuracy/``; return the report's path."""
+        from datagen.bench.accuracy_report import write_report
+        return write_report(self.results, Path(folder) / Path(REPORT).stem, self.command, self.machine,
+                            self.load_averages)
+
+
+def measure(args, progress=lambda line: None) -> AccuracyResult:
+    """Run the experiment the flags describe (``add_arguments``)."""
+    import os
+
+    from datagen.bench.report import machine_line
+
+    config = config_from_args(args)
+    machine, load_at_start = machine_line(), os.getloadavg()[0]
+    results = run_accuracy(config, progress)
+    return AccuracyResult(results, command_line(config), machine, (load_at_start, os.getloadavg()[0]))
 
 
 def run_accuracy(config: AccuracyConfig, progress=lambda line: None) -> list[SceneResult]:
@@ -195,17 +335,17 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
         return measurement
 
     measurements, error_maps = [], {}
+    timer = Timer()
     factors = sorted(config.quality_factors)
     # The cheapest, middle and dearest rungs keep their error maps for the report.
     mapped = {factors[0], factors[len(factors) // 2], factors[-1]}
     for factor in factors:
-        clock = time.perf_counter()
-        result = render(scene, lens, RayBudget(quality=factor * DEFAULT_QUALITY, seed=config.seed))
-        seconds = time.perf_counter() - clock
+        with timer:
+            result = render(scene, lens, RayBudget(quality=factor * DEFAULT_QUALITY, seed=config.seed))
         shown = display_clipped(result.linear, lens.gamma)
         label = f"quality {factor * DEFAULT_QUALITY:g}"
         measurements.append(record(Measurement(
-            bench.spec.name, "ours", factor * DEFAULT_QUALITY, label, seconds,
+            bench.spec.name, "ours", factor * DEFAULT_QUALITY, label, timer.wall, timer.cpu,
             result.stats["samples_per_pixel"]["mean"], error_metrics(shown, truth, edges),
             phases=result.stats["seconds"])))
         if factor in mapped:
@@ -216,7 +356,22 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
     classical, classical_map = _measure_classical(bench, truth, edges)
     measurements.append(record(classical))
     error_maps[classical.label] = classical_map
-    return SceneResult(bench, reference_info, float(edges.mean()), tuple(measurements), truth, error_maps)
+    check = mpib_check(bench, min(config.grid_sizes)) if config.grid_sizes else None
+    if check is not None:
+        progress(f"{bench.spec.name}: {check}")
+    return SceneResult(bench, reference_info, float(edges.mean()), tuple(measurements), truth, error_maps, check)
+
+
+class Timer:
+    """``with timer:`` measures ``wall`` (perf_counter) and ``cpu`` (process_time: every thread) seconds."""
+
+    def __enter__(self):
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self._wall, time.process_time() - self._cpu
+        return False
 
 
 def converged_reference(scene, lens, config: AccuracyConfig):
@@ -250,30 +405,46 @@ def _estimated_psnr(linear, error_estimate, gamma) -> float:
 
 
 def measure_grid(bench: BenchmarkScene, truth, edges, config: AccuracyConfig):
-    """Yield a Measurement per grid size; a size predicted (from the previous size's cost per ray
-    and pixel) to exceed ``grid_seconds_limit`` renders a centred band of at least 16 rows."""
-    from renderers.baseline_grid import aperture_grid, render_grid
+    """Yield a grid-fair Measurement per grid size; a size predicted (from the previous size's wall
+    seconds per ray and pixel) to exceed ``grid_seconds_limit`` renders a centred band of >= 16 rows."""
+    from renderers.baselines.grid_fair import render_grid_fair
+    from renderers.baselines.mpib import mpib_aperture_grid
 
     scene, lens, height = bench.scene, bench.lens, bench.scene.height
-    render_grid(scene, lens, 1)  # compile outside the clock
-    seconds_per_ray_pixel = None
+    render_grid_fair(scene, lens, 3)  # compile outside the clock
+    timer, seconds_per_ray_pixel = Timer(), None
     for grid_size in config.grid_sizes:
-        points = len(aperture_grid(grid_size, lens.aperture.blades, lens.aperture.rotation))
+        points = len(mpib_aperture_grid(grid_size, lens.aperture.blades, lens.aperture.rotation))
         rows = height
         if seconds_per_ray_pixel is not None:
             predicted = seconds_per_ray_pixel * points * scene.width * height
             if predicted > config.grid_seconds_limit:
                 rows = max(16, min(height, int(height * config.grid_seconds_limit / predicted)))
         top = (height - rows) // 2
-        clock = time.perf_counter()
-        image = render_grid(row_band(scene, top, rows), lens, grid_size)
-        seconds = time.perf_counter() - clock
-        seconds_per_ray_pixel = seconds / (points * scene.width * rows)
+        with timer:
+            image = render_grid_fair(row_band(scene, top, rows), lens, grid_size).linear
+        seconds_per_ray_pixel = timer.wall / (points * scene.width * rows)
         band = slice(top, top + rows)
         yield Measurement(
-            bench.spec.name, "grid", grid_size, f"{grid_size}x{grid_size}", seconds * height / rows,
-            points, error_metrics(display_clipped(image, lens.gamma), truth[band], edges[band]),
+            bench.spec.name, "grid-fair", grid_size, f"{grid_size}x{grid_size}", timer.wall * height / rows,
+            timer.cpu * height / rows, points,
+            error_metrics(display_clipped(image, lens.gamma), truth[band], edges[band]),
             extrapolated=rows < height, rows_rendered=rows)
+
+
+def mpib_check(bench: BenchmarkScene, samples_per_side: int, rows: int = 16) -> MpibCheck:
+    """grid-fair against the faithful MPIB port (slow: every ray through every layer) on a centred band."""
+    from renderers.baselines.grid_fair import render_grid_fair
+    from renderers.baselines.mpib import render_mpib
+
+    rows = min(rows, bench.scene.height)
+    band = row_band(bench.scene, (bench.scene.height - rows) // 2, rows)
+    faithful = render_mpib(band, bench.lens, samples_per_side).linear
+    fair = render_grid_fair(band, bench.lens, samples_per_side).linear
+    nan = np.isnan(faithful).any(axis=2) | np.isnan(fair).any(axis=2)
+    difference = np.abs(fair - faithful)[~nan]
+    return MpibCheck(samples_per_side, rows, float(difference.max()) if difference.size else 0.0,
+                     int(nan.sum()))
 
 
 def row_band(scene, top: int, rows: int):
@@ -300,11 +471,12 @@ def _measure_mitsuba(bench: BenchmarkScene, truth, edges, config: AccuracyConfig
 
     mi, _ = load_mitsuba()
     render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=1), mi)  # JIT compilation outside the clock
+    timer = Timer()
     for spp in config.mitsuba_spp:
-        clock = time.perf_counter()
-        result = render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=spp, seed=config.seed), mi)
-        seconds = time.perf_counter() - clock
-        yield Measurement(bench.spec.name, "mitsuba", spp, f"{spp} spp ({result.variant})", seconds, spp,
+        with timer:
+            result = render_mitsuba(bench.scene, bench.lens, MitsubaBudget(spp=spp, seed=config.seed), mi)
+        yield Measurement(bench.spec.name, "mitsuba", spp, f"{spp} spp ({result.variant})", timer.wall,
+                          timer.cpu, spp,
                           error_metrics(display_clipped(result.linear, bench.lens.gamma), truth, edges))
 
 
@@ -317,10 +489,9 @@ def _measure_classical(bench: BenchmarkScene, truth, edges):
     image_display = to_display(bench.aif_linear, lens.gamma)
     defocus = lens.signed_defocus(bench.disparity).astype(np.float32)
     scatter_render(image_display[:8, :8], defocus[:8, :8], lens.gamma, lens.aperture)  # compile
-    clock = time.perf_counter()
-    bokeh_display, _ = scatter_render(image_display, defocus, lens.gamma, lens.aperture)
-    seconds = time.perf_counter() - clock
+    with Timer() as timer:
+        bokeh_display, _ = scatter_render(image_display, defocus, lens.gamma, lens.aperture)
     shown = np.clip(bokeh_display, 0.0, 1.0).astype(np.float64)
-    return (Measurement(bench.spec.name, "classical", 0.0, "Alg. 2", seconds, None,
+    return (Measurement(bench.spec.name, "classical", 0.0, "Alg. 2", timer.wall, timer.cpu, None,
                         error_metrics(shown, truth, edges)),
             np.abs(shown - truth).max(axis=2))

@@ -3,9 +3,9 @@
 Everything in the report, the conclusion sentences included, is computed
 from the ``SceneResult`` list it is given. "Time to reach" a PSNR target
 interpolates log(seconds) linearly in PSNR between the swept budgets of a
-method (``datagen.metrics.time_to_reach``); a method that never
-reaches the target gets a lower bound from its most expensive budget, never
-an extrapolation.
+method (``datagen.metrics.time_to_reach``), on the wall clock and on
+the CPU clock separately; a method that never reaches the target gets a
+lower bound from its most expensive budget, never an extrapolation.
 """
 from __future__ import annotations
 
@@ -17,12 +17,15 @@ from datagen.metrics import time_to_reach
 from datagen.bench.report import markdown_table
 
 TARGET_DB = 45.0
-#: Speed-up goals of issue 8 at TARGET_DB: ours against each method.
-GOALS = {"grid": 20.0, "mitsuba": 100.0}
-METHOD_NAMES = {"ours": "ours (ray tracer)", "grid": "grid baseline", "mitsuba": "Mitsuba 3",
+#: Speed-up goals at TARGET_DB, ours against each method: (on every scene, on a scene with K >= GOAL_LARGE_K).
+#: grid-fair: issue 13; Mitsuba: issue 8.
+GOALS = {"grid-fair": (3.0, 10.0), "mitsuba": (100.0, 100.0)}
+GOAL_LARGE_K = 60.0
+METHOD_NAMES = {"ours": "ours (ray tracer)", "grid-fair": "grid-fair (MPIB's method)", "mitsuba": "Mitsuba 3",
                 "classical": "Alg. 2 (classical)"}
-PLOT_STYLE = {"ours": ("tab:blue", "o"), "grid": ("tab:orange", "s"), "mitsuba": ("tab:green", "^"),
+PLOT_STYLE = {"ours": ("tab:blue", "o"), "grid-fair": ("tab:orange", "s"), "mitsuba": ("tab:green", "^"),
               "classical": ("tab:red", "*")}
+CLOCKS = ("wall", "cpu")
 #: Colour scale top of the error-map figure, |display error|.
 ERROR_MAP_VMAX = 0.05
 
@@ -40,15 +43,20 @@ class TimeToTarget:
     at_cheapest: bool
 
 
-def time_to_target(result, method: str, target: float = TARGET_DB) -> TimeToTarget | None:
-    """TimeToTarget of ``method`` on one scene, or None if the method was not run there."""
+def elapsed(measurement, clock: str = "wall") -> float:
+    """A measurement's seconds on ``clock``: "wall" or "cpu" (process CPU time, all threads)."""
+    return measurement.seconds if clock == "wall" else measurement.cpu_seconds
+
+
+def time_to_target(result, method: str, target: float = TARGET_DB, clock: str = "wall") -> TimeToTarget | None:
+    """TimeToTarget of ``method`` on one scene on ``clock``, or None if the method was not run there."""
     rows = [m for m in result.measurements if m.method == method]
     if not rows:
         return None
-    seconds = time_to_reach([(m.seconds, m.errors.psnr) for m in rows], target)
+    seconds = time_to_reach([(elapsed(m, clock), m.errors.psnr) for m in rows], target)
     best = max(rows, key=lambda m: m.errors.psnr)
-    cheapest = min(rows, key=lambda m: m.seconds)
-    return TimeToTarget(seconds, None if seconds is not None else max(m.seconds for m in rows),
+    cheapest = min(rows, key=lambda m: elapsed(m, clock))
+    return TimeToTarget(seconds, None if seconds is not None else max(elapsed(m, clock) for m in rows),
                         best.errors.psnr, cheapest.errors.psnr >= target)
 
 
@@ -107,12 +115,16 @@ def report_markdown(results, plots_dir: str, command: str, machine: str,
         "peak 1: PSNR and RMSE over every pixel and channel, SSIM (skimage, 7x7, RGB), max abs "
         "error of any channel, and PSNR near depth edges (pixels where Alg. 1's target error map "
         "E* is non-zero: within the larger blur radius of a depth boundary) and in the smooth rest. "
-        "Seconds are wall clock after a warm-up call (compilation excluded; Mitsuba's per-scene "
-        "export included). Grid rows marked * rendered a centred band of rows only; their time is "
-        "scaled to the frame (the grid's cost is the same for every pixel) and their error is "
-        "measured on that band."
+        "Seconds are wall clock and CPU time of the process (all threads) after a warm-up call "
+        "(compilation excluded; Mitsuba's per-scene export included); speed-ups are given on both "
+        "clocks. The speed baseline is grid-fair: MPIB's fixed-grid method (its aperture grid with end "
+        "points, rays from the pixel centre, bilinear lookup, its alpha thresholds, C / W) written as "
+        "well as our tracer (numba, trimmed layers, layer culling per 16x16 tile, early exit, parallel "
+        "tiles). " + _mpib_check_text(results) + " Grid rows marked * rendered a centred band of rows "
+        "only; their time is scaled to the frame (an estimate: culling makes the cost per row vary) and "
+        "their error is measured on that band."
         + ("" if size == 512 else
-           f" The goals of issue 8 are stated at 512x512; this run is {size}x{size}, so its verdicts "
+           f" The goals are stated at 512x512; this run is {size}x{size}, so its verdicts "
            "hold for this size only."),
         "## Scenes and references",
         markdown_table(["scene", "what", "K", "d_f", "aperture", "layers", "hair foregrounds",
@@ -120,8 +132,9 @@ def report_markdown(results, plots_dir: str, command: str, machine: str,
                         "reference noise estimate (dB)"],
                        [_scene_row(r) for r in results]),
         "## Time to reach 45 dB",
-        markdown_table(["scene", "ours (s)", "grid (s)", "grid / ours", "Mitsuba (s)", "Mitsuba / ours",
-                        "Alg. 2 (s)", "Alg. 2 PSNR: all / edges / smooth (dB)"],
+        markdown_table(["scene", "ours wall s", "ours CPU s", "grid-fair wall s", "grid-fair CPU s",
+                        "grid-fair / ours (wall)", "grid-fair / ours (CPU)", "Mitsuba wall s",
+                        "Mitsuba / ours (wall)", "Alg. 2 wall s", "Alg. 2 PSNR: all / edges / smooth (dB)"],
                        [_summary_row(r) for r in results]),
         conclusion(results),
         "## The default quality",
@@ -131,7 +144,7 @@ def report_markdown(results, plots_dir: str, command: str, machine: str,
         f"(max over RGB, colour scale 0 to {ERROR_MAP_VMAX}) of ours at three budgets and of Alg. 2.",
         f"![error maps]({plots_dir}/error_maps.png)",
         "## Every measurement",
-        markdown_table(["scene", "method", "budget", "rays/px", "seconds", "PSNR (dB)", "SSIM",
+        markdown_table(["scene", "method", "budget", "rays/px", "wall s", "CPU s", "PSNR (dB)", "SSIM",
                         "max abs", "PSNR edges", "PSNR smooth"],
                        [_measurement_row(m) for r in results for m in r.measurements]),
     ]
@@ -149,7 +162,7 @@ def conclusion(results) -> str:
             continue
         parts = [f"On '{result.bench.spec.name}', to reach {TARGET_DB:g} dB ours needs {_seconds(ours)} s"
                  + (" (its cheapest rung already does)" if ours.at_cheapest else "")]
-        for method in ("grid", "mitsuba"):
+        for method in ("grid-fair", "mitsuba"):
             parts.append(_versus(result, method))
         sentences.append(", ".join(parts) + ".")
         sentences.append(_dominant_cost(result, ours.seconds))
@@ -214,33 +227,60 @@ def _dominant_cost(result, ours_seconds: float) -> str:
         text += (f"; Mitsuba takes {cheapest.seconds:.2f} s at {cheapest.budget:g} spp, a fixed cost per "
                  "render (scene export with one quad per texel, and setup, timed together), and about "
                  f"{per_spp * 1000:.1f} s more per 1000 spp")
-    grid = [m for m in result.measurements if m.method == "grid"]
+    grid = [m for m in result.measurements if m.method == "grid-fair"]
     if grid:
         best = max(grid, key=lambda m: m.errors.psnr)
         rays_per_second = max(m.samples_per_pixel * pixels / m.seconds for m in grid)
-        text += (f"; the grid method traces up to {rays_per_second / 1e6:.1f} M rays/s, every ray through all "
-                 f"{len(result.bench.scene.layers)} layers with no culling, from the pixel centre only (no "
-                 f"footprint integration); its best is {best.errors.psnr:.1f} dB, at {best.label}"
+        text += (f"; grid-fair traces up to {rays_per_second / 1e6:.1f} M rays/s (grid points x pixels, "
+                 f"through the layers that reach each tile of {len(result.bench.scene.layers)}), from the pixel "
+                 f"centre only (no footprint integration); its best is {best.errors.psnr:.1f} dB, at {best.label}"
                  + (f", below {TARGET_DB:g} dB" if best.errors.psnr < TARGET_DB else ""))
     return text + "."
 
 
+def _mpib_check_text(results) -> str:
+    checks = [(r.bench.spec.name, r.mpib_check) for r in results if r.mpib_check is not None]
+    if not checks:
+        return ""
+    worst = max(check.max_abs_difference for _, check in checks)
+    nan = sum(check.nan_pixels for _, check in checks)
+    first = checks[0][1]
+    return (f"On every scene this run also rendered {first.rows} centred rows with the faithful CPU port of "
+            f"MPIB's tracer (`renderers.baselines.mpib`, every ray through every layer) at "
+            f"{first.samples_per_side}x{first.samples_per_side}: the largest |grid-fair - mpib| of any linear "
+            f"channel was {worst:.2g}" + (f", and {nan} pixels were NaN (no ray met a layer)" if nan else
+                                          ", with no NaN (uncovered) pixel") + ".")
+
+
+def goal_for(method: str, result) -> float:
+    """The speed-up goal of ours over ``method`` on this scene (``GOALS``)."""
+    every, large_k = GOALS[method]
+    return large_k if result.bench.lens.K >= GOAL_LARGE_K else every
+
+
 def _goal_text(results) -> str:
     texts = []
-    for method, goal in GOALS.items():
+    for method in GOALS:
         verdicts = []
         for result in results:
-            ours, other = time_to_target(result, "ours"), time_to_target(result, method)
-            if ours is None or ours.seconds is None or other is None:
-                continue
-            ratio, qualifier = speed_ratio(ours, other)
-            met = ratio >= goal and qualifier in ("", ">= ")
-            missed = ratio < goal and qualifier in ("", "<= ")
-            verdicts.append(f"'{result.bench.spec.name}' {qualifier}{ratio:.1f}x "
-                            + ("(met)" if met else "(missed)" if missed else "(not shown)"))
+            goal, clocks = goal_for(method, result), []
+            for clock in CLOCKS:
+                ours, other = time_to_target(result, "ours", clock=clock), time_to_target(result, method, clock=clock)
+                if ours is None or ours.seconds is None or other is None:
+                    continue
+                ratio, qualifier = speed_ratio(ours, other)
+                met = ratio >= goal and qualifier in ("", ">= ")
+                missed = ratio < goal and qualifier in ("", "<= ")
+                clocks.append(f"{qualifier}{ratio:.1f}x {clock} "
+                              + ("(met)" if met else "(missed)" if missed else "(not shown)"))
+            if clocks:
+                verdicts.append(f"'{result.bench.spec.name}' (goal {goal:g}x) " + ", ".join(clocks))
         if verdicts:
-            texts.append(f"Goal ours >= {goal:g}x faster than {METHOD_NAMES[method]} at {TARGET_DB:g} dB: "
-                         + ", ".join(verdicts) + ".")
+            every, large_k = GOALS[method]
+            goal = (f">= {every:g}x" if every == large_k else
+                    f">= {every:g}x on every scene and >= {large_k:g}x at K >= {GOAL_LARGE_K:g}")
+            texts.append(f"Goal ours {goal} faster than {METHOD_NAMES[method]} at {TARGET_DB:g} dB: "
+                         + "; ".join(verdicts) + ".")
     return " ".join(texts)
 
 
@@ -268,17 +308,20 @@ def _scene_row(result) -> list:
             f"{reference.samples_per_pixel:.0f}", f"{reference.seconds:.1f}", f"{reference.estimated_psnr:.1f}"]
 
 
+def _ratio_cell(ours: TimeToTarget | None, other: TimeToTarget | None) -> str:
+    if ours is None or ours.seconds is None or other is None:
+        return "-"
+    ratio, qualifier = speed_ratio(ours, other)
+    return f"{qualifier}{ratio:.1f}x"
+
+
 def _summary_row(result) -> list:
-    ours = time_to_target(result, "ours")
-    row = [result.bench.spec.name, _seconds(ours)]
-    for method in ("grid", "mitsuba"):
-        other = time_to_target(result, method)
-        row.append(_seconds(other))
-        if ours.seconds is None or other is None:
-            row.append("-")
-        else:
-            ratio, qualifier = speed_ratio(ours, other)
-            row.append(f"{qualifier}{ratio:.1f}x")
+    ours = {clock: time_to_target(result, "ours", clock=clock) for clock in CLOCKS}
+    grid = {clock: time_to_target(result, "grid-fair", clock=clock) for clock in CLOCKS}
+    mitsuba = time_to_target(result, "mitsuba")
+    row = [result.bench.spec.name, _seconds(ours["wall"]), _seconds(ours["cpu"]), _seconds(grid["wall"]),
+           _seconds(grid["cpu"]), _ratio_cell(ours["wall"], grid["wall"]), _ratio_cell(ours["cpu"], grid["cpu"]),
+           _seconds(mitsuba), _ratio_cell(ours["wall"], mitsuba)]
     (classical,) = [m for m in result.measurements if m.method == "classical"]
     e = classical.errors
     row += [f"{classical.seconds:.2f}", f"{e.psnr:.1f} / {_db(e.psnr_edges)} / {_db(e.psnr_smooth)}"]
@@ -287,10 +330,11 @@ def _summary_row(result) -> list:
 
 def _measurement_row(m) -> list:
     e = m.errors
-    seconds = f"{m.seconds:.3g}" + ("*" if m.extrapolated else "")
+    mark = "*" if m.extrapolated else ""
     budget = m.label + (f" ({m.rows_rendered} rows)" if m.extrapolated else "")
     rays = "-" if m.samples_per_pixel is None else f"{m.samples_per_pixel:.0f}"
-    return [m.scene, METHOD_NAMES[m.method], budget, rays, seconds, f"{e.psnr:.2f}", f"{e.ssim:.4f}",
+    return [m.scene, METHOD_NAMES[m.method], budget, rays, f"{m.seconds:.3g}{mark}", f"{m.cpu_seconds:.3g}{mark}",
+            f"{e.psnr:.2f}", f"{e.ssim:.4f}",
             f"{e.max_abs:.3f}", _db(e.psnr_edges), _db(e.psnr_smooth)]
 
 
