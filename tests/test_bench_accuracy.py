@@ -143,3 +143,25 @@ def test_cli_writes_the_report_where_told(tmp_path, monkeypatch):
 def test_cli_refuses_a_grid_without_its_end_points(capsys):
     assert main(["bench", "accuracy", "--grid-sizes", "2,5", "--no-mitsuba"]) == 2
     assert "--grid-sizes" in capsys.readouterr().err
+
+
+def test_a_method_that_never_reaches_the_target_is_compared_at_its_best_psnr():
+    from types import SimpleNamespace
+
+    from datagen.bench.accuracy import Measurement
+    from datagen.bench.accuracy_report import compare
+
+    def row(method, seconds, psnr):
+        errors = error_metrics(np.zeros((8, 8, 3)), np.zeros((8, 8, 3)), np.zeros((8, 8), bool))
+        return Measurement("s", method, seconds, "", seconds, 2 * seconds, None, replace(errors, psnr=psnr))
+    # The grid's error stops falling at 41 dB; ours passes 41 dB at 0.2 s (log-time interpolation) and 45 at 0.4 s.
+    result = SimpleNamespace(measurements=[row("ours", 0.1, 37.0), row("ours", 0.4, 45.0), row("ours", 0.8, 48.0),
+                                           row("grid-fair", 0.5, 41.0), row("grid-fair", 4.0, 40.0)])
+    wall = compare(result, "grid-fair", "wall")
+    assert wall.at_db == 41.0 and wall.ratio == pytest.approx(0.5 / 0.2) and wall.qualifier == "<= "
+    assert wall.cell() == "<= 2.5x at 41.0 dB"
+    assert compare(result, "grid-fair", "cpu").ratio == pytest.approx(1.0 / 0.4)
+    result.measurements.append(row("grid-fair", 8.0, 46.0))  # now it reaches 45 dB: compared there
+    reached = compare(result, "grid-fair", "wall")
+    # log-time interpolation between (4 s, 40 dB) and (8 s, 46 dB): 4^(1/6) 8^(5/6) = 2^(17/6) s.
+    assert reached.at_db == 45.0 and reached.qualifier == "" and reached.ratio == pytest.approx(2 ** (17 / 6) / 0.4)

@@ -30,8 +30,8 @@ export is inside it, as a user pays it):
   (``Measurement.extrapolated``; per-tile culling makes the cost vary a
   little across the frame, so the scaled time is an estimate) and its error
   is measured on that band. On every scene the faithful port
-  (``renderers.baselines.mpib``) renders a band of rows at the smallest
-  grid too, and ``MpibCheck`` records how far grid-fair's image is from it.
+  (``renderers.baselines.mpib``) renders a band of rows at
+  ``MPIB_CHECK_GRID`` points per side too, and ``MpibCheck`` records how far grid-fair's image is from it.
 * ``mitsuba``: Mitsuba 3 (``renderers.mitsuba_ref``) at ``mitsuba_spp``;
   circular apertures only (Mitsuba's thin lens samples a disc).
 * ``classical``: Alg. 2 (``renderers.scatter.scatter_render``) on the
@@ -53,6 +53,8 @@ from datagen.metrics import ErrorMetrics, depth_edge_region, display_clipped, er
 HELP = "error vs time (wall and CPU) for ours, grid-fair (MPIB's method), Mitsuba 3 and Alg. 2; report + plots"
 #: The report's file name (in the current directory or --docs DIR); its plots go into the folder of its stem.
 REPORT = "accuracy.md"
+#: Points per side of the grid at which grid-fair is checked against the faithful MPIB port.
+MPIB_CHECK_GRID = 5
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,7 @@ class AccuracyConfig:
     scenes: int = 3
     quality_factors: tuple[float, ...] = (0.0625, 0.125, 0.25, 0.5, 1.0, 2.0)
     reference_factor: float = 8.0
-    grid_sizes: tuple[int, ...] = (5, 7, 9, 11, 15, 21, 31, 51)
+    grid_sizes: tuple[int, ...] = (3, 5, 7, 9, 11, 15, 21, 31, 51)
     reference_psnr: float = 60.0
     reference_seconds_limit: float = 400.0
     grid_seconds_limit: float = 40.0
@@ -206,11 +208,13 @@ def _integers(text: str) -> tuple[int, ...]:
     return tuple(int(item) for item in text.split(",") if item)
 
 
+def joined(values) -> str:
+    """Comma-separated values, as the list flags take them."""
+    return ",".join(f"{value:g}" for value in values)
+
+
 def add_arguments(parser):
     defaults = AccuracyConfig()
-
-    def joined(values):
-        return ",".join(f"{value:g}" for value in values)
     parser.add_argument("--size", type=int, default=defaults.size, help=f"frame width = height, px (default {defaults.size})")
     parser.add_argument("--scenes", type=int, default=defaults.scenes,
                         help=f"how many scenes of the easy-to-hard ladder (1-{len(SCENE_LADDER)})")
@@ -268,8 +272,6 @@ def config_from_args(args) -> AccuracyConfig:
 
 def command_line(config: AccuracyConfig) -> str:
     """The command with every setting spelt out, for the report's first line."""
-    def joined(values):
-        return ",".join(f"{value:g}" for value in values)
     return (f"datagen bench accuracy --size {config.size} --scenes {config.scenes} "
             f"--quality-factors {joined(config.quality_factors)} --reference-factor {config.reference_factor:g} "
             f"--reference-psnr {config.reference_psnr:g} --reference-seconds-limit {config.reference_seconds_limit:g} "
@@ -356,9 +358,8 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
     classical, classical_map = _measure_classical(bench, truth, edges)
     measurements.append(record(classical))
     error_maps[classical.label] = classical_map
-    check = mpib_check(bench, min(config.grid_sizes)) if config.grid_sizes else None
-    if check is not None:
-        progress(f"{bench.spec.name}: {check}")
+    check = mpib_check(bench, MPIB_CHECK_GRID)
+    progress(f"{bench.spec.name}: {check}")
     return SceneResult(bench, reference_info, float(edges.mean()), tuple(measurements), truth, error_maps, check)
 
 

@@ -61,15 +61,49 @@ def time_to_target(result, method: str, target: float = TARGET_DB, clock: str = 
 
 
 def speed_ratio(ours: TimeToTarget, other: TimeToTarget) -> tuple[float, str]:
-    """(other's time / ours at the target, qualifier): "" exact, ">=" or "<=" a bound, "~" both bounds.
-
-    A method that never reaches the target gives a lower bound (its dearest time); one
-    that reaches it at its cheapest budget gives an upper bound on its own time.
-    """
-    if other.seconds is None:
-        return other.at_least / ours.seconds, ">= "
+    """(other's time / ours, both reaching the same PSNR; qualifier): "" exact, ">=" or "<=" a bound,
+    "~" both bounds. One that reaches it at its cheapest budget gives an upper bound on its own time."""
     qualifier = {(False, False): "", (True, False): ">= ", (False, True): "<= ", (True, True): "~ "}
     return other.seconds / ours.seconds, qualifier[(ours.at_cheapest, other.at_cheapest)]
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Ours against another method on one clock at ``at_db``: TARGET_DB, or the other's best PSNR where
+    it never reaches the target (more budget does not buy it: a grid method's error against the
+    reference stops falling), so that the ratio compares equal quality, never a budget's cost.
+
+    ratio: other's seconds / ours (None if ours does not reach ``at_db``); qualifier as ``speed_ratio``.
+    """
+
+    at_db: float
+    ours: TimeToTarget
+    other: TimeToTarget
+    ratio: float | None
+    qualifier: str
+
+    @property
+    def at_target(self) -> bool:
+        return self.at_db == TARGET_DB
+
+    def cell(self) -> str:
+        if self.ratio is None:
+            return f"- (ours < {self.at_db:.1f} dB)"
+        return f"{self.qualifier}{self.ratio:.1f}x" + ("" if self.at_target else f" at {self.at_db:.1f} dB")
+
+
+def compare(result, method: str, clock: str = "wall") -> Comparison | None:
+    """Comparison of ours with ``method`` on one scene and clock, or None if ``method`` was not run."""
+    reaching = time_to_target(result, method, clock=clock)
+    if reaching is None:
+        return None
+    at_db = TARGET_DB if reaching.seconds is not None else reaching.best_psnr
+    other = time_to_target(result, method, target=at_db, clock=clock)
+    ours = time_to_target(result, "ours", target=at_db, clock=clock)
+    if ours.seconds is None:
+        return Comparison(at_db, ours, other, None, "")
+    ratio, qualifier = speed_ratio(ours, other)
+    return Comparison(at_db, ours, other, ratio, qualifier)
 
 
 def cheapest_quality_reaching(results, target: float = TARGET_DB) -> float | None:
@@ -203,11 +237,13 @@ def _versus(result, method: str) -> str:
     if other is None:
         return f"{name} not run" + (" (polygonal aperture: Mitsuba's thin lens samples a disc)"
                                     if method == "mitsuba" and not result.bench.lens.aperture.is_circle else "")
-    ratio, qualifier = speed_ratio(time_to_target(result, "ours"), other)
+    wall, cpu = compare(result, method, "wall"), compare(result, method, "cpu")
+    ratios = f"{wall.cell()} our time on the wall clock, {cpu.cell()} on the CPU clock"
     if other.seconds is not None:
-        return f"{name} {_seconds(other)} s ({qualifier}{ratio:.1f}x our time)"
-    return (f"{name} does not reach it (best {other.best_psnr:.1f} dB, dearest budget {other.at_least:.2f} s, "
-            f"so {qualifier}{ratio:.1f}x our time)")
+        return f"{name} {_seconds(other)} s ({ratios})"
+    best = max((m for m in result.measurements if m.method == method), key=lambda m: m.errors.psnr)
+    return (f"{name} does not reach it at any budget of the run (best {other.best_psnr:.1f} dB, at {best.label} "
+            f"in {best.seconds:.2f} s; dearest budget {other.at_least:.2f} s); at that best PSNR it takes {ratios}")
 
 
 def _dominant_cost(result, ours_seconds: float) -> str:
@@ -265,13 +301,12 @@ def _goal_text(results) -> str:
         for result in results:
             goal, clocks = goal_for(method, result), []
             for clock in CLOCKS:
-                ours, other = time_to_target(result, "ours", clock=clock), time_to_target(result, method, clock=clock)
-                if ours is None or ours.seconds is None or other is None:
+                versus = compare(result, method, clock)
+                if versus is None or versus.ratio is None:
                     continue
-                ratio, qualifier = speed_ratio(ours, other)
-                met = ratio >= goal and qualifier in ("", ">= ")
-                missed = ratio < goal and qualifier in ("", "<= ")
-                clocks.append(f"{qualifier}{ratio:.1f}x {clock} "
+                met = versus.ratio >= goal and versus.qualifier in ("", ">= ")
+                missed = versus.ratio < goal and versus.qualifier in ("", "<= ")
+                clocks.append(f"{versus.cell()} {clock} "
                               + ("(met)" if met else "(missed)" if missed else "(not shown)"))
             if clocks:
                 verdicts.append(f"'{result.bench.spec.name}' (goal {goal:g}x) " + ", ".join(clocks))
@@ -279,8 +314,8 @@ def _goal_text(results) -> str:
             every, large_k = GOALS[method]
             goal = (f">= {every:g}x" if every == large_k else
                     f">= {every:g}x on every scene and >= {large_k:g}x at K >= {GOAL_LARGE_K:g}")
-            texts.append(f"Goal ours {goal} faster than {METHOD_NAMES[method]} at {TARGET_DB:g} dB: "
-                         + "; ".join(verdicts) + ".")
+            texts.append(f"Goal ours {goal} faster than {METHOD_NAMES[method]} at {TARGET_DB:g} dB (or at its "
+                         "best PSNR where it never reaches that): " + "; ".join(verdicts) + ".")
     return " ".join(texts)
 
 
@@ -308,20 +343,17 @@ def _scene_row(result) -> list:
             f"{reference.samples_per_pixel:.0f}", f"{reference.seconds:.1f}", f"{reference.estimated_psnr:.1f}"]
 
 
-def _ratio_cell(ours: TimeToTarget | None, other: TimeToTarget | None) -> str:
-    if ours is None or ours.seconds is None or other is None:
-        return "-"
-    ratio, qualifier = speed_ratio(ours, other)
-    return f"{qualifier}{ratio:.1f}x"
+def _ratio_cell(versus: Comparison | None) -> str:
+    return "-" if versus is None else versus.cell()
 
 
 def _summary_row(result) -> list:
     ours = {clock: time_to_target(result, "ours", clock=clock) for clock in CLOCKS}
     grid = {clock: time_to_target(result, "grid-fair", clock=clock) for clock in CLOCKS}
-    mitsuba = time_to_target(result, "mitsuba")
     row = [result.bench.spec.name, _seconds(ours["wall"]), _seconds(ours["cpu"]), _seconds(grid["wall"]),
-           _seconds(grid["cpu"]), _ratio_cell(ours["wall"], grid["wall"]), _ratio_cell(ours["cpu"], grid["cpu"]),
-           _seconds(mitsuba), _ratio_cell(ours["wall"], mitsuba)]
+           _seconds(grid["cpu"]), _ratio_cell(compare(result, "grid-fair", "wall")),
+           _ratio_cell(compare(result, "grid-fair", "cpu")), _seconds(time_to_target(result, "mitsuba")),
+           _ratio_cell(compare(result, "mitsuba", "wall"))]
     (classical,) = [m for m in result.measurements if m.method == "classical"]
     e = classical.errors
     row += [f"{classical.seconds:.2f}", f"{e.psnr:.1f} / {_db(e.psnr_edges)} / {_db(e.psnr_smooth)}"]
