@@ -86,10 +86,12 @@ class Comparison:
     def at_target(self) -> bool:
         return self.at_db == TARGET_DB
 
-    def cell(self) -> str:
+    def cell(self, with_db: bool = True) -> str:
+        """"2.5x", or "<= 2.5x at 41.3 dB" off the target (``with_db``)."""
         if self.ratio is None:
             return f"- (ours < {self.at_db:.1f} dB)"
-        return f"{self.qualifier}{self.ratio:.1f}x" + ("" if self.at_target else f" at {self.at_db:.1f} dB")
+        return (f"{self.qualifier}{self.ratio:.1f}x"
+                + ("" if self.at_target or not with_db else f" at {self.at_db:.1f} dB"))
 
 
 def compare(result, method: str, clock: str = "wall") -> Comparison | None:
@@ -238,7 +240,7 @@ def _versus(result, method: str) -> str:
         return f"{name} not run" + (" (polygonal aperture: Mitsuba's thin lens samples a disc)"
                                     if method == "mitsuba" and not result.bench.lens.aperture.is_circle else "")
     wall, cpu = compare(result, method, "wall"), compare(result, method, "cpu")
-    ratios = f"{wall.cell()} our time on the wall clock, {cpu.cell()} on the CPU clock"
+    ratios = f"{wall.cell(False)} our time on the wall clock, {cpu.cell(False)} on the CPU clock"
     if other.seconds is not None:
         return f"{name} {_seconds(other)} s ({ratios})"
     best = max((m for m in result.measurements if m.method == method), key=lambda m: m.errors.psnr)
