@@ -269,10 +269,16 @@ def _dominant_cost(result, ours_seconds: float) -> str:
     if grid:
         best = max(grid, key=lambda m: m.errors.psnr)
         rays_per_second = max(m.samples_per_pixel * pixels / m.seconds for m in grid)
+        dearest = max(grid, key=lambda m: m.budget)
         text += (f"; grid-fair traces up to {rays_per_second / 1e6:.1f} M rays/s (grid points x pixels, "
                  f"through the layers that reach each tile of {len(result.bench.scene.layers)}), from the pixel "
                  f"centre only (no footprint integration); its best is {best.errors.psnr:.1f} dB, at {best.label}"
                  + (f", below {TARGET_DB:g} dB" if best.errors.psnr < TARGET_DB else ""))
+        if best is not dearest and dearest.errors.psnr_edges is not None and dearest.errors.psnr_smooth is not None:
+            text += (f"; more points do not help it: at {dearest.label} it has {dearest.errors.psnr_smooth:.1f} dB in "
+                     f"smooth regions but {dearest.errors.psnr_edges:.1f} dB near depth edges, where rays from the "
+                     "pixel centre reading bilinear texels of each layer apart converge to another image than the "
+                     "footprint-integrated reference")
     return text + "."
 
 
@@ -385,7 +391,8 @@ def _db(value) -> str:
 
 
 def plot_error_vs_time(results, path: Path) -> None:
-    """Log-log RMSE (display) against seconds, one panel per scene, one curve per method."""
+    """Log-log RMSE (display) against CPU seconds (robust to a shared machine's load), one panel per
+    scene, one curve per method."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -397,16 +404,16 @@ def plot_error_vs_time(results, path: Path) -> None:
             rows = sorted((m for m in result.measurements if m.method == method), key=lambda m: m.budget)
             if not rows:
                 continue
-            axis.plot([m.seconds for m in rows], [m.errors.rmse for m in rows], color=colour, marker=marker,
+            axis.plot([m.cpu_seconds for m in rows], [m.errors.rmse for m in rows], color=colour, marker=marker,
                       label=METHOD_NAMES[method])
             extrapolated = [m for m in rows if m.extrapolated]
-            axis.plot([m.seconds for m in extrapolated], [m.errors.rmse for m in extrapolated], linestyle="",
+            axis.plot([m.cpu_seconds for m in extrapolated], [m.errors.rmse for m in extrapolated], linestyle="",
                       marker=marker, markersize=11, markerfacecolor="none", color="black")
         axis.axhline(target_rmse, color="grey", linestyle="--", linewidth=1)
         axis.text(axis.get_xlim()[0], target_rmse, f" {TARGET_DB:g} dB", va="bottom", fontsize=8, color="grey")
         axis.set_xscale("log")
         axis.set_yscale("log")
-        axis.set_xlabel("wall time (s)")
+        axis.set_xlabel("CPU time (s, all threads)")
         axis.set_title(f"{result.bench.spec.name}: K = {result.bench.lens.K:g}", fontsize=10)
         axis.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("RMSE, display [0, 1]")
