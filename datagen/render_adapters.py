@@ -46,11 +46,17 @@ class RenderOutput:
     summary: str
 
 
-def render_raytrace(scene, lens, options: RenderOptions) -> RenderOutput:
-    from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render
+def raytrace_budget(options: RenderOptions):
+    """The ray tracer's RayBudget for these options (raises InvalidInput, one line, on bad values)."""
+    from renderers.raytrace import DEFAULT_QUALITY, RayBudget
 
-    quality = DEFAULT_QUALITY if options.quality is None else options.quality
-    result = render(scene, lens, RayBudget(quality=quality, seed=options.seed))
+    return RayBudget(quality=DEFAULT_QUALITY if options.quality is None else options.quality, seed=options.seed)
+
+
+def render_raytrace(scene, lens, options: RenderOptions) -> RenderOutput:
+    from renderers.raytrace import render
+
+    result = render(scene, lens, raytrace_budget(options))
     return RenderOutput({"bokeh": result.linear, "alpha": result.alpha, "error_estimate": result.error_estimate},
                         {"plan": result.plan.to_dict(), "stats": result.stats},
                         f"{result.stats['seconds']['total']:.2f} s, "
@@ -91,6 +97,15 @@ def render_mitsuba(scene, lens, options: RenderOptions) -> RenderOutput:
     return RenderOutput({"bokeh": result.linear},
                         {"spp": options.spp, "variant": result.variant, "layers_pushed": result.layers_pushed},
                         f"{result.seconds:.2f} s, {options.spp} spp, {result.variant}")
+
+
+def check_options(name: str, lens, options: RenderOptions) -> None:
+    """Refuse bad options for renderer ``name`` (InvalidInput, one line) before anything is rendered or written."""
+    if name == "raytrace":
+        raytrace_budget(options)
+    elif name in ("mpib", "grid-fair"):
+        from renderers.baselines.mpib import mpib_aperture_grid
+        mpib_aperture_grid(options.samples_per_side, lens.aperture.blades, lens.aperture.rotation)
 
 
 #: Renderer name -> function(scene, lens, RenderOptions) -> RenderOutput.

@@ -41,8 +41,9 @@ def test_render_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys):
     assert "--K and --focus" in capsys.readouterr().err
     assert main(["render", str(path), "--out", str(out), "--K", "5", "--focus", "0.5", "--quality", "-1"]) == 2
     assert "quality" in capsys.readouterr().err
-    assert main(["render", str(path), "--out", str(out), "--K", "5", "--focus", "0.5", "--renderer", "mpib",
-                 "--grid-size", "2"]) == 2
+    assert main(["render", str(path), "--out", str(tmp_path / "new" / "bokeh.exr"), "--K", "5", "--focus", "0.5",
+                 "--renderer", "mpib", "--grid-size", "2"]) == 2
+    assert not (tmp_path / "new").exists()
     assert "samples per side = 2" in capsys.readouterr().err
     assert main(["render", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
     assert main(["render", str(path), "--out", str(tmp_path / "bokeh.png"), "--K", "5", "--focus", "0.5"]) == 2

@@ -61,7 +61,7 @@ def run(args) -> int:
     from datagen.io.exr import write_exr
     from datagen.io.png import write_png_atomic
     from datagen.io.scene_file import load_scene
-    from datagen.render_adapters import RENDERERS, RenderOptions
+    from datagen.render_adapters import RENDERERS, RenderOptions, check_options
     from renderers.color import to_display
 
     if args.out.suffix.lower() != ".exr":
@@ -69,8 +69,9 @@ def run(args) -> int:
     scene, file_lens = load_scene(args.scene)
     lens = _lens(file_lens, args)
     scene.validate_for(lens)
-    make_output_folder(args.out.parent)
     options = RenderOptions(quality=args.quality, seed=args.seed, spp=args.spp, samples_per_side=args.grid_size)
+    check_options(args.renderer, lens, options)
+    make_output_folder(args.out.parent)
     output = RENDERERS[args.renderer](scene, lens, options)
     attributes = {"renderer": args.renderer, "lens": json.dumps(lens.to_dict()),
                   "render_info": json.dumps(output.info, sort_keys=True)}
