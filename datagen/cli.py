@@ -24,6 +24,7 @@ COMMANDS = {
     "merge": "datagen.commands.merge",
     "migrate-index": "datagen.commands.migrate_index",
     "inspect": "datagen.commands.inspect",
+    "pack": "datagen.commands.pack",
 }
 GROUPS = {
     "verify": {

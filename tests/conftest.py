@@ -70,3 +70,21 @@ def assert_every_output_finite_and_in_range(scene, lens, budget=LOW_BUDGET) -> O
     for step in steps:
         assert 0.0 <= step["fusion_mask"].min() and step["fusion_mask"].max() <= 1.0 + 1e-6
     return Outputs(traced, composite, defocus, classical, dilated, error)
+
+
+#: A tiny dataset whose variants mix s = 1 (K = 5) and s > 4 (K = 90, d_f = 0): ARNet levels
+#: from full size down to under a quarter, IUNet pyramids of three steps. Seconds to build.
+MIXED_BLUR = ["variants=2", "scene.n_foregrounds=2", 'lens.K={dist="grid", low=5.0, high=90.0, count=2}',
+              "lens.K_max=90.0", "lens.focus_disparity=0.0", 'lens.focus_range="absolute"',
+              "render.quality=0.01", "corruption.count=2"]
+
+
+def build_dataset(out, overrides, scenes, size, seed=1, recipe="default"):
+    """Build ``scenes`` scenes of ``recipe`` with ``overrides`` at ``size`` px into ``out``; return ``out``."""
+    from datagen.pipeline.local import build_local
+    from datagen.pipeline.recipe import load_recipe
+    from datagen.pipeline.scene_job import BuildJob
+
+    job = BuildJob(str(out), load_recipe(recipe, overrides, size=size), seed=seed)
+    assert not build_local(job, scenes, workers=1, progress=False).failures
+    return out

@@ -1,42 +1,149 @@
-"""The torch wrapper yields ready ARNet / IUNet tuples (skipped without the [torch] extra)."""
+"""The torch items: documented shapes, crop safety over a whole DataLoader epoch, the split, corruption."""
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
-from datagen.pipeline.local import build_local  # noqa: E402
-from datagen.pipeline.recipe import load_recipe  # noqa: E402
-from datagen.pipeline.scene_job import BuildJob  # noqa: E402
-from datagen.dataset.torch_loader import BokehTrainingSet  # noqa: E402
+from conftest import MIXED_BLUR, build_dataset  # noqa: E402
+from datagen.dataset.corruption import corrupt_disparity  # noqa: E402
+from datagen.dataset.loader import BokehDataset  # noqa: E402
+from datagen.dataset.torch_loader import BokehTrainingSet, corrupt_window, in_split  # noqa: E402
+from datagen.errors import UserError  # noqa: E402
+from datagen.pipeline.pack import pack_dataset  # noqa: E402
+from renderers.scene import Lens  # noqa: E402
 
-OVERRIDES = ["variants=2", "scene.n_foregrounds=3", "lens.K=24.0", "lens.K_max=24.0",
-             "lens.focus_disparity=0.0", "lens.focus_range=\"absolute\"", "render.quality=0.2",
-             "corruption.count=1"]
+SIZE = 256
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    out = tmp_path_factory.mktemp("torch")
-    job = BuildJob(str(out), load_recipe("default", OVERRIDES, size=64), seed=5)
-    assert not build_local(job, 1, workers=1, progress=False).failures
-    return out
+def mixed(tmp_path_factory):
+    """256 px scenes mixing s = 1 and s > 4, unpacked and (a copy) packed."""
+    root = build_dataset(tmp_path_factory.mktemp("mixed"), MIXED_BLUR, scenes=2, size=SIZE)
+    scales = [info["scale"] for info in BokehTrainingSet(root, "arnet", crop=2).infos]
+    assert min(scales) == 1.0 and max(scales) > 4.0
+    return root
 
 
-def test_arnet_tuples_batch_with_normalised_inputs(root):
+@pytest.fixture(scope="module")
+def packed(mixed, tmp_path_factory):
+    import shutil
+    copy = tmp_path_factory.mktemp("packed") / "dataset"
+    shutil.copytree(mixed, copy)
+    pack_dataset(copy)
+    return copy
+
+
+@pytest.mark.parametrize("network", ["arnet", "iunet"])
+@pytest.mark.parametrize("which", ["mixed", "packed"])
+def test_a_whole_epoch_at_crop_256_never_raises(network, which, request):
+    """Crop 256 on 256 px scenes: ARNet levels of the s > 4 variants (~50 px) cannot hold it and
+    are left out at index time; every remaining item loads, through two worker processes."""
+    root = request.getfixturevalue(which)
+    dataset = BokehTrainingSet(root, network, crop=256, corrupt_probability=0.5)
+    assert dataset.packed == (which == "packed")
+    assert dataset.dropped >= 2 and len(dataset) >= 2
     torch.manual_seed(0)
-    loader = torch.utils.data.DataLoader(BokehTrainingSet(root, "arnet", crop=16), batch_size=2)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=2, num_workers=2)
+    seen = 0
+    for batch in loader:
+        seen += len(batch[0])
+        image, defocus, gamma, bokeh = (batch[0], batch[1], batch[3 if network == "iunet" else 2],
+                                        batch[4 if network == "iunet" else 3])
+        assert image.shape[1:] == bokeh.shape[1:] == (3, 256, 256) and defocus.shape[1:] == (1, 256, 256)
+        assert gamma.shape[1:] == (1, 1, 1)
+        assert all(torch.isfinite(tensor).all() for tensor in batch)
+    assert seen == len(dataset)
+
+
+def test_arnet_items_have_the_documented_shapes_and_ranges(mixed):
+    torch.manual_seed(0)
+    loader = torch.utils.data.DataLoader(BokehTrainingSet(mixed, "arnet", crop=32), batch_size=4)
     image, defocus, gamma, bokeh, error_map = next(iter(loader))
-    assert image.shape == bokeh.shape == (2, 3, 16, 16)
-    assert defocus.shape == error_map.shape == (2, 1, 16, 16)
-    assert gamma.shape == (2, 1) and torch.all((gamma >= 0) & (gamma <= 1))
+    assert image.shape == bokeh.shape == (4, 3, 32, 32)
+    assert defocus.shape == error_map.shape == (4, 1, 32, 32)
+    assert gamma.shape == (4, 1, 1, 1) and torch.all((gamma >= 0) & (gamma <= 1))
+    assert (image * gamma).shape == image.shape  # broadcasts as ARNet's gamma plane needs
     assert defocus.abs().max() <= 1.0 + 1e-5  # ARNet sees at most 10 px, in units of 10 px
+    assert 0 <= error_map.min() and error_map.max() <= 1
 
 
-def test_iunet_tuples_have_the_coarse_gt_upsampled_to_the_step(root):
-    torch.manual_seed(1)
-    dataset = BokehTrainingSet(root, "iunet", crop=16, corrupt_probability=1.0)
-    assert len(dataset) == 2  # every variant has IUNet steps (at least the final one)
-    image, defocus, coarse, gamma, bokeh, mask = dataset[0]
-    assert image.shape == bokeh.shape == coarse.shape == (3, 16, 16)
-    assert defocus.abs().max() <= 1.0 and mask.min() >= 0 and mask.max() <= 1
-    assert np.isfinite(coarse.numpy()).all()
+def test_iunet_items_pair_a_half_size_coarse_crop_with_the_same_region(mixed):
+    dataset = BokehTrainingSet(mixed, "iunet", crop=64, aperture=True)
+    torch.manual_seed(3)
+    image, defocus, coarse, gamma, bokeh, mask, aperture = dataset[len(dataset) - 1]
+    assert image.shape == bokeh.shape == (3, 64, 64) and coarse.shape == (3, 32, 32)
+    assert defocus.abs().max() <= 1.0 and 0 <= mask.min() and mask.max() <= 1
+    assert gamma.shape == (1, 1, 1) and aperture.shape == (2, 1, 1)
+    # The coarse crop is the same region: its x2 area average is close to the fine target's.
+    halved = torch.nn.functional.avg_pool2d(bokeh[None], 2)[0]
+    assert (halved - coarse).abs().mean() < 0.05
+
+
+def test_each_iunet_step_is_its_own_item(mixed):
+    dataset = BokehTrainingSet(mixed, "iunet", crop=2)
+    expected = sum(len(info["levels"]["iunet"]) for info in dataset.infos)
+    assert len(dataset) == expected and dataset.dropped == 0
+    assert len({level for _, level in dataset.items}) >= 3  # s > 4: three steps
+
+
+def test_an_impossible_crop_is_refused_with_the_largest_that_fits(mixed):
+    with pytest.raises(UserError, match=f"largest that fits is {SIZE} px"):
+        BokehTrainingSet(mixed, "arnet", crop=SIZE + 2)
+
+
+def test_split_is_by_scene_index_and_disjoint():
+    scenes = range(100)
+    train = {n for n in scenes if in_split(n, "train", 10)}
+    validation = {n for n in scenes if in_split(n, "validation", 10)}
+    assert validation == set(range(9, 100, 10)) and not train & validation and train | validation == set(scenes)
+
+
+def test_split_selects_scenes_of_the_dataset(mixed):
+    every = 2  # scenes 0 and 1: scene 1 validates
+    train = BokehTrainingSet(mixed, "arnet", crop=2, split="train", validation_every=every)
+    validation = BokehTrainingSet(mixed, "arnet", crop=2, split="validation", validation_every=every)
+    assert {train.infos[s]["scene_index"] for s, _ in train.items} == {0}
+    assert {validation.infos[s]["scene_index"] for s, _ in validation.items} == {1}
+
+
+def test_stored_corruption_is_the_signed_defocus_of_a_stored_copy(mixed):
+    dataset = BokehTrainingSet(mixed, "arnet", crop=SIZE, corrupt_probability=1.0, corruption="stored")
+    sample, _ = dataset.items[0]  # an s = 1 variant: the level is full resolution
+    data = BokehDataset(mixed).read(sample, ["disparity_corrupted", "defocus"])
+    lens = data["lens"]
+    candidates = [Lens(lens["K"], lens["focus_disparity"]).signed_defocus(d) / 10
+                  for d in data["disparity_corrupted"]]
+    torch.manual_seed(0)
+    _, defocus, *_ = dataset[0]
+    assert min(np.abs(defocus[0].numpy() - c).max() for c in candidates) < 1e-5
+    assert np.abs(defocus[0].numpy() - data["defocus"] / 10).max() > 1e-3
+
+
+@pytest.mark.parametrize("params", [{"kind": "blur", "sigma": 2.7}, {"kind": "blur", "sigma": 0.4},
+                                    {"kind": "dilate", "radius": 3}, {"kind": "erode", "radius": 2},
+                                    {"kind": "dilate", "radius": 0}])
+def test_corrupting_a_window_equals_corrupting_the_whole_level(params):
+    level = np.random.default_rng(0).random((70, 90)).astype(np.float32)
+    whole = corrupt_disparity(level, params["kind"], params.get("sigma", params.get("radius")))
+    for top, left, size in ((0, 0, 16), (30, 40, 24), (70 - 20, 90 - 20, 20), (0, 90 - 32, 32)):
+        window = (slice(top, top + size), slice(left, left + size))
+        np.testing.assert_allclose(corrupt_window(level, window, params), whole[window], atol=1e-6)
+
+
+@pytest.mark.parametrize("which", ["mixed", "packed"])
+def test_random_corruption_changes_the_input_defocus_only(which, request):
+    root = request.getfixturevalue(which)
+    # ARNet: its defocus is never clamped, so every corruption shows.
+    corrupted = BokehTrainingSet(root, "arnet", crop=32, corrupt_probability=1.0, corruption="random")
+    clean = BokehTrainingSet(root, "arnet", crop=32, corrupt_probability=0.0)
+    changed = 0
+    for seed in range(8):
+        torch.manual_seed(seed)
+        item = corrupted[len(corrupted) - 1]
+        torch.manual_seed(seed)
+        reference = clean[len(clean) - 1]
+        assert torch.equal(item[0], reference[0])
+        for got, want in zip(item[2:], reference[2:]):
+            assert torch.equal(got, want)  # targets and gamma are never corrupted
+        changed += bool((item[1] - reference[1]).abs().max() > 1e-3)
+    assert changed >= 4

@@ -1,111 +1,224 @@
-"""PyTorch wrapper (the ``[torch]`` extra): ready ARNet and IUNet training tuples with random crops.
+"""PyTorch training items for BokehMe's ARNet and IUNet (the ``[torch]`` extra), crop-safe and fast.
 
-Built on ``datagen.dataset.BokehDataset`` and the targets of
-``datagen.dataset.targets`` (BokehMe's adaptive scale s = max(max|S| / 10, 1)
-and its x2 pyramid), with BokehMe's network normalisations applied:
+``BokehTrainingSet(root, network, crop)`` is a ``torch.utils.data.Dataset``
+of ready tuples, CHW float32, with BokehMe's network normalisations:
 
 * defocus in units of 10 px (``S / 10``); IUNet's is also clamped to [-1, 1];
-* gamma as ``(gamma - 1) / 4`` in [0, 1], one value per sample;
-* colours in display space (``linear ** (1 / gamma)``), CHW float32.
+* gamma as ``(gamma - 1) / 4`` in [0, 1], shaped ``[1, 1, 1]`` so a batch
+  ``[B, 1, 1, 1]`` broadcasts against ``[B, C, H, W]``;
+* colours in display space, as ``datagen.dataset.targets`` derives them.
 
-``network="arnet"`` yields ``(image[3,c,c], defocus[1,c,c], gamma[1], bokeh[3,c,c],
-error_map[1,c,c])`` at ARNet's scale 1/s. ``network="iunet"`` picks one pyramid
-step at random (every variant has one: the final full-resolution step) and yields
-``(image[3,c,c], defocus[1,c,c], bokeh_coarse[3,c,c], gamma[1], bokeh[3,c,c],
-fusion_mask[1,c,c])``; ``bokeh_coarse`` is the ground truth on the previous level
-upsampled to the step's level (bilinear, ``align_corners=True``: demo.py's
-upsample) and cropped at the same window.
+``network="arnet"``: ``(image[3,c,c], defocus[1,c,c], gamma[1,1,1], bokeh[3,c,c],
+error_map[1,c,c])`` at ARNet's level (ratio 1/s). ``network="iunet"``:
+``(image[3,c,c], defocus[1,c,c], bokeh_coarse[3,c/2,c/2], gamma[1,1,1],
+bokeh[3,c,c], fusion_mask[1,c,c])`` at one pyramid step; every step of every
+sample is an item of its own, and the coarse crop covers the same image
+region (its corner is half the fine one's, so corners are even and ``c``
+must be even). ``aperture=True`` appends ``aperture[2,1,1]`` = (blades,
+rotation in radians; blades 0 = circle).
 
-``corrupt_probability``: chance that the input defocus is computed from one
-of the scene's corrupted disparities (``K (d_corrupted - d_f)``, Sec. 3's
-augmentation) instead of the true one; targets are never corrupted.
+Crop safety: an item is one (sample, level) pair, and pairs whose level
+cannot hold the crop (ARNet's level shrinks to H / s; IUNet's coarse input
+to half a step) are left out when the index is built, from the sizes alone;
+``dropped`` counts them. So ``__getitem__`` never fails on a valid dataset,
+and an index that would be empty raises ``UserError`` naming the largest
+crop that fits.
 
-Randomness (crops, step, corruption) uses ``torch``'s generator, so
+Split: deterministic by scene index, independent of the dataset's size or
+shards: scene ``n`` is in ``"validation"`` iff ``n % validation_every ==
+validation_every - 1`` (``"train"`` holds the rest, ``"all"`` every scene).
+
+Input corruption (Sec. 3's augmentation; targets are never corrupted):
+with probability ``corrupt_probability`` the input defocus is replaced by
+``corruption="stored"``: ``Lens.signed_defocus`` of one of the scene's
+stored corrupted disparities, resampled like the defocus; or
+``corruption="random"``: a fresh blur / dilation / erosion drawn per item
+from the dataset recipe's ``corruption`` section (amounts in full-resolution
+px, scaled to the level), applied to the level's defocus around the crop
+(exact: see ``datagen.dataset.corruption``).
+
+Source: ``"packed"`` reads the memory-mapped copy of ``datagen pack``
+(``datagen.dataset.pack``), ``"exr"`` derives the level from the EXR stacks
+per item (only that level), ``"auto"`` (default) takes the packed copy when
+there is one. A stale packed copy is refused, never silently ignored.
+
+Randomness (crops, corruption) uses ``torch``'s generator, so
 ``torch.manual_seed`` and DataLoader worker seeding apply.
 """
 from __future__ import annotations
 
 import os
+from typing import Literal
 
 import numpy as np
 import torch
 
-from datagen.dataset import targets
+from datagen.dataset.corruption import corrupt_disparity, amount, draw_corruption, reach, scaled
+from datagen.dataset.levels import FIELDS, INPUTS, compute_level, level_ratio, level_sizes
 from datagen.dataset.loader import BokehDataset
+from datagen.dataset.pack import has_pack, open_pack
+from datagen.errors import UserError
 
 #: BokehMe's defocus unit: networks see S / 10 px.
 DEFOCUS_UNIT = 10.0
+Split = Literal["train", "validation", "all"]
+
+
+def in_split(scene_index: int, split: Split, validation_every: int) -> bool:
+    """Whether scene ``scene_index`` belongs to ``split`` (1 scene in ``validation_every`` validates)."""
+    validation = scene_index % validation_every == validation_every - 1
+    return split == "all" or validation == (split == "validation")
 
 
 class BokehTrainingSet(torch.utils.data.Dataset):
-    def __init__(self, root: str | os.PathLike, network: str = "arnet", crop: int = 128,
-                 corrupt_probability: float = 0.0):
+    def __init__(self, root: str | os.PathLike, network: Literal["arnet", "iunet"] = "arnet",
+                 crop: int = 256, split: Split = "all", validation_every: int = 10,
+                 corrupt_probability: float = 0.0, corruption: Literal["stored", "random"] = "random",
+                 source: Literal["auto", "packed", "exr"] = "auto", aperture: bool = False):
         if network not in ("arnet", "iunet"):
             raise ValueError(f"network = {network!r}: use 'arnet' or 'iunet'")
         if crop < 2 or crop % 2:
             raise ValueError(f"crop = {crop}: use an even crop size >= 2 px")
+        if split not in ("train", "validation", "all"):
+            raise ValueError(f"split = {split!r}: use 'train', 'validation' or 'all'")
+        if validation_every < 2:
+            raise ValueError(f"validation_every = {validation_every}: use 2 or more (1 scene in N validates)")
         if not 0.0 <= corrupt_probability <= 1.0:
             raise ValueError(f"corrupt_probability = {corrupt_probability}: use a value in [0, 1]")
+        if corruption not in ("stored", "random"):
+            raise ValueError(f"corruption = {corruption!r}: use 'stored' or 'random'")
+        if source not in ("auto", "packed", "exr"):
+            raise ValueError(f"source = {source!r}: use 'auto', 'packed' or 'exr'")
+        self.network, self.crop, self.aperture = network, crop, aperture
+        self.corrupt_probability, self.corruption = corrupt_probability, corruption
         self.samples = BokehDataset(root, with_targets=False)
-        self.network, self.crop, self.corrupt_probability = network, crop, corrupt_probability
-        self.indices = list(range(len(self.samples)))
+        self.packed = source == "packed" or (source == "auto" and has_pack(root))
+        self.pack = open_pack(root) if self.packed else None
+        self.infos = self.pack.samples if self.packed else self._infos_from_sidecars()
+        self.random_corruption = self.samples.manifest["recipe"]["corruption"]
+        self.items, self.dropped = [], 0
+        for sample, info in enumerate(self.infos):
+            if not in_split(info["scene_index"], split, validation_every):
+                continue
+            for level, sizes in enumerate(info["levels"][network]):
+                if self._fits(sizes):
+                    self.items.append((sample, level))
+                else:
+                    self.dropped += 1
+        if not self.items:
+            largest = max((self._largest_crop(s) for info in self.infos
+                           if in_split(info["scene_index"], split, validation_every)
+                           for s in info["levels"][network]), default=0)
+            raise UserError(f"no {network} level of the {split!r} split of {root} holds a {crop} px crop "
+                            f"(the largest that fits is {largest} px); use a smaller crop or larger scenes")
+        if corrupt_probability > 0 and corruption == "stored" and \
+                any(self.infos[s]["corrupted"] == 0 for s, _ in self.items):
+            raise UserError(f"{root} has scenes without stored corrupted disparities; "
+                            "use corruption='random' or build with corruption.count >= 1")
 
     def __len__(self) -> int:
-        return len(self.indices)
+        return len(self.items)
 
     def __getitem__(self, i: int):
-        sample = self.samples[self.indices[i]]
-        input_defocus = self._input_defocus(sample)
-        gamma = torch.tensor([(sample["gamma"] - 1.0) / 4.0], dtype=torch.float32)
+        sample, level = self.items[i]
+        info = self.infos[sample]
+        corrupt = float(torch.rand(())) < self.corrupt_probability
+        stored = int(torch.randint(info["corrupted"], (1,))) if corrupt and self.corruption == "stored" else None
+        arrays = self._level(sample, level, stored)
         if self.network == "arnet":
-            return self._arnet(sample, input_defocus, gamma)
-        return self._iunet(sample, input_defocus, gamma)
-
-    def _arnet(self, sample, input_defocus, gamma):
-        arnet = targets.arnet_targets(sample["image"], sample["bokeh"], sample["defocus"],
-                                      sample["error_map"], sample["gamma"])
-        ratio = 1.0 / arnet["scale"]
-        defocus = targets.defocus_at(input_defocus, ratio, arnet["defocus"].shape)
-        top, left = self._corner(arnet["image"].shape, self.crop)
+            top, left = self._corner(arrays["image"].shape, self.crop)
+        else:
+            coarse_h, coarse_w = arrays["bokeh_coarse"].shape[:2]
+            fine_h, fine_w = arrays["image"].shape[:2]
+            top, left = self._corner((min(coarse_h, fine_h // 2), min(coarse_w, fine_w // 2)), self.crop // 2)
+            top, left = 2 * top, 2 * left
         window = (slice(top, top + self.crop), slice(left, left + self.crop))
-        return (_chw(arnet["image"][window]), _chw(defocus[window] / DEFOCUS_UNIT), gamma,
-                _chw(arnet["bokeh"][window]), _chw(arnet["error_map"][window]))
+        if stored is not None:
+            defocus = np.asarray(arrays["defocus_corrupted"][0 if not self.packed else stored][window])
+        elif corrupt:
+            defocus = self._randomly_corrupted(arrays["defocus"], window,
+                                               level_ratio(self.network, info["scale"], level))
+        else:
+            defocus = np.asarray(arrays["defocus"][window])
+        defocus = defocus.astype(np.float32) / DEFOCUS_UNIT
+        gamma = torch.full((1, 1, 1), (info["gamma"] - 1.0) / 4.0, dtype=torch.float32)
+        if self.network == "arnet":
+            item = (_chw(arrays["image"][window]), _chw(defocus), gamma,
+                    _chw(arrays["bokeh"][window]), _chw(arrays["error_map"][window]))
+        else:
+            half = self.crop // 2
+            coarse = (slice(top // 2, top // 2 + half), slice(left // 2, left // 2 + half))
+            item = (_chw(arrays["image"][window]), _chw(np.clip(defocus, -1.0, 1.0)),
+                    _chw(arrays["bokeh_coarse"][coarse]), gamma, _chw(arrays["bokeh"][window]),
+                    _chw(arrays["fusion_mask"][window]))
+        if self.aperture:
+            blades_rotation = (info["lens"]["aperture"]["blades"], info["lens"]["aperture"]["rotation"])
+            item = (*item, torch.tensor(blades_rotation, dtype=torch.float32).reshape(2, 1, 1))
+        return item
 
-    def _iunet(self, sample, input_defocus, gamma):
-        steps = len(targets.iunet_levels(sample["defocus"].shape, targets.adaptive_scale(sample["defocus"])))
-        step = targets.iunet_step(sample["image"], sample["bokeh"], sample["defocus"],
-                                  sample["defocus_dilated"], sample["gamma"], int(torch.randint(steps, (1,))))
-        size = step["bokeh"].shape[:2]
-        defocus = targets.defocus_at(input_defocus, step["ratio"], size)
-        defocus = np.clip(defocus / DEFOCUS_UNIT, -1.0, 1.0)
-        coarse = targets.resize_bilinear(step["bokeh_coarse"], size)
-        top, left = self._corner(size, self.crop)
-        window = (slice(top, top + self.crop), slice(left, left + self.crop))
-        return (_chw(step["image"][window]), _chw(defocus[window]), _chw(coarse[window]),
-                gamma, _chw(step["bokeh"][window]), _chw(step["fusion_mask"][window]))
+    def _level(self, sample: int, level: int, stored: int | None) -> dict:
+        """The level's arrays: memory maps of the packed copy, or computed from the EXR stacks
+        (with only the one stored corrupted disparity this item uses)."""
+        if self.packed:
+            fields = [f for f in FIELDS[self.network] if f != "defocus_corrupted" or stored is not None]
+            return self.pack.level(sample, self.network, level, fields)
+        keys = set(INPUTS[self.network]) | ({"disparity_corrupted"} if stored is not None else set())
+        data = self.samples.read(sample, keys)
+        if stored is not None:
+            data["disparity_corrupted"] = data["disparity_corrupted"][stored:stored + 1]
+        return compute_level(data, self.network, level, corrupted=stored is not None)
 
-    def _input_defocus(self, sample):
-        corrupted = sample["disparity_corrupted"]
-        if len(corrupted) and float(torch.rand(())) < self.corrupt_probability:
-            lens = sample["lens"]
-            disparity = corrupted[int(torch.randint(len(corrupted), (1,)))]
-            return (lens["K"] * (disparity - lens["focus_disparity"])).astype(np.float32)
-        return sample["defocus"]
+    def _randomly_corrupted(self, defocus: np.ndarray, window, ratio: float) -> np.ndarray:
+        """A fresh corruption of the level's defocus (amounts scaled to its ``ratio``), on the crop."""
+        spec = self.random_corruption
+        rng = np.random.default_rng(int(torch.randint(2 ** 62, (1,))))
+        params = scaled(draw_corruption(spec["kinds"], spec["blur_sigma"], spec["radius"], rng), ratio)
+        return corrupt_window(defocus, window, params)
+
+    def _fits(self, sizes: dict) -> bool:
+        return self._largest_crop(sizes) >= self.crop
+
+    def _largest_crop(self, sizes: dict) -> int:
+        """The largest even crop a level holds (for IUNet, its coarse input must hold half of it)."""
+        largest = min(sizes["size"])
+        if self.network == "iunet":
+            largest = min(largest, 2 * min(min(sizes["coarse_size"]), min(sizes["size"]) // 2))
+        return largest - largest % 2
+
+    def _infos_from_sidecars(self) -> list[dict]:
+        """Per sample what the index needs, from the sidecars (no pixels read)."""
+        infos = []
+        for start in range(0, len(self.samples), self.samples.variants_per_scene):
+            sidecar = self.samples.sidecar(start)
+            width, height = sidecar["size"]
+            for variant in sidecar["variants"]:
+                scale = float(variant["arnet_scale"])
+                infos.append({"scene_index": int(sidecar["index"]), "scale": scale,
+                              "gamma": float(variant["lens"]["gamma"]), "lens": variant["lens"],
+                              "corrupted": len(sidecar.get("corruptions", [])),
+                              "levels": {network: level_sizes(network, scale, (height, width))
+                                         for network in ("arnet", "iunet")}})
+        return infos
 
     def _corner(self, shape, size):
         height, width = shape[:2]
-        if height < size or width < size:
-            raise ValueError(f"crop {self.crop} px does not fit a {width}x{height} level; "
-                             "use a smaller crop or a larger scene size")
         top = int(torch.randint(height - size + 1, (1,)))
         left = int(torch.randint(width - size + 1, (1,)))
         return top, left
 
 
+def corrupt_window(level: np.ndarray, window: tuple[slice, slice], params: dict) -> np.ndarray:
+    """``corrupt_disparity(level, ...)[window]``, computed on the window padded by the corruption's
+    reach (and clipped to the level, whose border replicates as the whole map's would)."""
+    pad = reach(params)
+    rows, cols = window
+    top, left = max(rows.start - pad, 0), max(cols.start - pad, 0)
+    padded = np.asarray(level[top:rows.stop + pad, left:cols.stop + pad], dtype=np.float32)
+    corrupted = corrupt_disparity(padded, params["kind"], amount(params))
+    return corrupted[rows.start - top:rows.stop - top, cols.start - left:cols.stop - left]
+
+
 def _chw(array: np.ndarray) -> torch.Tensor:
-    array = np.ascontiguousarray(array, dtype=np.float32)
-    if array.ndim == 2:
-        array = array[None]
-    else:
-        array = array.transpose(2, 0, 1)
+    array = np.asarray(array, dtype=np.float32)
+    array = array[None] if array.ndim == 2 else array.transpose(2, 0, 1)
     return torch.from_numpy(np.ascontiguousarray(array))

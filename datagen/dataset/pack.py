@@ -1,0 +1,111 @@
+"""The packed copy of a dataset (``datagen pack DIR``): the format and its reader.
+
+OpenEXR decodes every channel of a file it opens (ZIP, 25 channels per
+sample), and the ARNet / IUNet levels are then resampled from full
+resolution: tens of CPU ms per item. The packed copy stores each level of
+``datagen.dataset.levels`` once, uncompressed, as ``.npy`` files a loader
+memory-maps, so an item costs a few page-cache reads of its crop::
+
+    DATASET/packed/pack.json                              written last
+    DATASET/packed/scene_000123/record.json               that scene is packed
+    DATASET/packed/scene_000123/variant_00/arnet_0/image.npy
+                                                 .../defocus.npy ...
+    DATASET/packed/scene_000123/variant_00/iunet_1/bokeh_coarse.npy ...
+
+Level folders are ``NETWORK_LEVEL`` (ARNet has level 0 only; IUNet's steps
+are 0 .. n-1, coarse to fine). Each holds the arrays of
+``levels.FIELDS[network]``: colours, error map and fusion mask as float16
+(display values in [0, 1]; HALF is how the EXR stores colour too), defocus
+maps as float32 (px at that level; HALF is too coarse for defocus).
+``defocus_corrupted`` is C x h x w (C = the scene's stored corrupted copies,
+0 allowed).
+
+``pack.json`` ties the copy to its dataset: ``manifest_sha256`` is the
+sha256 of the dataset manifest's canonical JSON, each sample lists the
+manifest checksums of the EXR files it was made from (``sources``), its
+lens, adaptive scale and level sizes, and ``files`` holds the sha256 and
+size of every ``.npy``. A pack whose manifest hash differs from the
+dataset's is stale: ``open_pack`` refuses it (rerun ``datagen pack``).
+The writer is ``datagen.pipeline.pack``.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+
+from datagen.dataset.manifest import dumps, file_sha256, read_json, read_manifest
+from datagen.errors import UserError
+
+FORMAT = "bokeh-datagen-pack"
+VERSION = 1
+PACK_DIR = "packed"
+PACK_NAME = "pack.json"
+SCENE_RECORD = "record.json"
+#: Stored dtype per level array (float16 for bounded display values, float32 for pixels of defocus).
+DTYPES = {"image": np.float16, "bokeh": np.float16, "bokeh_coarse": np.float16, "error_map": np.float16,
+          "fusion_mask": np.float16, "defocus": np.float32, "defocus_corrupted": np.float32}
+
+
+def manifest_digest(root: str | os.PathLike) -> str:
+    """sha256 of the dataset manifest's canonical JSON (what a pack is tied to)."""
+    return hashlib.sha256(dumps(read_manifest(root)).encode("utf-8")).hexdigest()
+
+
+def level_dir(scene_dir: str, variant: int, network: str, level: int) -> str:
+    """Folder of one level, relative to the pack folder."""
+    return f"{scene_dir}/variant_{variant:02d}/{network}_{level}"
+
+
+class Pack:
+    """An opened packed copy: ``samples`` (the pack.json entries, in dataset order) and
+    ``level(...)``, which memory-maps a level's arrays."""
+
+    def __init__(self, folder: Path, document: dict):
+        self.folder = folder
+        self.document = document
+        self.samples = document["samples"]
+
+    def level(self, sample: int, network: str, level: int, fields) -> dict[str, np.ndarray]:
+        """Read-only memory maps of ``fields`` of one level of sample ``sample``."""
+        entry = self.samples[sample]
+        folder = self.folder / level_dir(entry["dir"], entry["variant"], network, level)
+        return {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in fields}
+
+
+def pack_folder(root: str | os.PathLike) -> Path:
+    return Path(root) / PACK_DIR
+
+
+def has_pack(root: str | os.PathLike) -> bool:
+    return (pack_folder(root) / PACK_NAME).is_file()
+
+
+def open_pack(root: str | os.PathLike) -> Pack:
+    """The dataset's packed copy; UserError if there is none or it is stale or unreadable."""
+    folder = pack_folder(root)
+    path = folder / PACK_NAME
+    if not path.is_file():
+        raise UserError(f"{root} has no packed copy ({path} not found); run datagen pack {root}")
+    document = read_json(path, "pack index")
+    if document.get("format") != FORMAT or document.get("version") != VERSION:
+        raise UserError(f"{path} is not a version-{VERSION} {FORMAT} index; rerun datagen pack {root}")
+    if document.get("manifest_sha256") != manifest_digest(root):
+        raise UserError(f"{folder} was packed from another manifest than {root}'s (the dataset changed "
+                        f"since); rerun datagen pack {root}")
+    return Pack(folder, document)
+
+
+def verify_pack(root: str | os.PathLike) -> list[str]:
+    """Problems of the packed copy, one line each (empty when every file matches pack.json)."""
+    pack = open_pack(root)
+    problems = []
+    for relative, entry in sorted(pack.document["files"].items()):
+        path = pack.folder / relative
+        if not path.is_file():
+            problems.append(f"{relative}: missing")
+        elif path.stat().st_size != entry["bytes"] or file_sha256(path) != entry["sha256"]:
+            problems.append(f"{relative}: corrupt (size or sha256 differs from {PACK_NAME})")
+    return problems
