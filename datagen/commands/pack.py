@@ -36,12 +36,19 @@ def run(args) -> int:
 
     from datagen.pipeline.pack import pack_dataset
 
-    with tqdm(unit="scene", desc="pack") as bar:
-        def progress(done, total):
-            bar.total = total
-            bar.n = done
-            bar.refresh()
+    bars = []
+
+    def progress(done, total):  # the bar opens at the first report, after the dataset was read
+        if not bars:
+            bars.append(tqdm(total=total, unit="scene", desc="pack"))
+        bars[0].n = done
+        bars[0].refresh()
+
+    try:
         summary = pack_dataset(args.dataset, args.workers, progress)
+    finally:
+        for bar in bars:
+            bar.close()
     print(f"packed {summary.samples} samples of {summary.scenes} scenes ({summary.packed} packed now, "
           f"{summary.scenes - summary.packed} already packed): {summary.files} files, "
           f"{summary.bytes / 2**20:.1f} MiB in {summary.folder}")
