@@ -22,7 +22,6 @@ COMMANDS = {
     "render": "datagen.commands.render",
     "build": "datagen.commands.build",
     "merge": "datagen.commands.merge",
-    "migrate-index": "datagen.commands.migrate_index",
     "inspect": "datagen.commands.inspect",
     "pack": "datagen.commands.pack",
 }
@@ -39,7 +38,7 @@ GROUPS = {
         "build": "datagen.bench.build",
         "scale": "datagen.bench.scale",
         "realism": "datagen.bench.realism",
-        "index": "datagen.bench.index",
+        "loader": "datagen.bench.loader",
         "accuracy": "datagen.commands.bench_accuracy",
     },
 }
