@@ -127,7 +127,8 @@ def test_corrupting_a_window_equals_corrupting_the_whole_level(params):
     whole = corrupt_disparity(level, params["kind"], params.get("sigma", params.get("radius")))
     for top, left, size in ((0, 0, 16), (30, 40, 24), (70 - 20, 90 - 20, 20), (0, 90 - 32, 32)):
         window = (slice(top, top + size), slice(left, left + size))
-        np.testing.assert_allclose(corrupt_window(level, window, params), whole[window], atol=1e-6)
+        np.testing.assert_allclose(corrupt_window(lambda r, c: level[r, c], *window, params), whole[window],
+                                   atol=1e-6)
 
 
 @pytest.mark.parametrize("which", ["mixed", "packed"])

@@ -62,6 +62,13 @@ def level_sizes(network: Network, scale: float, shape: tuple[int, int]) -> list[
     return sizes
 
 
+def channels_first(name: str, array: np.ndarray) -> np.ndarray:
+    """A level array in C x h x w layout (maps get one channel; ``defocus_corrupted`` already is)."""
+    if array.ndim == 2:
+        return array[None]
+    return array if name == "defocus_corrupted" else array.transpose(2, 0, 1)
+
+
 def compute_level(sample: dict, network: Network, level: int, corrupted: bool = True) -> dict:
     """Level ``level`` of ``network`` for a sample read by ``BokehDataset.read`` with
     ``INPUTS[network]`` (plus ``disparity_corrupted`` when ``corrupted``); float32 arrays."""

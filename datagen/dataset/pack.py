@@ -14,7 +14,8 @@ memory-maps, so an item costs a few page-cache reads of its crop::
 
 Level folders are ``NETWORK_LEVEL`` (ARNet has level 0 only; IUNet's steps
 are 0 .. n-1, coarse to fine). Each holds the arrays of
-``levels.FIELDS[network]``: colours, error map and fusion mask as float16
+``levels.FIELDS[network]`` in channels-first layout (C x h x w, the layout
+of a torch tensor, so a crop is a copy of a few row bands): colours, error map and fusion mask as float16
 (display values in [0, 1]; HALF is how the EXR stores colour too), defocus
 maps as float32 (px at that level; HALF is too coarse for defocus).
 ``defocus_corrupted`` is C x h x w (C = the scene's stored corrupted copies,
@@ -44,6 +45,8 @@ VERSION = 1
 PACK_DIR = "packed"
 PACK_NAME = "pack.json"
 SCENE_RECORD = "record.json"
+#: Channels per level array (``defocus_corrupted`` has one per stored corrupted disparity).
+CHANNELS = {"image": 3, "bokeh": 3, "bokeh_coarse": 3, "error_map": 1, "fusion_mask": 1, "defocus": 1}
 #: Stored dtype per level array (float16 for bounded display values, float32 for pixels of defocus).
 DTYPES = {"image": np.float16, "bokeh": np.float16, "bokeh_coarse": np.float16, "error_map": np.float16,
           "fusion_mask": np.float16, "defocus": np.float32, "defocus_corrupted": np.float32}
@@ -61,18 +64,54 @@ def level_dir(scene_dir: str, variant: int, network: str, level: int) -> str:
 
 class Pack:
     """An opened packed copy: ``samples`` (the pack.json entries, in dataset order) and
-    ``level(...)``, which memory-maps a level's arrays."""
+    ``level(...)``, a reader of one level's arrays."""
 
     def __init__(self, folder: Path, document: dict):
         self.folder = folder
-        self.document = document
         self.samples = document["samples"]
+        self.files = document["files"]
 
-    def level(self, sample: int, network: str, level: int, fields) -> dict[str, np.ndarray]:
-        """Read-only memory maps of ``fields`` of one level of sample ``sample``."""
+    def level(self, sample: int, network: str, level: int) -> PackedLevel:
         entry = self.samples[sample]
-        folder = self.folder / level_dir(entry["dir"], entry["variant"], network, level)
-        return {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in fields}
+        return PackedLevel(self.folder / level_dir(entry["dir"], entry["variant"], network, level),
+                           entry["levels"][network][level], entry["corrupted"])
+
+
+class PackedLevel:
+    """One level's ``.npy`` files, read by windows.
+
+    ``window`` reads the rows of a window with one ``preadv`` per channel
+    (the array's data is the file's last ``nbytes`` bytes: an uncompressed
+    C-order ``.npy``), not a memory map: mapping a file costs more than
+    reading a 256-row band of it, and open maps would hold a descriptor each.
+    """
+
+    def __init__(self, folder: Path, sizes: dict, corrupted: int):
+        self.folder, self.sizes, self.corrupted = folder, sizes, corrupted
+
+    def shape(self, name: str) -> tuple[int, int, int]:
+        """(channels, height, width) of array ``name`` (CHW, as stored)."""
+        height, width = self.sizes["coarse_size" if name == "bokeh_coarse" else "size"]
+        channels = self.corrupted if name == "defocus_corrupted" else CHANNELS[name]
+        return channels, height, width
+
+    def window(self, name: str, rows: slice, cols: slice, channels: slice = slice(None)) -> np.ndarray:
+        """``array[channels, rows, cols]`` (stored dtype), rows and columns clipped to the array."""
+        count, height, width = self.shape(name)
+        dtype = np.dtype(DTYPES[name])
+        first, stop, _ = rows.indices(height)
+        picked = range(count)[channels]
+        band = np.empty((len(picked), max(stop - first, 0), width), dtype)
+        descriptor = os.open(self.folder / f"{name}.npy", os.O_RDONLY)
+        try:
+            start = os.fstat(descriptor).st_size - count * height * width * dtype.itemsize
+            for out, channel in zip(band, picked):
+                offset = start + (channel * height + first) * width * dtype.itemsize
+                if os.preadv(descriptor, [out], offset) != out.nbytes:
+                    raise UserError(f"{self.folder / name}.npy is truncated; run datagen pack --check")
+        finally:
+            os.close(descriptor)
+        return np.ascontiguousarray(band[:, :, cols])
 
 
 def pack_folder(root: str | os.PathLike) -> Path:
@@ -102,7 +141,7 @@ def verify_pack(root: str | os.PathLike) -> list[str]:
     """Problems of the packed copy, one line each (empty when every file matches pack.json)."""
     pack = open_pack(root)
     problems = []
-    for relative, entry in sorted(pack.document["files"].items()):
+    for relative, entry in sorted(pack.files.items()):
         path = pack.folder / relative
         if not path.is_file():
             problems.append(f"{relative}: missing")

@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from datagen.dataset.corruption import corrupt_disparity, amount, draw_corruption, reach, scaled
-from datagen.dataset.levels import FIELDS, INPUTS, compute_level, level_ratio, level_sizes
+from datagen.dataset.levels import INPUTS, channels_first, compute_level, level_ratio, level_sizes
 from datagen.dataset.loader import BokehDataset
 from datagen.dataset.pack import has_pack, open_pack
 from datagen.errors import UserError
@@ -120,60 +120,61 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         return len(self.items)
 
     def __getitem__(self, i: int):
-        sample, level = self.items[i]
+        sample, level_index = self.items[i]
         info = self.infos[sample]
         corrupt = float(torch.rand(())) < self.corrupt_probability
         stored = int(torch.randint(info["corrupted"], (1,))) if corrupt and self.corruption == "stored" else None
-        arrays = self._level(sample, level, stored)
+        level = self._level(sample, level_index, stored)
+        _, height, width = level.shape("image")
         if self.network == "arnet":
-            top, left = self._corner(arrays["image"].shape, self.crop)
+            top, left = self._corner((height, width), self.crop)
         else:
-            coarse_h, coarse_w = arrays["bokeh_coarse"].shape[:2]
-            fine_h, fine_w = arrays["image"].shape[:2]
-            top, left = self._corner((min(coarse_h, fine_h // 2), min(coarse_w, fine_w // 2)), self.crop // 2)
+            _, coarse_height, coarse_width = level.shape("bokeh_coarse")
+            top, left = self._corner((min(coarse_height, height // 2), min(coarse_width, width // 2)),
+                                     self.crop // 2)
             top, left = 2 * top, 2 * left
-        window = (slice(top, top + self.crop), slice(left, left + self.crop))
+        rows, cols = slice(top, top + self.crop), slice(left, left + self.crop)
         if stored is not None:
-            defocus = np.asarray(arrays["defocus_corrupted"][0 if not self.packed else stored][window])
+            copy = stored if self.packed else 0  # the EXR path resampled only the drawn copy
+            defocus = level.window("defocus_corrupted", rows, cols, slice(copy, copy + 1))
         elif corrupt:
-            defocus = self._randomly_corrupted(arrays["defocus"], window,
-                                               level_ratio(self.network, info["scale"], level))
+            defocus = self._randomly_corrupted(level, rows, cols, level_ratio(self.network, info["scale"], level_index))
         else:
-            defocus = np.asarray(arrays["defocus"][window])
-        defocus = defocus.astype(np.float32) / DEFOCUS_UNIT
+            defocus = level.window("defocus", rows, cols)
+        defocus = torch.from_numpy(defocus).float() / DEFOCUS_UNIT
         gamma = torch.full((1, 1, 1), (info["gamma"] - 1.0) / 4.0, dtype=torch.float32)
         if self.network == "arnet":
-            item = (_chw(arrays["image"][window]), _chw(defocus), gamma,
-                    _chw(arrays["bokeh"][window]), _chw(arrays["error_map"][window]))
+            item = (_tensor(level.window("image", rows, cols)), defocus, gamma,
+                    _tensor(level.window("bokeh", rows, cols)), _tensor(level.window("error_map", rows, cols)))
         else:
             half = self.crop // 2
             coarse = (slice(top // 2, top // 2 + half), slice(left // 2, left // 2 + half))
-            item = (_chw(arrays["image"][window]), _chw(np.clip(defocus, -1.0, 1.0)),
-                    _chw(arrays["bokeh_coarse"][coarse]), gamma, _chw(arrays["bokeh"][window]),
-                    _chw(arrays["fusion_mask"][window]))
+            item = (_tensor(level.window("image", rows, cols)), defocus.clamp_(-1.0, 1.0),
+                    _tensor(level.window("bokeh_coarse", *coarse)), gamma,
+                    _tensor(level.window("bokeh", rows, cols)), _tensor(level.window("fusion_mask", rows, cols)))
         if self.aperture:
             blades_rotation = (info["lens"]["aperture"]["blades"], info["lens"]["aperture"]["rotation"])
             item = (*item, torch.tensor(blades_rotation, dtype=torch.float32).reshape(2, 1, 1))
         return item
 
-    def _level(self, sample: int, level: int, stored: int | None) -> dict:
-        """The level's arrays: memory maps of the packed copy, or computed from the EXR stacks
-        (with only the one stored corrupted disparity this item uses)."""
+    def _level(self, sample: int, level: int, stored: int | None):
+        """A reader of the level's arrays: the packed copy's files, or the level computed from the
+        EXR stacks (with only the one stored corrupted disparity this item uses)."""
         if self.packed:
-            fields = [f for f in FIELDS[self.network] if f != "defocus_corrupted" or stored is not None]
-            return self.pack.level(sample, self.network, level, fields)
+            return self.pack.level(sample, self.network, level)
         keys = set(INPUTS[self.network]) | ({"disparity_corrupted"} if stored is not None else set())
         data = self.samples.read(sample, keys)
         if stored is not None:
             data["disparity_corrupted"] = data["disparity_corrupted"][stored:stored + 1]
-        return compute_level(data, self.network, level, corrupted=stored is not None)
+        arrays = compute_level(data, self.network, level, corrupted=stored is not None)
+        return ArrayLevel({name: channels_first(name, array) for name, array in arrays.items()})
 
-    def _randomly_corrupted(self, defocus: np.ndarray, window, ratio: float) -> np.ndarray:
+    def _randomly_corrupted(self, level, rows: slice, cols: slice, ratio: float) -> np.ndarray:
         """A fresh corruption of the level's defocus (amounts scaled to its ``ratio``), on the crop."""
         spec = self.random_corruption
         rng = np.random.default_rng(int(torch.randint(2 ** 62, (1,))))
         params = scaled(draw_corruption(spec["kinds"], spec["blur_sigma"], spec["radius"], rng), ratio)
-        return corrupt_window(defocus, window, params)
+        return corrupt_window(lambda r, c: level.window("defocus", r, c)[0], rows, cols, params)[None]
 
     def _fits(self, sizes: dict) -> bool:
         return self._largest_crop(sizes) >= self.crop
@@ -207,18 +208,30 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         return top, left
 
 
-def corrupt_window(level: np.ndarray, window: tuple[slice, slice], params: dict) -> np.ndarray:
-    """``corrupt_disparity(level, ...)[window]``, computed on the window padded by the corruption's
-    reach (and clipped to the level, whose border replicates as the whole map's would)."""
+class ArrayLevel:
+    """A level held in memory (the EXR path), read like ``pack.PackedLevel``: CHW arrays by window."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]):
+        self.arrays = arrays
+
+    def shape(self, name: str) -> tuple[int, int, int]:
+        return self.arrays[name].shape
+
+    def window(self, name: str, rows: slice, cols: slice, channels: slice = slice(None)) -> np.ndarray:
+        return np.ascontiguousarray(self.arrays[name][channels, rows, cols])
+
+
+def corrupt_window(read, rows: slice, cols: slice, params: dict) -> np.ndarray:
+    """``corrupt_disparity(level, ...)[rows, cols]`` of a 2-D level read by ``read(rows, cols)``
+    (which clips to the level), computed on the window padded by the corruption's reach: the
+    level's border replicates as the whole map's would, so the result is the same."""
     pad = reach(params)
-    rows, cols = window
     top, left = max(rows.start - pad, 0), max(cols.start - pad, 0)
-    padded = np.asarray(level[top:rows.stop + pad, left:cols.stop + pad], dtype=np.float32)
+    padded = np.asarray(read(slice(top, rows.stop + pad), slice(left, cols.stop + pad)), dtype=np.float32)
     corrupted = corrupt_disparity(padded, params["kind"], amount(params))
     return corrupted[rows.start - top:rows.stop - top, cols.start - left:cols.stop - left]
 
 
-def _chw(array: np.ndarray) -> torch.Tensor:
-    array = np.asarray(array, dtype=np.float32)
-    array = array[None] if array.ndim == 2 else array.transpose(2, 0, 1)
-    return torch.from_numpy(np.ascontiguousarray(array))
+def _tensor(array: np.ndarray) -> torch.Tensor:
+    """A CHW float32 tensor from a contiguous CHW window (float16 widened by torch)."""
+    return torch.from_numpy(array).float()

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from datagen.dataset.layout import SCENE_FILE, variant_file
-from datagen.dataset.levels import FIELDS, INPUTS, compute_level, level_count, level_sizes
+from datagen.dataset.levels import FIELDS, INPUTS, channels_first, compute_level, level_count, level_sizes
 from datagen.dataset.loader import BokehDataset
 from datagen.dataset.pack import (DTYPES, FORMAT, PACK_NAME, SCENE_RECORD, VERSION, level_dir,
                                   manifest_digest, pack_folder)
@@ -115,7 +115,7 @@ def _pack_scene(root: str, position: int) -> None:
                 arrays = compute_level(sample, network, level)
                 relative = level_dir(scene, variant, network, level)
                 for name in FIELDS[network]:
-                    data = _npy_bytes(arrays[name].astype(DTYPES[name]))
+                    data = _npy_bytes(channels_first(name, arrays[name]).astype(DTYPES[name]))
                     write_bytes_atomic(folder / relative / f"{name}.npy", data)
                     files[f"{relative.split('/', 1)[1]}/{name}.npy"] = {
                         "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
