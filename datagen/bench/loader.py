@@ -65,6 +65,7 @@ class LoaderResult:
     pack_wall_s: float
     pack_bytes: int
     exr_bytes: int
+    load_average: tuple[float, float]   # 1-minute load average before and after the timing
     rows: tuple[Row, ...]
 
     def speedup(self, network: str, corrupt_probability: float) -> float:
@@ -85,7 +86,9 @@ class LoaderResult:
                  else f"a given dataset of {self.scenes} scenes")
         return (f"## Loader (training items)\n\n`datagen bench loader`: {where}, {self.size} px, "
                 f"{self.samples} samples, crop {self.crop}, `BokehTrainingSet` in one process, torch on one "
-                f"thread, warm page cache. Items / CPU s is the throughput per core.\n\n{table}\n\n"
+                f"thread, warm page cache. Items / CPU s is the throughput per core; wall seconds grow "
+                f"with whatever else runs (load average {self.load_average[0]:.1f} before, "
+                f"{self.load_average[1]:.1f} after the timing).\n\n{table}\n\n"
                 f"Packed over EXR, per core: {speedups}. The slowest packed configuration gives "
                 f"{worst.per_core:.0f} items/s per core: it {verdict} the goal of "
                 f"{GOAL_ITEMS_PER_CORE_SECOND:.0f}. `datagen pack` took {self.pack_cpu_s:.1f} CPU s "
@@ -130,6 +133,9 @@ def _measure(args, root: Path, built: bool, progress) -> LoaderResult:
         pack_cpu, pack_wall = time.process_time() - cpu, time.perf_counter() - wall
     pack_bytes = sum(p.stat().st_size for p in pack_folder(root).rglob("*.npy"))
     exr_bytes = sum(entry["bytes"] for name, entry in manifest["files"].items() if name.endswith(".exr"))
+    import os
+
+    load_before = os.getloadavg()[0]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     rows = []
@@ -146,7 +152,8 @@ def _measure(args, root: Path, built: bool, progress) -> LoaderResult:
         torch.set_num_threads(threads)
     return LoaderResult(args.size, args.crop, len(manifest["scenes"]),
                         len(BokehTrainingSet(root, "arnet", crop=2, source="exr").infos), built,
-                        pack_cpu, pack_wall, pack_bytes, exr_bytes, tuple(rows))
+                        pack_cpu, pack_wall, pack_bytes, exr_bytes, (load_before, os.getloadavg()[0]),
+                        tuple(rows))
 
 
 def _time(dataset, count: int, source: str, network: str, corrupt_probability: float) -> Row:

@@ -37,8 +37,8 @@ from the dataset recipe's ``corruption`` section (amounts in full-resolution
 px, scaled to the level), applied to the level's defocus around the crop
 (exact: see ``datagen.dataset.corruption``).
 
-Source: ``"packed"`` reads the memory-mapped copy of ``datagen pack``
-(``datagen.dataset.pack``), ``"exr"`` derives the level from the EXR stacks
+Source: ``"packed"`` reads the crop's rows from the packed copy of
+``datagen pack`` (``datagen.dataset.pack``), ``"exr"`` derives the level from the EXR stacks
 per item (only that level), ``"auto"`` (default) takes the packed copy when
 there is one. A stale packed copy is refused, never silently ignored.
 
