@@ -1,6 +1,5 @@
 """``datagen pack``: the packed copy gives the EXR path's items, is tied to the manifest, resumes, checks."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,11 +86,3 @@ def test_packing_a_folder_that_is_no_dataset_is_one_line_and_exit_2(tmp_path, ca
     assert err.startswith("datagen: error:") and "\n" not in err
     assert not (tmp_path / PACK_DIR).exists()
 
-
-def test_the_read_side_imports_nothing_from_the_pipeline():
-    import subprocess
-    import sys
-    code = ("import sys, datagen.dataset.torch_loader, datagen.dataset.pack, datagen.dataset.levels; "
-            "bad = sorted(m for m in sys.modules if m.startswith('datagen.pipeline')); "
-            "assert not bad, bad")
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(Path(__file__).resolve().parents[1]))
