@@ -86,3 +86,17 @@ def test_packing_a_folder_that_is_no_dataset_is_one_line_and_exit_2(tmp_path, ca
     assert err.startswith("datagen: error:") and "\n" not in err
     assert not (tmp_path / PACK_DIR).exists()
 
+
+
+def test_packing_in_parallel_writes_the_same_copy(root, tmp_path):
+    import shutil
+
+    from datagen.pipeline.pack import pack_dataset
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy, ignore=shutil.ignore_patterns(PACK_DIR))
+    build_dataset(copy, MIXED_BLUR, scenes=2, size=SIZE)  # one more scene, so two workers share the work
+    pack_dataset(copy, workers=2)
+    parallel = (copy / PACK_DIR / PACK_NAME).read_bytes()
+    shutil.rmtree(copy / PACK_DIR)
+    pack_dataset(copy, workers=1)
+    assert (copy / PACK_DIR / PACK_NAME).read_bytes() == parallel
