@@ -66,10 +66,9 @@ class Pack:
     """An opened packed copy: ``samples`` (the pack.json entries, in dataset order) and
     ``level(...)``, a reader of one level's arrays."""
 
-    def __init__(self, folder: Path, document: dict):
+    def __init__(self, folder: Path, samples: list[dict]):
         self.folder = folder
-        self.samples = document["samples"]
-        self.files = document["files"]
+        self.samples = samples
 
     def level(self, sample: int, network: str, level: int) -> PackedLevel:
         entry = self.samples[sample]
@@ -134,14 +133,15 @@ def open_pack(root: str | os.PathLike) -> Pack:
     if document.get("manifest_sha256") != manifest_digest(root):
         raise UserError(f"{folder} was packed from another manifest than {root}'s (the dataset changed "
                         f"since); rerun datagen pack {root}")
-    return Pack(folder, document)
+    return Pack(folder, document["samples"])
 
 
 def verify_pack(root: str | os.PathLike) -> list[str]:
     """Problems of the packed copy, one line each (empty when every file matches pack.json)."""
     pack = open_pack(root)
     problems = []
-    for relative, entry in sorted(pack.files.items()):
+    files = read_json(pack.folder / PACK_NAME, "pack index")["files"]
+    for relative, entry in sorted(files.items()):
         path = pack.folder / relative
         if not path.is_file():
             problems.append(f"{relative}: missing")
