@@ -57,11 +57,11 @@ def test_a_whole_epoch_at_crop_256_never_raises(network, which, request):
 
 def test_arnet_items_have_the_documented_shapes_and_ranges(mixed):
     torch.manual_seed(0)
-    loader = torch.utils.data.DataLoader(BokehTrainingSet(mixed, "arnet", crop=32), batch_size=4)
+    loader = torch.utils.data.DataLoader(BokehTrainingSet(mixed, "arnet", crop=32), batch_size=2)
     image, defocus, gamma, bokeh, error_map = next(iter(loader))
-    assert image.shape == bokeh.shape == (4, 3, 32, 32)
-    assert defocus.shape == error_map.shape == (4, 1, 32, 32)
-    assert gamma.shape == (4, 1, 1, 1) and torch.all((gamma >= 0) & (gamma <= 1))
+    assert image.shape == bokeh.shape == (2, 3, 32, 32)
+    assert defocus.shape == error_map.shape == (2, 1, 32, 32)
+    assert gamma.shape == (2, 1, 1, 1) and torch.all((gamma >= 0) & (gamma <= 1))
     assert (image * gamma).shape == image.shape  # broadcasts as ARNet's gamma plane needs
     assert defocus.abs().max() <= 1.0 + 1e-5  # ARNet sees at most 10 px, in units of 10 px
     assert 0 <= error_map.min() and error_map.max() <= 1
@@ -134,17 +134,20 @@ def test_corrupting_a_window_equals_corrupting_the_whole_level(params):
 @pytest.mark.parametrize("which", ["mixed", "packed"])
 def test_random_corruption_changes_the_input_defocus_only(which, request):
     root = request.getfixturevalue(which)
-    # ARNet: its defocus is never clamped, so every corruption shows.
-    corrupted = BokehTrainingSet(root, "arnet", crop=32, corrupt_probability=1.0, corruption="random")
-    clean = BokehTrainingSet(root, "arnet", crop=32, corrupt_probability=0.0)
-    changed = 0
-    for seed in range(8):
-        torch.manual_seed(seed)
-        item = corrupted[len(corrupted) - 1]
-        torch.manual_seed(seed)
-        reference = clean[len(clean) - 1]
-        assert torch.equal(item[0], reference[0])
-        for got, want in zip(item[2:], reference[2:]):
-            assert torch.equal(got, want)  # targets and gamma are never corrupted
-        changed += bool((item[1] - reference[1]).abs().max() > 1e-3)
-    assert changed >= 4
+    # ARNet's s = 1 levels, whole: its defocus is never clamped and the crop holds every depth
+    # edge of the scene, so every corruption (blur, dilation, erosion by >= 1 px) shows.
+    corrupted = BokehTrainingSet(root, "arnet", crop=SIZE, corrupt_probability=1.0, corruption="random")
+    clean = BokehTrainingSet(root, "arnet", crop=SIZE, corrupt_probability=0.0)
+    changed = tried = 0
+    for i in range(len(corrupted)):
+        for seed in range(6):
+            torch.manual_seed(seed)
+            item = corrupted[i]
+            torch.manual_seed(seed)
+            reference = clean[i]
+            assert torch.equal(item[0], reference[0])
+            for got, want in zip(item[2:], reference[2:]):
+                assert torch.equal(got, want)  # targets and gamma are never corrupted
+            tried += 1
+            changed += bool((item[1] - reference[1]).abs().max() > 1e-3)
+    assert changed == tried >= 12
