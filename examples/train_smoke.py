@@ -8,8 +8,9 @@ here, fed by ``datagen.dataset.torch_loader.BokehTrainingSet``.
   scale 1/s, space-to-depth by 2, plus a gamma plane -> bokeh (3) and an
   error-map logit (1), back to full size by depth-to-space. Loss: L1 on the
   bokeh plus binary cross-entropy of the error map (Alg. 1's target).
-* IUNet-like: image, defocus clamped to [-1, 1], the coarser bokeh
-  upsampled x2 (bilinear) and a gamma plane -> bokeh. Loss: L1.
+* IUNet-like: image, defocus clamped to [-1, 1], the coarser level's bokeh
+  (upsampled to the step's level by the loader, as demo.py upsamples it) and
+  a gamma plane -> bokeh. Loss: L1.
 
 Both train on the ``train`` split and are scored before and after on a fixed
 set of ``validation`` items (the split is by scene index), so the printed
@@ -61,15 +62,14 @@ class TinyARNet(nn.Module):
 
 
 class TinyIUNet(nn.Module):
-    """image, clamped defocus, x2-upsampled coarse bokeh, gamma plane -> bokeh."""
+    """image, clamped defocus, coarser bokeh (upsampled to this level), gamma plane -> bokeh."""
 
     def __init__(self, width: int = 32, depth: int = 4):
         super().__init__()
         self.body = _convs(3 + 1 + 3 + 1, width, 3, depth)
 
     def forward(self, image, defocus, coarse, gamma):
-        up = F.interpolate(coarse, size=image.shape[2:], mode="bilinear", align_corners=False)
-        return self.body(torch.cat([image, defocus, up, gamma.expand(-1, 1, *image.shape[2:])], 1))
+        return self.body(torch.cat([image, defocus, coarse, gamma.expand(-1, 1, *image.shape[2:])], 1))
 
 
 def arnet_loss(model, batch):

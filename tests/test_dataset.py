@@ -11,11 +11,10 @@ from renderers.scatter import scatter_render
 from renderers.scene import Aperture
 
 SIZE = 64
-# K = 16 with d_f at the far end and every disparity >= 0.65: max |S| >= 10.4 px, so every
-# variant has IUNet steps whatever the sampled content.
-OVERRIDES = ["variants=2", "scene.n_foregrounds=3", "lens.K=16.0", "lens.K_max=16.0",
+# K = 40 with d_f at the far end: max |S| > 10 px (s > 1) in every variant.
+OVERRIDES = ["variants=2", "scene.n_foregrounds=3", "lens.K=40.0", "lens.K_max=40.0",
              "lens.focus_disparity=0.0", "lens.focus_range=\"absolute\"", "render.quality=0.25",
-             "corruption.count=2", "scene.sampler.background_disparity=[0.65, 0.7]"]
+             "corruption.count=2"]
 
 
 @pytest.fixture(scope="module")
@@ -81,3 +80,22 @@ def test_targets_are_the_documented_derivation(dataset_root):
     assert steps[-1]["bokeh"].shape == (SIZE, SIZE, 3)
     np.testing.assert_array_equal(steps[-1]["bokeh"], sample["bokeh"])
     np.testing.assert_array_equal(steps[-1]["image"], sample["image"])
+
+
+def test_read_opens_only_the_files_that_hold_the_keys(dataset_root, monkeypatch):
+    from pathlib import Path
+
+    import datagen.dataset.loader as loader
+
+    opened, real = [], loader.read_exr
+    monkeypatch.setattr(loader, "read_exr", lambda path: opened.append(Path(path).name) or real(path))
+    ds = BokehDataset(dataset_root)
+    sample = ds.read(1, ["bokeh", "defocus"])
+    assert opened == ["variant_01.exr"]
+    assert tuple(sample) == (*loader.INFO_KEYS, "bokeh", "defocus")
+    np.testing.assert_array_equal(sample["bokeh"], ds[1]["bokeh"])
+    opened.clear()
+    assert set(ds.read(1, ["coverage"])) == {*loader.INFO_KEYS, "coverage"}
+    assert opened == ["variant_01.exr", "scene.exr"]  # the lens lives in the variant's header
+    with pytest.raises(KeyError, match="unknown sample keys"):
+        ds.read(0, ["bokeh", "nonsense"])

@@ -4,7 +4,7 @@ import pytest
 
 from conftest import MIXED_BLUR, build_dataset
 from datagen.dataset import targets
-from datagen.dataset.levels import INPUTS, compute_level, level_count, level_sizes
+from datagen.dataset.levels import INPUTS, compute_level, level_sizes
 from datagen.dataset.loader import BokehDataset
 
 
@@ -22,13 +22,15 @@ def test_every_level_equals_the_full_derivation(dataset, variant):
     arnet = compute_level(sample, "arnet", 0)
     for name in ("image", "defocus", "bokeh", "error_map"):
         np.testing.assert_array_equal(arnet[name], full["arnet"][name], err_msg=name)
-    assert level_count("iunet", scale) == len(full["iunet"])
+    assert len(level_sizes("iunet", scale, shape)) == len(full["iunet"])
     for level, (step, sizes) in enumerate(zip(full["iunet"], level_sizes("iunet", scale, shape))):
         alone = compute_level(sample, "iunet", level)
-        for name in ("image", "defocus", "bokeh_coarse", "bokeh", "fusion_mask"):
+        for name in ("image", "defocus", "bokeh", "fusion_mask"):
             np.testing.assert_array_equal(alone[name], step[name], err_msg=f"step {level} {name}")
-        assert alone["image"].shape[:2] == tuple(sizes["size"])
-        assert alone["bokeh_coarse"].shape[:2] == tuple(sizes["coarse_size"])
+        # The coarse input comes upsampled to the step's level (demo.py's bilinear upsample).
+        np.testing.assert_array_equal(alone["bokeh_coarse"],
+                                      targets.resize_bilinear(step["bokeh_coarse"], sizes["size"]))
+        assert alone["image"].shape[:2] == tuple(sizes["size"]) and sizes["ratio"] == step["ratio"]
     assert tuple(level_sizes("arnet", scale, shape)[0]["size"]) == arnet["image"].shape[:2]
 
 

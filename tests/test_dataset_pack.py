@@ -26,7 +26,7 @@ def root(tmp_path_factory):
 @pytest.mark.parametrize("network", ["arnet", "iunet"])
 @pytest.mark.parametrize("corruption", ["stored", "random"])
 def test_packed_items_equal_the_exr_items(root, network, corruption):
-    options = dict(crop=8, corrupt_probability=0.5, corruption=corruption)
+    options = dict(crop=6, corrupt_probability=0.5, corruption=corruption)
     packed = BokehTrainingSet(root, network, source="packed", **options)
     exr = BokehTrainingSet(root, network, source="exr", **options)
     assert packed.items == exr.items and len(packed) >= 2
@@ -86,6 +86,12 @@ def test_packing_a_folder_that_is_no_dataset_is_one_line_and_exit_2(tmp_path, ca
     assert err.startswith("datagen: error:") and "\n" not in err
     assert not (tmp_path / PACK_DIR).exists()
 
+
+
+def test_a_pack_of_another_resampling_is_refused(root):
+    with pytest.raises(UserError, match="packed with resampling 'bilinear'"):
+        BokehTrainingSet(root, "arnet", crop=8, resampling="area")
+    assert len(BokehTrainingSet(root, "arnet", crop=8, resampling="area", source="exr")) >= 1
 
 
 def test_packing_in_parallel_writes_the_same_copy(root, tmp_path):

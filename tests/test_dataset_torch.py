@@ -36,8 +36,9 @@ def packed(mixed, tmp_path_factory):
 @pytest.mark.parametrize("network", ["arnet", "iunet"])
 @pytest.mark.parametrize("which", ["mixed", "packed"])
 def test_a_whole_epoch_at_crop_256_never_raises(network, which, request):
-    """Crop 256 on 256 px scenes: ARNet levels of the s > 4 variants (~50 px) cannot hold it and
-    are left out at index time; every remaining item loads, through two worker processes."""
+    """Crop 256 on 256 px scenes: ARNet's levels of the s > 4 variants (~50 px) and IUNet's
+    steps before the last cannot hold it and are left out at index time; every remaining item
+    (s = 1 and s > 4 alike) loads, through two worker processes."""
     root = request.getfixturevalue(which)
     dataset = BokehTrainingSet(root, network, crop=256, corrupt_probability=0.5)
     assert dataset.packed == (which == "packed")
@@ -67,16 +68,16 @@ def test_arnet_items_have_the_documented_shapes_and_ranges(mixed):
     assert 0 <= error_map.min() and error_map.max() <= 1
 
 
-def test_iunet_items_pair_a_half_size_coarse_crop_with_the_same_region(mixed):
+def test_iunet_items_pair_the_upsampled_coarse_ground_truth_with_the_same_window(mixed):
     dataset = BokehTrainingSet(mixed, "iunet", crop=64, aperture=True)
     torch.manual_seed(3)
     image, defocus, coarse, gamma, bokeh, mask, aperture = dataset[len(dataset) - 1]
-    assert image.shape == bokeh.shape == (3, 64, 64) and coarse.shape == (3, 32, 32)
+    assert image.shape == bokeh.shape == coarse.shape == (3, 64, 64)
     assert defocus.abs().max() <= 1.0 and 0 <= mask.min() and mask.max() <= 1
     assert gamma.shape == (1, 1, 1) and aperture.shape == (2, 1, 1)
-    # The coarse crop is the same region: its x2 area average is close to the fine target's.
-    halved = torch.nn.functional.avg_pool2d(bokeh[None], 2)[0]
-    assert (halved - coarse).abs().mean() < 0.05
+    assert torch.equal(aperture[:, 0, 0], torch.tensor([0.0, 0.0]))  # the default recipe: circles
+    # The coarse input is the same region at a lower resolution: close to the target, not equal.
+    assert 0 < (coarse - bokeh).abs().mean() < 0.05
 
 
 def test_each_iunet_step_is_its_own_item(mixed):

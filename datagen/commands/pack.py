@@ -18,6 +18,9 @@ HELP = "write a memory-mappable packed copy of a dataset for fast training loads
 def add_arguments(parser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="a finished dataset (holds its manifest)")
     parser.add_argument("--workers", type=int, default=1, help="processes packing scenes (default 1)")
+    parser.add_argument("--resampling", choices=("bilinear", "area"), default="bilinear",
+                        help="how levels are resampled (default bilinear, as BokehMe's demo.py; "
+                             "area: area averaging in linear light)")
     parser.add_argument("--check", action="store_true",
                         help="verify the packed copy's checksums (exit 1 on any problem) instead of packing")
 
@@ -45,7 +48,7 @@ def run(args) -> int:
         bars[0].refresh()
 
     try:
-        summary = pack_dataset(args.dataset, args.workers, progress)
+        summary = pack_dataset(args.dataset, args.workers, progress, args.resampling)
     finally:
         for bar in bars:
             bar.close()

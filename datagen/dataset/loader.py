@@ -3,15 +3,18 @@
 ``BokehDataset(root)`` indexes every (scene, variant) pair listed in the
 dataset's manifest; ``ds[i]`` reads only that scene's ``scene.exr`` and the
 variant's ``variant_XX.exr`` and returns a dict of float32 arrays (HALF
-channels are widened), plus the ARNet and IUNet targets derived from them
-(``datagen.dataset.targets``: BokehMe's adaptive scale s = max(max|S| / 10, 1)
-and its x2 pyramid). ``ds.read(i, keys)`` returns only ``keys`` and opens only
-the files that hold them: OpenEXR decodes every channel of a file it opens,
-so skipping ``scene.exr`` is the saving a channel subset can give (the packed
-copy, ``datagen.dataset.pack``, is the fast path). Units: colours linear or
-display as the key says (``display = linear ** (1 / gamma)``), disparity
-normalised to [0, 1] (1 = nearest), defocus in pixels of blur radius,
-positive in front of the focal plane.
+channels are widened; the channels are those of ``datagen.dataset.channels``),
+the lens and aperture from the variant's header, plus the ARNet and IUNet
+targets derived from them (``datagen.dataset.targets``: BokehMe's adaptive
+scale s = max(max|S| / 10, 1) and its pyramid, resampled as demo.py does by
+default, ``resampling="area"`` for area averaging in linear light).
+``ds.read(i, keys)`` returns only ``keys`` and opens only the files that hold
+them: OpenEXR decodes every channel of a file it opens, so skipping
+``scene.exr`` is the saving a channel subset can give (the packed copy,
+``datagen.dataset.pack``, is the fast path). Units: colours linear or display
+as the key says (``display = linear ** (1 / gamma)``), disparity normalised
+to [0, 1] (1 = nearest), defocus in pixels of blur radius, positive in front
+of the focal plane.
 """
 from __future__ import annotations
 
@@ -19,28 +22,29 @@ import os
 from pathlib import Path
 from typing import Iterable
 
-import numpy as np
-
+from datagen.dataset import channels as ch
 from datagen.dataset import targets
 from datagen.dataset.manifest import read_manifest
 from datagen.dataset.layout import SCENE_FILE, read_sidecar, variant_file
 from datagen.errors import UserError
 from datagen.io.exr import read_exr
 
-#: Keys read from ``scene.exr`` (per scene) and from ``variant_NN.exr`` (per variant).
-SCENE_KEYS = ("aif_linear", "disparity", "disparity_corrupted", "layer_id", "coverage")
-VARIANT_KEYS = ("image", "bokeh_linear", "bokeh", "classical", "defocus", "defocus_dilated",
-                "error_map", "bokeh_noise")
-#: Keys every read returns (from the manifest and the variant header).
-INFO_KEYS = ("scene_index", "variant", "lens", "gamma")
-#: Keys of ``BokehDataset[i]`` (the nested "arnet" and "iunet" are documented in docs/dataset-format.md).
-SAMPLE_KEYS = (*INFO_KEYS, *SCENE_KEYS, *VARIANT_KEYS, "arnet", "iunet")
+#: Keys every read returns (from the manifest and the variant's header).
+INFO_KEYS = ("scene_index", "variant", "lens", "gamma", "aperture_blades", "aperture_rotation")
+#: Keys of ``BokehDataset[i]``: the lens, then one per channel of the table (numbered
+#: channels stacked under their name), then the targets (the nested "arnet" and "iunet"
+#: are documented in docs/dataset-format.md).
+SAMPLE_KEYS = INFO_KEYS + tuple(channel.name for channel in ch.CHANNELS) + ("arnet", "iunet")
 
 
 class BokehDataset:
     """Random access to the samples of a finished dataset; nothing is loaded up front."""
 
-    def __init__(self, root: str | os.PathLike, with_targets: bool = True):
+    def __init__(self, root: str | os.PathLike, with_targets: bool = True,
+                 resampling: targets.Resampling = "bilinear"):
+        if resampling not in targets.RESAMPLINGS:
+            raise ValueError(f"resampling = {resampling!r}: use one of {', '.join(targets.RESAMPLINGS)}")
+        self.resampling = resampling
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self.scene_dirs = [entry["dir"] for entry in self.manifest["scenes"]]
@@ -72,48 +76,41 @@ class BokehDataset:
         return document
 
     def __getitem__(self, i: int) -> dict:
-        sample = self.read(i, SCENE_KEYS + VARIANT_KEYS)
+        sample = self.read(i, [channel.name for channel in ch.CHANNELS])
         if self.with_targets:
-            sample["arnet"] = targets.arnet_targets(sample["aif_linear"], sample["bokeh_linear"],
-                                                    sample["defocus"], sample["error_map"], sample["gamma"])
-            sample["iunet"] = targets.iunet_targets(sample["aif_linear"], sample["bokeh_linear"],
-                                                    sample["defocus"], sample["defocus_dilated"], sample["gamma"])
+            sample["arnet"] = targets.arnet_targets(sample["image"], sample["bokeh"], sample["defocus"],
+                                                    sample["error_map"], sample["gamma"], self.resampling)
+            sample["iunet"] = targets.iunet_targets(sample["image"], sample["bokeh"], sample["defocus"],
+                                                    sample["defocus_dilated"], sample["gamma"], self.resampling)
         return sample
 
     def read(self, i: int, keys: Iterable[str]) -> dict:
-        """Sample ``i``'s ``keys`` (any of ``SCENE_KEYS`` and ``VARIANT_KEYS``) and ``INFO_KEYS``,
-        in ``SAMPLE_KEYS`` order; ``scene.exr`` is opened only when a scene key is asked for."""
+        """Sample ``i``'s channels named in ``keys`` and the ``INFO_KEYS``, in ``SAMPLE_KEYS``
+        order; ``scene.exr`` is opened only when a per-scene channel is asked for."""
         keys = set(keys)
-        unknown = keys - set(SCENE_KEYS) - set(VARIANT_KEYS)
+        unknown = keys - {channel.name for channel in ch.CHANNELS}
         if unknown:
-            raise KeyError(f"unknown sample keys {sorted(unknown)}; use {SCENE_KEYS + VARIANT_KEYS}")
+            raise KeyError(f"unknown sample keys {sorted(unknown)}; use channel names of "
+                           "datagen.dataset.channels")
         folder, variant = self.locate(i)
         variant_channels, attributes = read_exr(self.root / folder / variant_file(variant))
-        gamma = float(attributes["gamma"])
+        gamma = float(attributes[ch.GAMMA.name])
+        blades = int(attributes[ch.APERTURE_BLADES.name])
+        rotation = float(attributes[ch.APERTURE_ROTATION.name])
         sample = {
             "scene_index": self.scene_index(i),
             "variant": variant,
-            "lens": {"K": float(attributes["K"]), "focus_disparity": float(attributes["focus_disparity"]),
-                     "gamma": gamma, "aperture": {"blades": int(attributes["aperture_blades"]),
-                                                  "rotation": float(attributes["aperture_rotation"])}},
+            "lens": {"K": float(attributes[ch.K.name]),
+                     "focus_disparity": float(attributes[ch.FOCUS_DISPARITY.name]),
+                     "gamma": gamma, "aperture": {"blades": blades, "rotation": rotation}},
             "gamma": gamma,
+            "aperture_blades": blades,
+            "aperture_rotation": rotation,
         }
-        if keys & set(SCENE_KEYS):
+        wanted_scene = [channel for channel in ch.SCENE_CHANNELS if channel.name in keys]
+        if wanted_scene:
             scene_channels, _ = read_exr(self.root / folder / SCENE_FILE)
-            corrupted = sorted(name for name in scene_channels if name.startswith("disparity_corrupted_"))
-            height, width = scene_channels["disparity"].shape
-            scene_values = {
-                "aif_linear": lambda: _f32(scene_channels["aif_linear"]),
-                "disparity": lambda: _f32(scene_channels["disparity"]),
-                "disparity_corrupted": lambda: (np.stack([_f32(scene_channels[n]) for n in corrupted])
-                                                if corrupted else np.zeros((0, height, width), np.float32)),
-                "layer_id": lambda: scene_channels["layer_id"],
-                "coverage": lambda: _f32(scene_channels["coverage"]),
-            }
-            sample.update({key: scene_values[key]() for key in SCENE_KEYS if key in keys})
-        sample.update({key: _f32(variant_channels[key]) for key in VARIANT_KEYS if key in keys})
+            sample.update({channel.name: ch.decode(channel, scene_channels) for channel in wanted_scene})
+        sample.update({channel.name: ch.decode(channel, variant_channels)
+                       for channel in ch.VARIANT_CHANNELS if channel.name in keys})
         return sample
-
-
-def _f32(array: np.ndarray) -> np.ndarray:
-    return array.astype(np.float32, copy=False)

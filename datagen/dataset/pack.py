@@ -24,7 +24,8 @@ maps as float32 (px at that level; HALF is too coarse for defocus).
 ``pack.json`` ties the copy to its dataset: ``manifest_sha256`` is the
 sha256 of the dataset manifest's canonical JSON, each sample lists the
 manifest checksums of the EXR files it was made from (``sources``), its
-lens, adaptive scale and level sizes, and ``files`` holds the sha256 and
+lens, adaptive scale and level sizes, ``resampling`` names how the levels
+were resampled (``targets.Resampling``), and ``files`` holds the sha256 and
 size of every ``.npy``. A pack whose manifest hash differs from the
 dataset's is stale: ``open_pack`` refuses it (rerun ``datagen pack``).
 The writer is ``datagen.pipeline.pack``.
@@ -90,7 +91,7 @@ class PackedLevel:
 
     def shape(self, name: str) -> tuple[int, int, int]:
         """(channels, height, width) of array ``name`` (CHW, as stored)."""
-        height, width = self.sizes["coarse_size" if name == "bokeh_coarse" else "size"]
+        height, width = self.sizes["size"]
         channels = self.corrupted if name == "defocus_corrupted" else CHANNELS[name]
         return channels, height, width
 
@@ -121,8 +122,9 @@ def has_pack(root: str | os.PathLike) -> bool:
     return (pack_folder(root) / PACK_NAME).is_file()
 
 
-def open_pack(root: str | os.PathLike) -> Pack:
-    """The dataset's packed copy; UserError if there is none or it is stale or unreadable."""
+def open_pack(root: str | os.PathLike, resampling: str | None = None) -> Pack:
+    """The dataset's packed copy; UserError if there is none, it is stale or unreadable, or
+    (given ``resampling``) its levels were resampled otherwise."""
     folder = pack_folder(root)
     path = folder / PACK_NAME
     if not path.is_file():
@@ -133,6 +135,10 @@ def open_pack(root: str | os.PathLike) -> Pack:
     if document.get("manifest_sha256") != manifest_digest(root):
         raise UserError(f"{folder} was packed from another manifest than {root}'s (the dataset changed "
                         f"since); rerun datagen pack {root}")
+    if resampling is not None and document.get("resampling") != resampling:
+        raise UserError(f"{folder} was packed with resampling {document.get('resampling')!r}, not "
+                        f"{resampling!r}; rerun datagen pack {root} --resampling {resampling}, or read "
+                        "the EXR stacks (source='exr')")
     return Pack(folder, document["samples"])
 
 

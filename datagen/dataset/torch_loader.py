@@ -6,20 +6,23 @@ of ready tuples, CHW float32, with BokehMe's network normalisations:
 * defocus in units of 10 px (``S / 10``); IUNet's is also clamped to [-1, 1];
 * gamma as ``(gamma - 1) / 4`` in [0, 1], shaped ``[1, 1, 1]`` so a batch
   ``[B, 1, 1, 1]`` broadcasts against ``[B, C, H, W]``;
-* colours in display space, as ``datagen.dataset.targets`` derives them.
+* colours in display space, as ``datagen.dataset.targets`` derives them
+  (``resampling``: demo.py's bilinear by default, or ``"area"``).
 
 ``network="arnet"``: ``(image[3,c,c], defocus[1,c,c], gamma[1,1,1], bokeh[3,c,c],
 error_map[1,c,c])`` at ARNet's level (ratio 1/s). ``network="iunet"``:
-``(image[3,c,c], defocus[1,c,c], bokeh_coarse[3,c/2,c/2], gamma[1,1,1],
+``(image[3,c,c], defocus[1,c,c], bokeh_coarse[3,c,c], gamma[1,1,1],
 bokeh[3,c,c], fusion_mask[1,c,c])`` at one pyramid step; every step of every
-sample is an item of its own, and the coarse crop covers the same image
-region (its corner is half the fine one's, so corners are even and ``c``
-must be even). ``aperture=True`` appends ``aperture[2,1,1]`` = (blades,
+sample is an item of its own (every variant has at least the final
+full-resolution step), and ``bokeh_coarse`` is the ground truth on the
+previous level upsampled to the step's level (demo.py's bilinear upsample),
+cropped at the same window. ``c`` must be even (ARNet's space-to-depth by 2).
+``aperture=True`` appends ``aperture[2,1,1]`` = (blades,
 rotation in radians; blades 0 = circle).
 
 Crop safety: an item is one (sample, level) pair, and pairs whose level
-cannot hold the crop (ARNet's level shrinks to H / s; IUNet's coarse input
-to half a step) are left out when the index is built, from the sizes alone;
+cannot hold the crop (ARNet's level shrinks to H / s, IUNet's early steps
+to 2^(k+1) H / s) are left out when the index is built, from the sizes alone;
 ``dropped`` counts them. So ``__getitem__`` never fails on a valid dataset,
 and an index that would be empty raises ``UserError`` naming the largest
 crop that fits.
@@ -37,8 +40,8 @@ from the dataset recipe's ``corruption`` section (amounts in full-resolution
 px, scaled to the level), applied to the level's defocus around the crop
 (exact: see ``datagen.dataset.corruption``).
 
-Source: ``"packed"`` reads the crop's rows from the packed copy of
-``datagen pack`` (``datagen.dataset.pack``), ``"exr"`` derives the level from the EXR stacks
+Source: ``"packed"`` reads the memory-mapped copy of ``datagen pack``
+(``datagen.dataset.pack``), ``"exr"`` derives the level from the EXR stacks
 per item (only that level), ``"auto"`` (default) takes the packed copy when
 there is one. A stale packed copy is refused, never silently ignored.
 
@@ -54,7 +57,7 @@ import numpy as np
 import torch
 
 from datagen.dataset.corruption import corrupt_disparity, amount, draw_corruption, reach, scaled
-from datagen.dataset.levels import INPUTS, channels_first, compute_level, level_ratio, level_sizes
+from datagen.dataset.levels import INPUTS, NETWORKS, channels_first, compute_level, level_sizes
 from datagen.dataset.loader import BokehDataset
 from datagen.dataset.pack import has_pack, open_pack
 from datagen.errors import UserError
@@ -74,7 +77,8 @@ class BokehTrainingSet(torch.utils.data.Dataset):
     def __init__(self, root: str | os.PathLike, network: Literal["arnet", "iunet"] = "arnet",
                  crop: int = 256, split: Split = "all", validation_every: int = 10,
                  corrupt_probability: float = 0.0, corruption: Literal["stored", "random"] = "random",
-                 source: Literal["auto", "packed", "exr"] = "auto", aperture: bool = False):
+                 source: Literal["auto", "packed", "exr"] = "auto", aperture: bool = False,
+                 resampling: Literal["bilinear", "area"] = "bilinear"):
         if network not in ("arnet", "iunet"):
             raise ValueError(f"network = {network!r}: use 'arnet' or 'iunet'")
         if crop < 2 or crop % 2:
@@ -91,9 +95,10 @@ class BokehTrainingSet(torch.utils.data.Dataset):
             raise ValueError(f"source = {source!r}: use 'auto', 'packed' or 'exr'")
         self.network, self.crop, self.aperture = network, crop, aperture
         self.corrupt_probability, self.corruption = corrupt_probability, corruption
-        self.samples = BokehDataset(root, with_targets=False)
+        self.samples = BokehDataset(root, with_targets=False, resampling=resampling)
+        self.resampling = resampling
         self.packed = source == "packed" or (source == "auto" and has_pack(root))
-        self.pack = open_pack(root) if self.packed else None
+        self.pack = open_pack(root, resampling) if self.packed else None
         self.infos = self.pack.samples if self.packed else self._infos_from_sidecars()
         self.random_corruption = self.samples.manifest["recipe"]["corruption"]
         self.items, self.dropped = [], 0
@@ -126,19 +131,13 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         stored = int(torch.randint(info["corrupted"], (1,))) if corrupt and self.corruption == "stored" else None
         level = self._level(sample, level_index, stored)
         _, height, width = level.shape("image")
-        if self.network == "arnet":
-            top, left = self._corner((height, width), self.crop)
-        else:
-            _, coarse_height, coarse_width = level.shape("bokeh_coarse")
-            top, left = self._corner((min(coarse_height, height // 2), min(coarse_width, width // 2)),
-                                     self.crop // 2)
-            top, left = 2 * top, 2 * left
+        top, left = self._corner((height, width), self.crop)
         rows, cols = slice(top, top + self.crop), slice(left, left + self.crop)
         if stored is not None:
             copy = stored if self.packed else 0  # the EXR path resampled only the drawn copy
             defocus = level.window("defocus_corrupted", rows, cols, slice(copy, copy + 1))
         elif corrupt:
-            defocus = self._randomly_corrupted(level, rows, cols, level_ratio(self.network, info["scale"], level_index))
+            defocus = self._randomly_corrupted(level, rows, cols, info["levels"][self.network][level_index]["ratio"])
         else:
             defocus = level.window("defocus", rows, cols)
         defocus = torch.from_numpy(defocus).float() / DEFOCUS_UNIT
@@ -147,10 +146,8 @@ class BokehTrainingSet(torch.utils.data.Dataset):
             item = (_tensor(level.window("image", rows, cols)), defocus, gamma,
                     _tensor(level.window("bokeh", rows, cols)), _tensor(level.window("error_map", rows, cols)))
         else:
-            half = self.crop // 2
-            coarse = (slice(top // 2, top // 2 + half), slice(left // 2, left // 2 + half))
             item = (_tensor(level.window("image", rows, cols)), defocus.clamp_(-1.0, 1.0),
-                    _tensor(level.window("bokeh_coarse", *coarse)), gamma,
+                    _tensor(level.window("bokeh_coarse", rows, cols)), gamma,
                     _tensor(level.window("bokeh", rows, cols)), _tensor(level.window("fusion_mask", rows, cols)))
         if self.aperture:
             blades_rotation = (info["lens"]["aperture"]["blades"], info["lens"]["aperture"]["rotation"])
@@ -166,7 +163,7 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         data = self.samples.read(sample, keys)
         if stored is not None:
             data["disparity_corrupted"] = data["disparity_corrupted"][stored:stored + 1]
-        arrays = compute_level(data, self.network, level, corrupted=stored is not None)
+        arrays = compute_level(data, self.network, level, corrupted=stored is not None, resampling=self.resampling)
         return ArrayLevel({name: channels_first(name, array) for name, array in arrays.items()})
 
     def _randomly_corrupted(self, level, rows: slice, cols: slice, ratio: float) -> np.ndarray:
@@ -180,10 +177,8 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         return self._largest_crop(sizes) >= self.crop
 
     def _largest_crop(self, sizes: dict) -> int:
-        """The largest even crop a level holds (for IUNet, its coarse input must hold half of it)."""
+        """The largest even crop a level holds."""
         largest = min(sizes["size"])
-        if self.network == "iunet":
-            largest = min(largest, 2 * min(min(sizes["coarse_size"]), min(sizes["size"]) // 2))
         return largest - largest % 2
 
     def _infos_from_sidecars(self) -> list[dict]:
@@ -198,7 +193,7 @@ class BokehTrainingSet(torch.utils.data.Dataset):
                               "gamma": float(variant["lens"]["gamma"]), "lens": variant["lens"],
                               "corrupted": len(sidecar.get("corruptions", [])),
                               "levels": {network: level_sizes(network, scale, (height, width))
-                                         for network in ("arnet", "iunet")}})
+                                         for network in NETWORKS}})
         return infos
 
     def _corner(self, shape, size):

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from datagen.dataset.layout import SCENE_FILE, variant_file
-from datagen.dataset.levels import FIELDS, INPUTS, channels_first, compute_level, level_count, level_sizes
+from datagen.dataset.levels import FIELDS, INPUTS, NETWORKS, channels_first, compute_level, level_sizes
 from datagen.dataset.loader import BokehDataset
 from datagen.dataset.pack import (DTYPES, FORMAT, PACK_NAME, SCENE_RECORD, VERSION, level_dir,
                                   manifest_digest, pack_folder)
@@ -45,24 +45,28 @@ class PackSummary:
     bytes: int
 
 
-def pack_dataset(root: str | os.PathLike, workers: int = 1, progress=lambda done, total: None) -> PackSummary:
-    """Write (or complete) ``root``'s packed copy; returns what it holds."""
+def pack_dataset(root: str | os.PathLike, workers: int = 1, progress=lambda done, total: None,
+                 resampling: targets.Resampling = "bilinear") -> PackSummary:
+    """Write (or complete) ``root``'s packed copy with levels resampled by ``resampling``."""
     if workers < 1:
         raise UserError(f"--workers {workers}: use 1 or more processes")
+    if resampling not in targets.RESAMPLINGS:
+        raise UserError(f"--resampling {resampling}: use one of {', '.join(targets.RESAMPLINGS)}")
     dataset = BokehDataset(root, with_targets=False)
     folder = make_output_folder(pack_folder(root), flag="DATASET")
     (folder / PACK_NAME).unlink(missing_ok=True)
     remove_temporaries(folder)
     positions = range(len(dataset.scene_dirs))
-    todo = [p for p in positions if not _is_packed(folder, dataset, p)]
+    todo = [p for p in positions if not _is_packed(folder, dataset, p, resampling)]
     progress(len(positions) - len(todo), len(positions))
     if workers == 1 or len(todo) <= 1:
         for done, position in enumerate(todo, len(positions) - len(todo) + 1):
-            _pack_scene(str(root), position)
+            _pack_scene(str(root), position, resampling)
             progress(done, len(positions))
     else:
         with ProcessPoolExecutor(workers) as pool:
-            for done, _ in enumerate(pool.map(_pack_scene, [str(root)] * len(todo), todo),
+            for done, _ in enumerate(pool.map(_pack_scene, [str(root)] * len(todo), todo,
+                                              [resampling] * len(todo)),
                                      len(positions) - len(todo) + 1):
                 progress(done, len(positions))
     samples, files = [], {}
@@ -71,6 +75,7 @@ def pack_dataset(root: str | os.PathLike, workers: int = 1, progress=lambda done
         samples.extend(record["samples"])
         files.update({f"{dataset.scene_dirs[position]}/{name}": entry for name, entry in record["files"].items()})
     document = {"format": FORMAT, "version": VERSION, "manifest_sha256": manifest_digest(root),
+                "resampling": resampling,
                 "counts": {"scenes": len(positions), "samples": len(samples), "files": len(files)},
                 "samples": samples, "files": files}
     write_text_atomic(folder / PACK_NAME, dumps(document))
@@ -84,17 +89,18 @@ def _sources(dataset: BokehDataset, position: int, variant: int) -> dict:
     return {name: listed[f"{folder}/{name}"]["sha256"] for name in (SCENE_FILE, variant_file(variant))}
 
 
-def _is_packed(folder: Path, dataset: BokehDataset, position: int) -> bool:
+def _is_packed(folder: Path, dataset: BokehDataset, position: int, resampling: str) -> bool:
     path = folder / dataset.scene_dirs[position] / SCENE_RECORD
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
     wanted = [_sources(dataset, position, v) for v in range(dataset.variants_per_scene)]
-    return [sample.get("sources") for sample in record.get("samples", [])] == wanted
+    return (record.get("resampling") == resampling
+            and [sample.get("sources") for sample in record.get("samples", [])] == wanted)
 
 
-def _pack_scene(root: str, position: int) -> None:
+def _pack_scene(root: str, position: int, resampling: str) -> None:
     dataset = BokehDataset(root, with_targets=False)
     folder = pack_folder(root)
     scene = dataset.scene_dirs[position]
@@ -108,11 +114,11 @@ def _pack_scene(root: str, position: int) -> None:
                  "lens": sample["lens"], "gamma": sample["gamma"], "scale": scale,
                  "size": [shape[0], shape[1]], "sources": _sources(dataset, position, variant),
                  "corrupted": int(len(sample["disparity_corrupted"])), "levels": {}}
-        for network in ("arnet", "iunet"):
-            entry["levels"][network] = [{key: list(value) for key, value in sizes.items()}
-                                        for sizes in level_sizes(network, scale, shape)]
-            for level in range(level_count(network, scale)):
-                arrays = compute_level(sample, network, level)
+        for network in NETWORKS:
+            levels = level_sizes(network, scale, shape)
+            entry["levels"][network] = [{"ratio": sizes["ratio"], "size": list(sizes["size"])} for sizes in levels]
+            for level in range(len(levels)):
+                arrays = compute_level(sample, network, level, resampling=resampling)
                 relative = level_dir(scene, variant, network, level)
                 for name in FIELDS[network]:
                     data = _npy_bytes(channels_first(name, arrays[name]).astype(DTYPES[name]))
@@ -120,7 +126,8 @@ def _pack_scene(root: str, position: int) -> None:
                     files[f"{relative.split('/', 1)[1]}/{name}.npy"] = {
                         "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
         samples.append(entry)
-    write_text_atomic(folder / scene / SCENE_RECORD, dumps({"samples": samples, "files": files}))
+    write_text_atomic(folder / scene / SCENE_RECORD,
+                      dumps({"resampling": resampling, "samples": samples, "files": files}))
 
 
 def _npy_bytes(array: np.ndarray) -> bytes:
