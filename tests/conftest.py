@@ -88,3 +88,16 @@ def build_dataset(out, overrides, scenes, size, seed=1, recipe="default"):
     job = BuildJob(str(out), load_recipe(recipe, overrides, size=size), seed=seed)
     assert not build_local(job, scenes, workers=1, progress=False).failures
     return out
+
+
+def items_under_one_seed(first, second, seeds):
+    """Yield (first[i], second[i]) for every item i and seed, both drawn after ``torch.manual_seed``
+    of that seed, so the two datasets draw the same crop, step and corruption decisions."""
+    import torch
+
+    for i in range(len(first)):
+        for seed in seeds:
+            torch.manual_seed(seed)
+            a = first[i]
+            torch.manual_seed(seed)
+            yield a, second[i]

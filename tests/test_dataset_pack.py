@@ -6,7 +6,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import MIXED_BLUR, build_dataset  # noqa: E402
+from conftest import MIXED_BLUR, build_dataset, items_under_one_seed  # noqa: E402
 from datagen.cli import main  # noqa: E402
 from datagen.dataset.manifest import read_manifest  # noqa: E402
 from datagen.dataset.pack import PACK_DIR, PACK_NAME, manifest_digest, open_pack  # noqa: E402
@@ -30,16 +30,11 @@ def test_packed_items_equal_the_exr_items(root, network, corruption):
     packed = BokehTrainingSet(root, network, source="packed", **options)
     exr = BokehTrainingSet(root, network, source="exr", **options)
     assert packed.items == exr.items and len(packed) >= 2
-    for i in range(len(packed)):
-        for seed in range(3):
-            torch.manual_seed(seed)
-            got = packed[i]
-            torch.manual_seed(seed)
-            want = exr[i]
-            for a, b in zip(got, want):
-                # float16 storage of colours and masks; defocus is stored as float32.
-                torch.testing.assert_close(a, b, rtol=2e-3, atol=1e-3)
-            torch.testing.assert_close(got[1], want[1], rtol=0, atol=1e-6)
+    for got, want in items_under_one_seed(packed, exr, range(3)):
+        for a, b in zip(got, want):
+            # float16 storage of colours and masks; defocus is stored as float32.
+            torch.testing.assert_close(a, b, rtol=2e-3, atol=1e-3)
+        torch.testing.assert_close(got[1], want[1], rtol=0, atol=1e-6)
 
 
 def test_the_pack_index_is_tied_to_the_manifest(root):

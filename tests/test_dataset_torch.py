@@ -4,7 +4,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import MIXED_BLUR, build_dataset  # noqa: E402
+from conftest import MIXED_BLUR, build_dataset, items_under_one_seed  # noqa: E402
 from datagen.dataset.corruption import corrupt_disparity  # noqa: E402
 from datagen.dataset.loader import BokehDataset  # noqa: E402
 from datagen.dataset.torch_loader import BokehTrainingSet, corrupt_window, in_split  # noqa: E402
@@ -140,15 +140,10 @@ def test_random_corruption_changes_the_input_defocus_only(which, request):
     corrupted = BokehTrainingSet(root, "arnet", crop=SIZE, corrupt_probability=1.0, corruption="random")
     clean = BokehTrainingSet(root, "arnet", crop=SIZE, corrupt_probability=0.0)
     changed = tried = 0
-    for i in range(len(corrupted)):
-        for seed in range(6):
-            torch.manual_seed(seed)
-            item = corrupted[i]
-            torch.manual_seed(seed)
-            reference = clean[i]
-            assert torch.equal(item[0], reference[0])
-            for got, want in zip(item[2:], reference[2:]):
-                assert torch.equal(got, want)  # targets and gamma are never corrupted
-            tried += 1
-            changed += bool((item[1] - reference[1]).abs().max() > 1e-3)
+    for item, reference in items_under_one_seed(corrupted, clean, range(6)):
+        assert torch.equal(item[0], reference[0])
+        for got, want in zip(item[2:], reference[2:]):
+            assert torch.equal(got, want)  # targets and gamma are never corrupted
+        tried += 1
+        changed += bool((item[1] - reference[1]).abs().max() > 1e-3)
     assert changed == tried >= 12
