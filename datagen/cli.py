@@ -22,6 +22,7 @@ COMMANDS = {
     "render": "datagen.commands.render",
     "build": "datagen.commands.build",
     "merge": "datagen.commands.merge",
+    "migrate-index": "datagen.commands.migrate_index",
     "inspect": "datagen.commands.inspect",
     "pack": "datagen.commands.pack",
 }
@@ -38,6 +39,7 @@ GROUPS = {
         "build": "datagen.bench.build",
         "scale": "datagen.bench.scale",
         "realism": "datagen.bench.realism",
+        "index": "datagen.bench.index",
         "loader": "datagen.bench.loader",
         "accuracy": "datagen.commands.bench_accuracy",
     },

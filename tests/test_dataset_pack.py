@@ -1,4 +1,4 @@
-"""``datagen pack``: the packed copy gives the EXR path's items, is tied to the manifest, resumes, checks."""
+"""``datagen pack``: the packed copy gives the EXR path's items, is tied to the dataset's index, resumes, checks."""
 import json
 
 import numpy as np
@@ -8,8 +8,8 @@ torch = pytest.importorskip("torch")
 
 from conftest import MIXED_BLUR, build_dataset, items_under_one_seed  # noqa: E402
 from datagen.cli import main  # noqa: E402
-from datagen.dataset.manifest import read_manifest  # noqa: E402
-from datagen.dataset.pack import PACK_DIR, PACK_NAME, manifest_digest, open_pack  # noqa: E402
+from datagen.dataset.index import open_index  # noqa: E402
+from datagen.dataset.pack import PACK_DIR, PACK_NAME, index_digest, open_pack  # noqa: E402
 from datagen.dataset.torch_loader import BokehTrainingSet  # noqa: E402
 from datagen.errors import UserError  # noqa: E402
 
@@ -37,13 +37,14 @@ def test_packed_items_equal_the_exr_items(root, network, corruption):
         torch.testing.assert_close(got[1], want[1], rtol=0, atol=1e-6)
 
 
-def test_the_pack_index_is_tied_to_the_manifest(root):
+def test_the_pack_index_is_tied_to_the_dataset_index(root):
     document = json.loads((root / PACK_DIR / PACK_NAME).read_text())
-    manifest = read_manifest(root)
-    assert document["manifest_sha256"] == manifest_digest(root)
+    index = open_index(root)
+    assert document["index_sha256"] == index_digest(root)
     for sample in document["samples"]:
+        listed = index.entry(sample["scene_index"])["files"]
         for name, sha in sample["sources"].items():
-            assert manifest["files"][f"{sample['dir']}/{name}"]["sha256"] == sha
+            assert listed[name]["sha256"] == sha
     assert document["counts"]["files"] == len(document["files"]) > 0
 
 
@@ -64,7 +65,7 @@ def test_check_finds_a_corrupt_packed_file(root, tmp_path, capsys):
 def test_a_grown_dataset_makes_the_pack_stale_and_a_rerun_packs_only_new_scenes(tmp_path):
     out = build_dataset(tmp_path / "grow", MIXED_BLUR, scenes=1, size=32)
     assert main(["pack", str(out)]) == 0
-    build_dataset(out, MIXED_BLUR, scenes=2, size=32)  # resumes: adds scene 1, rewrites the manifest
+    build_dataset(out, MIXED_BLUR, scenes=2, size=32)  # resumes: adds scene 1, rewrites the index
     with pytest.raises(UserError, match="rerun datagen pack"):
         open_pack(out)
     with pytest.raises(UserError, match="rerun datagen pack"):

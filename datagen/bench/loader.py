@@ -119,12 +119,13 @@ def measure(args, progress=lambda line: None) -> LoaderResult:
 def _measure(args, root: Path, built: bool, progress) -> LoaderResult:
     import torch
 
-    from datagen.dataset.manifest import read_manifest
     from datagen.dataset.pack import has_pack, pack_folder
     from datagen.dataset.torch_loader import BokehTrainingSet
     from datagen.pipeline.pack import pack_dataset
 
-    manifest = read_manifest(root)
+    from datagen.dataset.index import open_index
+
+    index = open_index(root)
     pack_cpu = pack_wall = 0.0
     if not has_pack(root) or built:
         progress("packing")
@@ -132,7 +133,8 @@ def _measure(args, root: Path, built: bool, progress) -> LoaderResult:
         pack_dataset(root)
         pack_cpu, pack_wall = time.process_time() - cpu, time.perf_counter() - wall
     pack_bytes = sum(p.stat().st_size for p in pack_folder(root).rglob("*.npy"))
-    exr_bytes = sum(entry["bytes"] for name, entry in manifest["files"].items() if name.endswith(".exr"))
+    exr_bytes = sum(entry["bytes"] for position in range(index.scenes)
+                    for name, entry in index.entry(index.scene_at(position))["files"].items() if name.endswith(".exr"))
     import os
 
     load_before = os.getloadavg()[0]
@@ -150,7 +152,7 @@ def _measure(args, root: Path, built: bool, progress) -> LoaderResult:
                     progress(f"{source} {network} p={corrupt_probability}: {rows[-1].per_core:.1f} items/CPU s")
     finally:
         torch.set_num_threads(threads)
-    return LoaderResult(args.size, args.crop, len(manifest["scenes"]),
+    return LoaderResult(args.size, args.crop, index.scenes,
                         len(BokehTrainingSet(root, "arnet", crop=2, source="exr").infos), built,
                         pack_cpu, pack_wall, pack_bytes, exr_bytes, (load_before, os.getloadavg()[0]),
                         tuple(rows))

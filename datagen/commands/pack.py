@@ -1,7 +1,7 @@
 """Write a training-friendly copy of a dataset: every ARNet / IUNet level as memory-mappable .npy.
 
 The copy goes to DATASET/packed/ (format: docs/dataset-format.md, "Packed
-copy"). It is tied to the dataset's manifest by checksum; the torch loader
+copy"). It is tied to the dataset's index by checksum; the torch loader
 uses it when it is present and current. Resumable: rerun the same command to
 finish an interrupted pack. --check verifies every packed file against
 pack.json instead of packing.
@@ -16,7 +16,7 @@ HELP = "write a memory-mappable packed copy of a dataset for fast training loads
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", metavar="DATASET", help="a finished dataset (holds its manifest)")
+    parser.add_argument("dataset", metavar="DATASET", help="a finished dataset (holds its index)")
     parser.add_argument("--workers", type=int, default=1, help="processes packing scenes (default 1)")
     parser.add_argument("--resampling", choices=("bilinear", "area"), default="bilinear",
                         help="how levels are resampled (default bilinear, as BokehMe's demo.py; "
@@ -33,7 +33,7 @@ def run(args) -> int:
         for line in problems:
             print(line)
         print(f"FAILED: {len(problems)} problems; rerun datagen pack {args.dataset}" if problems
-              else f"OK: {args.dataset}: the packed copy matches its index and the manifest")
+              else f"OK: {args.dataset}: the packed copy matches pack.json and the dataset's index")
         return 1 if problems else 0
     from tqdm import tqdm
 

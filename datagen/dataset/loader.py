@@ -1,7 +1,7 @@
 """NumPy loader for datasets written by ``datagen build`` (format: docs/dataset-format.md).
 
 ``BokehDataset(root)`` indexes every (scene, variant) pair listed in the
-dataset's manifest; ``ds[i]`` reads only that scene's ``scene.exr`` and the
+dataset's index (``datagen.dataset.index``); ``ds[i]`` reads only that scene's ``scene.exr`` and the
 variant's ``variant_XX.exr`` and returns a dict of float32 arrays (HALF
 channels are widened; the channels are those of ``datagen.dataset.channels``),
 the lens and aperture from the variant's header, plus the ARNet and IUNet
@@ -24,12 +24,12 @@ from typing import Iterable
 
 from datagen.dataset import channels as ch
 from datagen.dataset import targets
-from datagen.dataset.manifest import read_manifest
-from datagen.dataset.layout import SCENE_FILE, read_sidecar, variant_file
+from datagen.dataset.index import open_index
+from datagen.dataset.layout import SCENE_FILE, read_sidecar, scene_dir, variant_file
 from datagen.errors import UserError
 from datagen.io.exr import read_exr
 
-#: Keys every read returns (from the manifest and the variant's header).
+#: Keys every read returns (from the index and the variant's header).
 INFO_KEYS = ("scene_index", "variant", "lens", "gamma", "aperture_blades", "aperture_rotation")
 #: Keys of ``BokehDataset[i]``: the lens, then one per channel of the table (numbered
 #: channels stacked under their name), then the targets (the nested "arnet" and "iunet"
@@ -46,25 +46,27 @@ class BokehDataset:
             raise ValueError(f"resampling = {resampling!r}: use one of {', '.join(targets.RESAMPLINGS)}")
         self.resampling = resampling
         self.root = Path(root)
-        self.manifest = read_manifest(self.root)
-        self.scene_dirs = [entry["dir"] for entry in self.manifest["scenes"]]
-        self.scene_indices = [int(entry["index"]) for entry in self.manifest["scenes"]]
-        self.variants_per_scene = int(self.manifest["counts"]["variants_per_scene"])
+        self.index = open_index(self.root)
+        self.variants_per_scene = self.index.variants_per_scene
         self.with_targets = with_targets
 
     def __len__(self) -> int:
-        return len(self.scene_dirs) * self.variants_per_scene
+        return self.index.scenes * self.variants_per_scene
 
     def locate(self, i: int) -> tuple[str, int]:
         """(scene folder name, variant number) of sample ``i``."""
         if not -len(self) <= i < len(self):
             raise IndexError(f"sample {i} out of range for {len(self)} samples")
         scene, variant = divmod(i % len(self), self.variants_per_scene)
-        return self.scene_dirs[scene], variant
+        return self.scene_folder(scene), variant
 
     def scene_index(self, i: int) -> int:
         """The scene index (as in ``scene_NNNNNN``) of sample ``i``."""
-        return self.scene_indices[(i % len(self)) // self.variants_per_scene]
+        return self.index.scene_at((i % len(self)) // self.variants_per_scene)
+
+    def scene_folder(self, position: int) -> str:
+        """Folder name of the ``position``-th scene of the index (0-based)."""
+        return scene_dir(self.index.scene_at(position))
 
     def sidecar(self, i: int) -> dict:
         """The scene's JSON sidecar (all parameters, seeds, render plans)."""

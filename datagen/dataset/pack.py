@@ -21,24 +21,25 @@ maps as float32 (px at that level; HALF is too coarse for defocus).
 ``defocus_corrupted`` is C x h x w (C = the scene's stored corrupted copies,
 0 allowed).
 
-``pack.json`` ties the copy to its dataset: ``manifest_sha256`` is the
-sha256 of the dataset manifest's canonical JSON, each sample lists the
-manifest checksums of the EXR files it was made from (``sources``), its
+``pack.json`` ties the copy to its dataset: ``index_sha256`` is the
+sha256 of the dataset's root index file (``index.json``, which holds every
+index shard's checksum; ``manifest.json`` for a version-1 dataset), each
+sample lists the index's checksums of the EXR files it was made from
+(``sources``), its
 lens, adaptive scale and level sizes, ``resampling`` names how the levels
 were resampled (``targets.Resampling``), and ``files`` holds the sha256 and
-size of every ``.npy``. A pack whose manifest hash differs from the
+size of every ``.npy``. A pack whose index hash differs from the
 dataset's is stale: ``open_pack`` refuses it (rerun ``datagen pack``).
 The writer is ``datagen.pipeline.pack``.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
 import numpy as np
 
-from datagen.dataset.manifest import dumps, file_sha256, read_json, read_manifest
+from datagen.dataset.index import file_sha256, open_index, read_json
 from datagen.errors import UserError
 
 FORMAT = "bokeh-datagen-pack"
@@ -53,9 +54,9 @@ DTYPES = {"image": np.float16, "bokeh": np.float16, "bokeh_coarse": np.float16, 
           "fusion_mask": np.float16, "defocus": np.float32, "defocus_corrupted": np.float32}
 
 
-def manifest_digest(root: str | os.PathLike) -> str:
-    """sha256 of the dataset manifest's canonical JSON (what a pack is tied to)."""
-    return hashlib.sha256(dumps(read_manifest(root)).encode("utf-8")).hexdigest()
+def index_digest(root: str | os.PathLike) -> str:
+    """sha256 of the dataset's root index file (what a pack is tied to)."""
+    return file_sha256(open_index(root).path)
 
 
 def level_dir(scene_dir: str, variant: int, network: str, level: int) -> str:
@@ -132,8 +133,8 @@ def open_pack(root: str | os.PathLike, resampling: str | None = None) -> Pack:
     document = read_json(path, "pack index")
     if document.get("format") != FORMAT or document.get("version") != VERSION:
         raise UserError(f"{path} is not a version-{VERSION} {FORMAT} index; rerun datagen pack {root}")
-    if document.get("manifest_sha256") != manifest_digest(root):
-        raise UserError(f"{folder} was packed from another manifest than {root}'s (the dataset changed "
+    if document.get("index_sha256") != index_digest(root):
+        raise UserError(f"{folder} was packed from another index than {root}'s (the dataset changed "
                         f"since); rerun datagen pack {root}")
     if resampling is not None and document.get("resampling") != resampling:
         raise UserError(f"{folder} was packed with resampling {document.get('resampling')!r}, not "

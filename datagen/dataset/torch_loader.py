@@ -100,7 +100,7 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         self.packed = source == "packed" or (source == "auto" and has_pack(root))
         self.pack = open_pack(root, resampling) if self.packed else None
         self.infos = self.pack.samples if self.packed else self._infos_from_sidecars()
-        self.random_corruption = self.samples.manifest["recipe"]["corruption"]
+        self.random_corruption = self.samples.index.identity["recipe"]["corruption"]
         self.items, self.dropped = [], 0
         for sample, info in enumerate(self.infos):
             if not in_split(info["scene_index"], split, validation_every):

@@ -9,7 +9,7 @@ scene's ``record.json``. ``pack.json`` is written last over every scene.
 
 Resumable: ``pack.json`` is deleted first (a half-rewritten pack is never
 valid), and a scene whose ``record.json`` lists the same source checksums
-as the manifest is kept as it is. Scenes are independent, so ``workers``
+as the dataset's index is kept as it is. Scenes are independent, so ``workers``
 processes pack them in parallel.
 """
 from __future__ import annotations
@@ -28,8 +28,8 @@ from datagen.dataset.layout import SCENE_FILE, variant_file
 from datagen.dataset.levels import FIELDS, INPUTS, NETWORKS, channels_first, compute_level, level_sizes
 from datagen.dataset.loader import BokehDataset
 from datagen.dataset.pack import (DTYPES, FORMAT, PACK_NAME, SCENE_RECORD, VERSION, level_dir,
-                                  manifest_digest, pack_folder)
-from datagen.dataset.manifest import dumps
+                                  index_digest, pack_folder)
+from datagen.dataset.index import dumps
 from datagen.dataset import targets
 from datagen.errors import UserError
 from datagen.io.atomic import make_output_folder, remove_temporaries, write_bytes_atomic, write_text_atomic
@@ -56,7 +56,7 @@ def pack_dataset(root: str | os.PathLike, workers: int = 1, progress=lambda done
     folder = make_output_folder(pack_folder(root), flag="DATASET")
     (folder / PACK_NAME).unlink(missing_ok=True)
     remove_temporaries(folder)
-    positions = range(len(dataset.scene_dirs))
+    positions = range(dataset.index.scenes)
     todo = [p for p in positions if not _is_packed(folder, dataset, p, resampling)]
     progress(len(positions) - len(todo), len(positions))
     if workers == 1 or len(todo) <= 1:
@@ -71,10 +71,10 @@ def pack_dataset(root: str | os.PathLike, workers: int = 1, progress=lambda done
                 progress(done, len(positions))
     samples, files = [], {}
     for position in positions:
-        record = json.loads((folder / dataset.scene_dirs[position] / SCENE_RECORD).read_text(encoding="utf-8"))
+        record = json.loads((folder / dataset.scene_folder(position) / SCENE_RECORD).read_text(encoding="utf-8"))
         samples.extend(record["samples"])
-        files.update({f"{dataset.scene_dirs[position]}/{name}": entry for name, entry in record["files"].items()})
-    document = {"format": FORMAT, "version": VERSION, "manifest_sha256": manifest_digest(root),
+        files.update({f"{dataset.scene_folder(position)}/{name}": entry for name, entry in record["files"].items()})
+    document = {"format": FORMAT, "version": VERSION, "index_sha256": index_digest(root),
                 "resampling": resampling,
                 "counts": {"scenes": len(positions), "samples": len(samples), "files": len(files)},
                 "samples": samples, "files": files}
@@ -84,13 +84,12 @@ def pack_dataset(root: str | os.PathLike, workers: int = 1, progress=lambda done
 
 
 def _sources(dataset: BokehDataset, position: int, variant: int) -> dict:
-    folder = dataset.scene_dirs[position]
-    listed = dataset.manifest["files"]
-    return {name: listed[f"{folder}/{name}"]["sha256"] for name in (SCENE_FILE, variant_file(variant))}
+    listed = dataset.index.entry(dataset.index.scene_at(position))["files"]
+    return {name: listed[name]["sha256"] for name in (SCENE_FILE, variant_file(variant))}
 
 
 def _is_packed(folder: Path, dataset: BokehDataset, position: int, resampling: str) -> bool:
-    path = folder / dataset.scene_dirs[position] / SCENE_RECORD
+    path = folder / dataset.scene_folder(position) / SCENE_RECORD
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -103,7 +102,7 @@ def _is_packed(folder: Path, dataset: BokehDataset, position: int, resampling: s
 def _pack_scene(root: str, position: int, resampling: str) -> None:
     dataset = BokehDataset(root, with_targets=False)
     folder = pack_folder(root)
-    scene = dataset.scene_dirs[position]
+    scene = dataset.scene_folder(position)
     samples, files = [], {}
     for variant in range(dataset.variants_per_scene):
         index = position * dataset.variants_per_scene + variant
