@@ -6,7 +6,7 @@ import pytest
 from conftest import background, constant_layer
 
 from datagen.assets import load_library
-from datagen.bench.accuracy import SCENE_LADDER, benchmark_scene
+from datagen.bench.accuracy import SCENE_LADDER, ladder_scene
 from renderers.baselines import mpib_aperture_grid, render_grid_fair, render_mpib
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
@@ -126,7 +126,7 @@ def test_no_hit_is_nan_as_in_mpib_and_counted():
 @pytest.fixture(scope="module")
 def ladder():
     library = load_library()
-    return [benchmark_scene(spec, 64, library) for spec in SCENE_LADDER]
+    return [ladder_scene(spec, 64, library) for spec in SCENE_LADDER]
 
 
 @pytest.mark.parametrize("samples_per_side", [3, 7, 15])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from datagen.assets import load_library
-from datagen.bench.accuracy import (SCENE_LADDER, AccuracyConfig, benchmark_scene, converged_reference,
+from datagen.bench.accuracy import (SCENE_LADDER, AccuracyConfig, ladder_scene, converged_reference,
                                     measure_grid, row_band, run_accuracy)
 from datagen.bench.accuracy_report import write_report
 from datagen.metrics import depth_edge_region, error_metrics
@@ -78,7 +78,7 @@ def test_a_grid_predicted_too_slow_renders_a_band_and_scales_its_time(tiny_run):
 
 
 def test_reference_doubles_its_quality_until_its_noise_estimate_meets_the_target():
-    bench = benchmark_scene(SCENE_LADDER[0], 24, load_library())
+    bench = ladder_scene(SCENE_LADDER[0], 24, load_library())
     _, first = converged_reference(bench.scene, bench.lens, TINY)
     wanted = replace(TINY, reference_psnr=first.estimated_psnr + 4.0)
     _, converged = converged_reference(bench.scene, bench.lens, wanted)

@@ -58,7 +58,7 @@ MPIB_CHECK_GRID = 5
 
 
 @dataclass(frozen=True)
-class SceneSpec:
+class LadderScene:
     """One benchmark scene: what the sampler draws and the lens it is seen through.
 
     sampler: overrides of ``datagen.sampler.SamplerConfig`` (K_max is the lens's K).
@@ -77,11 +77,11 @@ class SceneSpec:
 
 
 SCENE_LADDER = (
-    SceneSpec("easy", "small blur (K = 8), circular aperture, default sampler", index=0,
+    LadderScene("easy", "small blur (K = 8), circular aperture, default sampler", index=0,
               K=8.0, focus_fraction=0.5),
-    SceneSpec("medium", "K = 30 over HDR highlights, circular aperture", index=1,
+    LadderScene("medium", "K = 30 over HDR highlights, circular aperture", index=1,
               K=30.0, focus_fraction=0.5, sampler={"highlight_probability": 1.0}),
-    SceneSpec("hard", "K = 60, large foregrounds over HDR highlights, 6-blade aperture, "
+    LadderScene("hard", "K = 60, large foregrounds over HDR highlights, 6-blade aperture, "
               "focus near the background", index=2, K=60.0, focus_fraction=0.2, blades=6,
               rotation=0.3, sampler={"highlight_probability": 1.0, "foreground_size": (0.05, 0.6)}),
 )
@@ -112,7 +112,7 @@ class AccuracyConfig:
 class BenchmarkScene:
     """A sampled scene, its lens, and the all-in-focus composite (linear RGB, disparity)."""
 
-    spec: SceneSpec
+    spec: LadderScene
     scene: object
     lens: object
     aif_linear: np.ndarray
@@ -185,7 +185,7 @@ class SceneResult:
     mpib_check: MpibCheck | None = None
 
 
-def benchmark_scene(spec: SceneSpec, size: int, library) -> BenchmarkScene:
+def ladder_scene(spec: LadderScene, size: int, library) -> BenchmarkScene:
     """Sample ``spec``'s scene at ``size`` x ``size`` and fix its lens."""
     from datagen.sampler import SamplerConfig, sample_scene
     from renderers.scene import Aperture, Lens
@@ -317,7 +317,7 @@ def run_accuracy(config: AccuracyConfig, progress=lambda line: None) -> list[Sce
     from datagen.assets import load_library
 
     library = load_library()
-    return [measure_scene(benchmark_scene(spec, config.size, library), config, progress)
+    return [measure_scene(ladder_scene(spec, config.size, library), config, progress)
             for spec in SCENE_LADDER[:config.scenes]]
 
 

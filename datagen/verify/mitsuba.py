@@ -112,7 +112,6 @@ class CaseResult:
 
 def lens_for(scene: Scene, family: str) -> Lens:
     """The lens of one family (module doc) for ``scene``'s disparities."""
-    background = scene.layers[-1]
     nearest = max(layer.disparity_range()[1] for layer in scene.layers)
     farthest = min(layer.disparity_range()[0] for layer in scene.layers)
     centres = sorted(float(layer.disparity_at(scene.width / 2, scene.height / 2)) for layer in scene.layers)
