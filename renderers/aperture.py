@@ -36,13 +36,76 @@ def polygon_radius_factor(dx, dy, blades, rotation):
     return math.cos(half) / math.cos(half - t)
 
 
-@numba.njit(cache=True, inline="always")
-def sample_aperture(u1, u2, blades, rotation):
-    """Map (u1, u2) in [0, 1)^2 to a uniform point of the aperture.
+#: Coefficients of the Taylor series of sin and cos on [-pi/4, pi/4], degree 11 and 12:
+#: the truncation error there is below 2e-11, far under float32 output precision.
+_SIN = (1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0, -1.0 / 39916800.0)
+_COS = (1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0, 1.0 / 479001600.0)
 
-    The circle uses the concentric (Shirley-Chiu) map and the polygon splits
-    u1 over its n equal triangles; both keep the stratification of
-    low-discrepancy input. Returns (ux, uy) in image orientation.
+
+@numba.njit(cache=True, inline="always")
+def _sin_cos_quarter(phi):
+    """(sin phi, cos phi) for |phi| <= pi/4 by Horner polynomials: no libm call per sample."""
+    x2 = phi * phi
+    s = _SIN[5]
+    for k in range(4, -1, -1):
+        s = s * x2 + _SIN[k]
+    c = _COS[6]
+    for k in range(5, -1, -1):
+        c = c * x2 + _COS[k]
+    return s * phi, c
+
+
+def aperture_corners(blades: int, rotation: float) -> np.ndarray:
+    """(blades + 1, 2) float64 unit vertices of the n-gon, the first repeated last; (1, 2) for the circle.
+
+    Vertex k sits at image angle ``-rotation + 2 pi k / n``. Computed once per
+    render, so that ``sample_aperture`` needs no trigonometry per sample.
+    """
+    if blades == 0:
+        return np.zeros((1, 2), np.float64)
+    angles = -rotation + 2.0 * math.pi * np.arange(blades + 1) / blades
+    corners = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    corners[-1] = corners[0]
+    return corners
+
+
+@numba.njit(cache=True, inline="always")
+def sample_aperture(u1, u2, blades, corners):
+    """Map (u1, u2) in [0, 1)^2 to a uniform point of the aperture (``corners`` from ``aperture_corners``).
+
+    The circle uses the concentric (Shirley-Chiu) map, its sin/cos of an
+    angle in [-pi/4, pi/4] by polynomial; the polygon splits u1 over its n
+    equal triangles (centre, vertex k, vertex k+1) and maps (sqrt of the
+    remainder, u2) onto the triangle from the corner table. Both maps are
+    area preserving and keep the stratification of low-discrepancy input.
+    Returns (ux, uy) in image orientation.
+    """
+    if blades == 0:
+        a = 2.0 * u1 - 1.0
+        b = 2.0 * u2 - 1.0
+        if a == 0.0 and b == 0.0:
+            return 0.0, 0.0
+        if a * a > b * b:
+            s, c = _sin_cos_quarter((math.pi / 4.0) * (b / a))
+            return a * c, a * s
+        # phi = pi/2 - (pi/4)(a/b): cos phi = sin(pi/4 a/b), sin phi = cos(pi/4 a/b).
+        s, c = _sin_cos_quarter((math.pi / 4.0) * (a / b))
+        return b * s, b * c
+    t = u1 * blades
+    sector = min(int(t), blades - 1)
+    s = math.sqrt(t - sector)
+    ux = s * ((1.0 - u2) * corners[sector, 0] + u2 * corners[sector + 1, 0])
+    uy = s * ((1.0 - u2) * corners[sector, 1] + u2 * corners[sector + 1, 1])
+    return ux, uy
+
+
+@numba.njit(cache=True)
+def sample_aperture_trigonometric(u1, u2, blades, rotation):
+    """The same maps as ``sample_aperture`` with libm sin/cos per sample.
+
+    The reference that the corner-table and polynomial maps are tested
+    against (``tests/test_scene_model.py``) and timed against
+    (``datagen bench raytrace``).
     """
     if blades == 0:
         a = 2.0 * u1 - 1.0

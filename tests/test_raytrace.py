@@ -7,10 +7,15 @@ import pytest
 from conftest import constant_layer
 
 from renderers.aperture import aperture_area, aperture_mask
+from renderers.color import to_display
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
 from renderers.raytrace import RayBudget, render
 from renderers.scene import Aperture, Layer, Lens, Scene
+
+
+def display(linear, gamma):
+    return np.clip(to_display(linear, gamma), 0.0, 1.0).astype(np.float64)
 
 
 def textured_scene(size=40, seed=0, margin=24):
@@ -84,8 +89,9 @@ def test_half_plane_edge_matches_eq12_aperture_fraction():
         expected[slot] = fraction * fg + (1 - fraction) * bg
     error = result.linear[:, band] - expected[None]  # the edge is the same on every row
     assert np.abs(error).max() < 8e-3 and np.abs(error.mean(axis=0)).max() < 1.5e-3
-    # The error estimate has the size of the actual error (its RMS is the RMS error in theory).
-    ratio = np.sqrt(np.mean(result.error_estimate[:, band] ** 2) / np.mean(np.abs(error).mean(axis=2) ** 2))
+    # The error estimate has the size of the actual display error (its RMS is the RMS error in theory).
+    shown = display(result.linear[:, band], lens.gamma) - display(np.broadcast_to(expected, error.shape), lens.gamma)
+    ratio = np.sqrt(np.mean(result.error_estimate[:, band] ** 2) / np.mean(shown ** 2))
     assert 0.5 < ratio < 2.0, ratio
 
 
@@ -132,27 +138,29 @@ def test_absent_effects_cost_nothing_and_neutral_effects_change_nothing():
     scene = textured_scene()
     circle = render(scene, Lens(K=10.0, focus_disparity=0.5), RayBudget(quality=2.0))
     polygon = render(scene, Lens(K=10.0, focus_disparity=0.5, aperture=Aperture(10000, 0.0)), RayBudget(quality=2.0))
-    difference = np.sqrt(np.mean((circle.linear - polygon.linear) ** 2))
+    lens_gamma = Lens(K=10.0, focus_disparity=0.5).gamma
+    difference = np.sqrt(np.mean((display(circle.linear, lens_gamma) - display(polygon.linear, lens_gamma)) ** 2))
     noise = math.hypot(circle.stats["error_estimate"]["rms"], polygon.stats["error_estimate"]["rms"])
     assert difference < 2.0 * noise
     assert any("polygon" in line for line in circle.plan.skipped)
     assert not any("polygon" in line for line in polygon.plan.skipped)
 
     # Occlusion is neutral when the occluder is a coplanar copy of the background under it:
-    # the same image, but there the pixels composite two layers.
+    # the same image, but there the pixels composite two layers (closed forms off: they apply
+    # only where one layer alone reaches a pixel, and would change the estimator, not the image).
     back = scene.layers[2]
     copy = Layer(back.rgba[30:60, 30:60].copy(), (back.offset[0] + 30, back.offset[1] + 30),
                  back.disparity_plane)
     lens = Lens(K=10.0, focus_disparity=0.5)
-    alone = render(Scene(40, 40, (back,)), lens, RayBudget())
-    covered = render(Scene(40, 40, (copy, back)), lens, RayBudget())
+    alone = render(Scene(40, 40, (back,)), lens, RayBudget(exact=False))
+    covered = render(Scene(40, 40, (copy, back)), lens, RayBudget(exact=False))
     np.testing.assert_array_equal(covered.linear, alone.linear)
     assert alone.plan.pixels_composited_fraction == 0.0
     assert covered.plan.pixels_composited_fraction > 0.5
     assert alone.stats["layers_visited"]["per_ray"] == 1.0 < covered.stats["layers_visited"]["per_ray"]
     # A layer with no coverage is dropped by the planner.
     clear = Layer(np.zeros((80, 80, 4), np.float32), (-20, -20), (0.0, 0.0, 1.0))
-    hidden = render(Scene(40, 40, (clear, back)), lens, RayBudget())
+    hidden = render(Scene(40, 40, (clear, back)), lens, RayBudget(exact=False))
     np.testing.assert_array_equal(hidden.linear, alone.linear)
     assert any("no texel of alpha > 0" in line for line in hidden.plan.skipped)
 
@@ -165,7 +173,7 @@ def test_sample_budget_follows_the_largest_reaching_blur():
     lens = Lens(K=20.0, focus_disparity=0.4)  # foreground blur radius 8
     result = render(scene, lens, RayBudget(quality=1.0))
     spp = result.plan.samples_per_pixel  # the pilot budget, before error-driven refinement
-    assert spp["min"] == 1 and spp["max"] == 2 * math.ceil((1 + 32 + 64 * math.pi) / 2)
+    assert spp["min"] == 1 and spp["max"] == 4 * math.ceil((1 + 32 + 64 * math.pi) / 4)
     # Far from the foreground's reach (8 + 8 px) the pixel is exactly the in-focus composite.
     far = (slice(20, None), slice(20, None))
     np.testing.assert_array_equal(result.linear[far], composite_all_in_focus(scene).linear[far])
@@ -181,29 +189,41 @@ def test_degenerate_plane_slopes_raise_and_near_limit_stays_finite():
     assert np.isfinite(result.linear).all() and np.isfinite(result.error_estimate).all()
 
 
-def test_budget_rejects_bad_quality_and_seed():
-    with pytest.raises(InvalidInput, match="quality"):
-        RayBudget(quality=0.0)
-    with pytest.raises(InvalidInput, match="seed"):
-        RayBudget(seed=-1)
+def test_budget_rejects_bad_values_and_caps_what_would_overflow():
+    for field, value in (("quality", 0.0), ("quality", 1e12), ("quality", float("nan")), ("target_db", 0.0),
+                         ("target_db", 200.0), ("pixel_error", 0.0), ("max_rays_per_pixel", 2 ** 40),
+                         ("seed", -1), ("exact", 1)):
+        with pytest.raises(InvalidInput, match=field):
+            RayBudget(**{field: value})
+    assert RayBudget().target_db == 45.0 and RayBudget(quality=1.0).target_db is None
+    # The largest quality at the largest blur: counts are int64 and stop at the cap, never wrap.
+    from renderers.raytrace.budget import MAX_QUALITY, samples_for_radius
+    counts = samples_for_radius(np.array([1000.0]), np.array([True]), MAX_QUALITY, cap=2 ** 30)
+    assert counts.dtype == np.int64 and counts[0] == 2 ** 30
+    # A capped render says so and still returns the right (uniform) image.
+    scene = textured_scene()
+    uniform = Scene(40, 40, (constant_layer(100, 100, (0.5, 0.2, 0.1), 1.0, (-30, -30), (0.002, 0.0, 0.3)),))
+    result = render(uniform, Lens(K=10.0, focus_disparity=0.5), RayBudget(target_db=80.0, max_rays_per_pixel=64))
+    np.testing.assert_allclose(result.linear, np.broadcast_to((0.5, 0.2, 0.1), result.linear.shape), rtol=1e-5)
+    capped = render(scene, Lens(K=10.0, focus_disparity=0.5), RayBudget(target_db=60.0, max_rays_per_pixel=32))
+    assert capped.stats["target"]["cap_hit"] and not capped.stats["target"]["met"]
+    assert capped.stats["samples_per_pixel"]["max"] <= 32 and capped.linear.max() > 0.0
 
 
-def test_refinement_shares_rays_in_proportion_to_display_noise():
+def test_fixed_mode_refinement_shares_rays_in_proportion_to_display_noise():
     from renderers.raytrace.refine import REFINE_FACTOR, refined_samples
-    samples = np.full((20, 40), 16, np.int32)
-    sums = np.zeros((20, 40, 2, 4))
-    sums[..., 0, :3] = 0.25 * 8  # half A mean 0.25 (linear), gamma 1: display = linear
-    sums[..., 1, :3] = 0.25 * 8
-    sums[:, :20, 1, :3] += 0.01 * 8   # |A - B| / 2 = 0.005 on the left
-    sums[:, 20:, 1, :3] += 0.04 * 8   # four times that on the right
-    refined = refined_samples(sums, samples, gamma=1.0)
+    rays = np.full((20, 40), 16, np.int64)
+    variance = np.zeros((20, 40, 3))
+    variance[:, :20] = 0.005 ** 2
+    variance[:, 20:] = 0.02 ** 2   # four times the standard deviation on the right
+    refined = refined_samples(variance, rays, cap=1 << 16)
     left, right = refined[:, :15], refined[:, 25:]
-    assert np.all(refined >= samples) and np.all(refined % 2 == 0)
-    assert abs(right.mean() / left.mean() / 4.0 - 1.0) < 0.1  # n proportional to sigma (even rounding)
-    assert abs(refined.sum() / samples.sum() - (1 + REFINE_FACTOR)) < 0.05
+    assert np.all(refined >= rays) and np.all(refined % 4 == 0)
+    assert abs(right.mean() / left.mean() / 4.0 - 1.0) < 0.1  # n proportional to sigma (rounding to 4)
+    assert abs(refined.sum() / rays.sum() - (1 + REFINE_FACTOR)) < 0.1
     # One-ray (exact) pixels are never refined.
-    samples[:, :5] = 1
-    assert np.all(refined_samples(sums, samples, gamma=1.0)[:, :5] == 1)
+    rays[:, :5] = 1
+    assert np.all(refined_samples(variance, rays, cap=1 << 16)[:, :5] == 1)
 
 
 def test_grid_baseline_in_focus_is_exact_and_uncovered_pixels_are_zero_not_nan():

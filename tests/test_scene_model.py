@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from renderers import Aperture, InvalidInput, Layer, Lens, Scene
-from renderers.aperture import aperture_area, aperture_mask, polygon_radius_factor, sample_aperture
+from renderers.aperture import (aperture_area, aperture_corners, aperture_mask, polygon_radius_factor,
+                                sample_aperture, sample_aperture_trigonometric)
 from renderers.composite import composite_all_in_focus
 
 
@@ -85,7 +86,12 @@ def test_eq33_factor_vertex_edge_and_circle():
 @pytest.mark.parametrize("blades,rotation", [(0, 0.0), (6, 0.2), (5, 1.0)])
 def test_aperture_samples_are_uniform_inside_the_shape(blades, rotation):
     rng = np.random.default_rng(0)
-    points = np.array([sample_aperture(a, b, blades, rotation) for a, b in rng.random((4000, 2))])
+    corners = aperture_corners(blades, rotation)
+    uniform = rng.random((4000, 2))
+    points = np.array([sample_aperture(a, b, blades, corners) for a, b in uniform])
+    # The corner table and the polynomial sin/cos give the trigonometric map's points.
+    direct = np.array([sample_aperture_trigonometric(a, b, blades, rotation) for a, b in uniform])
+    np.testing.assert_allclose(points, direct, rtol=0, atol=1e-10)
     radius = np.hypot(points[:, 0], points[:, 1])
     limit = np.array([polygon_radius_factor(x, y, blades, rotation) for x, y in points])
     assert np.all(radius <= limit + 1e-9)

@@ -1,6 +1,6 @@
 """Render a scene file: linear EXR (bokeh RGB, alpha, error estimate) plus a display PNG.
 
-    datagen render SCENE.json --renderer raytrace|grid|mitsuba --out bokeh.exr [--quality Q] [--spp N]
+    datagen render SCENE.json --renderer raytrace|grid|mitsuba --out bokeh.exr [--target DB] [--quality Q] [--spp N]
                    [--K K] [--focus D_F] [--gamma G] [--blades N] [--rotation PHI]
 
 The lens comes from the scene file; flags override its fields (a file with no
@@ -19,13 +19,20 @@ from datagen.errors import UserError
 HELP = "render a scene file with a chosen renderer to linear EXR + display PNG"
 
 
+def _budget(args):
+    """The ray tracer's budget from the flags (raises InvalidInput, one line, on bad values)."""
+    from renderers.raytrace import RayBudget
+    return RayBudget(target_db=args.target or None, quality=args.quality, seed=args.seed)
+
+
 def _raytrace(scene, lens, args):
-    from renderers.raytrace import RayBudget, render
-    result = render(scene, lens, RayBudget(quality=args.quality, seed=args.seed))
+    from renderers.raytrace import render
+    result = render(scene, lens, _budget(args))
     channels = {"bokeh": result.linear, "alpha": result.alpha, "error_estimate": result.error_estimate}
     info = {"plan": result.plan.to_dict(), "stats": result.stats}
     return channels, info, f"{result.stats['seconds']['total']:.2f} s, " \
-                           f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel"
+                           f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel, " \
+                           f"estimated {result.stats['target']['estimated_db']:.1f} dB"
 
 
 def _grid(scene, lens, args):
@@ -48,13 +55,17 @@ RENDERERS = {"raytrace": _raytrace, "grid": _grid, "mitsuba": _mitsuba}
 
 
 def add_arguments(parser):
-    from renderers.raytrace import DEFAULT_QUALITY
+    from renderers.raytrace import DEFAULT_QUALITY, DEFAULT_TARGET_DB, MAX_QUALITY, MAX_TARGET_DB
     parser.add_argument("scene", type=Path, help="scene JSON (docs/scene-format.md)")
     parser.add_argument("--out", type=Path, required=True, help="output .exr; the PNG goes beside it")
     parser.add_argument("--renderer", choices=sorted(RENDERERS), default="raytrace")
+    parser.add_argument("--target", type=float, default=DEFAULT_TARGET_DB,
+                        help=f"ray tracer: display PSNR (dB, at the lens gamma) to trace to, at most "
+                             f"{MAX_TARGET_DB:g}; 0 = a fixed budget of --quality (default {DEFAULT_TARGET_DB:g})")
     parser.add_argument("--quality", type=float, default=DEFAULT_QUALITY,
-                        help=f"ray tracer: pilot rays per square pixel of blurred footprint; the error-driven "
-                             f"second pass adds twice as many (default {DEFAULT_QUALITY})")
+                        help=f"ray tracer: pilot rays per square pixel of blurred footprint, at most "
+                             f"{MAX_QUALITY:g}; with --target 0 the fixed budget (the error-driven second "
+                             f"pass adds twice as many) (default {DEFAULT_QUALITY})")
     parser.add_argument("--seed", type=int, default=0, help="sample seed (ray tracer, mitsuba)")
     parser.add_argument("--spp", type=int, default=1024, help="mitsuba: samples per pixel")
     parser.add_argument("--grid-size", type=int, default=51, help="grid baseline: N x N aperture grid")
@@ -89,6 +100,8 @@ def run(args) -> int:
     scene, file_lens = load_scene(args.scene)
     lens = _lens(file_lens, args)
     scene.validate_for(lens)
+    if args.renderer == "raytrace":
+        _budget(args)  # refuse a bad --target / --quality before anything is written
     make_output_folder(args.out.parent)
     channels, info, summary = RENDERERS[args.renderer](scene, lens, args)
     attributes = {"renderer": args.renderer, "lens": json.dumps(lens.to_dict()),

@@ -5,7 +5,7 @@ size and foreground count, the number of variants per scene, the
 distributions of K (pixels of blur radius per unit disparity), of the focal
 disparity d_f (normalised, [0, 1], 1 = nearest), of gamma (BokehMe's
 ``linear = display ** gamma``, [1, 5]) and of the aperture (circle or
-Eq. 33 polygon and its rotation), the ray tracer's quality, the disparity
+Eq. 33 polygon and its rotation), the ray tracer's target error, the disparity
 corruption (Sec. 3's augmentation) and Alg. 1's error-map parameters. The
 presets in ``datagen/recipes/*.toml`` document each choice.
 
@@ -26,6 +26,7 @@ from importlib import resources
 from pathlib import Path
 
 from datagen.errors import UserError
+from renderers.raytrace.budget import MAX_QUALITY, MAX_TARGET_DB, RAY_CAP_LIMIT
 
 DistributionKind = Literal["constant", "uniform", "loguniform", "choice", "grid"]
 BlurParameter = Literal["K", "max_blur"]
@@ -110,9 +111,23 @@ class ApertureSpec:
 
 @dataclass(frozen=True)
 class RenderSpec:
-    """quality: the ray tracer's RayBudget quality (higher = more rays, less noise)."""
+    """The ray tracer's ``RayBudget``: target_db, the display PSNR every variant is rendered to
+    (dB at the variant's own gamma; 0 = no target, a fixed budget of ``quality``); quality, the
+    pilot's samples per square pixel of blurred footprint (the fixed budget when target_db = 0);
+    pixel_error, the bound on every pixel's estimated RMS display error (0 = none);
+    max_rays_per_pixel, the ray cap (reported in the sidecar when hit)."""
 
+    target_db: float
     quality: float
+    pixel_error: float
+    max_rays_per_pixel: int
+
+    def budget(self, seed: int):
+        """The RayBudget of this spec for one variant's render seed."""
+        from renderers.raytrace import RayBudget
+        return RayBudget(target_db=self.target_db or None, quality=self.quality,
+                         pixel_error=self.pixel_error or None, max_rays_per_pixel=self.max_rays_per_pixel,
+                         seed=seed)
 
 
 @dataclass(frozen=True)
@@ -436,8 +451,19 @@ def _validate(recipe: Recipe) -> None:
                         "0 (circle) or >= 3")
     sampler_config(recipe)  # the sampler validates its own fields (UserError)
     _validate_assets(recipe.assets)
-    if recipe.render.quality <= 0:
-        raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
+    render = recipe.render
+    if not 0 < render.quality <= MAX_QUALITY:
+        raise UserError(f"recipe field render.quality = {render.quality}: use a quality > 0 and "
+                        f"<= {MAX_QUALITY:g} (samples per square pixel of blurred footprint)")
+    if not 0 <= render.target_db <= MAX_TARGET_DB:
+        raise UserError(f"recipe field render.target_db = {render.target_db}: use a display PSNR in "
+                        f"(0, {MAX_TARGET_DB:g}] dB, or 0 for a fixed budget of render.quality")
+    if not 0 <= render.pixel_error <= 1:
+        raise UserError(f"recipe field render.pixel_error = {render.pixel_error}: use an RMS display error "
+                        "in (0, 1], or 0 for no per-pixel bound")
+    if not 4 <= render.max_rays_per_pixel <= RAY_CAP_LIMIT:
+        raise UserError(f"recipe field render.max_rays_per_pixel = {render.max_rays_per_pixel}: "
+                        f"use an integer in [4, {RAY_CAP_LIMIT}]")
     corruption = recipe.corruption
     _at_least("corruption.count", corruption.count, 0)
     if not corruption.kinds:

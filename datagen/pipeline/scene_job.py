@@ -155,7 +155,7 @@ def stored_record(out: str, index: int) -> dict | None:
 def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity, clock):
     """Render one variant (ground truth, Alg. 2 + 3, Alg. 1), write its stack; return (record, seconds)."""
     with clock("raytrace"):
-        result = render(scene, lens, RayBudget(quality=recipe.render.quality, seed=render_seed))
+        result = render(scene, lens, recipe.render.budget(render_seed))
         bokeh_linear = _to_half(result.linear, "ray-traced bokeh")
         bokeh_display = _to_half(to_display(result.linear, lens.gamma), "bokeh display")
     with clock("classical"):
@@ -182,6 +182,9 @@ def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity
         "plan": result.plan.to_dict(),
         # The tracer's statistics minus its timings, which vary run to run.
         "render_stats": _jsonable({k: v for k, v in result.stats.items() if k != "seconds"}),
+        # What the variant was rendered to: target, the estimate reached, the rays spent.
+        "render_target": _jsonable({key: result.stats["target"][key] for key in
+                                    ("target_db", "estimated_db", "met", "rays", "cap_hit")}),
         "max_abs_defocus": float(np.abs(signed_defocus).max()),
         "arnet_scale": adaptive_scale(signed_defocus),
         "clamped_values": {"bokeh_linear": bokeh_linear.clamped, "bokeh": bokeh_display.clamped,

@@ -45,8 +45,8 @@ Public API::
     result = render(scene, lens, RayBudget(quality=1.0, seed=0))
     result.linear, result.alpha, result.error_estimate, result.plan.to_dict(), result.stats
 """
-from renderers.raytrace.budget import DEFAULT_QUALITY, RayBudget
+from renderers.raytrace.budget import DEFAULT_QUALITY, DEFAULT_TARGET_DB, MAX_QUALITY, MAX_TARGET_DB, RayBudget
 from renderers.raytrace.planner import RenderPlan
 from renderers.raytrace.render import RenderResult, render
 
-__all__ = ["DEFAULT_QUALITY", "RayBudget", "RenderPlan", "RenderResult", "render"]
+__all__ = ["DEFAULT_QUALITY", "DEFAULT_TARGET_DB", "MAX_QUALITY", "MAX_TARGET_DB", "RayBudget", "RenderPlan", "RenderResult", "render"]

@@ -1,20 +1,36 @@
-"""The ray budget: one quality knob, and the per-pixel sample count it implies.
+"""The ray budget: a target error (the default) or a fixed sample density, and the pilot it implies.
 
-``quality`` is a sample density: samples per square pixel of the blurred
-pixel footprint. A pixel that the largest circle of confusion of radius r
-(pixels) can reach integrates over its unit square dilated by a disc of
-radius r, whose area is (Steiner's formula) ``1 + 4 r + pi r^2``. So
+Target mode (the default, ``RayBudget()`` = 45 dB). ``target_db`` is a PSNR
+(peak 1) of the display image ``clip(linear ** (1/gamma), 0, 1)`` at the
+lens' own gamma, i.e. a target mean squared display error
+``M = 10 ** (-target_db / 10)`` over pixels and channels; ``pixel_error``
+optionally bounds every pixel's estimated RMS display error (max over RGB)
+as well. The renderer traces a pilot, then rounds of variance-driven
+refinement (``refine``) until the estimate (``estimate``) says the target is
+met or ``max_rays_per_pixel`` stops it; the result reports which.
 
-    samples(r) = 0                                   no layer reaches the pixel
-               = 1                                   r == 0 (only in-focus content:
-                                                     the box texel is constant over the
-                                                     pixel, one ray is exact)
-               = 2 * ceil(quality * (1 + 4r + pi r^2) / 2)   otherwise
+Fixed mode (expert knob): ``RayBudget(quality=q)`` with no target gives the
+pre-target behaviour: a pilot of ``q`` samples per square pixel of the
+blurred footprint, then one refinement pass of ``refine.REFINE_FACTOR``
+times as many rays. With both given, ``quality`` is the target mode's pilot
+density.
 
-always even, so that it splits into two independent half-budget estimates.
-This is the pilot pass; ``refine`` then adds ``REFINE_FACTOR`` times as many
-rays where the pilot's display error is large, so the total is about three
-times the pilot.
+Footprint. A pixel that a circle of confusion of radius r (pixels) reaches
+integrates over its unit square dilated by a disc of radius r, of area
+(Steiner's formula) ``1 + 4 r + pi r^2``. Pilot rays per pixel:
+
+    0                                no layer reaches it, or it is exact (``exact``)
+    1                                r == 0: only in-focus content; the box texel is
+                                     constant over the pixel, one ray is exact
+    SPLITS * max(MIN_RAYS_PER_SPLIT, ceil(q * (1 + 4r + pi r^2) / SPLITS))   otherwise
+
+with r the largest blur that reaches the pixel in fixed mode, and in target
+mode the largest blur of the layers visible at its centre (what the pixel
+sees; ``kernel.centre_rays``), since refinement then decides the total.
+
+Bounds (so that counts never overflow and a typo fails loudly): quality in
+(0, ``MAX_QUALITY``], target in (0, ``MAX_TARGET_DB``] dB, ray counts int64
+and at most ``max_rays_per_pixel`` <= ``RAY_CAP_LIMIT`` per pixel.
 """
 from __future__ import annotations
 
@@ -24,35 +40,108 @@ from dataclasses import dataclass
 import numpy as np
 
 from renderers.errors import InvalidInput
+from renderers.raytrace.kernel import SPLITS
 
-#: Chosen so that ``datagen bench raytrace`` reaches >= 45 dB against a render
-#: at 16x this budget on the benchmark scene (see docs/benchmarks.md).
+#: The default target: 45 dB display PSNR per variant (the project's accuracy bar).
+DEFAULT_TARGET_DB = 45.0
+#: The pilot's sample density in target mode (refinement decides the total).
 DEFAULT_QUALITY = 0.125
+#: No estimate of display error means anything beyond 80 dB (RMS 1e-4, below the
+#: HALF precision of the dataset's files).
+MAX_TARGET_DB = 80.0
+#: Samples per square pixel of blurred footprint; above this a render of K = 200
+#: would need ~1e9 rays per pixel.
+MAX_QUALITY = 4096.0
+#: Default per-pixel ray cap (a pixel at the cap is reported, never silently wrong).
+DEFAULT_MAX_RAYS_PER_PIXEL = 1 << 16
+RAY_CAP_LIMIT = 1 << 30
+#: At least this many pilot rays per split where any blur reaches: with fewer, the
+#: splits agree by chance on near-focus texture and the estimate reads 0.
+MIN_RAYS_PER_SPLIT = 4
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
+        and math.isfinite(value)
 
 
 @dataclass(frozen=True)
 class RayBudget:
-    """quality: samples per square pixel of blurred footprint (> 0); seed: sample pattern seed (>= 0)."""
+    """target_db: display PSNR to reach (dB; default 45 unless ``quality`` alone is given);
+    quality: samples per square pixel of blurred footprint (fixed mode, or the pilot's density);
+    pixel_error: optional bound on each pixel's estimated RMS display error; max_rays_per_pixel:
+    the ray cap; seed: sample pattern seed; exact: use ``exact``'s closed forms and control
+    variates (False traces every pixel: a reference that shares no closed form with the default)."""
 
-    quality: float = DEFAULT_QUALITY
+    target_db: float | None = None
+    quality: float | None = None
+    pixel_error: float | None = None
+    max_rays_per_pixel: int = DEFAULT_MAX_RAYS_PER_PIXEL
     seed: int = 0
+    exact: bool = True
 
     def __post_init__(self):
-        if not isinstance(self.quality, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(self.quality) or self.quality <= 0:
-            raise InvalidInput(f"budget quality = {self.quality!r}: use a finite sample density > 0 "
-                               f"(samples per square pixel of blur; default {DEFAULT_QUALITY})")
+        if self.target_db is None and self.quality is None:
+            object.__setattr__(self, "target_db", DEFAULT_TARGET_DB)
+        if self.target_db is not None and (not _is_number(self.target_db)
+                                           or not 0 < self.target_db <= MAX_TARGET_DB):
+            raise InvalidInput(f"budget target_db = {self.target_db!r}: use a display PSNR in "
+                               f"(0, {MAX_TARGET_DB:g}] dB (default {DEFAULT_TARGET_DB:g})")
+        if self.quality is not None and (not _is_number(self.quality) or not 0 < self.quality <= MAX_QUALITY):
+            raise InvalidInput(f"budget quality = {self.quality!r}: use a sample density in "
+                               f"(0, {MAX_QUALITY:g}] (samples per square pixel of blur)")
+        if self.pixel_error is not None and (not _is_number(self.pixel_error) or not 0 < self.pixel_error <= 1):
+            raise InvalidInput(f"budget pixel_error = {self.pixel_error!r}: use an RMS display error in (0, 1]")
+        if not isinstance(self.max_rays_per_pixel, (int, np.integer)) or isinstance(self.max_rays_per_pixel, bool) \
+                or not SPLITS <= self.max_rays_per_pixel <= RAY_CAP_LIMIT:
+            raise InvalidInput(f"budget max_rays_per_pixel = {self.max_rays_per_pixel!r}: use an integer in "
+                               f"[{SPLITS}, {RAY_CAP_LIMIT}]")
+        if not isinstance(self.exact, bool):
+            raise InvalidInput(f"budget exact = {self.exact!r}: use True or False")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) \
                 or not 0 <= self.seed < 2 ** 63:
             raise InvalidInput(f"budget seed = {self.seed!r}: use an integer in [0, 2^63)")
 
+    @property
+    def targeted(self) -> bool:
+        return self.target_db is not None
+
+    @property
+    def pilot_quality(self) -> float:
+        return DEFAULT_QUALITY if self.quality is None else float(self.quality)
+
+    @property
+    def target_mse(self) -> float:
+        return 10.0 ** (-self.target_db / 10.0)
+
     def to_dict(self) -> dict:
-        return {"quality": float(self.quality), "seed": int(self.seed)}
+        return {"target_db": None if self.target_db is None else float(self.target_db),
+                "quality": None if self.quality is None else float(self.quality),
+                "pixel_error": None if self.pixel_error is None else float(self.pixel_error),
+                "max_rays_per_pixel": int(self.max_rays_per_pixel), "seed": int(self.seed),
+                "exact": bool(self.exact)}
 
 
-def samples_for_radius(radius: np.ndarray, reached: np.ndarray, quality: float) -> np.ndarray:
-    """Per-pixel sample count (int32) from the largest reaching blur radius (pixels)."""
-    footprint = 1.0 + 4.0 * radius + math.pi * radius * radius
-    blurred = 2 * np.ceil(quality * footprint / 2.0)
-    samples = np.where(radius > 0.0, blurred, 1.0)
-    return np.where(reached, samples, 0.0).astype(np.int32)
+def footprint_area(radius: np.ndarray) -> np.ndarray:
+    """Steiner's formula: area (px^2) of the unit pixel square dilated by a disc of radius r."""
+    return 1.0 + 4.0 * radius + math.pi * radius * radius
+
+
+def round_up_to_splits(rays: np.ndarray) -> np.ndarray:
+    """Ray counts rounded up to a multiple of SPLITS (int64)."""
+    return (SPLITS * np.ceil(np.asarray(rays, np.float64) / SPLITS)).astype(np.int64)
+
+
+def samples_for_radius(radius: np.ndarray, reached: np.ndarray, quality: float,
+                       cap: int = DEFAULT_MAX_RAYS_PER_PIXEL, blurred: np.ndarray | None = None) -> np.ndarray:
+    """Pilot rays per pixel (int64) from a blur radius r (pixels): the table in the module docstring.
+
+    ``blurred`` (default ``radius > 0``) marks the pixels that any blur reaches;
+    the others get the one exact ray.
+    """
+    radius = np.asarray(radius, np.float64)
+    wanted = np.minimum(quality * footprint_area(radius), float(cap))
+    counts = np.maximum(round_up_to_splits(wanted), SPLITS * MIN_RAYS_PER_SPLIT)
+    counts = np.minimum(counts, SPLITS * (cap // SPLITS))
+    samples = np.where(radius > 0.0 if blurred is None else blurred, counts, 1)
+    return np.where(reached, samples, 0).astype(np.int64)

@@ -9,11 +9,20 @@ Only the work the scene calls for:
   ``R_k``. That integer rectangle of pixels is the layer's *reach*; it is the
   one test both the planner and the kernel use, so culling is conservative
   and exact (a culled layer contributes nothing).
-* Budget. The largest circle of confusion that can reach a pixel is the
-  largest ``|S_k|`` over the part of layer k's grid within ``R_k`` of the
-  pixel, over every reaching layer (for a plane, the extremes of a linear
-  function over a rectangle sit at its corners). ``budget.samples_for_radius``
-  turns it into a ray count: one ray where only in-focus content reaches.
+* Largest reaching blur. The largest circle of confusion that can reach a
+  pixel is the largest ``|S_k|`` over the part of layer k's grid within
+  ``R_k`` of the pixel, over every reaching layer (for a plane, the extremes
+  of a linear function over a rectangle sit at its corners). Where it is 0,
+  only in-focus content reaches: one ray is exact.
+* What the pixel sees. A pre-pass (``kernel.centre_rays``) traces the ray
+  through each pixel centre and the aperture centre: the all-in-focus
+  composite, the largest blur among the layers visible there, and whether a
+  single layer alone reaches the pixel. A single fronto-parallel layer is
+  computed exactly; a single tilted layer near focus gets a control variate
+  (both ``exact``).
+* Budget. ``budget.samples_for_radius`` turns a blur into pilot rays: in
+  target mode from the visible blur (refinement decides the rest), in fixed
+  mode from the largest reaching blur.
 * Tiles. Each tile lists the layers whose reach meets it (front to back), so
   a ray never tests a layer that cannot be there. Per pixel the kernel
   narrows the list with the same reach test; a pixel that a single layer
@@ -29,7 +38,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from renderers.aperture import aperture_corners
 from renderers.raytrace.budget import RayBudget, samples_for_radius
+from renderers.raytrace.exact import CONTROL_MAX_BLUR, CONTROL_STEP, EXACT_MAX_BLUR, add_exact_values
+from renderers.raytrace.kernel import centre_rays
 from renderers.raytrace.layers import PackedLayers
 from renderers.scene import Lens
 
@@ -57,6 +69,9 @@ class RenderPlan:
     max_blur_radius: float
     aperture: str
     pixels_composited_fraction: float
+    exact_fraction: float = 0.0
+    control_variate_fraction: float = 0.0
+    weight_tables: int = 0
     skipped: list = field(default_factory=list)
     budget: dict = field(default_factory=dict)
     refinement: dict = field(default_factory=dict)
@@ -67,12 +82,17 @@ class RenderPlan:
 
 @dataclass(frozen=True, eq=False)
 class WorkArrays:
-    """What the kernel needs beyond the layers: per-pixel rays, per-layer reach, tile lists."""
+    """What the kernel needs beyond the layers, and what the pre-pass found."""
 
-    samples: np.ndarray        # (H, W) int32 rays per pixel
+    samples: np.ndarray        # (H, W) int64 pilot rays per pixel
     reach: np.ndarray          # (L, 4) int64 pixel rectangle (col0, row0, col1, row1), max exclusive
     tile_start: np.ndarray     # (tiles + 1,) int64 CSR offsets into tile_layers
     tile_layers: np.ndarray    # int64 layer indices per tile, nearest first
+    corners: np.ndarray        # aperture corner table (renderers.aperture.aperture_corners)
+    control: np.ndarray        # (H, W) float64 control-variate defocus S0, NaN for none
+    offset: np.ndarray         # (H, W, 4) float64 exact part of each pixel (exact module)
+    composite: np.ndarray      # (H, W, 4) float64 all-in-focus composite (linear RGBA)
+    visible_blur: np.ndarray   # (H, W) float64 largest |S| of the layers visible at the centre
 
 
 def _largest_blur(lens: Lens, plane, x_lo, x_hi, y_lo, y_hi):
@@ -118,8 +138,6 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         y_hi = np.minimum(y0 + h, rows + 1 + radius)[:, None]
         local = _largest_blur(lens, plane, x_lo, x_hi, y_lo, y_hi)
         reach_radius[window] = np.maximum(reach_radius[window], local)
-    samples = samples_for_radius(reach_radius, layer_count > 0, budget.quality)
-
     tiles_x = -(-width // tile_size)
     tiles_y = -(-height // tile_size)
     tile_lists = []
@@ -133,7 +151,31 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     tile_start = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     tile_layers = np.concatenate(tile_lists).astype(np.int64) if lengths.sum() else np.zeros(0, np.int64)
 
-    work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers)
+    corners = aperture_corners(lens.aperture.blades, lens.aperture.rotation)
+    composite = np.zeros((height, width, 4), np.float64)
+    visible_blur = np.zeros((height, width), np.float64)
+    sole_layer = np.zeros((height, width), np.int64)
+    centre_rays(width, height, tile_size, reach, tile_start, tile_layers, layers.texels, layers.start,
+                layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity), composite,
+                visible_blur, sole_layer)
+    control = np.full((height, width), np.nan)
+    offset = np.zeros((height, width, 4), np.float64)
+    if budget.exact:
+        exact, controlled, tables = _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners,
+                                                         control, offset)
+    else:
+        exact, controlled, tables = np.zeros((height, width), bool), np.zeros((height, width), bool), 0
+    if budget.targeted:
+        samples = samples_for_radius(visible_blur, layer_count > 0, budget.pilot_quality,
+                                     budget.max_rays_per_pixel, blurred=reach_radius > 0.0)
+    else:
+        samples = samples_for_radius(reach_radius, layer_count > 0, budget.pilot_quality,
+                                     budget.max_rays_per_pixel)
+    samples[exact] = 0
+
+    work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers,
+                      corners=corners, control=control, offset=offset, composite=composite,
+                      visible_blur=visible_blur)
     plan = RenderPlan(
         width=width, height=height, tile_size=tile_size, tiles=len(tile_lists),
         tiles_empty=int((lengths == 0).sum()), layers=count,
@@ -143,9 +185,40 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         aperture=("circle (concentric disc map)" if lens.aperture.is_circle else
                   f"{lens.aperture.blades}-blade polygon (Eq. 33), rotation {lens.aperture.rotation:.6g} rad"),
         pixels_composited_fraction=float((layer_count > 1).mean()),
-        skipped=_skipped(lens, samples, layer_count, lengths, layers),
+        exact_fraction=float(exact.mean()), control_variate_fraction=float(controlled.mean()),
+        weight_tables=tables,
+        skipped=_skipped(lens, samples, layer_count, lengths, layers, exact),
         budget=budget.to_dict())
     return plan, work
+
+
+def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, control, offset):
+    """Exact values and control variates where a single layer alone reaches a blurred pixel.
+
+    Fills ``control`` and ``offset`` in place; returns (exact mask, control mask, tables integrated).
+    """
+    height, width = sole_layer.shape
+    exact = np.zeros((height, width), bool)
+    tables = 0
+    blades = lens.aperture.blades
+    for k in np.unique(sole_layer[(sole_layer >= 0) & (reach_radius > 0.0)]):
+        rows, cols = np.nonzero((sole_layer == k) & (reach_radius > 0.0))
+        a, b, c = layers.plane[k]
+        if a == 0.0 and b == 0.0:
+            defocus = lens.K * (c - lens.focus_disparity)
+            if abs(defocus) > EXACT_MAX_BLUR:
+                continue
+            value = np.full(len(rows), defocus)
+            exact[rows, cols] = True
+        else:
+            centre = lens.K * (a * (cols + 0.5) + b * (rows + 0.5) + c - lens.focus_disparity)
+            near = np.abs(centre) <= CONTROL_MAX_BLUR
+            rows, cols = rows[near], cols[near]
+            value = np.round(centre[near] / CONTROL_STEP) * CONTROL_STEP
+        control[rows, cols] = value
+        tables += add_exact_values(rows, cols, value, k, layers, blades, corners, offset)
+    controlled = np.isfinite(control) & ~exact
+    return exact, controlled, tables
 
 
 def summarise_samples(samples: np.ndarray) -> dict:
@@ -155,7 +228,7 @@ def summarise_samples(samples: np.ndarray) -> dict:
             "no_ray_fraction": float((samples == 0).mean())}
 
 
-def _skipped(lens, samples, layer_count, tile_lengths, layers) -> list:
+def _skipped(lens, samples, layer_count, tile_lengths, layers, exact) -> list:
     """The work not done, each with its reason."""
     skipped = []
     count = layers.count
@@ -170,6 +243,9 @@ def _skipped(lens, samples, layer_count, tile_lengths, layers) -> list:
     if one_ray:
         skipped.append(f"aperture/footprint integration on {one_ray:.1%} of pixels: only in-focus "
                        "content reaches them, one ray is exact with box texels")
+    if exact.any():
+        skipped.append(f"rays on {exact.mean():.1%} of pixels: a single fronto-parallel layer reaches "
+                       "them, whose value is a fixed weighted sum of its texels (computed exactly)")
     single = float((layer_count == 1).mean())
     if single:
         skipped.append(f"compositing on {single:.1%} of pixels: a single layer reaches them")

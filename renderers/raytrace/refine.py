@@ -1,53 +1,79 @@
-"""Second pass: spend more rays where the pilot's estimated display error is large.
+"""Variance-driven refinement: where the next rays go, from the jackknife estimate.
 
-The metric the ground truth is judged by is PSNR on the display image
-``clip(linear ** (1 / gamma), 0, 1)``, and its error concentrates in few
-pixels (rims of blurred HDR highlights, dark occlusion edges: on the
-benchmark scene the worst 1 % of the pixels hold most of the squared error
-of a CoC-area budget). So after the pilot pass (the CoC-area budget of
-``budget.samples_for_radius``) each pixel's per-ray display noise is
-estimated from its two independent halves A and B,
+Per pixel i, ``estimate`` gives the display variance ``v_i`` (RGB mean) of
+its current n_i rays, so its per-ray display variance is
+``sigma_i^2 = n_i v_i``. The per-pixel estimate has few degrees of freedom
+and the error is spatially coherent, so sigma^2 is also averaged over a 5x5
+box of sampled neighbours and each pixel takes the larger of its own and the
+neighbourhood's (a lone pixel whose splits happened to agree is not starved).
 
-    e_i = mean_RGB |D(A) - D(B)| / 2,   D(v) = clip(v ** (1/gamma), 0, 1),
-    sigma_i ~ e_i sqrt(n_i),
+Target mode. The image MSE after refinement is ``(1/N) sum sigma_i^2 / n_i``;
+the smallest total that brings it to ``AIM x M`` (M = the target MSE) is
 
-smoothed over a 5x5 box (a single |A - B| is a one-degree-of-freedom
-estimate; error is spatially coherent), and a total of
-``REFINE_FACTOR x pilot rays`` more is shared so that the total count is
-proportional to sigma_i: the allocation that minimises the sum of
-sigma_i^2 / n_i (the image MSE) for a fixed total. Counts only grow, stay
-even, and are a deterministic function of the pilot, so the result stays
-independent of threads and tiling.
+    n_i = sigma_i  (sum_j sigma_j) / (N AIM M)          (Lagrange multiplier),
+
+and a per-pixel bound b on the RMS error (max over RGB) adds
+``n_i >= sigma_max,i^2 / b^2``. AIM < 1 overshoots slightly so that one round
+usually suffices; growth per round is limited to ``MAX_GROWTH`` (a pilot's
+estimate is not trusted with a 100-fold budget) and capped at the budget's
+``max_rays_per_pixel``.
+
+Fixed mode (``RayBudget(quality=q)``): one pass adds ``REFINE_FACTOR x pilot``
+rays, shared in proportion to sigma_i (the allocation that minimises the
+image MSE for a fixed total).
+
+Counts only grow, stay multiples of SPLITS, and are a deterministic function
+of the sums, so the result stays independent of threads and tiling.
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-#: Refinement rays as a multiple of the pilot's: the pilot takes 1/3 of the budget.
+from renderers.raytrace.budget import round_up_to_splits
+from renderers.raytrace.kernel import SPLITS
+
+#: Fixed mode: refinement rays as a multiple of the pilot's.
 REFINE_FACTOR = 2.0
+#: Target mode: allocate for AIM x the target MSE.
+AIM = 0.8
+#: Target mode: at most this factor more rays per pixel per round.
+MAX_GROWTH = 16
 _SMOOTHING = 5
 
 
-def display_half_error(sums: np.ndarray, samples: np.ndarray, gamma: float) -> np.ndarray:
-    """mean_RGB |D(A) - D(B)| / 2 per pixel, from per-half sums (H, W, 2, 4)."""
-    per_half = np.maximum(samples // 2, 1)[..., None]
-    exponent = 1.0 / gamma
-    half_a = np.clip(np.maximum(sums[:, :, 0, :3] / per_half, 0.0) ** exponent, 0.0, 1.0)
-    half_b = np.clip(np.maximum(sums[:, :, 1, :3] / per_half, 0.0) ** exponent, 0.0, 1.0)
-    return (np.abs(half_a - half_b).mean(axis=2) / 2.0).astype(np.float32)
+def per_ray_sigma(variance: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sigma, sampled): per-ray display standard deviation (RGB mean variance, max with its 5x5
+    neighbourhood mean over sampled pixels) and the mask of sampled pixels (>= SPLITS rays)."""
+    sampled = rays >= SPLITS
+    sigma_sq = np.where(sampled, variance.mean(axis=2) * rays, 0.0).astype(np.float32)
+    weight = cv2.blur(sampled.astype(np.float32), (_SMOOTHING, _SMOOTHING))
+    local = cv2.blur(sigma_sq, (_SMOOTHING, _SMOOTHING)) / np.maximum(weight, 1e-12)
+    return np.where(sampled, np.sqrt(np.maximum(sigma_sq, local)), 0.0).astype(np.float64), sampled
 
 
-def refined_samples(sums: np.ndarray, samples: np.ndarray, gamma: float) -> np.ndarray:
-    """New per-pixel ray totals (int32, even where > 1, never below the pilot's)."""
-    traced = samples >= 2
-    if not traced.any():
-        return samples
-    sigma_sq = np.where(traced, display_half_error(sums, samples, gamma) ** 2 * samples, 0.0)
-    sigma = np.sqrt(np.maximum(cv2.blur(sigma_sq.astype(np.float32), (_SMOOTHING, _SMOOTHING)), 0.0))
-    sigma = np.where(traced, sigma, 0.0)
+def target_samples(variance: np.ndarray, rays: np.ndarray, target_mse: float, pixel_error: float | None,
+                   cap: int) -> np.ndarray:
+    """Next ray totals (int64) for the target; see the module docstring."""
+    sigma, sampled = per_ray_sigma(variance, rays)
+    wanted = np.zeros(rays.shape, np.float64)
+    if sigma.sum() > 0.0:
+        wanted = sigma * sigma.sum(dtype=np.float64) / (rays.size * AIM * target_mse)
+    if pixel_error is not None:
+        worst = variance.max(axis=2) * rays
+        wanted = np.maximum(wanted, worst / (AIM * pixel_error ** 2))
+    wanted = np.minimum(wanted, MAX_GROWTH * rays.astype(np.float64))
+    capped = SPLITS * (cap // SPLITS)
+    new = np.minimum(np.maximum(rays, round_up_to_splits(np.minimum(wanted, capped))), capped)
+    return np.where(sampled, np.maximum(new, rays), rays).astype(np.int64)
+
+
+def refined_samples(variance: np.ndarray, rays: np.ndarray, cap: int) -> np.ndarray:
+    """Fixed mode: new totals (int64) with REFINE_FACTOR x the pilot's rays shared by sigma."""
+    sigma, sampled = per_ray_sigma(variance, rays)
     if sigma.sum() == 0.0:
-        return samples
-    total = (1.0 + REFINE_FACTOR) * samples[traced].sum(dtype=np.float64)
-    wanted = 2 * np.ceil(total * sigma / sigma.sum(dtype=np.float64) / 2.0)
-    return np.where(traced, np.maximum(samples, wanted), samples).astype(np.int32)
+        return rays
+    total = (1.0 + REFINE_FACTOR) * rays[sampled].sum(dtype=np.float64)
+    wanted = round_up_to_splits(np.minimum(total * sigma / sigma.sum(dtype=np.float64), cap))
+    capped = SPLITS * (cap // SPLITS)
+    return np.where(sampled, np.minimum(np.maximum(rays, wanted), max(capped, 1)), rays).astype(np.int64)

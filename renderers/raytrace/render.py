@@ -1,6 +1,15 @@
-"""Orchestration of the ray tracer: validate, pack, plan, trace; no file I/O."""
+"""Orchestration of the ray tracer: validate, pack, plan, trace in rounds to the target; no file I/O.
+
+Target mode: pilot (``planner``), then up to ``MAX_ROUNDS`` rounds of
+``refine.target_samples`` until the estimate (``estimate``) says the target
+is met with margin, ``mse + 2 * mse_error <= M`` (about 97.5 % one-sided
+confidence), or no pixel below the ray cap wants more. Fixed mode: pilot and
+one refinement pass. Either way ``stats["target"]`` reports what was asked,
+what the estimate reached, the rays spent and whether the cap stopped it.
+"""
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 
@@ -9,17 +18,22 @@ import numpy as np
 
 from renderers.errors import InvalidInput
 from renderers.raytrace.budget import RayBudget
-from renderers.raytrace.kernel import trace_tiles
+from renderers.raytrace.estimate import ErrorEstimate, estimate_error, resolve
+from renderers.raytrace.kernel import SPLITS, trace_tiles
 from renderers.raytrace.layers import pack_layers
 from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
-from renderers.raytrace.refine import refined_samples
+from renderers.raytrace.refine import refined_samples, target_samples
 from renderers.scene import Lens, Scene
+
+#: Target mode: refinement rounds after the pilot, at most.
+MAX_ROUNDS = 8
 
 
 @dataclass(frozen=True, eq=False)
 class RenderResult:
     """linear: (H, W, 3) float32 premultiplied linear HDR over black; alpha: (H, W) coverage;
-    error_estimate: (H, W) float32 estimated remaining error of ``linear`` (RGB mean);
+    error_estimate: (H, W) float32 estimated RMS error of the display image
+    clip(linear ** (1/gamma), 0, 1) (root of the RGB mean variance, ``estimate``);
     plan: the deterministic decisions; stats: JSON-serialisable measurements (incl. seconds)."""
 
     linear: np.ndarray
@@ -27,6 +41,16 @@ class RenderResult:
     error_estimate: np.ndarray
     plan: RenderPlan
     stats: dict
+
+
+def _psnr(mse: float) -> float | None:
+    return None if mse <= 0.0 else -10.0 * math.log10(mse)
+
+
+def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
+    if estimate.mse + 2.0 * estimate.mse_error > budget.target_mse:
+        return False
+    return budget.pixel_error is None or float(estimate.variance.max(initial=0.0)) <= budget.pixel_error ** 2
 
 
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
@@ -37,53 +61,74 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     if not isinstance(tile_size, (int, np.integer)) or tile_size < 1:
         raise InvalidInput(f"tile_size = {tile_size!r}: use an integer >= 1 (pixels)")
     scene.validate_for(lens)
-    seconds = {}
+    seconds = {"plan": 0.0, "trace": 0.0, "estimate": 0.0}
     clock = time.perf_counter()
     layers = pack_layers(scene)
     plan, work = plan_work(scene.width, scene.height, layers, lens, budget, int(tile_size))
     seconds["plan"] = time.perf_counter() - clock
 
     height, width = scene.height, scene.width
-    sums = np.zeros((height, width, 2, 4), np.float64)
+    sums = np.zeros((height, width, SPLITS, 4), np.float64)
     visited = np.zeros((height, width), np.int64)
-    nothing = np.zeros_like(work.samples)
+    rays = np.zeros((height, width), np.int64)
+    composite = work.composite[..., :3]
 
-    def trace(done, total):
+    def trace(total):
+        clock = time.perf_counter()
         # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
         with numba.parallel_chunksize(1):
-            trace_tiles(width, height, int(tile_size), done, total, work.reach, work.tile_start,
+            trace_tiles(width, height, int(tile_size), rays, total, work.reach, work.tile_start,
                         work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
                         float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
-                        float(lens.aperture.rotation), int(budget.seed), sums, visited)
+                        work.corners, int(budget.seed), work.control, sums, visited)
+        rays[...] = total
+        seconds["trace"] += time.perf_counter() - clock
+        clock = time.perf_counter()
+        estimate = estimate_error(sums, work.offset, rays, lens.gamma, composite, work.visible_blur)
+        seconds["estimate"] += time.perf_counter() - clock
+        history.append({"rays": int(rays.sum(dtype=np.int64)), "estimated_db": _psnr(estimate.mse)})
+        return estimate
 
-    clock = time.perf_counter()
-    trace(nothing, work.samples)
-    seconds["trace_pilot"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    samples = refined_samples(sums, work.samples, lens.gamma)
-    seconds["refine_plan"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    trace(work.samples, samples)
-    seconds["trace_refine"] = time.perf_counter() - clock
+    history = []
+    estimate = trace(work.samples)
+    cap = budget.max_rays_per_pixel
+    if budget.targeted:
+        for _ in range(MAX_ROUNDS):
+            if _met(estimate, budget):
+                break
+            total = target_samples(estimate.variance, rays, budget.target_mse, budget.pixel_error, cap)
+            if np.array_equal(total, rays):
+                break  # every pixel that wants more is at the cap
+            estimate = trace(total)
+    else:
+        estimate = trace(refined_samples(estimate.variance, rays, cap))
     plan = replace(plan, refinement={
-        "pixels_refined_fraction": float((samples > work.samples).mean()),
-        "samples_per_pixel": summarise_samples(samples)})
+        "pixels_refined_fraction": float((rays > work.samples).mean()),
+        "samples_per_pixel": summarise_samples(rays)})
 
-    # A one-ray pixel holds its exact ray in both halves: divide by 2, not by 1.
-    divisor = np.where(samples == 1, 2, np.maximum(samples, 1))[..., None].astype(np.float64)
-    linear = ((sums[:, :, 0, :3] + sums[:, :, 1, :3]) / divisor).astype(np.float32)
-    alpha = ((sums[:, :, 0, 3] + sums[:, :, 1, 3]) / divisor[..., 0]).astype(np.float32)
-    error = (np.abs(sums[:, :, 0, :3] - sums[:, :, 1, :3]).mean(axis=2) / divisor[..., 0]).astype(np.float32)
-
-    rays = int(samples.sum(dtype=np.int64))
+    value = resolve(sums, work.offset, rays)
+    linear = value[..., :3].astype(np.float32)
+    alpha = value[..., 3].astype(np.float32)
+    error = estimate.pixel_rms()
+    total_rays = int(rays.sum(dtype=np.int64))
+    at_cap = int((rays >= SPLITS * (cap // SPLITS)).sum())
     stats = {
-        "samples_per_pixel": summarise_samples(samples),
+        "target": {"target_db": budget.target_db, "pixel_error": budget.pixel_error,
+                   "estimated_db": _psnr(estimate.mse),
+                   "estimated_db_lower": _psnr(estimate.mse + 2.0 * estimate.mse_error),
+                   "met": _met(estimate, budget) if budget.targeted else None,
+                   "rays": total_rays, "rounds": len(history) - 1, "history": history,
+                   "max_rays_per_pixel": cap, "pixels_at_cap": at_cap,
+                   "cap_hit": bool(budget.targeted and at_cap and not _met(estimate, budget)),
+                   "floored_pixels": estimate.floored},
+        "samples_per_pixel": summarise_samples(rays),
         "pilot_samples_per_pixel": summarise_samples(work.samples),
-        "layers_visited": {"per_ray": float(visited.sum()) / max(rays, 1),
+        "layers_visited": {"per_ray": float(visited.sum()) / max(total_rays, 1),
+                           "total": int(visited.sum()),
                            "per_tile_list": plan.layers_per_tile["mean"]},
         "error_estimate": {"mean": float(error.mean()),
                            "rms": float(np.sqrt(np.mean(np.square(error, dtype=np.float64)))),
-                           "max": float(error.max())},
+                           "max": float(error.max(initial=0.0))},
         "seconds": {**seconds, "total": sum(seconds.values())},
     }
     return RenderResult(linear=linear, alpha=alpha, error_estimate=error, plan=plan, stats=stats)

@@ -10,12 +10,13 @@ stratification in every 2D projection, including the mixed ones (film x,
 aperture u1) that a ray's hit point ``x + S u`` depends on; a plain
 Kronecker (R4) lattice fails exactly there.
 
-Decorrelation: each pixel and each of its two half-budget estimates gets
-its own scrambling seeds, a 64-bit hash of (seed, row, column, half).
+Decorrelation: each pixel and each of its ``SPLITS`` split estimates gets
+its own scrambling seeds, a 64-bit hash of (seed, row, column, split).
 Neighbouring pixels therefore see unrelated sample sets, so the residual
 error is fine per-pixel noise, not the ghost copies that one aperture grid
-shared by every pixel leaves at large blur; the two halves are independent
-randomised-QMC estimates, which the error estimate needs. Everything is a
+shared by every pixel leaves at large blur; the splits are independent
+randomised-QMC estimates of the same integral, which the error estimate
+(``estimate``) needs. Everything is a
 pure function of integers: results do not depend on threads or tiling.
 """
 import numba
@@ -68,11 +69,11 @@ def _reverse32(x):
 
 
 @numba.njit(cache=True)
-def scramble_seeds(seed, row, col, half):
-    """Four 32-bit Owen-scrambling seeds for one pixel's half-estimate."""
+def scramble_seeds(seed, row, col, split):
+    """Four 32-bit Owen-scrambling seeds for one pixel's split estimate (split < 8)."""
     key = _splitmix64(np.uint64(seed))
     key = _splitmix64(key ^ np.uint64(row))
-    key = _splitmix64(key ^ (np.uint64(col) << np.uint64(1)) ^ np.uint64(half))
+    key = _splitmix64(key ^ (np.uint64(col) << np.uint64(3)) ^ np.uint64(split))
     seeds = np.empty(4, np.uint64)
     for dim in range(4):
         key = _splitmix64(key)

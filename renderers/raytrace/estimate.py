@@ -1,0 +1,131 @@
+"""The error estimate: per pixel and channel, the display-space variance from independent splits.
+
+Each pixel's rays go to ``kernel.SPLITS`` = 4 independent randomised-QMC
+estimates (own Owen scrambling each, ``sampling``) of the same integral.
+With per-split means ``m_s`` (plus the exact part ``c`` of ``exact``, the
+same for every split) the pixel's linear value is ``m = c + mean_s m_s`` and
+its display value ``D(m)``, ``D(v) = clip(max(v, 0) ** (1/gamma), 0, 1)``,
+the image the PSNR target is stated on. D is non-linear (steep near 0 at
+high gamma, flat where clipped), so the variance of D(m) is estimated by the
+delete-one jackknife over the splits (Efron & Stein 1981), which evaluates
+D at means of 3/4 of the rays rather than at a single split's:
+
+    m_(s) = c + (sum_t m_t - m_s) / (S - 1),
+    Var[D(m)] ~ (S - 1) / S  sum_s (D(m_(s)) - mean_t D(m_(t)))^2,
+
+per channel. The image estimate is the mean over pixels and channels (the
+expected squared display error, i.e. the PSNR the render reaches), with the
+standard error of that mean from the jackknife's own spread (a jackknife
+variance from S splits has relative variance ~ 2 / (S - 1)).
+
+Never zero by accident: where all splits of a pixel agree exactly in a
+channel (every ray returned the same value there) while the pixel's
+footprint holds several values, the estimate is at least the display error
+of missing a part of weight 1 / (n + 2) of the footprint (Laplace's rule of
+succession after n agreeing rays): ``(D(m +- range / (n + 2)) - D(m))^2``,
+with ``range`` the spread of the all-in-focus linear values within the
+footprint (blur radius of the visible layers, rounded up). Near black at
+high gamma this is large, as the display error there is.
+Exact pixels (one in-focus ray, or ``exact``'s closed form) have zero error.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from renderers.raytrace.kernel import SPLITS
+
+#: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
+#: the first one that covers its blur (a superset of its footprint).
+_RANGE_LEVELS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
+
+
+@dataclass(frozen=True, eq=False)
+class ErrorEstimate:
+    """variance: (H, W, 3) float64 estimated display variance; mse: its mean; mse_error: the
+    standard error of ``mse``; floored: pixels whose splits agreed and took the floor."""
+
+    variance: np.ndarray
+    mse: float
+    mse_error: float
+    floored: int
+
+    @property
+    def psnr(self) -> float:
+        return math.inf if self.mse <= 0.0 else -10.0 * math.log10(self.mse)
+
+    def pixel_rms(self) -> np.ndarray:
+        """(H, W) float32 estimated RMS display error (root of the RGB mean variance)."""
+        return np.sqrt(self.variance.mean(axis=2)).astype(np.float32)
+
+
+def to_display_clipped(linear: np.ndarray, gamma: float) -> np.ndarray:
+    """D(v) = clip(max(v, 0) ** (1/gamma), 0, 1), float64."""
+    return np.clip(np.maximum(linear, 0.0) ** (1.0 / gamma), 0.0, 1.0)
+
+
+def rays_per_split(rays: np.ndarray) -> np.ndarray:
+    """Rays in each split (float64, >= 1): a one-ray pixel holds its exact ray in every split."""
+    return np.maximum(rays // SPLITS, 1).astype(np.float64)
+
+
+def resolve(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """(H, W, 4) float64 linear RGBA: exact part + mean of the split means."""
+    return offset + sums.sum(axis=2) / (SPLITS * rays_per_split(rays))[..., None]
+
+
+def footprint_range(composite: np.ndarray, radius: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """(H, W, 3) max - min of the (linear) composite in a square window covering blur ``radius``.
+
+    Evaluated only at pixels ``where`` (0 elsewhere).
+    """
+    out = np.zeros(composite.shape, np.float64)
+    if not where.any():
+        return out
+    image = composite.astype(np.float32)
+    window = np.ceil(radius) + 1
+    pending = where.copy()
+    for level in _RANGE_LEVELS:
+        chosen = pending & (window <= level)
+        if chosen.any():
+            kernel = np.ones((2 * level + 1, 2 * level + 1), np.uint8)
+            spread = cv2.dilate(image, kernel) - cv2.erode(image, kernel)
+            out[chosen] = spread[chosen]
+            pending &= ~chosen
+        if not pending.any():
+            return out
+    flat = image.reshape(-1, 3)
+    out[pending] = flat.max(axis=0) - flat.min(axis=0)
+    return out
+
+
+def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma: float,
+                   composite_linear: np.ndarray, visible_blur: np.ndarray) -> ErrorEstimate:
+    """The jackknife display variance of every pixel (see the module docstring)."""
+    per_split = rays_per_split(rays)[..., None, None]
+    means = sums[..., :3] / per_split                              # (H, W, S, 3)
+    total = means.sum(axis=2, keepdims=True)
+    leave_one_out = offset[:, :, None, :3] + (total - means) / (SPLITS - 1)
+    values = to_display_clipped(leave_one_out, gamma)
+    spread = values - values.mean(axis=2, keepdims=True)
+    variance = (SPLITS - 1) / SPLITS * np.square(spread).sum(axis=2)
+    sampled = rays >= SPLITS
+    variance[~sampled] = 0.0
+    # Per channel: all splits equal (every ray returned the same value there).
+    agreed = sampled[..., None] & (np.abs(means - means[:, :, :1]).max(axis=2) == 0.0)
+    pixels = agreed.any(axis=2)
+    if pixels.any():
+        spread_range = footprint_range(composite_linear, visible_blur, pixels)
+        n = rays.astype(np.float64)[..., None]
+        value = offset[..., :3] + total[:, :, 0] / SPLITS
+        missed = spread_range / (n + 2.0)
+        floor = np.maximum(np.square(to_display_clipped(value + missed, gamma) - to_display_clipped(value, gamma)),
+                           np.square(to_display_clipped(value, gamma) - to_display_clipped(value - missed, gamma)))
+        variance = np.where(agreed, np.maximum(variance, floor), variance)
+    count = variance.size
+    mse = float(variance.mean())
+    mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(variance).sum())) / count
+    return ErrorEstimate(variance=variance, mse=mse, mse_error=mse_error, floored=int(agreed.any(axis=2).sum()))

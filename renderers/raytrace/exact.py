@@ -1,0 +1,124 @@
+"""Exact pixels of one layer of constant disparity: the pixel square convolved with the scaled aperture.
+
+A ray of pixel (i, j) meets a fronto-parallel layer of defocus S (pixels)
+at ``p = x + S u`` (x uniform on the pixel square ``[j, j+1) x [i, i+1)``,
+u uniform on the unit aperture A). With box texels ``t`` the pixel value is
+therefore a fixed weighted sum of the few texels under the blurred
+footprint (BokehMe Sec. 3's thin lens; the box pixel filter of
+``renderers.raytrace``)::
+
+    B(i, j) = sum_d  w_S(d)  t(j + dx, i + dy),
+    w_S(d)  = E_u[ L(dx - S ux) L(dy - S uy) ],    L(v) = max(0, 1 - |v|),
+
+where L, the box convolved with itself, is the overlap of the pixel square
+shifted by S u with texel d. The weights sum to 1 and depend on S and the
+aperture only, never on the pixel. They are integrated by the midpoint rule
+on an M x M grid of the unit square pushed through the area-preserving
+``renderers.aperture.sample_aperture`` (each point adds its four bilinear
+weights); L is continuous, so the rule converges fast (``tests`` compare M
+with 8 M).
+
+Two uses (``planner`` decides which pixels):
+
+* A pixel that a single fronto-parallel layer alone reaches is computed
+  exactly: no ray, no noise.
+* A pixel that a single tilted layer alone reaches, near focus, uses the
+  fronto-parallel layer of its centre's defocus rounded to ``CONTROL_STEP``
+  as a control variate: the kernel samples only the difference of the two
+  (``kernel._sample_single``) and this module adds the exact value back.
+  The difference is non-zero only where the tilt moves a ray across a texel
+  edge, so the near-focus texture that needs thousands of plain rays for
+  45 dB needs a few dozen.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from renderers.aperture import sample_aperture
+
+#: Largest |S| (px) computed exactly on a fronto-parallel layer; beyond, the
+#: weight table (2 |S| + 5)^2 grows and such pixels are rare, so they are traced.
+EXACT_MAX_BLUR = 64.0
+#: Largest |S| (px) at the pixel centre where a tilted layer gets the control variate.
+CONTROL_MAX_BLUR = 4.0
+#: Defocus step (px) of the control variate's fronto-parallel layers.
+CONTROL_STEP = 1.0 / 32.0
+
+
+def quadrature_size(defocus: float, blades: int) -> int:
+    """Midpoint grid side M: >= 256, about 32 points per pixel of |S|; for up to 64 blades a
+    multiple of the blade count, so that no cell straddles two of the polygon's triangles."""
+    size = max(256, 32 * math.ceil(abs(defocus)))
+    return size if blades == 0 or blades > 64 else blades * math.ceil(size / blades)
+
+
+@numba.njit(cache=True)
+def _accumulate_weights(defocus, blades, corners, size, radius, out):
+    step = 1.0 / size
+    for i in range(size):
+        for k in range(size):
+            ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
+            qx, qy = defocus * ux, defocus * uy
+            fx, fy = math.floor(qx), math.floor(qy)
+            wx, wy = qx - fx, qy - fy
+            col, row = int(fx) + radius, int(fy) + radius
+            out[row, col] += (1.0 - wx) * (1.0 - wy)
+            out[row, col + 1] += wx * (1.0 - wy)
+            out[row + 1, col] += (1.0 - wx) * wy
+            out[row + 1, col + 1] += wx * wy
+    out /= size * size
+
+
+def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: int | None = None) -> np.ndarray:
+    """w_S(d) as a (2R + 1, 2R + 1) float64 array, R = ceil(|S|) + 1, index [dy + R, dx + R]."""
+    radius = math.ceil(abs(defocus)) + 1
+    out = np.zeros((2 * radius + 1, 2 * radius + 1), np.float64)
+    _accumulate_weights(float(defocus), int(blades), corners,
+                        int(size or quadrature_size(defocus, blades)), radius, out)
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _weighted_sums(rows, cols, table_index, tables, radii, layer, texels, start, grid, out):
+    """out[rows[n], cols[n]] = sum_d tables[table_index[n]][d] * texel(col + dx, row + dy) (RGBA)."""
+    x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
+    for n in numba.prange(len(rows)):
+        row, col, table = rows[n], cols[n], table_index[n]
+        radius = radii[table]
+        for dy in range(-radius, radius + 1):
+            ty = row + dy - y0
+            if ty < 0 or ty >= height:
+                continue
+            for dx in range(-radius, radius + 1):
+                tx = col + dx - x0
+                if tx < 0 or tx >= width:
+                    continue
+                weight = tables[table, dy + radius, dx + radius]
+                if weight == 0.0:
+                    continue
+                texel = start[layer] + ty * width + tx
+                for channel in range(4):
+                    out[row, col, channel] += weight * texels[texel, channel]
+
+
+def add_exact_values(rows, cols, defocus, layer, layers, blades, corners, out) -> int:
+    """Add sum_d w_{S0}(d) t(d) of ``layer`` at pixels (rows, cols) to ``out`` (H, W, 4).
+
+    ``defocus`` holds each pixel's S0; pixels sharing a value share one weight
+    table. Returns the number of tables integrated.
+    """
+    if len(rows) == 0:
+        return 0
+    values, table_index = np.unique(defocus, return_inverse=True)
+    radii = np.array([math.ceil(abs(v)) + 1 for v in values], np.int64)
+    side = 2 * int(radii.max()) + 1
+    tables = np.zeros((len(values), side, side), np.float64)
+    for index, value in enumerate(values):
+        weights = footprint_weights(float(value), blades, corners)
+        tables[index, :weights.shape[0], :weights.shape[1]] = weights
+    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), table_index.astype(np.int64).ravel(),
+                   tables, radii, int(layer), layers.texels, layers.start, layers.grid, out)
+    return len(values)
