@@ -1,20 +1,36 @@
-"""Measure a build: seconds per scene per stage, and the projected scenes per hour.
+"""Measure a build: CPU seconds per scene per stage, and whether every variant meets its target.
 
-Builds --scenes scenes (default 4) at --size (default 512) with --recipe
-(default: default) into a temporary folder with --workers processes, then
-reads every scene's timings.json. Per stage it reports wall and CPU
-seconds per scene in one worker. CPU seconds do not grow when other
-programs share the cores, so the projection to an idle machine divides the
-cores by the CPU seconds per scene; the measured wall time per scene (and the
-load average during the run) is reported beside it. The result replaces the "build" section of
-docs/benchmarks.md. The goal is 1000 scenes per hour on 2 cores (3.6 s per
-scene of wall time).
+Builds ``--scenes`` scenes (default 4) at ``--size`` (default 512) with
+``--recipe`` (default: default) into a temporary folder with ``--workers``
+processes and reads every scene's timings.json and sidecar. Per stage it
+reports wall and CPU seconds per scene in one worker. CPU seconds do not
+grow when other programs share the cores, so the projection to an idle
+machine divides the cores by the CPU seconds per scene; the measured wall
+time per scene (and the load average during the run) is reported beside it.
+The goal is 1000 scenes per hour on 2 cores: 7.2 CPU s per scene.
+
+Accuracy, judged against something the build did not compute: every
+variant's stored ``bokeh_linear`` is compared, in the display space of its
+own gamma, with an independent reference, the plain ray tracer (no closed
+forms or control variates, ``RayBudget(exact=False)``) with another seed at
+``--reference-factor`` (default 8) times the target's rays, i.e. a target
+10 log10(8) = 9.0 dB higher. ``--compare-quality Q`` (default 0.25, the
+former fixed default; 0 = skip) also renders every variant at that fixed
+quality and reports its rays and PSNR against the same reference. The report
+is the ``build`` section of benchmarks.md.
 """
 from __future__ import annotations
 
-HELP = "time a small build per stage (default recipe, 512 px) into docs/benchmarks.md"
+import math
+from dataclasses import dataclass, field
 
-GOAL_SECONDS_PER_SCENE = 3.6
+from datagen.bench.report import markdown_table
+
+HELP = "time a small build per stage (default recipe, 512 px) and check every variant against an 8x reference"
+SECTION = "build"
+
+#: 1000 scenes per hour on 2 cores.
+GOAL_CPU_SECONDS_PER_SCENE = 7.2
 
 
 def add_arguments(parser) -> None:
@@ -25,27 +41,131 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="recipe override, as for datagen build")
-    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md")
+    parser.add_argument("--reference-factor", type=float, default=8.0,
+                        help="reference rays as a multiple of the target's (default 8; 0 = no accuracy check)")
+    parser.add_argument("--compare-quality", type=float, default=0.25,
+                        help="also render each variant at this fixed quality (default 0.25; 0 = skip)")
 
 
-def run(args) -> int:
+@dataclass(frozen=True)
+class VariantCheck:
+    scene: int
+    variant: int
+    gamma: float
+    K: float
+    blades: int
+    max_abs_defocus: float
+    arnet_scale: float
+    iunet_steps: int
+    rays_per_pixel: float
+    estimated_db: float | None
+    measured_db: float | None = None
+    fixed_rays_per_pixel: float | None = None
+    fixed_db: float | None = None
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    command: str
+    recipe_line: str
+    scenes: int
+    workers: int
+    wall_seconds: float
+    load: tuple[float, float]
+    cores: int
+    stages: list                      # (stage, wall s per scene, CPU s per scene)
+    variants: list = field(default_factory=list)   # VariantCheck
+    target_db: float | None = None
+    reference_factor: float = 0.0
+    compare_quality: float = 0.0
+    check_cpu_seconds: float = 0.0
+
+    @property
+    def cpu_per_scene(self) -> float:
+        return sum(cpu for _, _, cpu in self.stages)
+
+    def markdown(self) -> str:
+        import numpy as np
+
+        total_cpu = self.cpu_per_scene
+        rows = [[stage, wall, cpu, 100.0 * cpu / total_cpu] for stage, wall, cpu in self.stages]
+        rows.append(["total", sum(w for _, w, _ in self.stages), total_cpu, 100.0])
+        cores = min(self.cores, self.workers)
+        verdict = "meets" if total_cpu <= GOAL_CPU_SECONDS_PER_SCENE else "misses"
+        lines = [
+            "## build", "",
+            f"`{self.command}`: {self.recipe_line}",
+            " Wall time includes starting the worker processes (numba loads its cache there).", "",
+            markdown_table(["stage", "wall s per scene (one worker)", "CPU s per scene", "CPU share %"], rows), "",
+            f"- **{total_cpu:.2f} CPU s per {self.scenes and 'scene'}** ({3600.0 * cores / total_cpu:.0f} scenes "
+            f"per hour on {cores} idle cores); the goal, {GOAL_CPU_SECONDS_PER_SCENE:g} CPU s per scene "
+            f"(1000 per hour on 2 cores): this {verdict} it.",
+            f"- Measured: {self.wall_seconds:.1f} s wall for {self.scenes} scenes with {self.workers} workers, "
+            f"load average {self.load[0]:.1f} before and {self.load[1]:.1f} after on {self.cores} cores "
+            "(other programs shared them).",
+        ]
+        checks = self.variants
+        if checks:
+            blur = np.array([c.max_abs_defocus for c in checks])
+            steps = np.array([c.iunet_steps for c in checks])
+            rays = np.array([c.rays_per_pixel for c in checks])
+            lines.append(
+                f"- {len(checks)} variants: max|S| {blur.min():.1f}-{blur.max():.1f} px (median "
+                f"{np.median(blur):.1f}); {np.mean(blur > 10.0):.0%} at max|S| > 10 px (ARNet scale s > 1); "
+                "IUNet steps " + ", ".join(f"{k}: {np.mean(steps == k):.0%}" for k in sorted(set(steps.tolist())))
+                + f"; rays per pixel per variant: mean {rays.mean():.0f}, max {rays.max():.0f}.")
+        measured = [c for c in checks if c.measured_db is not None]
+        if measured:
+            met = [c for c in measured if c.measured_db >= self.target_db]
+            lines.append(
+                f"- Against the independent reference (plain tracer, another seed, {self.reference_factor:g}x "
+                f"the target's rays): **{len(met)} of {len(measured)} variants ({len(met) / len(measured):.0%}) "
+                f"at >= {self.target_db:g} dB**, min {min(c.measured_db for c in measured):.1f} dB. "
+                f"The check took {self.check_cpu_seconds:.0f} CPU s.")
+        fixed = [c for c in measured if c.fixed_rays_per_pixel is not None]
+        if fixed:
+            ours = sum(c.rays_per_pixel for c in fixed)
+            theirs = sum(c.fixed_rays_per_pixel for c in fixed)
+            lines.append(
+                f"- Fixed quality {self.compare_quality:g} on the same variants: {theirs / len(fixed):.0f} rays "
+                f"per pixel per variant against {ours / len(fixed):.0f} at the target, "
+                f"**{theirs / ours:.2f}x the rays**; its PSNR against the same reference "
+                f"{min(c.fixed_db for c in fixed):.1f}-{max(c.fixed_db for c in fixed):.1f} dB, "
+                f"{sum(c.fixed_db < self.target_db for c in fixed)} of {len(fixed)} below {self.target_db:g} dB.")
+        if measured:
+            lines += ["", markdown_table(
+                ["scene", "variant", "gamma", "K", "blades", "max abs S px", "rays/px", "estimated dB",
+                 "measured dB"] + ([f"q {self.compare_quality:g} rays/px", f"q {self.compare_quality:g} dB"]
+                                  if fixed else []),
+                [[c.scene, c.variant, c.gamma, c.K, c.blades, c.max_abs_defocus, c.rays_per_pixel,
+                  c.estimated_db, c.measured_db] + ([c.fixed_rays_per_pixel, c.fixed_db] if fixed else [])
+                 for c in measured])]
+        return "\n".join(lines) + "\n"
+
+
+def measure(args, progress=lambda line: None) -> BuildResult:
     import json
     import os
     import tempfile
+    import time
     from pathlib import Path
 
     import numpy as np
 
-    from datagen.bench.report import markdown_table, write_section
-    from datagen.dataset.layout import TIMINGS_NAME, read_sidecar, scene_dir
+    from datagen.dataset.layout import TIMINGS_NAME, read_sidecar, scene_dir, variant_file
+    from datagen.dataset.targets import iunet_ratios
+    from datagen.errors import UserError
     from datagen.pipeline.local import build_local
     from datagen.pipeline.recipe import load_recipe
     from datagen.pipeline.scene_job import STAGES, BuildJob
-    from datagen.errors import UserError
 
     if args.scenes < 1 or args.workers < 1:
         raise UserError("--scenes and --workers must be at least 1")
+    if args.reference_factor < 0 or args.compare_quality < 0:
+        raise UserError("--reference-factor and --compare-quality must be >= 0 (0 = skip)")
     recipe = load_recipe(args.recipe, args.overrides, size=args.size)
+    target = recipe.render.target_db or None
+    checks, check_cpu = [], 0.0
     with tempfile.TemporaryDirectory(prefix="bench-build-") as out:
         job = BuildJob(out=out, recipe=recipe, seed=args.seed)
         load_before = os.getloadavg()[0]
@@ -54,58 +174,76 @@ def run(args) -> int:
         if summary.failures:
             raise UserError(f"the benchmark build failed: {summary.format()}")
         per_scene = []
-        spp, max_blur, rays = [], [], 0
         for index in range(args.scenes):
             folder = Path(out) / scene_dir(index)
             per_scene.append(json.loads((folder / TIMINGS_NAME).read_text()))
-            for variant in read_sidecar(folder)["variants"]:
-                spp.append(variant["render_stats"]["samples_per_pixel"]["mean"])
-                rays += variant["render_stats"]["samples_per_pixel"]["total"]
-                max_blur.append(variant["max_abs_defocus"])
+            for number, variant in enumerate(read_sidecar(folder)["variants"]):
+                scale = float(variant["arnet_scale"])
+                stats = variant["render_stats"]
+                checks.append(VariantCheck(
+                    scene=index, variant=number, gamma=variant["lens"]["gamma"], K=variant["lens"]["K"],
+                    blades=variant["lens"]["aperture"]["blades"], max_abs_defocus=variant["max_abs_defocus"],
+                    arnet_scale=scale, iunet_steps=len(iunet_ratios(scale)) + 1,
+                    rays_per_pixel=stats["samples_per_pixel"]["mean"],
+                    estimated_db=stats["target"]["estimated_db"]))
+        if args.reference_factor > 0:
+            clock = time.process_time()
+            checks = _check_against_references(job, args, checks, target, progress)
+            check_cpu = time.process_time() - clock
     wall = {stage: float(np.mean([t["stages"].get(stage, 0.0) for t in per_scene])) for stage in STAGES}
     cpu = {stage: float(np.mean([t["cpu_stages"].get(stage, 0.0) for t in per_scene])) for stage in STAGES}
-    cpu_total = sum(cpu.values())
-    cores = os.cpu_count() or 1
-    idle_per_scene = cpu_total / min(cores, args.workers)
-    wall_per_scene = summary.wall_seconds / args.scenes
-    rows = [[stage, wall[stage], cpu[stage], 100.0 * cpu[stage] / cpu_total] for stage in STAGES]
-    rows.append(["total", sum(wall.values()), cpu_total, 100.0])
-    dominant = max(STAGES, key=cpu.get)
-    verdict = "meets" if idle_per_scene <= GOAL_SECONDS_PER_SCENE else "misses"
-    ns_per_ray = 1e9 * cpu["raytrace"] * args.scenes / max(rays, 1)
-    # CPU left for ray tracing within the goal, once the other stages are paid.
-    ray_budget = GOAL_SECONDS_PER_SCENE * min(cores, args.workers) - (cpu_total - cpu["raytrace"])
-    ray_factor = cpu["raytrace"] / ray_budget if ray_budget > 0 else float("inf")
-    markdown = "\n".join([
-        "## build",
-        "",
-        f"`datagen bench build --scenes {args.scenes} --size {args.size} --recipe {args.recipe} "
-        f"--workers {args.workers}`" + "".join(f" --set {o}" for o in args.overrides) + ": "
-        f"{recipe.variants} variants per scene, ray-tracer quality {recipe.render.quality:g}, "
-        f"K {recipe.lens.K.dist} {recipe.lens.K.bounds()}, "
-        f"{recipe.scene.n_foregrounds} foregrounds."
-        " Wall time includes starting the worker processes (numba loads its cache there).",
-        "",
-        markdown_table(["stage", "wall s per scene (one worker)", "CPU s per scene", "CPU share %"], rows),
-        "",
-        f"- Measured: {summary.wall_seconds:.1f} s wall for {args.scenes} scenes with {args.workers} "
-        f"workers = {wall_per_scene:.2f} s per scene, with the load average at {load_before:.1f} "
-        f"before and {load_after:.1f} after on {cores} cores (other programs shared them).",
-        f"- Projected on {min(cores, args.workers)} idle cores: {cpu_total:.1f} CPU s / "
-        f"{min(cores, args.workers)} = **{idle_per_scene:.2f} s per scene**, "
-        f"{3600.0 / idle_per_scene:.0f} scenes per hour. The goal is {GOAL_SECONDS_PER_SCENE} s "
-        f"(1000 per hour): this {verdict} it by a factor {idle_per_scene / GOAL_SECONDS_PER_SCENE:.2f}.",
-        f"- Dominant stage: **{dominant}** ({100.0 * cpu[dominant] / cpu_total:.0f}% of CPU time). Mean rays per pixel over variants: {np.mean(spp):.0f} "
-        f"(min {np.min(spp):.0f}, max {np.max(spp):.0f}); max |S| per variant: mean "
-        f"{np.mean(max_blur):.1f} px, max {np.max(max_blur):.1f} px.",
-        f"- Ray tracing costs {ns_per_ray:.0f} ns of CPU per ray ({rays / args.scenes / 1e6:.0f} M rays "
-        f"per scene). Rays per pixel grow linearly with `render.quality` and with the blurred "
-        f"footprint 1 + 4r + pi r^2 of the largest reaching blur r (`renderers.raytrace.budget`). "
-        + (f"Meeting the goal with this tracer needs {ray_factor:.1f}x fewer rays per scene, e.g. "
-           f"`--set render.quality={recipe.render.quality / ray_factor:.2g}` (noisier ground truth), "
-           "a smaller K range or fewer variants." if ray_factor > 1 else "The goal is met."),
-    ])
-    print(markdown)
-    if not args.no_write:
-        print(f"wrote section 'build' of {write_section('build', markdown)}")
-    return 0
+    command = (f"datagen bench build --scenes {args.scenes} --size {args.size} --recipe {args.recipe} "
+               f"--workers {args.workers}" + "".join(f" --set {o}" for o in args.overrides))
+    render = recipe.render
+    recipe_line = (f"{recipe.variants} variants per scene, "
+                   + (f"target {render.target_db:g} dB per variant (pilot quality {render.quality:g})"
+                      if target else f"fixed quality {render.quality:g}")
+                   + f", K {recipe.lens.K.dist} {recipe.lens.K.bounds()}, {recipe.scene.n_foregrounds} foregrounds.")
+    return BuildResult(command=command, recipe_line=recipe_line, scenes=args.scenes, workers=args.workers,
+                       wall_seconds=summary.wall_seconds, load=(load_before, load_after),
+                       cores=os.cpu_count() or 1, stages=[(s, wall[s], cpu[s]) for s in STAGES],
+                       variants=checks, target_db=target, reference_factor=args.reference_factor,
+                       compare_quality=args.compare_quality, check_cpu_seconds=check_cpu)
+
+
+def _check_against_references(job, args, checks, target, progress):
+    """Re-sample each scene, read each variant's stored bokeh, and measure it against a reference."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from datagen.bench.metrics import psnr_display
+    from datagen.dataset.layout import scene_dir, variant_file
+    from datagen.io.exr import read_exr
+    from datagen.pipeline.recipe import sampler_config
+    from datagen.pipeline.scene_job import _library
+    from datagen.pipeline.variants import draw_variants
+    from datagen.sampler import sample_scene
+    from datagen.seeds import scene_int_seed, scene_rng
+    from renderers.raytrace import MAX_TARGET_DB, RayBudget, render
+
+    recipe = job.recipe
+    checked = []
+    for index in range(args.scenes):
+        sampled = sample_scene(sampler_config(recipe), job.seed, index, _library())
+        disparity = sampled.composite.disparity.astype("float32")
+        lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
+        for number, lens in enumerate(lenses):
+            check = next(c for c in checks if c.scene == index and c.variant == number)
+            stored = read_exr(Path(job.out) / scene_dir(index) / variant_file(number))[0]["bokeh_linear"]
+            level = target if target else check.estimated_db
+            reference_db = min(level + 10.0 * math.log10(args.reference_factor), MAX_TARGET_DB)
+            seed = scene_int_seed(job.seed, index, f"reference/{number}")
+            reference = render(sampled.scene, lens, RayBudget(target_db=reference_db, seed=seed, exact=False))
+            measured = psnr_display(stored.astype("float32"), reference.linear, lens.gamma)
+            fixed_rays = fixed_db = None
+            if args.compare_quality > 0:
+                fixed = render(sampled.scene, lens, RayBudget(quality=args.compare_quality,
+                                                              seed=scene_int_seed(job.seed, index, f"render/{number}")))
+                fixed_rays = fixed.stats["samples_per_pixel"]["mean"]
+                fixed_db = psnr_display(fixed.linear, reference.linear, lens.gamma)
+            checked.append(replace(check, measured_db=measured, fixed_rays_per_pixel=fixed_rays, fixed_db=fixed_db))
+            progress(f"scene {index} variant {number}: gamma {lens.gamma:.2f}, K {lens.K:.1f}, "
+                     f"{check.rays_per_pixel:.0f} rays/px, estimated {check.estimated_db:.1f} dB, measured "
+                     f"{measured:.1f} dB" + (f"; quality {args.compare_quality:g}: {fixed_rays:.0f} rays/px, "
+                                             f"{fixed_db:.1f} dB" if fixed_rays else ""))
+    return checked

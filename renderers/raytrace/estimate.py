@@ -13,10 +13,14 @@ D at means of 3/4 of the rays rather than at a single split's:
     m_(s) = c + (sum_t m_t - m_s) / (S - 1),
     Var[D(m)] ~ (S - 1) / S  sum_s (D(m_(s)) - mean_t D(m_(t)))^2,
 
-per channel. The image estimate is the mean over pixels and channels (the
-expected squared display error, i.e. the PSNR the render reaches), with the
-standard error of that mean from the jackknife's own spread (a jackknife
-variance from S splits has relative variance ~ 2 / (S - 1)).
+per channel, with D extended to negative split means (``to_display_signed``).
+Each pixel then takes the larger of its own per-ray variance and its 5x5
+neighbourhood's mean (``pooled``): rare events (a blurred HDR highlight that
+a pixel's rays all missed) show in the neighbours that met them. The image
+estimate is the mean over pixels and channels (the expected squared display
+error, i.e. the PSNR the render reaches), with the standard error of that
+mean from the jackknife's own spread (a jackknife variance from S splits has
+relative variance ~ 2 / (S - 1)).
 
 Never zero by accident: where all splits of a pixel agree exactly in a
 channel (every ray returned the same value there) while the pixel's
@@ -40,17 +44,20 @@ from renderers.raytrace.kernel import SPLITS
 
 #: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
 #: the first one that covers its blur (a superset of its footprint).
+_POOL = 5
 _RANGE_LEVELS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 
 
 @dataclass(frozen=True, eq=False)
 class ErrorEstimate:
-    """variance: (H, W, 3) float64 estimated display variance; mse: its mean; mse_error: the
-    standard error of ``mse``; floored: pixels whose splits agreed and took the floor."""
+    """variance: (H, W, 3) float64 estimated display variance (pooled); mse: its mean; mse_error:
+    the standard error of ``mse``; jackknife_mse: the mean before pooling; floored: pixels
+    where some channel's splits agreed and took the floor."""
 
     variance: np.ndarray
     mse: float
     mse_error: float
+    jackknife_mse: float
     floored: int
 
     @property
@@ -62,9 +69,28 @@ class ErrorEstimate:
         return np.sqrt(self.variance.mean(axis=2)).astype(np.float32)
 
 
-def to_display_clipped(linear: np.ndarray, gamma: float) -> np.ndarray:
-    """D(v) = clip(max(v, 0) ** (1/gamma), 0, 1), float64."""
-    return np.clip(np.maximum(linear, 0.0) ** (1.0 / gamma), 0.0, 1.0)
+def to_display_signed(linear: np.ndarray, gamma: float) -> np.ndarray:
+    """D extended to negative values, sign(v) min(|v| ** (1/gamma), 1), float64.
+
+    A split mean is negative only by noise (a control variate's difference);
+    clamping it to 0 as D does would hide that noise from the jackknife.
+    """
+    return np.sign(linear) * np.minimum(np.abs(linear) ** (1.0 / gamma), 1.0)
+
+
+def pooled(variance: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """max(own, 5x5 neighbourhood mean) of the per-ray variance n v, divided by n again (per channel).
+
+    A highlight that a pixel's rays all missed, or a rare control-variate
+    difference, shows in the neighbours whose rays met it: the error is
+    spatially coherent, the per-pixel jackknife has 3 degrees of freedom.
+    """
+    sampled = (rays >= SPLITS).astype(np.float32)
+    n = np.maximum(rays, 1).astype(np.float64)[..., None]
+    per_ray = (variance * n).astype(np.float32)
+    weight = cv2.blur(sampled, (_POOL, _POOL))[..., None]
+    local = cv2.blur(per_ray * sampled[..., None], (_POOL, _POOL)) / np.maximum(weight, 1e-12)
+    return np.where(sampled[..., None] > 0, np.maximum(per_ray, local) / n, variance)
 
 
 def rays_per_split(rays: np.ndarray) -> np.ndarray:
@@ -109,7 +135,7 @@ def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma
     means = sums[..., :3] / per_split                              # (H, W, S, 3)
     total = means.sum(axis=2, keepdims=True)
     leave_one_out = offset[:, :, None, :3] + (total - means) / (SPLITS - 1)
-    values = to_display_clipped(leave_one_out, gamma)
+    values = to_display_signed(leave_one_out, gamma)
     spread = values - values.mean(axis=2, keepdims=True)
     variance = (SPLITS - 1) / SPLITS * np.square(spread).sum(axis=2)
     sampled = rays >= SPLITS
@@ -122,10 +148,13 @@ def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma
         n = rays.astype(np.float64)[..., None]
         value = offset[..., :3] + total[:, :, 0] / SPLITS
         missed = spread_range / (n + 2.0)
-        floor = np.maximum(np.square(to_display_clipped(value + missed, gamma) - to_display_clipped(value, gamma)),
-                           np.square(to_display_clipped(value, gamma) - to_display_clipped(value - missed, gamma)))
+        shown = to_display_signed(value, gamma)
+        floor = np.maximum(np.square(to_display_signed(value + missed, gamma) - shown),
+                           np.square(shown - to_display_signed(value - missed, gamma)))
         variance = np.where(agreed, np.maximum(variance, floor), variance)
-    count = variance.size
+    jackknife_mse = float(variance.mean())
+    variance = pooled(variance, rays)
     mse = float(variance.mean())
-    mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(variance).sum())) / count
-    return ErrorEstimate(variance=variance, mse=mse, mse_error=mse_error, floored=int(agreed.any(axis=2).sum()))
+    mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(variance).sum())) / variance.size
+    return ErrorEstimate(variance=variance, mse=mse, mse_error=mse_error, jackknife_mse=jackknife_mse,
+                         floored=int(agreed.any(axis=2).sum()))

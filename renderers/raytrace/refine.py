@@ -1,11 +1,8 @@
 """Variance-driven refinement: where the next rays go, from the jackknife estimate.
 
 Per pixel i, ``estimate`` gives the display variance ``v_i`` (RGB mean) of
-its current n_i rays, so its per-ray display variance is
-``sigma_i^2 = n_i v_i``. The per-pixel estimate has few degrees of freedom
-and the error is spatially coherent, so sigma^2 is also averaged over a 5x5
-box of sampled neighbours and each pixel takes the larger of its own and the
-neighbourhood's (a lone pixel whose splits happened to agree is not starved).
+its current n_i rays (pooled with its neighbours', ``estimate.pooled``), so
+its per-ray display variance is ``sigma_i^2 = n_i v_i``.
 
 Target mode. The image MSE after refinement is ``(1/N) sum sigma_i^2 / n_i``;
 the smallest total that brings it to ``AIM x M`` (M = the target MSE) is
@@ -27,7 +24,6 @@ of the sums, so the result stays independent of threads and tiling.
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from renderers.raytrace.budget import round_up_to_splits
@@ -39,17 +35,13 @@ REFINE_FACTOR = 2.0
 AIM = 0.8
 #: Target mode: at most this factor more rays per pixel per round.
 MAX_GROWTH = 16
-_SMOOTHING = 5
 
 
 def per_ray_sigma(variance: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sigma, sampled): per-ray display standard deviation (RGB mean variance, max with its 5x5
-    neighbourhood mean over sampled pixels) and the mask of sampled pixels (>= SPLITS rays)."""
+    """(sigma, sampled): per-ray display standard deviation (RGB mean of the pooled variance) and
+    the mask of sampled pixels (>= SPLITS rays)."""
     sampled = rays >= SPLITS
-    sigma_sq = np.where(sampled, variance.mean(axis=2) * rays, 0.0).astype(np.float32)
-    weight = cv2.blur(sampled.astype(np.float32), (_SMOOTHING, _SMOOTHING))
-    local = cv2.blur(sigma_sq, (_SMOOTHING, _SMOOTHING)) / np.maximum(weight, 1e-12)
-    return np.where(sampled, np.sqrt(np.maximum(sigma_sq, local)), 0.0).astype(np.float64), sampled
+    return np.where(sampled, np.sqrt(variance.mean(axis=2) * rays), 0.0), sampled
 
 
 def target_samples(variance: np.ndarray, rays: np.ndarray, target_mse: float, pixel_error: float | None,

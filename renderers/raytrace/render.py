@@ -107,8 +107,9 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         "samples_per_pixel": summarise_samples(rays)})
 
     value = resolve(sums, work.offset, rays)
-    linear = value[..., :3].astype(np.float32)
-    alpha = value[..., 3].astype(np.float32)
+    # A control variate's estimate can dip below 0 by noise; light and coverage cannot.
+    linear = np.maximum(value[..., :3], 0.0).astype(np.float32)
+    alpha = np.clip(value[..., 3], 0.0, 1.0).astype(np.float32)
     error = estimate.pixel_rms()
     total_rays = int(rays.sum(dtype=np.int64))
     at_cap = int((rays >= SPLITS * (cap // SPLITS)).sum())
@@ -116,6 +117,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         "target": {"target_db": budget.target_db, "pixel_error": budget.pixel_error,
                    "estimated_db": _psnr(estimate.mse),
                    "estimated_db_lower": _psnr(estimate.mse + 2.0 * estimate.mse_error),
+                   "jackknife_db": _psnr(estimate.jackknife_mse),
                    "met": _met(estimate, budget) if budget.targeted else None,
                    "rays": total_rays, "rounds": len(history) - 1, "history": history,
                    "max_rays_per_pixel": cap, "pixels_at_cap": at_cap,
