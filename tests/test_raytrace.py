@@ -220,7 +220,7 @@ def test_fixed_mode_refinement_shares_rays_in_proportion_to_display_noise():
     left, right = refined[:, :15], refined[:, 25:]
     assert np.all(refined >= rays) and np.all(refined % 4 == 0)
     assert abs(right.mean() / left.mean() / 4.0 - 1.0) < 0.1  # n proportional to sigma (rounding to 4)
-    assert abs(refined.sum() / rays.sum() - (1 + REFINE_FACTOR)) < 0.1
+    assert abs(refined.sum() / rays.sum() / (1 + REFINE_FACTOR) - 1.0) < 0.05  # rounding up to 4
     # One-ray (exact) pixels are never refined.
     rays[:, :5] = 1
     assert np.all(refined_samples(variance, rays, cap=1 << 16)[:, :5] == 1)

@@ -14,21 +14,24 @@ D at means of 3/4 of the rays rather than at a single split's:
     Var[D(m)] ~ (S - 1) / S  sum_s (D(m_(s)) - mean_t D(m_(t)))^2,
 
 per channel, with D extended to negative split means (``to_display_signed``).
-Each pixel then takes the larger of its own per-ray variance and its 5x5
-neighbourhood's mean (``pooled``): rare events (a blurred HDR highlight that
-a pixel's rays all missed) show in the neighbours that met them. The image
-estimate is the mean over pixels and channels (the expected squared display
-error, i.e. the PSNR the render reaches), with the standard error of that
-mean from the jackknife's own spread (a jackknife variance from S splits has
-relative variance ~ 2 / (S - 1)).
+The image estimate is the mean over pixels and channels (the expected
+squared display error, i.e. the PSNR the render reaches), with the standard
+error of that mean from the jackknife's own spread (a jackknife variance
+from S splits has relative variance ~ 2 / (S - 1)); ``datagen bench
+raytrace`` measures its calibration against independent renders. For
+allocating rays (``refine``) each pixel takes the larger of its own per-ray
+variance and its 5x5 neighbourhood's mean (``pooled``): rare events (a
+blurred HDR highlight that a pixel's rays all missed) show in the
+neighbours that met them, and without pooling such pixels starve.
 
-Never zero by accident: where all splits of a pixel agree exactly in a
-channel (every ray returned the same value there) while the pixel's
-footprint holds several values, the estimate is at least the display error
-of missing a part of weight 1 / (n + 2) of the footprint (Laplace's rule of
+Never zero by accident: where all splits of a pixel agree exactly (every
+ray returned the same colour) while the pixel's footprint holds several
+values, the estimate of each channel is at least the display error of
+missing a part of weight 1 / (n + 2) of the footprint (Laplace's rule of
 succession after n agreeing rays): ``(D(m +- range / (n + 2)) - D(m))^2``,
 with ``range`` the spread of the all-in-focus linear values within the
-footprint (blur radius of the visible layers, rounded up). Near black at
+footprint (the pixel square dilated by the visible layers' blur: the texels
+within ceil(r) px). Near black at
 high gamma this is large, as the display error there is.
 Exact pixels (one in-focus ray, or ``exact``'s closed form) have zero error.
 """
@@ -45,19 +48,20 @@ from renderers.raytrace.kernel import SPLITS
 #: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
 #: the first one that covers its blur (a superset of its footprint).
 _POOL = 5
-_RANGE_LEVELS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
+_RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 
 
 @dataclass(frozen=True, eq=False)
 class ErrorEstimate:
-    """variance: (H, W, 3) float64 estimated display variance (pooled); mse: its mean; mse_error:
-    the standard error of ``mse``; jackknife_mse: the mean before pooling; floored: pixels
-    where some channel's splits agreed and took the floor."""
+    """variance: (H, W, 3) float64 estimated display variance; pooled: the same, each pixel at least
+    its neighbourhood's per-ray variance (``pooled``, for allocating rays); mse: the mean of
+    ``variance``; mse_error: the standard error of ``mse``; floored: pixels where some channel's
+    splits agreed and took the floor."""
 
     variance: np.ndarray
+    pooled: np.ndarray
     mse: float
     mse_error: float
-    jackknife_mse: float
     floored: int
 
     @property
@@ -104,7 +108,7 @@ def resolve(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray) -> np.ndarra
 
 
 def footprint_range(composite: np.ndarray, radius: np.ndarray, where: np.ndarray) -> np.ndarray:
-    """(H, W, 3) max - min of the (linear) composite in a square window covering blur ``radius``.
+    """(H, W, 3) max - min of the (linear) composite over the texels within ceil(radius) px of the pixel.
 
     Evaluated only at pixels ``where`` (0 elsewhere).
     """
@@ -112,7 +116,7 @@ def footprint_range(composite: np.ndarray, radius: np.ndarray, where: np.ndarray
     if not where.any():
         return out
     image = composite.astype(np.float32)
-    window = np.ceil(radius) + 1
+    window = np.ceil(radius)
     pending = where.copy()
     for level in _RANGE_LEVELS:
         chosen = pending & (window <= level)
@@ -140,8 +144,8 @@ def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma
     variance = (SPLITS - 1) / SPLITS * np.square(spread).sum(axis=2)
     sampled = rays >= SPLITS
     variance[~sampled] = 0.0
-    # Per channel: all splits equal (every ray returned the same value there).
-    agreed = sampled[..., None] & (np.abs(means - means[:, :, :1]).max(axis=2) == 0.0)
+    # All splits equal in every channel: every ray most likely returned the same colour.
+    agreed = sampled[..., None] & (np.abs(means - means[:, :, :1]).max(axis=(2, 3)) == 0.0)[..., None]
     pixels = agreed.any(axis=2)
     if pixels.any():
         spread_range = footprint_range(composite_linear, visible_blur, pixels)
@@ -152,9 +156,7 @@ def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma
         floor = np.maximum(np.square(to_display_signed(value + missed, gamma) - shown),
                            np.square(shown - to_display_signed(value - missed, gamma)))
         variance = np.where(agreed, np.maximum(variance, floor), variance)
-    jackknife_mse = float(variance.mean())
-    variance = pooled(variance, rays)
     mse = float(variance.mean())
     mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(variance).sum())) / variance.size
-    return ErrorEstimate(variance=variance, mse=mse, mse_error=mse_error, jackknife_mse=jackknife_mse,
+    return ErrorEstimate(variance=variance, pooled=pooled(variance, rays), mse=mse, mse_error=mse_error,
                          floored=int(agreed.any(axis=2).sum()))

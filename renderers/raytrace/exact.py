@@ -14,9 +14,9 @@ where L, the box convolved with itself, is the overlap of the pixel square
 shifted by S u with texel d. The weights sum to 1 and depend on S and the
 aperture only, never on the pixel. They are integrated by the midpoint rule
 on an M x M grid of the unit square pushed through the area-preserving
-``renderers.aperture.sample_aperture`` (each point adds its four bilinear
-weights); L is continuous, so the rule converges fast (``tests`` compare M
-with 8 M).
+concentric map (circle) or in (radius, edge parameter) per triangle of the
+n-gon with the density 2 s (each point adds its four bilinear weights); L is
+continuous, so the rule converges fast (``tests`` compare M with 4 M).
 
 Two uses (``planner`` decides which pixels):
 
@@ -49,27 +49,46 @@ CONTROL_STEP = 1.0 / 32.0
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
-    """Midpoint grid side M: >= 256, about 32 points per pixel of |S|; for up to 64 blades a
-    multiple of the blade count, so that no cell straddles two of the polygon's triangles."""
+    """Midpoint grid side M: >= 256 (circle) or >= 256 / sqrt(n) per triangle (n-gon), about
+    32 points per pixel of |S| along a radius."""
     size = max(256, 32 * math.ceil(abs(defocus)))
-    return size if blades == 0 or blades > 64 else blades * math.ceil(size / blades)
+    return size if blades == 0 else max(16, math.ceil(size / math.sqrt(blades)))
+
+
+@numba.njit(cache=True, inline="always")
+def _add_bilinear(qx, qy, weight, radius, out):
+    """Add the four bilinear weights L(dx - qx) L(dy - qy) of offset q, times ``weight``."""
+    fx, fy = math.floor(qx), math.floor(qy)
+    wx, wy = qx - fx, qy - fy
+    col, row = int(fx) + radius, int(fy) + radius
+    out[row, col] += weight * (1.0 - wx) * (1.0 - wy)
+    out[row, col + 1] += weight * wx * (1.0 - wy)
+    out[row + 1, col] += weight * (1.0 - wx) * wy
+    out[row + 1, col + 1] += weight * wx * wy
 
 
 @numba.njit(cache=True)
 def _accumulate_weights(defocus, blades, corners, size, radius, out):
     step = 1.0 / size
-    for i in range(size):
-        for k in range(size):
-            ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
-            qx, qy = defocus * ux, defocus * uy
-            fx, fy = math.floor(qx), math.floor(qy)
-            wx, wy = qx - fx, qy - fy
-            col, row = int(fx) + radius, int(fy) + radius
-            out[row, col] += (1.0 - wx) * (1.0 - wy)
-            out[row, col + 1] += wx * (1.0 - wy)
-            out[row + 1, col] += (1.0 - wx) * wy
-            out[row + 1, col + 1] += wx * wy
-    out /= size * size
+    if blades == 0:
+        # Concentric map: piecewise smooth, equal-area cells.
+        for i in range(size):
+            for k in range(size):
+                ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
+                _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out)
+        return
+    # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
+    # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
+    # root that ``sample_aperture``'s map puts at the centre.
+    for sector in range(blades):
+        for i in range(size):
+            radial = (i + 0.5) * step
+            weight = 2.0 * radial * step * step / blades
+            for k in range(size):
+                t = (k + 0.5) * step
+                ux = radial * ((1.0 - t) * corners[sector, 0] + t * corners[sector + 1, 0])
+                uy = radial * ((1.0 - t) * corners[sector, 1] + t * corners[sector + 1, 1])
+                _add_bilinear(defocus * ux, defocus * uy, weight, radius, out)
 
 
 def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: int | None = None) -> np.ndarray:

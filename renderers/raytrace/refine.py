@@ -46,7 +46,7 @@ def per_ray_sigma(variance: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, n
 
 def target_samples(variance: np.ndarray, rays: np.ndarray, target_mse: float, pixel_error: float | None,
                    cap: int) -> np.ndarray:
-    """Next ray totals (int64) for the target; see the module docstring."""
+    """Next ray totals (int64) for the target from the pooled variance; see the module docstring."""
     sigma, sampled = per_ray_sigma(variance, rays)
     wanted = np.zeros(rays.shape, np.float64)
     if sigma.sum() > 0.0:

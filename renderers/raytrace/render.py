@@ -96,12 +96,12 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
-            total = target_samples(estimate.variance, rays, budget.target_mse, budget.pixel_error, cap)
+            total = target_samples(estimate.pooled, rays, budget.target_mse, budget.pixel_error, cap)
             if np.array_equal(total, rays):
                 break  # every pixel that wants more is at the cap
             estimate = trace(total)
     else:
-        estimate = trace(refined_samples(estimate.variance, rays, cap))
+        estimate = trace(refined_samples(estimate.pooled, rays, cap))
     plan = replace(plan, refinement={
         "pixels_refined_fraction": float((rays > work.samples).mean()),
         "samples_per_pixel": summarise_samples(rays)})
@@ -117,7 +117,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         "target": {"target_db": budget.target_db, "pixel_error": budget.pixel_error,
                    "estimated_db": _psnr(estimate.mse),
                    "estimated_db_lower": _psnr(estimate.mse + 2.0 * estimate.mse_error),
-                   "jackknife_db": _psnr(estimate.jackknife_mse),
+                   "pooled_db": _psnr(float(estimate.pooled.mean())),
                    "met": _met(estimate, budget) if budget.targeted else None,
                    "rays": total_rays, "rounds": len(history) - 1, "history": history,
                    "max_rays_per_pixel": cap, "pixels_at_cap": at_cap,

@@ -1,0 +1,95 @@
+"""Rendering to a target: met against independent higher-budget renders, a calibrated estimate,
+the near-focus plane without outliers, exact single layers, determinism in target mode."""
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from datagen.bench.metrics import display_clipped, psnr_display
+from datagen.bench.raytrace import NEAR_FOCUS_REFERENCE_QUALITY, calibration_scenes, near_focus_plane
+from renderers.aperture import aperture_corners
+from renderers.raytrace import RayBudget, render
+from renderers.raytrace.exact import footprint_weights, quadrature_size
+from renderers.scene import Aperture, Layer, Lens, Scene
+
+SCENES = calibration_scenes()
+
+
+@pytest.mark.parametrize("name, scene, lens", SCENES, ids=[s[0] for s in SCENES])
+def test_default_target_is_met_against_an_independent_8x_reference(name, scene, lens):
+    # The reference shares no closed form or control variate (exact=False), has its own seed and
+    # 8x the rays of the target (9 dB more); the measured error includes the reference's own.
+    reference = render(scene, lens, RayBudget(target_db=45.0 + 10 * math.log10(8), seed=77, exact=False))
+    result = render(scene, lens, RayBudget(seed=1))
+    assert result.stats["target"]["met"] and not result.stats["target"]["cap_hit"]
+    assert psnr_display(result.linear, reference.linear, lens.gamma) >= 45.0
+    assert result.stats["target"]["rays"] == result.stats["samples_per_pixel"]["total"]
+
+
+@pytest.mark.parametrize("name, scene, lens", SCENES, ids=[s[0] for s in SCENES])
+def test_jackknife_variance_matches_the_spread_of_independent_renders(name, scene, lens):
+    a, b = render(scene, lens, RayBudget(seed=1)), render(scene, lens, RayBudget(seed=2))
+    measured = np.mean((display_clipped(a.linear, lens.gamma) - display_clipped(b.linear, lens.gamma)) ** 2)
+    estimated = sum(10 ** (-r.stats["target"]["estimated_db"] / 10) for r in (a, b))
+    assert 0.9 <= estimated / measured <= 1.1, estimated / measured
+    # The pooled estimate that allocates the rays errs high, never low.
+    pooled = sum(10 ** (-r.stats["target"]["pooled_db"] / 10) for r in (a, b))
+    assert pooled >= estimated
+
+
+def test_near_focus_textured_plane_reaches_45_db_with_no_outlier_pixel():
+    scene, lens = near_focus_plane()
+    reference = render(scene, lens, RayBudget(quality=NEAR_FOCUS_REFERENCE_QUALITY, seed=99, exact=False))
+    result = render(scene, lens, RayBudget())
+    error = display_clipped(result.linear, lens.gamma) - display_clipped(reference.linear, lens.gamma)
+    assert -10 * math.log10(np.mean(error ** 2)) >= 45.0
+    assert np.abs(error).max() <= 0.05
+    assert result.plan.control_variate_fraction == 1.0  # a single tilted layer, near focus everywhere
+
+
+def test_single_fronto_parallel_layer_is_computed_exactly_without_rays():
+    rng = np.random.default_rng(4)
+    rgba = np.ones((40, 40, 4), np.float32)
+    rgba[..., :3] = rng.random((40, 40, 3)) ** 3 * 4.0  # HDR-ish texture
+    scene = Scene(24, 24, (Layer(rgba, (-8, -8), (0.0, 0.0, 0.3)),))
+    for aperture in (Aperture(), Aperture(5, 0.4)):
+        lens = Lens(K=10.0, focus_disparity=0.6, gamma=2.2, aperture=aperture)  # S = -3 px
+        exact = render(scene, lens, RayBudget())
+        assert exact.stats["samples_per_pixel"]["total"] == 0 and exact.plan.exact_fraction == 1.0
+        assert not exact.error_estimate.any()
+        traced = render(scene, lens, RayBudget(quality=64.0, exact=False))
+        error = display_clipped(exact.linear, 2.2) - display_clipped(traced.linear, 2.2)
+        # Within the plain tracer's own noise (its estimate), and unbiased.
+        assert np.sqrt(np.mean(error ** 2)) < 1.5 * traced.stats["error_estimate"]["rms"]
+        assert abs(error.mean()) < 3 * traced.stats["error_estimate"]["rms"] / math.sqrt(error.size)
+    # The weights sum to 1 and their quadrature has converged (M against 4 M points per side).
+    for blades in (0, 6):
+        corners = aperture_corners(blades, 0.2)
+        coarse = footprint_weights(2.7, blades, corners)
+        fine = footprint_weights(2.7, blades, corners, size=4 * quadrature_size(2.7, blades))
+        assert coarse.sum() == pytest.approx(1.0, abs=1e-9) and np.abs(coarse - fine).max() < 2e-5
+
+
+def test_target_mode_does_not_depend_on_thread_count_or_tiling():
+    name, scene, lens = SCENES[0]
+    budget = RayBudget(seed=7)
+    reference = render(scene, lens, budget)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        single = render(scene, lens, budget, tile_size=7)
+    finally:
+        numba.set_num_threads(threads)
+    for other in (single, render(scene, lens, budget, tile_size=64)):
+        np.testing.assert_array_equal(other.linear, reference.linear)
+        np.testing.assert_array_equal(other.error_estimate, reference.error_estimate)
+        assert other.stats["target"]["history"] == reference.stats["target"]["history"]
+
+
+def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
+    name, scene, lens = SCENES[0]
+    plain = render(scene, lens, RayBudget(seed=3))
+    bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.01))
+    assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.01 + 1e-7
+    assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]
