@@ -41,6 +41,7 @@ import math
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from renderers.raytrace.kernel import SPLITS
@@ -132,31 +133,59 @@ def footprint_range(composite: np.ndarray, radius: np.ndarray, where: np.ndarray
     return out
 
 
+@numba.njit(cache=True, parallel=True)
+def _jackknife(sums, offset, rays, exponent, variance, value, agreed):
+    """Per pixel and channel: the delete-one jackknife variance of D over the splits, the linear
+    value (exact part + mean of the split means) and whether every split agreed exactly."""
+    height, width = rays.shape
+    for row in numba.prange(height):
+        leave_one_out = np.empty(SPLITS)
+        for col in range(width):
+            n = rays[row, col]
+            per_split = max(n // SPLITS, 1)
+            same = n >= SPLITS
+            for channel in range(3):
+                total = 0.0
+                for split in range(SPLITS):
+                    total += sums[row, col, split, channel]
+                value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
+                if n < SPLITS:
+                    continue
+                first = sums[row, col, 0, channel]
+                mean = 0.0
+                for split in range(SPLITS):
+                    own = sums[row, col, split, channel]
+                    same = same and own == first
+                    v = offset[row, col, channel] + (total - own) / ((SPLITS - 1) * per_split)
+                    shown = min(abs(v) ** exponent, 1.0)
+                    leave_one_out[split] = shown if v >= 0.0 else -shown
+                    mean += leave_one_out[split]
+                mean /= SPLITS
+                spread = 0.0
+                for split in range(SPLITS):
+                    spread += (leave_one_out[split] - mean) ** 2
+                variance[row, col, channel] = (SPLITS - 1) / SPLITS * spread
+            agreed[row, col] = same
+
+
 def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma: float,
                    composite_linear: np.ndarray, visible_blur: np.ndarray) -> ErrorEstimate:
     """The jackknife display variance of every pixel (see the module docstring)."""
-    per_split = rays_per_split(rays)[..., None, None]
-    means = sums[..., :3] / per_split                              # (H, W, S, 3)
-    total = means.sum(axis=2, keepdims=True)
-    leave_one_out = offset[:, :, None, :3] + (total - means) / (SPLITS - 1)
-    values = to_display_signed(leave_one_out, gamma)
-    spread = values - values.mean(axis=2, keepdims=True)
-    variance = (SPLITS - 1) / SPLITS * np.square(spread).sum(axis=2)
-    sampled = rays >= SPLITS
-    variance[~sampled] = 0.0
+    height, width = rays.shape
+    variance = np.zeros((height, width, 3), np.float64)
+    value = np.zeros((height, width, 3), np.float64)
+    agreed = np.zeros((height, width), np.bool_)
+    _jackknife(sums, offset, rays, 1.0 / gamma, variance, value, agreed)
     # All splits equal in every channel: every ray most likely returned the same colour.
-    agreed = sampled[..., None] & (np.abs(means - means[:, :, :1]).max(axis=(2, 3)) == 0.0)[..., None]
-    pixels = agreed.any(axis=2)
-    if pixels.any():
-        spread_range = footprint_range(composite_linear, visible_blur, pixels)
-        n = rays.astype(np.float64)[..., None]
-        value = offset[..., :3] + total[:, :, 0] / SPLITS
-        missed = spread_range / (n + 2.0)
-        shown = to_display_signed(value, gamma)
-        floor = np.maximum(np.square(to_display_signed(value + missed, gamma) - shown),
-                           np.square(shown - to_display_signed(value - missed, gamma)))
-        variance = np.where(agreed, np.maximum(variance, floor), variance)
+    if agreed.any():
+        spread_range = footprint_range(composite_linear, visible_blur, agreed)[agreed]
+        missed = spread_range / (rays[agreed].astype(np.float64)[:, None] + 2.0)
+        centre = value[agreed]
+        shown = to_display_signed(centre, gamma)
+        floor = np.maximum(np.square(to_display_signed(centre + missed, gamma) - shown),
+                           np.square(shown - to_display_signed(centre - missed, gamma)))
+        variance[agreed] = np.maximum(variance[agreed], floor)
     mse = float(variance.mean())
     mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(variance).sum())) / variance.size
     return ErrorEstimate(variance=variance, pooled=pooled(variance, rays), mse=mse, mse_error=mse_error,
-                         floored=int(agreed.any(axis=2).sum()))
+                         floored=int(agreed.sum()))
