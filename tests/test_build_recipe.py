@@ -29,7 +29,8 @@ def test_overrides_reach_nested_fields_and_size_flag():
     ("scene.size=0", "scene.size"), ("lens.focus_disparity.high=1.5", "lens.focus_disparity"),
     ("lens.K.dist=\"normal\"", "lens.K.dist"), ("render.quality=0", "render.quality"),
     ("aperture.blades=2", "aperture.blades"), ("scene.sampler.foo=1", "scene.sampler.foo"),
-    ("lens.K.high=30", "lens.K"),  # above K_max = 24: outside the sampler's margin
+    ("lens.K.high=50", "lens.K"),  # above K_max = 40: outside the sampler's margin
+    ("render.quality=1e12", "render.quality"), ("render.target_db=200", "render.target_db"),
 ])
 def test_bad_fields_name_the_field(override, field):
     with pytest.raises(UserError, match=field.replace(".", r"\.")):
@@ -89,7 +90,7 @@ def test_default_variant_draws_stay_in_their_ranges():
     disparity = np.linspace(0.3, 0.8, 16, dtype=np.float32).reshape(4, 4)
     lenses = draw_variants(recipe, disparity, np.random.default_rng(1))
     K = np.array([lens.K for lens in lenses])
-    assert 2.0 <= K.min() and K.max() <= 24.0 and K.std() > 3  # uniform on [2, 24]: std 6.35
+    assert 2.0 <= K.min() and K.max() <= 40.0 and K.std() > 3  # log-uniform on [2, 40]: std 8.9
     assert all(0.3 - 1e-6 <= lens.focus_disparity <= 0.8 + 1e-6 for lens in lenses)
     blades = {lens.aperture.blades for lens in lenses}
     assert blades <= {0, 5, 6, 7, 8} and 0 in blades and len(blades) > 2
@@ -108,3 +109,13 @@ def test_corruptions_move_disparity_the_documented_way():
     drawn = draw_corruptions(disparity, load_recipe("default", ["corruption.count=5"]).corruption,
                              np.random.default_rng(0))
     assert len(drawn) == 5 and all(set(p) in ({"kind", "sigma"}, {"kind", "radius"}) for _, p in drawn)
+
+
+def test_the_default_recipe_renders_to_the_library_default_target():
+    from renderers.raytrace import DEFAULT_QUALITY, DEFAULT_TARGET_DB, RayBudget
+    render = load_recipe("default").render
+    budget = render.budget(seed=5)
+    assert render.target_db == DEFAULT_TARGET_DB == RayBudget().target_db == budget.target_db
+    assert render.quality == DEFAULT_QUALITY == budget.pilot_quality == RayBudget().pilot_quality
+    # target_db = 0 is the fixed budget of render.quality.
+    assert load_recipe("default", ["render.target_db=0"]).render.budget(seed=5).target_db is None

@@ -30,9 +30,10 @@ def _raytrace(scene, lens, args):
     result = render(scene, lens, _budget(args))
     channels = {"bokeh": result.linear, "alpha": result.alpha, "error_estimate": result.error_estimate}
     info = {"plan": result.plan.to_dict(), "stats": result.stats}
+    reached = result.stats["target"]["estimated_db"]
     return channels, info, f"{result.stats['seconds']['total']:.2f} s, " \
-                           f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel, " \
-                           f"estimated {result.stats['target']['estimated_db']:.1f} dB"
+                           f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel, " + \
+                           ("exact" if reached is None else f"estimated {reached:.1f} dB")
 
 
 def _grid(scene, lens, args):

@@ -44,6 +44,7 @@ class RenderResult:
 
 
 def _psnr(mse: float) -> float | None:
+    """Display PSNR (dB, peak 1) of an MSE; None for 0 (the render is exact)."""
     return None if mse <= 0.0 else -10.0 * math.log10(mse)
 
 
