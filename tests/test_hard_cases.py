@@ -80,11 +80,15 @@ def test_blur_larger_than_the_image_spreads_a_square_by_its_area_over_the_disc()
     radius, side = 30.0, 6
     scene = Scene(8, 8, (constant_layer(side, side, (1.0, 1.0, 1.0), 1.0, (1, 1), (0, 0, 0.6)),))
     lens = Lens(K=radius / 0.6, focus_disparity=0.0, gamma=1.0)
-    traced, *_ = assert_every_output_finite_and_in_range(scene, lens, RayBudget(quality=0.2))
+    traced, *_ = assert_every_output_finite_and_in_range(scene, lens, RayBudget(quality=0.2, exact=False))
     expected = side * side / (math.pi * radius ** 2)
     rays = traced.stats["samples_per_pixel"]["total"]
     sigma = math.sqrt(expected * (1 - expected) / rays)
     assert abs(traced.linear[..., 0].mean() - expected) < 5 * sigma
+    # A single fronto-parallel layer is also computed exactly (renderers.raytrace.exact): no rays.
+    exact, *_ = assert_every_output_finite_and_in_range(scene, lens, RayBudget())
+    assert exact.stats["samples_per_pixel"]["total"] == 0
+    np.testing.assert_allclose(exact.linear[..., 0], expected, rtol=1e-4)
 
 
 def test_blur_larger_than_the_image_makes_alg2_and_alg3_global_averages():
@@ -212,7 +216,7 @@ def test_coplanar_layers_render_as_their_premultiplied_composite():
     merged = composite_all_in_focus(Scene(20, 20, (Layer(rgba, (0, 0), plane), Layer(back.rgba, (0, 0), plane))))
     single = Layer(np.concatenate([merged.linear, merged.alpha[..., None]], axis=2), (-5, -5), plane)
     lens = Lens(K=8.0, focus_disparity=0.3)
-    budget = RayBudget(quality=0.5, seed=1)
+    budget = RayBudget(quality=0.5, seed=1, exact=False)  # the control variate applies to one layer only
     two = render(Scene(10, 10, (front, back)), lens, budget)
     one = render(Scene(10, 10, (single,)), lens, budget)
     np.testing.assert_allclose(two.linear, one.linear, rtol=1e-5, atol=1e-6)

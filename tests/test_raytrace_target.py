@@ -31,11 +31,15 @@ def test_default_target_is_met_against_an_independent_8x_reference(name, scene, 
 def test_jackknife_variance_matches_the_spread_of_independent_renders(name, scene, lens):
     a, b = render(scene, lens, RayBudget(seed=1)), render(scene, lens, RayBudget(seed=2))
     measured = np.mean((display_clipped(a.linear, lens.gamma) - display_clipped(b.linear, lens.gamma)) ** 2)
-    estimated = sum(10 ** (-r.stats["target"]["estimated_db"] / 10) for r in (a, b))
-    assert 0.9 <= estimated / measured <= 1.1, estimated / measured
+
+    def ratio(key):
+        return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
+    # Measured by datagen bench raytrace at 0.89-0.98 (the render stops when its estimate is
+    # low, which biases it low by about a tenth); the floor only adds (gamma 5: 1.15-1.24).
+    assert 0.85 <= ratio("jackknife_db") <= 1.15
+    assert ratio("jackknife_db") <= ratio("estimated_db") <= 1.3
     # The pooled estimate that allocates the rays errs high, never low.
-    pooled = sum(10 ** (-r.stats["target"]["pooled_db"] / 10) for r in (a, b))
-    assert pooled >= estimated
+    assert ratio("pooled_db") >= ratio("estimated_db")
 
 
 def test_near_focus_textured_plane_reaches_45_db_with_no_outlier_pixel():
@@ -89,7 +93,7 @@ def test_target_mode_does_not_depend_on_thread_count_or_tiling():
 
 def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
     name, scene, lens = SCENES[0]
-    plain = render(scene, lens, RayBudget(seed=3))
+    plain = render(scene, lens, RayBudget(seed=3, pixel_error=None))
     bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.01))
     assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.01 + 1e-7
     assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]

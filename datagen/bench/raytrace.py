@@ -17,8 +17,8 @@ highest target (a target 9.0 dB higher).
 * Calibration: on a colour, an HDR (highlights 5-50, the sampler's range) and
   a gamma-5 scene, two renders with different seeds; the estimated variance
   (the sum of both estimates) over the measured one, mean (D(A) - D(B))^2.
-  Reported for the jackknife estimate the renderer stops on and for the
-  pooled one it allocates rays with.
+  Reported for the plain jackknife, with the never-zero floor (what the
+  renderer stops on) and pooled (what it allocates rays with).
 * Near-focus plane: 96 px of four saturated colours at random per texel,
   tilted through the focal plane (|S| <= 1.4 px), K = 30, at the default
   target, against the plain tracer at quality 1024 (8192x the default
@@ -134,8 +134,9 @@ class RaytraceResult:
             if fixed and target:
                 ratios.append(f"{aperture}: target 45 dB uses {fixed[2] / target[2]:.2f}x fewer rays than "
                               f"fixed quality {FIXED_QUALITY:g} ({target[6]:.1f} against {fixed[6]:.1f} dB measured)")
-        calibration = markdown_table(["scene", "budget", "jackknife / measured", "pooled / measured",
-                                      "estimated dB", "measured dB (A vs B, each)"], self.calibration)
+        calibration = markdown_table(["scene", "budget", "jackknife / measured", "with floor / measured",
+                                      "pooled / measured", "estimated dB", "measured dB (A vs B, each)"],
+                                     self.calibration)
         near = self.near_focus
         text = [
             "## Ray tracer", "",
@@ -149,8 +150,9 @@ class RaytraceResult:
             "### Calibration of the error estimate", "",
             "Two renders A and B with different seeds; estimated variance (estimate of A + estimate of B) "
             "over the measured mean (D(A) - D(B))^2, D the clipped display transform at the scene's gamma. "
-            "The renderer stops on the jackknife estimate and allocates rays on the pooled one (each pixel "
-            "at least its 5x5 neighbourhood's per-ray variance), which is meant to err high.", "",
+            "The renderer stops on the jackknife estimate with its never-zero floor (where every ray of a "
+            "pixel agreed in a channel) and allocates rays on the pooled one (each pixel at least its 5x5 "
+            "neighbourhood's per-ray variance); the floor and the pooling are meant to err high.", "",
             calibration, "",
             "### Near-focus textured plane", "",
             f"96 px, four saturated colours at random per texel, tilted through focus (|S| <= 1.4 px), K = 30, "
@@ -272,11 +274,12 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
                               ("fixed quality 1", (RayBudget(quality=1.0, seed=1), RayBudget(quality=1.0, seed=2)))):
             a, b = (render(cal_scene, lens, budget) for budget in budgets)
             measured = float(np.mean((display_clipped(a.linear, lens.gamma) - display_clipped(b.linear, lens.gamma)) ** 2))
-            jackknife = sum(10 ** (-r.stats["target"]["estimated_db"] / 10) for r in (a, b))
-            pooled = sum(10 ** (-r.stats["target"]["pooled_db"] / 10) for r in (a, b))
-            calibration.append([name, mode, jackknife / measured, pooled / measured,
+            def ratio(key):
+                return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
+            jackknife = ratio("jackknife_db") * measured
+            calibration.append([name, mode, ratio("jackknife_db"), ratio("estimated_db"), ratio("pooled_db"),
                                 a.stats["target"]["estimated_db"], -10 * math.log10(measured / 2)])
-            progress(f"calibration {name}, {mode}: {jackknife / measured:.2f} (pooled {pooled / measured:.2f})")
+            progress(f"calibration {name}, {mode}: {jackknife / measured:.2f}")
     near_focus = near_focus_measurement(progress)
     memory = _peak_memory_1024() if args.memory else None
     return RaytraceResult(size=args.size, focus=focus, per_ray=per_ray, aperture_map=_aperture_map_ns(),

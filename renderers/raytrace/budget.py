@@ -5,7 +5,8 @@ Target mode (the default, ``RayBudget()`` = 45 dB). ``target_db`` is a PSNR
 lens' own gamma, i.e. a target mean squared display error
 ``M = 10 ** (-target_db / 10)`` over pixels and channels; ``pixel_error``
 optionally bounds every pixel's estimated RMS display error (max over RGB)
-as well. The renderer traces a pilot, then rounds of variance-driven
+as well (default 0.01: no pixel estimated more than 0.05 / 5 off). The
+renderer traces a pilot, then rounds of variance-driven
 refinement (``refine``) until the estimate (``estimate``) says the target is
 met or ``max_rays_per_pixel`` stops it; the result reports which.
 
@@ -44,6 +45,9 @@ from renderers.raytrace.kernel import SPLITS
 
 #: The default target: 45 dB display PSNR per variant (the project's accuracy bar).
 DEFAULT_TARGET_DB = 45.0
+#: Default bound on every pixel's estimated RMS display error in target mode: a
+#: pixel 5 standard deviations out is then 0.05 off.
+DEFAULT_PIXEL_ERROR = 0.01
 #: The pilot's sample density in target mode (refinement decides the total).
 DEFAULT_QUALITY = 0.125
 #: No estimate of display error means anything beyond 80 dB (RMS 1e-4, below the
@@ -69,13 +73,13 @@ def _is_number(value) -> bool:
 class RayBudget:
     """target_db: display PSNR to reach (dB; default 45 unless ``quality`` alone is given);
     quality: samples per square pixel of blurred footprint (fixed mode, or the pilot's density);
-    pixel_error: optional bound on each pixel's estimated RMS display error; max_rays_per_pixel:
+    pixel_error: bound on each pixel's estimated RMS display error (None: none); max_rays_per_pixel:
     the ray cap; seed: sample pattern seed; exact: use ``exact``'s closed forms and control
     variates (False traces every pixel: a reference that shares no closed form with the default)."""
 
     target_db: float | None = None
     quality: float | None = None
-    pixel_error: float | None = None
+    pixel_error: float | None = DEFAULT_PIXEL_ERROR
     max_rays_per_pixel: int = DEFAULT_MAX_RAYS_PER_PIXEL
     seed: int = 0
     exact: bool = True

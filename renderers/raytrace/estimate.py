@@ -24,11 +24,12 @@ variance and its 5x5 neighbourhood's mean (``pooled``): rare events (a
 blurred HDR highlight that a pixel's rays all missed) show in the
 neighbours that met them, and without pooling such pixels starve.
 
-Never zero by accident: where all splits of a pixel agree exactly (every
-ray returned the same colour) while the pixel's footprint holds several
-values, the estimate of each channel is at least the display error of
-missing a part of weight 1 / (n + 2) of the footprint (Laplace's rule of
-succession after n agreeing rays): ``(D(m +- range / (n + 2)) - D(m))^2``,
+Never zero by accident: where all splits of a pixel agree exactly in a
+channel (every ray returned the same value there, typically 0) while the
+pixel's footprint holds several values, the estimate of that channel is at
+least the display error of missing a part of weight 1 / (n + 2) of the
+footprint (Laplace's rule of succession after n agreeing rays):
+``(D(m +- range / (n + 2)) - D(m))^2``,
 with ``range`` the spread of the all-in-focus linear values within the
 footprint (the pixel square dilated by the visible layers' blur: the texels
 within ceil(r) px). Near black at
@@ -55,14 +56,18 @@ _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 @dataclass(frozen=True, eq=False)
 class ErrorEstimate:
     """variance: (H, W, 3) float64 estimated display variance; pooled: the same, each pixel at least
-    its neighbourhood's per-ray variance (``pooled``, for allocating rays); mse: the mean of
-    ``variance``; mse_error: the standard error of ``mse``; floored: pixels where some channel's
-    splits agreed and took the floor."""
+    its neighbourhood's per-ray variance (``pooled``, for allocating rays); sampled: ``pooled``
+    without the never-zero floor (the per-pixel bound is checked on what the rays measured: a
+    floor near black at high gamma can demand more rays than any cap); mse: the mean of
+    ``variance``; mse_error: the standard error of ``mse``; jackknife_mse: the mean before the
+    floor; floored: pixels where some channel's splits agreed and took the floor."""
 
     variance: np.ndarray
     pooled: np.ndarray
+    sampled: np.ndarray
     mse: float
     mse_error: float
+    jackknife_mse: float
     floored: int
 
     @property
@@ -143,8 +148,8 @@ def _jackknife(sums, offset, rays, exponent, variance, value, agreed):
         for col in range(width):
             n = rays[row, col]
             per_split = max(n // SPLITS, 1)
-            same = n >= SPLITS
             for channel in range(3):
+                same = n >= SPLITS
                 total = 0.0
                 for split in range(SPLITS):
                     total += sums[row, col, split, channel]
@@ -165,7 +170,7 @@ def _jackknife(sums, offset, rays, exponent, variance, value, agreed):
                 for split in range(SPLITS):
                     spread += (leave_one_out[split] - mean) ** 2
                 variance[row, col, channel] = (SPLITS - 1) / SPLITS * spread
-            agreed[row, col] = same
+                agreed[row, col, channel] = same
 
 
 def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma: float,
@@ -174,18 +179,23 @@ def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma
     height, width = rays.shape
     variance = np.zeros((height, width, 3), np.float64)
     value = np.zeros((height, width, 3), np.float64)
-    agreed = np.zeros((height, width), np.bool_)
+    agreed = np.zeros((height, width, 3), np.bool_)
     _jackknife(sums, offset, rays, 1.0 / gamma, variance, value, agreed)
-    # All splits equal in every channel: every ray most likely returned the same colour.
+    jackknife_mse = float(variance.mean())
+    sampled_only = pooled(variance, rays)
+    # All splits equal in a channel: every ray most likely returned the same value there.
     if agreed.any():
-        spread_range = footprint_range(composite_linear, visible_blur, agreed)[agreed]
-        missed = spread_range / (rays[agreed].astype(np.float64)[:, None] + 2.0)
+        pixels = agreed.any(axis=2)
+        spread_range = footprint_range(composite_linear, visible_blur, pixels)[agreed]
+        missed = spread_range / (np.broadcast_to(rays[..., None], agreed.shape)[agreed].astype(np.float64) + 2.0)
         centre = value[agreed]
         shown = to_display_signed(centre, gamma)
         floor = np.maximum(np.square(to_display_signed(centre + missed, gamma) - shown),
                            np.square(shown - to_display_signed(centre - missed, gamma)))
         variance[agreed] = np.maximum(variance[agreed], floor)
     mse = float(variance.mean())
-    mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(variance).sum())) / variance.size
-    return ErrorEstimate(variance=variance, pooled=pooled(variance, rays), mse=mse, mse_error=mse_error,
-                         floored=int(agreed.sum()))
+    # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
+    measured = np.where(agreed, 0.0, variance)
+    mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(measured).sum())) / variance.size
+    return ErrorEstimate(variance=variance, pooled=pooled(variance, rays), sampled=sampled_only, mse=mse,
+                         mse_error=mse_error, jackknife_mse=jackknife_mse, floored=int(agreed.any(axis=2).sum()))

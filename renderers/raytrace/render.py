@@ -26,7 +26,7 @@ from renderers.raytrace.refine import refined_samples, target_samples
 from renderers.scene import Lens, Scene
 
 #: Target mode: refinement rounds after the pilot, at most.
-MAX_ROUNDS = 8
+MAX_ROUNDS = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,7 +51,9 @@ def _psnr(mse: float) -> float | None:
 def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
     if estimate.mse + 2.0 * estimate.mse_error > budget.target_mse:
         return False
-    return budget.pixel_error is None or float(estimate.variance.max(initial=0.0)) <= budget.pixel_error ** 2
+    # The per-pixel bound is checked on the pooled variance: a single pixel's 3-degree-of-freedom
+    # jackknife is too noisy to bound its own tail.
+    return budget.pixel_error is None or float(estimate.sampled.max(initial=0.0)) <= budget.pixel_error ** 2
 
 
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
@@ -97,7 +99,8 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
-            total = target_samples(estimate.pooled, rays, budget.target_mse, budget.pixel_error, cap)
+            total = target_samples(estimate.pooled, rays, budget.target_mse, budget.pixel_error, cap,
+                                   estimate.sampled)
             if np.array_equal(total, rays):
                 break  # every pixel that wants more is at the cap
             estimate = trace(total)
@@ -119,6 +122,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                    "estimated_db": _psnr(estimate.mse),
                    "estimated_db_lower": _psnr(estimate.mse + 2.0 * estimate.mse_error),
                    "pooled_db": _psnr(float(estimate.pooled.mean())),
+                   "jackknife_db": _psnr(estimate.jackknife_mse),
                    "met": _met(estimate, budget) if budget.targeted else None,
                    "rays": total_rays, "rounds": len(history) - 1, "history": history,
                    "max_rays_per_pixel": cap, "pixels_at_cap": at_cap,
