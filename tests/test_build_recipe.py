@@ -117,5 +117,6 @@ def test_the_default_recipe_renders_to_the_library_default_target():
     budget = render.budget(seed=5)
     assert render.target_db == DEFAULT_TARGET_DB == RayBudget().target_db == budget.target_db
     assert render.quality == DEFAULT_QUALITY == budget.pilot_quality == RayBudget().pilot_quality
+    assert render.pixel_error == budget.pixel_error == RayBudget().pixel_error
     # target_db = 0 is the fixed budget of render.quality.
     assert load_recipe("default", ["render.target_db=0"]).render.budget(seed=5).target_db is None

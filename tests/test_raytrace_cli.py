@@ -40,6 +40,11 @@ def test_render_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys):
     assert "--K and --focus" in capsys.readouterr().err
     assert main(["render", str(path), "--out", str(out), "--K", "5", "--focus", "0.5", "--quality", "-1"]) == 2
     assert "quality" in capsys.readouterr().err
+    # Issue 12: a quality that used to wrap int32 ray counts (black image, exit 0) is refused.
+    for flag, value in (("--quality", "1e12"), ("--target", "500")):
+        assert main(["render", str(path), "--out", str(out), "--K", "5", "--focus", "0.5", flag, value]) == 2
+        error = capsys.readouterr().err
+        assert error.count("\n") == 1 and flag.strip("-") in error
     assert main(["render", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
     assert main(["render", str(path), "--out", str(tmp_path / "bokeh.png"), "--K", "5", "--focus", "0.5"]) == 2
     assert not list(tmp_path.glob("bokeh*"))

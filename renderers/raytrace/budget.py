@@ -5,7 +5,7 @@ Target mode (the default, ``RayBudget()`` = 45 dB). ``target_db`` is a PSNR
 lens' own gamma, i.e. a target mean squared display error
 ``M = 10 ** (-target_db / 10)`` over pixels and channels; ``pixel_error``
 optionally bounds every pixel's estimated RMS display error (max over RGB)
-as well (default 0.01: no pixel estimated more than 0.05 / 5 off). The
+as well (default 0.02: no pixel estimated more than 0.05 / 2.5 off). The
 renderer traces a pilot, then rounds of variance-driven
 refinement (``refine``) until the estimate (``estimate``) says the target is
 met or ``max_rays_per_pixel`` stops it; the result reports which.
@@ -46,8 +46,9 @@ from renderers.raytrace.kernel import SPLITS
 #: The default target: 45 dB display PSNR per variant (the project's accuracy bar).
 DEFAULT_TARGET_DB = 45.0
 #: Default bound on every pixel's estimated RMS display error in target mode: a
-#: pixel 5 standard deviations out is then 0.05 off.
-DEFAULT_PIXEL_ERROR = 0.01
+#: pixel 2.5 standard deviations out is then 0.05 off (the near-focus plane of
+#: datagen bench raytrace then has no pixel above 0.05).
+DEFAULT_PIXEL_ERROR = 0.02
 #: The pilot's sample density in target mode (refinement decides the total).
 DEFAULT_QUALITY = 0.125
 #: No estimate of display error means anything beyond 80 dB (RMS 1e-4, below the
