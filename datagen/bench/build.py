@@ -56,7 +56,7 @@ class VariantCheck:
     blades: int
     max_abs_defocus: float
     arnet_scale: float
-    iunet_steps: int
+    iunet_steps: int      # ceil(log2 s): the loader's IUNet steps, 0 at s = 1
     rays_per_pixel: float
     estimated_db: float | None
     measured_db: float | None = None
@@ -112,7 +112,7 @@ class BuildResult:
             lines.append(
                 f"- {len(checks)} variants: max|S| {blur.min():.1f}-{blur.max():.1f} px (median "
                 f"{np.median(blur):.1f}); {np.mean(blur > 10.0):.0%} at max|S| > 10 px (ARNet scale s > 1); "
-                "IUNet steps " + ", ".join(f"{k}: {np.mean(steps == k):.0%}" for k in sorted(set(steps.tolist())))
+                "IUNet steps (ceil(log2 s), datagen.dataset.targets) " + ", ".join(f"{k}: {np.mean(steps == k):.0%}" for k in sorted(set(steps.tolist())))
                 + f"; rays per pixel per variant: mean {rays.mean():.0f}, max {rays.max():.0f}.")
         measured = [c for c in checks if c.measured_db is not None]
         if measured:
@@ -183,7 +183,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
                 checks.append(VariantCheck(
                     scene=index, variant=number, gamma=variant["lens"]["gamma"], K=variant["lens"]["K"],
                     blades=variant["lens"]["aperture"]["blades"], max_abs_defocus=variant["max_abs_defocus"],
-                    arnet_scale=scale, iunet_steps=len(iunet_ratios(scale)) + 1,
+                    arnet_scale=scale, iunet_steps=len(iunet_ratios(scale)),
                     rays_per_pixel=stats["samples_per_pixel"]["mean"],
                     estimated_db=stats["target"]["estimated_db"]))
         if args.reference_factor > 0:
