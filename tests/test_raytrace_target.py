@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from datagen.bench.metrics import display_clipped, psnr_display
+from datagen.metrics import display_clipped, psnr_display
 from datagen.bench.raytrace import NEAR_FOCUS_REFERENCE_QUALITY, calibration_scenes, near_focus_plane
 from renderers.aperture import aperture_corners
 from renderers.raytrace import RayBudget, render

@@ -211,7 +211,7 @@ def _check_against_references(job, args, checks, target, progress):
     from dataclasses import replace
     from pathlib import Path
 
-    from datagen.bench.metrics import psnr_display
+    from datagen.metrics import psnr_display
     from datagen.dataset.layout import scene_dir, variant_file
     from datagen.io.exr import read_exr
     from datagen.pipeline.recipe import sampler_config
