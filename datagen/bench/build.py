@@ -215,7 +215,7 @@ def _check_against_references(job, args, checks, target, progress):
     from datagen.dataset.layout import scene_dir, variant_file
     from datagen.io.exr import read_exr
     from datagen.pipeline.recipe import sampler_config
-    from datagen.pipeline.scene_job import _library
+    from datagen.pipeline.scene_job import recipe_library
     from datagen.pipeline.variants import draw_variants
     from datagen.sampler import sample_scene
     from datagen.seeds import scene_int_seed, scene_rng
@@ -224,7 +224,7 @@ def _check_against_references(job, args, checks, target, progress):
     recipe = job.recipe
     checked = []
     for index in range(args.scenes):
-        sampled = sample_scene(sampler_config(recipe), job.seed, index, _library())
+        sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
         disparity = sampled.composite.disparity.astype("float32")
         lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
         for number, lens in enumerate(lenses):
