@@ -27,9 +27,12 @@ RendererName = Literal["raytrace", "mpib", "grid-fair", "mitsuba"]
 
 @dataclass(frozen=True)
 class RenderOptions:
-    """Each renderer's budget knob. quality: ray tracer (None: its DEFAULT_QUALITY); seed: ray tracer
-    and Mitsuba; spp: Mitsuba samples per pixel; samples_per_side: the grid methods' N x N grid."""
+    """Each renderer's budget knob. target_db: the ray tracer's display PSNR target (None: a fixed
+    budget of ``quality``, or the tracer's default target if ``quality`` is None too); quality: the
+    tracer's sample density; seed: ray tracer and Mitsuba; spp: Mitsuba samples per pixel;
+    samples_per_side: the grid methods' N x N grid."""
 
+    target_db: float | None = None
     quality: float | None = None
     seed: int = 0
     spp: int = 1024
@@ -48,9 +51,9 @@ class RenderOutput:
 
 def raytrace_budget(options: RenderOptions):
     """The ray tracer's RayBudget for these options (raises InvalidInput, one line, on bad values)."""
-    from renderers.raytrace import DEFAULT_QUALITY, RayBudget
+    from renderers.raytrace import RayBudget
 
-    return RayBudget(quality=DEFAULT_QUALITY if options.quality is None else options.quality, seed=options.seed)
+    return RayBudget(target_db=options.target_db, quality=options.quality, seed=options.seed)
 
 
 def render_raytrace(scene, lens, options: RenderOptions) -> RenderOutput:
@@ -60,7 +63,12 @@ def render_raytrace(scene, lens, options: RenderOptions) -> RenderOutput:
     return RenderOutput({"bokeh": result.linear, "alpha": result.alpha, "error_estimate": result.error_estimate},
                         {"plan": result.plan.to_dict(), "stats": result.stats},
                         f"{result.stats['seconds']['total']:.2f} s, "
-                        f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel")
+                        f"{result.stats['samples_per_pixel']['mean']:.1f} rays/pixel, " + _estimated(result.stats))
+
+
+def _estimated(stats) -> str:
+    estimated = stats["target"]["estimated_db"]
+    return "no estimated error (exact)" if estimated is None else f"estimated {estimated:.1f} dB"
 
 
 def _grid_method(render_function, name: str):

@@ -1,7 +1,8 @@
 """Render a scene file: linear EXR (bokeh RGB, alpha, error estimate) plus a display PNG.
 
-    datagen render SCENE.json --renderer raytrace|mpib|grid-fair|mitsuba --out bokeh.exr [--quality Q]
-                   [--spp N] [--grid-size N] [--K K] [--focus D_F] [--gamma G] [--blades N] [--rotation PHI]
+    datagen render SCENE.json --renderer raytrace|mpib|grid-fair|mitsuba --out bokeh.exr [--target DB]
+                   [--quality Q] [--spp N] [--grid-size N] [--K K] [--focus D_F] [--gamma G] [--blades N]
+                   [--rotation PHI]
 
 The lens comes from the scene file; flags override its fields (a file with no
 lens needs at least --K and --focus). The EXR holds linear HDR light
@@ -26,13 +27,17 @@ HELP = "render a scene file with a chosen renderer to linear EXR + display PNG"
 
 def add_arguments(parser):
     from datagen.render_adapters import RENDERERS
-    from renderers.raytrace import DEFAULT_QUALITY
+    from renderers.raytrace import DEFAULT_QUALITY, DEFAULT_TARGET_DB, MAX_QUALITY, MAX_TARGET_DB
     parser.add_argument("scene", type=Path, help="scene JSON (docs/scene-format.md)")
     parser.add_argument("--out", type=Path, required=True, help="output .exr; the PNG goes beside it")
     parser.add_argument("--renderer", choices=sorted(RENDERERS), default="raytrace")
+    parser.add_argument("--target", type=float, default=DEFAULT_TARGET_DB,
+                        help=f"ray tracer: display PSNR (dB, at the lens gamma) to trace to, at most "
+                             f"{MAX_TARGET_DB:g}; 0 = a fixed budget of --quality (default {DEFAULT_TARGET_DB:g})")
     parser.add_argument("--quality", type=float, default=DEFAULT_QUALITY,
-                        help=f"ray tracer: pilot rays per square pixel of blurred footprint; the error-driven "
-                             f"second pass adds twice as many (default {DEFAULT_QUALITY})")
+                        help=f"ray tracer: pilot rays per square pixel of blurred footprint, at most "
+                             f"{MAX_QUALITY:g}; with --target 0 the fixed budget (the error-driven second "
+                             f"pass adds twice as many) (default {DEFAULT_QUALITY})")
     parser.add_argument("--seed", type=int, default=0, help="sample seed (ray tracer, mitsuba)")
     parser.add_argument("--spp", type=int, default=1024, help="mitsuba: samples per pixel")
     parser.add_argument("--grid-size", type=int, default=51,
@@ -69,7 +74,8 @@ def run(args) -> int:
     scene, file_lens = load_scene(args.scene)
     lens = _lens(file_lens, args)
     scene.validate_for(lens)
-    options = RenderOptions(quality=args.quality, seed=args.seed, spp=args.spp, samples_per_side=args.grid_size)
+    options = RenderOptions(target_db=args.target or None, quality=args.quality, seed=args.seed, spp=args.spp,
+                            samples_per_side=args.grid_size)
     check_options(args.renderer, lens, options)
     make_output_folder(args.out.parent)
     output = RENDERERS[args.renderer](scene, lens, options)

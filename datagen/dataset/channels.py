@@ -114,10 +114,10 @@ ERROR_MAP = Channel(
     "error_map", 1, "HALF", "none", "fraction", "variant",
     "Alg. 1's target error map E*, [0, 1] (1 = the classical render is wrong there)")
 BOKEH_NOISE = Channel(
-    "bokeh_noise", 1, "HALF", "linear", "relative radiance", "variant",
-    "the ray tracer's per-pixel error estimate of `bokeh_linear` (RGB mean of |half A - half B| / "
-    "rays), >= 0 and unbounded: in the units of `bokeh_linear`, so it exceeds 1 near bright "
-    "highlights")
+    "bokeh_noise", 1, "HALF", "display", "display value", "variant",
+    "the ray tracer's per-pixel estimated RMS error of the display image "
+    "`clip(bokeh_linear ** (1 / gamma), 0, 1)` (root of the RGB mean variance, from its "
+    "independent sample splits); >= 0, 0 where the pixel is computed exactly")
 
 #: Every channel, in storage order: per scene first, then per variant.
 CHANNELS = (AIF_LINEAR, DISPARITY, LAYER_ID, COVERAGE, DISPARITY_CORRUPTED,
