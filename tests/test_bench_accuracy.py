@@ -14,8 +14,8 @@ from datagen.cli import main
 from renderers.baselines import render_grid_fair
 from renderers.scene import Layer, Lens, Scene
 
-LOW, HIGH = 0.25, 4.0
-TINY = AccuracyConfig(size=40, scenes=2, quality_factors=(LOW, HIGH), reference_factor=16.0,
+LOW, HIGH = 25.0, 40.0
+TINY = AccuracyConfig(size=40, scenes=2, targets=(LOW, HIGH), reference_factor=256.0,
                       reference_psnr=0.0, grid_sizes=(5, 21), grid_seconds_limit=1e9, mitsuba_spp=())
 
 
@@ -129,7 +129,7 @@ def test_cli_refuses_a_scene_count_outside_the_ladder(capsys):
 
 def test_cli_writes_the_report_where_told(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    args = ["bench", "accuracy", "--size", "24", "--scenes", "1", "--quality-factors", "0.5,2",
+    args = ["bench", "accuracy", "--size", "24", "--scenes", "1", "--targets", "30,40",
             "--reference-factor", "4", "--reference-psnr", "0", "--grid-sizes", "3,5", "--no-mitsuba"]
     assert main(args) == 0
     text = (tmp_path / "accuracy.md").read_text()

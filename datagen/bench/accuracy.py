@@ -11,7 +11,9 @@ circular aperture; a medium blur over HDR highlights; and K = 60 with large
 foregrounds over highlights and a 6-blade aperture. ``--scenes N`` takes the
 first N.
 
-Reference. Our ray tracer (``renderers.raytrace``) with its own seed, from
+Reference. Our ray tracer (``renderers.raytrace``) at a fixed budget with
+its own seed and without its closed forms (``RayBudget(exact=False)``: every
+pixel traced, so the reference shares no shortcut with what it judges), from
 ``reference_factor x DEFAULT_QUALITY`` doubled until its own noise estimate
 implies ``reference_psnr`` (``converged_reference``); that estimate is
 reported (``ReferenceInfo``).
@@ -21,7 +23,9 @@ process's CPU time (all threads) after a warm-up call on the same scene
 (numba / Dr.Jit compilation is outside the clock; Mitsuba's per-scene
 export is inside it, as a user pays it):
 
-* ``ours``: the ray tracer at ``quality_factors x DEFAULT_QUALITY``.
+* ``ours``: the ray tracer asked for each display PSNR of ``targets``
+  (``RayBudget(target_db=...)``, the way the build renders), so its time to
+  a measured PSNR includes its own rounds and stopping rule.
 * ``grid-fair``: MPIB's fixed-grid method written for speed
   (``renderers.baselines.grid_fair``), the speed baseline, at
   ``grid_sizes`` points per side. A grid predicted (from the previous size's
@@ -90,7 +94,8 @@ SCENE_LADDER = (
 @dataclass(frozen=True)
 class AccuracyConfig:
     """size: frame px (square); scenes: how many of ``SCENE_LADDER``;
-    quality_factors, reference_factor: x ``DEFAULT_QUALITY`` (the reference's starting point);
+    targets: the display PSNRs (dB) ours is asked for; reference_factor: x ``DEFAULT_QUALITY``,
+    the reference's starting quality;
     reference_psnr, reference_seconds_limit: when the reference's doubling stops (``converged_reference``);
     grid_sizes: grid-fair's points per side (MPIB's grid, end points included);
     grid_seconds_limit: predicted wall seconds above which a grid renders a band of rows;
@@ -98,7 +103,7 @@ class AccuracyConfig:
 
     size: int = 512
     scenes: int = 3
-    quality_factors: tuple[float, ...] = (0.0625, 0.125, 0.25, 0.5, 1.0, 2.0)
+    targets: tuple[float, ...] = (36.0, 40.0, 45.0, 50.0)
     reference_factor: float = 8.0
     grid_sizes: tuple[int, ...] = (3, 5, 7, 9, 11, 15, 21, 31, 51)
     reference_psnr: float = 60.0
@@ -124,8 +129,8 @@ class BenchmarkScene:
 class ReferenceInfo:
     """The converged reference: its quality, rays per pixel, seconds and own noise estimate.
 
-    error_estimate_rms: the tracer's per-pixel estimate (linear RGB mean), RMS over the frame.
-    estimated_psnr: that estimate carried through the display transform (PSNR it implies, dB).
+    error_estimate_rms: the tracer's per-pixel RMS display error estimate, RMS over the frame.
+    estimated_psnr: the PSNR that estimate implies (dB).
     """
 
     quality: float
@@ -143,7 +148,8 @@ class Measurement:
     seconds, cpu_seconds: wall clock, and CPU time of the process over all its threads.
     samples_per_pixel: rays per pixel (mean for ours; grid points inside the aperture).
     extrapolated: both times scaled up from a band of ``rows_rendered`` rows.
-    phases: the ray tracer's own seconds per phase (plan, pilot, refine), ours only.
+    phases: the ray tracer's own seconds per phase (plan, trace, estimate), ours only.
+    estimated_db: the PSNR the tracer's own error estimate implies, ours only.
     """
 
     scene: str
@@ -157,6 +163,7 @@ class Measurement:
     extrapolated: bool = False
     rows_rendered: int | None = None
     phases: dict | None = None
+    estimated_db: float | None = None
 
 
 @dataclass(frozen=True)
@@ -200,7 +207,7 @@ def ladder_scene(spec: LadderScene, size: int, library) -> BenchmarkScene:
     return BenchmarkScene(spec, sampled.scene, lens, sampled.composite.linear, disparity, families)
 
 
-def _factors(text: str) -> tuple[float, ...]:
+def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(item) for item in text.split(","))
 
 
@@ -218,9 +225,9 @@ def add_arguments(parser):
     parser.add_argument("--size", type=int, default=defaults.size, help=f"frame width = height, px (default {defaults.size})")
     parser.add_argument("--scenes", type=int, default=defaults.scenes,
                         help=f"how many scenes of the easy-to-hard ladder (1-{len(SCENE_LADDER)})")
-    parser.add_argument("--quality-factors", type=_factors, default=defaults.quality_factors,
-                        help="ray-tracer ladder, comma-separated multiples of DEFAULT_QUALITY "
-                             f"(default {joined(defaults.quality_factors)})")
+    parser.add_argument("--targets", type=_floats, default=defaults.targets,
+                        help="ray-tracer ladder, comma-separated display PSNR targets in dB "
+                             f"(default {joined(defaults.targets)})")
     parser.add_argument("--reference-factor", type=float, default=defaults.reference_factor,
                         help="the reference's starting quality, a multiple of DEFAULT_QUALITY "
                              f"(default {defaults.reference_factor:g})")
@@ -248,15 +255,15 @@ def config_from_args(args) -> AccuracyConfig:
         raise UserError(f"--scenes {args.scenes}: choose 1 to {len(SCENE_LADDER)} scenes of the ladder")
     if args.size < 16:
         raise UserError(f"--size {args.size}: use at least 16 px (SSIM needs a 7x7 window and grid bands 16 rows)")
-    if not args.quality_factors or min(args.quality_factors) <= 0 \
-            or max(args.quality_factors) >= args.reference_factor:
-        raise UserError("--quality-factors must be > 0 and below --reference-factor "
-                        f"({args.reference_factor:g}), or the reference is no reference")
+    from renderers.raytrace import MAX_TARGET_DB
+
+    if not args.targets or min(args.targets) <= 0 or max(args.targets) > MAX_TARGET_DB:
+        raise UserError(f"--targets {joined(args.targets)}: give display PSNRs in (0, {MAX_TARGET_DB:g}] dB")
     if not args.grid_sizes or min(args.grid_sizes) < 3:
         raise UserError(f"--grid-sizes {args.grid_sizes}: give one or more sizes >= 3 "
                         "(MPIB's grid spans [-1, 1] with its end points)")
     config = AccuracyConfig(
-        size=args.size, scenes=args.scenes, quality_factors=tuple(args.quality_factors),
+        size=args.size, scenes=args.scenes, targets=tuple(args.targets),
         reference_factor=args.reference_factor, grid_sizes=tuple(args.grid_sizes),
         reference_psnr=args.reference_psnr, reference_seconds_limit=args.reference_seconds_limit,
         grid_seconds_limit=args.grid_seconds_limit, mitsuba_spp=() if args.no_mitsuba else tuple(args.mitsuba_spp),
@@ -273,7 +280,7 @@ def config_from_args(args) -> AccuracyConfig:
 def command_line(config: AccuracyConfig) -> str:
     """The command with every setting spelt out, for the report's first line."""
     return (f"datagen bench accuracy --size {config.size} --scenes {config.scenes} "
-            f"--quality-factors {joined(config.quality_factors)} --reference-factor {config.reference_factor:g} "
+            f"--targets {joined(config.targets)} --reference-factor {config.reference_factor:g} "
             f"--reference-psnr {config.reference_psnr:g} --reference-seconds-limit {config.reference_seconds_limit:g} "
             f"--grid-sizes {joined(config.grid_sizes)} --grid-seconds-limit {config.grid_seconds_limit:g} "
             + (f"--mitsuba-spp {joined(config.mitsuba_spp)}" if config.mitsuba_spp else "--no-mitsuba"))
@@ -322,11 +329,11 @@ def run_accuracy(config: AccuracyConfig, progress=lambda line: None) -> list[Sce
 
 
 def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> SceneResult:
-    from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render
+    from renderers.raytrace import RayBudget, render
 
     scene, lens = bench.scene, bench.lens
     edges = depth_edge_region(bench.disparity, lens.signed_defocus(bench.disparity))
-    render(scene, lens, RayBudget(quality=DEFAULT_QUALITY / 64))  # compile outside the clock
+    render(scene, lens, RayBudget(target_db=10.0))  # compile outside the clock
     reference, reference_info = converged_reference(scene, lens, config)
     progress(f"{bench.spec.name}: reference {reference_info}")
     truth = display_clipped(reference.linear, lens.gamma)
@@ -338,19 +345,19 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
 
     measurements, error_maps = [], {}
     timer = Timer()
-    factors = sorted(config.quality_factors)
+    targets = sorted(config.targets)
     # The cheapest, middle and dearest rungs keep their error maps for the report.
-    mapped = {factors[0], factors[len(factors) // 2], factors[-1]}
-    for factor in factors:
+    mapped = {targets[0], targets[len(targets) // 2], targets[-1]}
+    for target in targets:
         with timer:
-            result = render(scene, lens, RayBudget(quality=factor * DEFAULT_QUALITY, seed=config.seed))
+            result = render(scene, lens, RayBudget(target_db=target, seed=config.seed))
         shown = display_clipped(result.linear, lens.gamma)
-        label = f"quality {factor * DEFAULT_QUALITY:g}"
+        label = f"target {target:g} dB"
         measurements.append(record(Measurement(
-            bench.spec.name, "ours", factor * DEFAULT_QUALITY, label, timer.wall, timer.cpu,
+            bench.spec.name, "ours", target, label, timer.wall, timer.cpu,
             result.stats["samples_per_pixel"]["mean"], error_metrics(shown, truth, edges),
-            phases=result.stats["seconds"])))
-        if factor in mapped:
+            phases=result.stats["seconds"], estimated_db=result.stats["target"]["estimated_db"])))
+        if target in mapped:
             error_maps[label] = np.abs(shown - truth).max(axis=2)
     measurements += [record(m) for m in measure_grid(bench, truth, edges, config)]
     if config.mitsuba_spp and lens.aperture.is_circle:
@@ -388,21 +395,20 @@ def converged_reference(scene, lens, config: AccuracyConfig):
     quality = config.reference_factor * DEFAULT_QUALITY
     while True:
         clock = time.perf_counter()
-        reference = render(scene, lens, RayBudget(quality=quality, seed=config.seed + 1_000_003))
+        reference = render(scene, lens, RayBudget(quality=quality, seed=config.seed + 1_000_003, exact=False))
         info = ReferenceInfo(
             quality=quality, samples_per_pixel=reference.stats["samples_per_pixel"]["mean"],
             seconds=time.perf_counter() - clock,
             error_estimate_rms=reference.stats["error_estimate"]["rms"],
-            estimated_psnr=_estimated_psnr(reference.linear, reference.error_estimate, lens.gamma))
+            estimated_psnr=_estimated_psnr(reference.error_estimate))
         if info.estimated_psnr >= config.reference_psnr or info.seconds >= config.reference_seconds_limit:
             return reference, info
         quality *= 2
 
 
-def _estimated_psnr(linear, error_estimate, gamma) -> float:
-    """PSNR (dB) implied by the tracer's own per-pixel error estimate, on the clipped display image."""
-    upper = display_clipped(linear + error_estimate[..., None], gamma)
-    return psnr_from_mse(float(np.mean((upper - display_clipped(linear, gamma)) ** 2)))
+def _estimated_psnr(error_estimate) -> float:
+    """PSNR (dB) implied by the tracer's own per-pixel RMS display error estimate."""
+    return psnr_from_mse(float(np.mean(np.square(error_estimate, dtype=np.float64))))
 
 
 def measure_grid(bench: BenchmarkScene, truth, edges, config: AccuracyConfig):

@@ -108,16 +108,6 @@ def compare(result, method: str, clock: str = "wall") -> Comparison | None:
     return Comparison(at_db, ours, other, ratio, qualifier)
 
 
-def cheapest_quality_reaching(results, target: float = TARGET_DB) -> float | None:
-    """The smallest ray-tracer quality of the ladder that reaches ``target`` on every scene."""
-    qualities = sorted({m.budget for r in results for m in r.measurements if m.method == "ours"})
-    for quality in qualities:
-        if all(m.errors.psnr >= target for r in results for m in r.measurements
-               if m.method == "ours" and m.budget == quality):
-            return quality
-    return None
-
-
 def write_report(results, out_dir: Path, command: str, machine: str, load_averages: tuple[float, float]) -> Path:
     """Write the plots into ``out_dir`` and the report beside it as ``<out_dir>.md``; return its path.
 
@@ -134,8 +124,6 @@ def write_report(results, out_dir: Path, command: str, machine: str, load_averag
 
 def report_markdown(results, plots_dir: str, command: str, machine: str,
                     load_averages: tuple[float, float]) -> str:
-    from renderers.raytrace import DEFAULT_QUALITY
-
     size = results[0].bench.scene.width
     parts = [
         "# Accuracy against time",
@@ -173,8 +161,8 @@ def report_markdown(results, plots_dir: str, command: str, machine: str,
                         "Mitsuba / ours (wall)", "Alg. 2 wall s", "Alg. 2 PSNR: all / edges / smooth (dB)"],
                        [_summary_row(r) for r in results]),
         conclusion(results),
-        "## The default quality",
-        default_quality_text(results, DEFAULT_QUALITY),
+        "## The default target",
+        default_target_text(results),
         f"![error against time]({plots_dir}/error_vs_time.png)",
         f"Error maps, scene '{results[-1].bench.spec.name}': the reference, then |display error| "
         f"(max over RGB, colour scale 0 to {ERROR_MAP_VMAX}) of ours at three budgets and of Alg. 2.",
@@ -207,30 +195,27 @@ def conclusion(results) -> str:
     return "**Conclusion.** " + " ".join(s for s in sentences if s)
 
 
-def default_quality_text(results, default_quality: float) -> str:
-    """Why the build's quality sits where it does, from the ladder of our tracer."""
+def default_target_text(results) -> str:
+    """What the build's default target gives, measured, and how ours' error falls with its time."""
     from datagen.pipeline.recipe import load_recipe
 
-    build_quality = load_recipe("default").render.quality
-    cheapest = cheapest_quality_reaching(results)
-    gains = []
+    target = load_recipe("default").render.target_db
+    gains, asked = [], []
     for result in results:
         rows = sorted((m for m in result.measurements if m.method == "ours"), key=lambda m: m.budget)
-        steps = [f"{(b.errors.psnr - a.errors.psnr) / math.log2(b.seconds / a.seconds):.1f}"
-                 if b.seconds > a.seconds else "-" for a, b in zip(rows, rows[1:])]
+        steps = [f"{(b.errors.psnr - a.errors.psnr) / math.log2(b.cpu_seconds / a.cpu_seconds):.1f}"
+                 if b.cpu_seconds > a.cpu_seconds else "-" for a, b in zip(rows, rows[1:])]
         gains.append(f"'{result.bench.spec.name}': " + ", ".join(steps))
-    reached = ("no quality of the ladder reaches it on every scene" if cheapest is None else
-               f"the cheapest quality of the ladder that reaches it on every scene is {cheapest:g}")
-    verdict = ("" if cheapest is None else
-               f" The build's default, quality {build_quality:g}, is "
-               + ("that point." if math.isclose(build_quality, cheapest) else
-                  f"{build_quality / cheapest:g}x that point."))
-    return (f"Monte Carlo noise falls 3 dB per doubling of rays, so once the fixed costs are paid the "
-            f"curve of a Monte Carlo tracer tends to a line of 3 dB per doubling of time, and bends "
-            f"down where it meets the reference's own noise. Measured, dB gained per doubling of wall "
-            f"time between consecutive rungs (cheapest first): {'; '.join(gains)}. The knee that "
-            f"matters to a user is the {TARGET_DB:g} dB target: {reached}.{verdict} (The tracer's "
-            f"library default, `DEFAULT_QUALITY`, is {default_quality:g}.)")
+        asked += [f"'{result.bench.spec.name}' asked {m.budget:g} dB, estimated {_db(m.estimated_db)} dB, "
+                  f"measured {m.errors.psnr:.1f} dB" for m in rows]
+    default = [m for r in results for m in r.measurements if m.method == "ours" and m.budget == target]
+    verdict = ("" if not default else
+               f" At the build's default target, {target:g} dB (`render.target_db`), the measured PSNR is at or "
+               f"above it on {sum(m.errors.psnr >= target for m in default)} of {len(default)} scenes.")
+    return ("Each rung asks the tracer for a display PSNR; it traces in rounds until its own estimate says "
+            "the target is met. Against the independent reference: " + "; ".join(asked) + "." + verdict
+            + " Monte Carlo noise falls 3 dB per doubling of rays; measured, dB gained per doubling of CPU "
+            f"time between consecutive rungs: {'; '.join(gains)}.")
 
 
 def _versus(result, method: str) -> str:
@@ -253,7 +238,7 @@ def _dominant_cost(result, ours_seconds: float) -> str:
     ours = min((m for m in result.measurements if m.method == "ours"),
                key=lambda m: abs(math.log(m.seconds / ours_seconds)))
     phases = ours.phases
-    traced = phases["trace_pilot"] + phases["trace_refine"]
+    traced = phases["trace"]
     pixels = result.bench.scene.width * result.bench.scene.height
     text = (f"Near that point ({ours.label}, {ours.samples_per_pixel:.0f} rays/px) ours spends "
             f"{100 * traced / phases['total']:.0f}% of its time tracing rays, "
