@@ -247,6 +247,18 @@ class Scene:
                     f"exceeds {MAX_PLANE_SLOPE_BLUR}; the ray-plane solve degenerates. "
                     "Reduce K or the plane's slope")
 
+    def frame_padding(self) -> int | None:
+        """Pixels by which the widest layer extends past every edge of the frame.
+
+        Blur pulls in light from up to the blur radius outside the frame, so a
+        lens whose ``max_blur_radius`` exceeds this darkens the border. None
+        when no layer covers the whole frame (nothing was padded).
+        """
+        paddings = [min(-x0, -y0, x1 - self.width, y1 - self.height)
+                    for x0, y0, x1, y1 in (layer.bounds for layer in self.layers)]
+        padding = max(paddings, default=-1)
+        return padding if padding >= 0 else None
+
     def max_blur_radius(self, lens: Lens) -> float:
         """Largest |S| over all layers' grids (pixels)."""
         radius = 0.0

@@ -1,9 +1,13 @@
 """Build a dataset: N scenes, each with its variants, as EXR stacks with JSON sidecars.
 
-Resumable: rerunning the same command skips finished scenes (a scene is
-finished once its sidecar scene.json is in) and completes the rest. The same
+Resumable: rerunning the same command skips finished scenes and completes
+the rest. A scene is finished when its files match its sidecar scene.json
+(each file's size, and its sha256 unless --skip-checksums); a truncated,
+corrupted or deleted file makes the rerun rebuild its scene. The same
 --seed and recipe give byte-identical data files whatever --workers is.
-A folder that holds another seed or recipe is refused.
+A folder that holds another seed or recipe is refused; one whose
+dataset.json was lost is resumed with --adopt. One build writes into a
+folder at a time (a lock file; a second build is refused, naming the first).
 
 Real assets (the paper's setting): --backgrounds DIR (RGB photographs) and
 --foregrounds DIR (RGBA matted objects: PNG, TIFF or EXR, straight or
@@ -29,6 +33,7 @@ Examples:
   datagen build --scenes 100 --out data/k40 --set lens.K.high=40 --set lens.K_max=40
   datagen build --scenes 1000 --out data/real --backgrounds photos/ --foregrounds mattes/
   datagen build --scenes 100000 --out /shared/train --scheduler tcp://head:8786
+  datagen build --scenes 100000 --out /shared/train --scheduler tls://head:8786
   datagen build --scenes 100000 --out /shared/train --shard 3/16
 """
 from __future__ import annotations
@@ -57,24 +62,36 @@ def add_arguments(parser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a recipe field, dotted key and TOML value (repeatable)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT|local",
-                        help="run on a Dask cluster: an existing scheduler, or 'local' for a "
-                             "LocalCluster of --workers processes (default: a local process pool)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT|tls://HOST:PORT|local",
+                        help="run on a Dask cluster: an existing scheduler (tls:// uses Dask's TLS "
+                             "settings; connecting runs the scheduler's pickled code: see "
+                             "docs/scale-out.md), or 'local' for a LocalCluster of --workers processes "
+                             "(default: a local process pool)")
     parser.add_argument("--shard", metavar="I/N",
                         help="build only index shards I, I+N, I+2N, ...; then datagen merge OUT")
     parser.add_argument("--index-shard-size", type=int, metavar="SCENES", dest="scenes_per_shard",
                         help="scenes per index shard, fixed when the dataset is started (default 10000)")
+    parser.add_argument("--skip-checksums", action="store_true",
+                        help="on resume, trust a finished scene whose files have their recorded sizes "
+                             "without reading them (default: also compare each file's sha256)")
+    parser.add_argument("--adopt", action="store_true",
+                        help="resume a folder whose dataset.json is missing or damaged: rewrite it "
+                             "for this command once the scenes' sidecars and index agree with it")
 
 
 def run(args) -> int:
+    from datagen import limits
+
     if args.scenes < 1:
         raise UserError(f"--scenes {args.scenes}: build at least one scene (--scenes 1 or more)")
+    limits.SCENES.check("--scenes", args.scenes)
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: use at least one worker")
     if args.scenes_per_shard is not None and args.scenes_per_shard < 1:
         raise UserError(f"--index-shard-size {args.scenes_per_shard}: use at least 1 scene per shard")
-    if args.seed < 0:
-        raise UserError(f"--seed {args.seed}: seeds are non-negative integers")
+    limits.WORKERS.check("--workers", args.workers)
+    if not 0 <= args.seed < 2 ** 63:
+        raise UserError(f"--seed {args.seed}: seeds are non-negative integers below 2^63")
     from datagen.pipeline.recipe import load_recipe
     from datagen.pipeline.scene_job import BuildJob
     from datagen.pipeline.shard import Shard
@@ -90,10 +107,12 @@ def run(args) -> int:
     progress = not args.no_progress
     if args.scheduler is None:
         from datagen.pipeline.local import build_local
-        summary = build_local(job, args.scenes, workers=args.workers, progress=progress, shard=shard)
+        summary = build_local(job, args.scenes, workers=args.workers, progress=progress, shard=shard,
+                              checksums=not args.skip_checksums, adopt=args.adopt)
     else:
         from datagen.pipeline.distributed import build_distributed, connect
         with connect(args.scheduler, args.workers) as client:
-            summary = build_distributed(job, args.scenes, client, shard=shard, progress=progress)
+            summary = build_distributed(job, args.scenes, client, shard=shard, progress=progress,
+                                        checksums=not args.skip_checksums, adopt=args.adopt)
     print(summary.format())
     return 1 if summary.failures else 0

@@ -8,6 +8,13 @@ lens needs at least --K and --focus). The EXR holds linear HDR light
 (premultiplied over black); the PNG beside it (same stem) is
 ``renderers.color.to_display(linear, gamma)`` clipped to 8 bits. The ray
 tracer's plan and statistics go into the EXR header as JSON.
+
+Every flag is checked before the output folder is created, against the
+bounds of ``datagen.limits`` too. A lens whose largest blur radius exceeds
+the layers' padding past the frame (the sampler pads by ``--K-max``) is
+refused, since the border would darken; ``--allow-short-padding`` renders it
+anyway with a warning. Layer images outside the scene file's folder are
+refused unless ``--allow-outside-images``.
 """
 from __future__ import annotations
 
@@ -63,6 +70,54 @@ def add_arguments(parser):
     parser.add_argument("--gamma", type=float, help="override lens gamma (display transfer)")
     parser.add_argument("--blades", type=int, help="override aperture blades (0 = circle, >= 3)")
     parser.add_argument("--rotation", type=float, help="override aperture rotation phi (radians)")
+    parser.add_argument("--allow-short-padding", action="store_true",
+                        help="render even when the blur reaches past the layers' padding (a warning "
+                             "instead of an error; the frame's border then darkens)")
+    parser.add_argument("--allow-outside-images", action="store_true",
+                        help="read layer images outside the scene file's folder (absolute paths, ../)")
+
+
+def _check_flags(args) -> None:
+    """The flags' own bounds (``datagen.limits``), before anything is read or written."""
+    from datagen import limits
+
+    if not 0 <= args.seed < 2 ** 63:
+        raise UserError(f"--seed {args.seed}: use an integer in [0, 2^63)")
+    if args.renderer == "raytrace":
+        limits.check_quality("--quality", args.quality)
+    if args.renderer == "grid":
+        if args.grid_size < 1:
+            raise UserError(f"--grid-size {args.grid_size}: use at least 1 (an N x N aperture grid)")
+        limits.GRID_SIZE.check("--grid-size", args.grid_size)
+    if args.renderer == "mitsuba":
+        if args.spp < 1:
+            raise UserError(f"--spp {args.spp}: use at least 1 sample per pixel")
+        limits.SPP.check("--spp", args.spp)
+    if args.K is not None:
+        limits.K.check("--K", args.K)
+    if args.blades is not None:
+        limits.BLADES.check("--blades", args.blades)
+    if args.rotation is not None:
+        limits.ROTATION.check("|--rotation|", abs(args.rotation))
+
+
+def _check_lens(scene, lens, args) -> None:
+    """Rays per pixel within bounds; the blur within the layers' padding (or a warning)."""
+    import sys
+
+    from datagen import limits
+
+    limits.K.check(f"{args.scene}: lens K", lens.K)
+    if args.renderer == "raytrace":
+        limits.check_quality("--quality", args.quality, K_bound=lens.K)
+    padding, blur = scene.frame_padding(), scene.max_blur_radius(lens)
+    if padding is not None and blur > padding + 1e-9:
+        problem = (f"{args.scene}: the largest blur radius, {blur:.3g} px, exceeds the layers' padding "
+                   f"of {padding} px past the frame, so the border would darken")
+        if not args.allow_short_padding:
+            raise UserError(f"{problem}; lower --K, move --focus, resample the scene with a larger "
+                            "--K-max, or pass --allow-short-padding")
+        print(f"datagen: warning: {problem}", file=sys.stderr)
 
 
 def _lens(file_lens, args):
@@ -86,9 +141,11 @@ def run(args) -> int:
 
     if args.out.suffix.lower() != ".exr":
         raise UserError(f"--out {args.out}: the output must be an .exr file (the PNG is written beside it)")
-    scene, file_lens = load_scene(args.scene)
+    _check_flags(args)
+    scene, file_lens = load_scene(args.scene, allow_outside_images=args.allow_outside_images)
     lens = _lens(file_lens, args)
     scene.validate_for(lens)
+    _check_lens(scene, lens, args)
     make_output_folder(args.out.parent)
     channels, info, summary = RENDERERS[args.renderer](scene, lens, args)
     attributes = {"renderer": args.renderer, "lens": json.dumps(lens.to_dict()),

@@ -45,8 +45,13 @@ def run(args) -> int:
     from datagen.sampler import SamplerConfig, sample_scene
     from renderers.color import to_display
 
+    from datagen import limits
+
     if args.seed < 0 or args.index < 0:
         raise UserError("--seed and --index must be >= 0")
+    limits.check_frame(f"--size {args.size}", args.size, args.size)
+    limits.K.check("--K-max", args.K_max)
+    limits.FOREGROUNDS.check("--foregrounds-count", args.n_foregrounds)
     started = time.perf_counter()
     config = SamplerConfig(width=args.size, height=args.size, K_max=args.K_max,
                            n_foregrounds=args.n_foregrounds)

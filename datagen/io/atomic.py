@@ -14,6 +14,8 @@ from pathlib import Path
 from datagen.errors import UserError
 
 TEMP_PREFIX = ".tmp-"
+#: Lock files (``datagen.pipeline.lock``) share the prefix but are never removed as leftovers.
+LOCK_PREFIX = TEMP_PREFIX + "build"
 
 
 @contextlib.contextmanager
@@ -69,10 +71,10 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 
 
 def remove_temporaries(folder: str | os.PathLike) -> int:
-    """Delete the ``.tmp-*`` files a killed writer left under ``folder``; return the count."""
+    """Delete the ``.tmp-*`` files a killed writer left under ``folder`` (not lock files); return the count."""
     count = 0
     for tmp in Path(folder).rglob(TEMP_PREFIX + "*"):
-        if tmp.is_file():
+        if tmp.is_file() and not tmp.name.startswith(LOCK_PREFIX):
             tmp.unlink()
             count += 1
     return count

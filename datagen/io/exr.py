@@ -12,11 +12,20 @@ The file is encoded in memory and written by ``write_bytes_atomic``: OpenEXR
 writing to a path drops the error of its last buffered write (a small file
 "written" to a full disk comes out short without an exception), while a
 Python write raises ``OSError(ENOSPC)`` and the rename never happens.
+
+Reading a damaged file makes OpenEXR's C++ library print its own lines to
+file descriptor 2 before Python sees an exception; reads redirect that
+descriptor into a buffer (``_c_library_stderr``) and put what it said into
+the exception's one line instead.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import os
+import sys
+import tempfile
+import threading
 
 import numpy as np
 import OpenEXR
@@ -55,7 +64,43 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray],
 
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """Read every channel (grouped back into RGB/RGBA arrays) and the custom attributes."""
-    with OpenEXR.File(str(path)) as exr:
+    with _c_library_stderr(path), OpenEXR.File(str(path)) as exr:
         channels = {name: channel.pixels.copy() for name, channel in exr.channels().items()}
         attributes = {key: value for key, value in exr.header().items() if key not in _RESERVED}
     return channels, attributes
+
+
+def read_exr_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of the data window, from the header alone (no pixel is read)."""
+    with _c_library_stderr(path), OpenEXR.File(str(path), header_only=True) as exr:
+        (x0, y0), (x1, y1) = exr.header()["dataWindow"]
+    return int(x1) - int(x0) + 1, int(y1) - int(y0) + 1
+
+
+_STDERR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _c_library_stderr(path):
+    """Send file descriptor 2 to a buffer while OpenEXR reads ``path``.
+
+    On an exception, its text (joined into one line) is added to the
+    exception as ``RuntimeError(path: ...)``; on success it is dropped, since
+    OpenEXR prints only about damaged files. Descriptor 2 is process-wide, so
+    reads that capture it take turns.
+    """
+    with _STDERR_LOCK, tempfile.TemporaryFile() as sink:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        except Exception as exc:
+            os.dup2(saved, 2)
+            sink.seek(0)
+            said = " ".join(sink.read(2000).decode("utf-8", "replace").split())
+            detail = f"{exc}; OpenEXR: {said}" if said else str(exc)
+            raise RuntimeError(f"{os.fspath(path)}: {detail}") from None
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)

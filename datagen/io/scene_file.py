@@ -18,7 +18,13 @@ RGBA (the ``renderers.Layer`` convention, see ``docs/conventions.md``). A
 Loading validates once, here at the boundary: every problem is reported as
 one line naming the file and the JSON path of the field (``layers[1].image``)
 with ``InvalidInput`` (bad content) or ``UserError`` (a file that cannot be
-read). Saving writes the layer EXRs first and the JSON last, each atomically,
+read). Sizes are checked against ``datagen.limits`` before anything is
+allocated: the file (a regular file, at most ``SCENE_FILE_BYTES``, nesting
+at most ``JSON_DEPTH``), the frame, each layer's grid and all of them
+together, offsets, fill colours, blades and rotation; a layer image's size
+is read from its header before its pixels. Layer images must lie inside the
+scene file's folder (after resolving ``..`` and links) unless the caller
+passes ``allow_outside_images=True``. Saving writes the layer EXRs first and the JSON last, each atomically,
 so a scene file never points at missing or partial images.
 """
 from __future__ import annotations
@@ -31,9 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
+from datagen import limits
 from datagen.errors import UserError
 from datagen.io.atomic import write_text_atomic
-from datagen.io.exr import read_exr, write_exr
+from datagen.io.exr import read_exr, read_exr_size, write_exr
 from renderers.errors import InvalidInput
 from renderers.scene import Aperture, Layer, Lens, Scene
 
@@ -83,20 +90,24 @@ def save_scene(path_json: str | os.PathLike, scene: Scene, lens: Lens | None = N
     return path_json
 
 
-def load_scene(path_json: str | os.PathLike) -> tuple[Scene, Lens | None]:
-    """Read and validate a scene file; return the scene and its lens (None if absent)."""
+def load_scene(path_json: str | os.PathLike, allow_outside_images: bool = False
+               ) -> tuple[Scene, Lens | None]:
+    """Read and validate a scene file; return the scene and its lens (None if absent).
+
+    ``allow_outside_images``: accept layer images outside the scene file's folder.
+    """
     path_json = Path(path_json)
+    data = limits.read_regular_file(path_json, limits.SCENE_FILE_BYTES, "scene file")
     try:
-        text = path_json.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"scene file {path_json} not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"scene file {path_json} cannot be read: {exc}") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserError(f"scene file {path_json} is not UTF-8 text ({exc})") from None
+    limits.check_json_depth(f"scene file {path_json}", text)
     try:
         document = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InvalidInput(f"{path_json}: not valid JSON ({exc})") from None
-    reader = _Reader(path_json)
+    reader = _Reader(path_json, allow_outside_images)
     scene, lens = reader.scene(document), reader.lens(document)
     if lens is not None:
         try:
@@ -109,8 +120,10 @@ def load_scene(path_json: str | os.PathLike) -> tuple[Scene, Lens | None]:
 class _Reader:
     """Field-by-field validation; every message starts with the file and the JSON path."""
 
-    def __init__(self, path_json: Path):
+    def __init__(self, path_json: Path, allow_outside_images: bool = False):
         self.path = path_json
+        self.allow_outside_images = allow_outside_images
+        self.texels = 0  # over the layers read so far (limits.SCENE_TEXELS)
 
     def fail(self, where: str, problem: str):
         raise InvalidInput(f"{self.path}: {where}: {problem}")
@@ -156,6 +169,7 @@ class _Reader:
             self.fail("metadata", "must be a JSON object")
         width = self.integer(document["width"], "width", minimum=1)
         height = self.integer(document["height"], "height", minimum=1)
+        limits.check_frame(str(self.path), width, height)
         entries = document["layers"]
         if not isinstance(entries, list) or not entries:
             self.fail("layers", "must be a non-empty list of layers, nearest first")
@@ -178,6 +192,8 @@ class _Reader:
             self.fields(spec["aperture"], "lens.aperture", _APERTURE_FIELDS)
             blades = self.integer(spec["aperture"].get("blades", 0), "lens.aperture.blades")
             rotation = self.number(spec["aperture"].get("rotation", 0.0), "lens.aperture.rotation")
+            limits.BLADES.check(f"{self.path}: lens.aperture.blades", blades)
+            limits.ROTATION.check(f"{self.path}: |lens.aperture.rotation|", abs(rotation))
             try:
                 aperture = Aperture(blades, rotation)
             except InvalidInput as exc:
@@ -196,11 +212,14 @@ class _Reader:
         if not isinstance(name, str):
             self.fail(f"{where}.name", "must be a string")
         offset = tuple(self.vector(entry.get("offset", [0, 0]), 2, f"{where}.offset", self.integer))
+        for axis, value in zip("xy", offset):
+            limits.COORDINATE.check(f"{self.path}: {where}.offset {axis}", abs(value))
         plane = tuple(self.vector(entry["disparity_plane"], 3, f"{where}.disparity_plane", self.number))
         size = None
         if "size" in entry:
             size = self.vector(entry["size"], 2, f"{where}.size",
                                lambda v, w: self.integer(v, w, minimum=1))
+            self.count_texels(f"{where}.size", *size)
         if "fill" in entry:
             if size is None:
                 self.fail(f"{where}.size", 'missing required field: a "fill" layer needs [width, height]')
@@ -216,6 +235,7 @@ class _Reader:
         red, green, blue, alpha = self.vector(value, 4, where, self.number)
         if min(red, green, blue) < 0.0:
             self.fail(where, "colour must be linear light >= 0")
+        limits.COLOUR.check(f"{self.path}: {where}", max(red, green, blue))
         if not 0.0 <= alpha <= 1.0:
             self.fail(f"{where}[3]", f"alpha {alpha} is outside [0, 1]")
         width, height = size
@@ -227,21 +247,44 @@ class _Reader:
         if not isinstance(value, str) or not value:
             self.fail(where, "must be a file name relative to the scene file")
         image_path = self.path.parent / value
+        folder = self.path.parent.resolve()
+        if not self.allow_outside_images and not image_path.resolve().is_relative_to(folder):
+            raise UserError(f"{self.path}: {where}: {value!r} lies outside the scene file's folder "
+                            f"{folder}; move it beside the scene file, or pass --allow-outside-images")
         if not image_path.is_file():
             raise UserError(f"{self.path}: {where}: file {value!r} not found beside the scene file "
                             f"(looked for {image_path})")
+        limits.IMAGE_BYTES.check(f"{self.path}: {where}: {value!r} size", image_path.stat().st_size)
+        try:
+            header_width, header_height = read_exr_size(image_path)
+        except Exception as exc:  # noqa: BLE001 - OpenEXR raises bare RuntimeError on corrupt files
+            raise UserError(f"{self.path}: {where}: {value!r} is not a readable EXR ({exc})") from None
+        if size is None:
+            self.count_texels(f"{where} ({value!r})", header_width, header_height)
+        elif [header_width, header_height] != size:  # size was counted; the header must agree
+            self.fail(where, f"{value!r} is {header_width}x{header_height} but size says "
+                             f"{size[0]}x{size[1]}; fix size or the image")
         try:
             channels, _ = read_exr(image_path)
-        except Exception as exc:  # OpenEXR raises bare RuntimeError/OSError on corrupt files
+        except Exception as exc:  # noqa: BLE001 - OpenEXR raises bare RuntimeError on corrupt files
             raise UserError(f"{self.path}: {where}: {value!r} is not a readable EXR ({exc})") from None
         rgba = channels.get("RGBA")
         if rgba is None or rgba.ndim != 3 or rgba.shape[2] != 4:
             self.fail(where, f"{value!r} needs channels R, G, B, A (premultiplied linear RGBA); "
                              f"found {', '.join(sorted(channels)) or 'none'}")
-        if size is not None and [rgba.shape[1], rgba.shape[0]] != size:
-            self.fail(where, f"{value!r} is {rgba.shape[1]}x{rgba.shape[0]} but size says "
-                             f"{size[0]}x{size[1]}; fix size or the image")
-        return rgba.astype(np.float32, copy=False)
+        if [rgba.shape[1], rgba.shape[0]] != [header_width, header_height]:
+            self.fail(where, f"{value!r}: its pixels do not match its header's data window")
+        rgba = rgba.astype(np.float32, copy=False)
+        brightest = float(np.max(rgba[..., :3], initial=0.0))
+        if math.isfinite(brightest):  # NaN and inf are refused by Layer, naming them
+            limits.COLOUR.check(f"{self.path}: {where}: {value!r} linear light", brightest)
+        return rgba
+
+    def count_texels(self, where: str, width: int, height: int) -> None:
+        """Check one layer's grid and the scene's running total of texels, before allocating."""
+        limits.LAYER_PIXELS.check(f"{self.path}: {where}: width x height", width * height)
+        self.texels += width * height
+        limits.SCENE_TEXELS.check(f"{self.path}: texels over layers[0..] up to {where}", self.texels)
 
 
 def _json_paths(message: str) -> str:

@@ -4,8 +4,11 @@ The order of work, resume, progress, failures and the index are
 ``runner.run_build``'s, as for the local runner; this module only executes
 scene tasks on a cluster:
 
-* ``connect("tcp://HOST:PORT")`` joins an existing scheduler;
-  ``connect("local", workers)`` starts a ``LocalCluster`` of ``workers``
+* ``connect("tcp://HOST:PORT")`` joins an existing scheduler, and
+  ``connect("tls://HOST:PORT")`` joins one over TLS with Dask's own security
+  settings (``distributed.comm.tls.*`` in Dask's configuration: the CA file
+  and this client's certificate and key; ``distributed.Security()`` reads
+  them); ``connect("local", workers)`` starts a ``LocalCluster`` of ``workers``
   single-threaded worker processes. Each scene task runs with one numba
   thread, so that workers never oversubscribe the cores.
 * One task per scene, keyed ``scene-000123-<build id>`` (dataset and folder), submitted with
@@ -47,14 +50,14 @@ WORKER_DEATHS_ALLOWED = 5
 #: Scenes kept submitted per worker thread, and at least this many in all (workers may join later).
 IN_FLIGHT_PER_THREAD = 4
 MIN_IN_FLIGHT = 32
-_ADDRESS = re.compile(r"^tcp://[^\s/:]+:\d+$")
+_ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+:\d+$")
 
 
 @contextlib.contextmanager
 def connect(scheduler: str, workers: int = 2):
-    """A ``distributed.Client`` for ``scheduler``: ``"local"`` or ``"tcp://HOST:PORT"``."""
+    """A ``distributed.Client`` for ``scheduler``: ``"local"``, ``"tcp://HOST:PORT"`` or ``"tls://HOST:PORT"``."""
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster, Security
 
     if scheduler == "local":
         # The scheduler reads allowed-failures when it starts. Its HTTP server takes any free
@@ -67,10 +70,15 @@ def connect(scheduler: str, workers: int = 2):
             yield client
         return
     if not _ADDRESS.match(scheduler):
-        raise UserError(f"--scheduler {scheduler!r}: give tcp://HOST:PORT of a running Dask scheduler, "
-                        "or 'local' to start a cluster on this machine")
+        raise UserError(f"--scheduler {scheduler!r}: give tcp://HOST:PORT or tls://HOST:PORT of a running "
+                        "Dask scheduler, or 'local' to start a cluster on this machine")
+    security = Security()  # distributed.comm.tls.* and require-encryption from Dask's configuration
+    if scheduler.startswith("tls://") and not security.tls_ca_file:
+        raise UserError(f"--scheduler {scheduler}: TLS needs Dask's security settings; set "
+                        "distributed.comm.tls.ca-file (and .client.cert, .client.key) in a Dask config "
+                        "file or as DASK_DISTRIBUTED__COMM__TLS__CA_FILE etc. (docs/scale-out.md)")
     try:
-        client = Client(scheduler, timeout="15s")
+        client = Client(scheduler, timeout="15s", security=security)
     except (OSError, TimeoutError) as exc:
         raise UserError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc}); start "
                         "one (dask scheduler; dask worker ADDRESS) or use --scheduler local") from None
@@ -79,10 +87,14 @@ def connect(scheduler: str, workers: int = 2):
 
 
 def build_distributed(job: BuildJob, scenes: int, client, shard: Shard | None = None,
-                      progress: bool = True, retries: int = RETRIES) -> BuildSummary:
-    """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share) on ``client``'s cluster."""
+                      progress: bool = True, retries: int = RETRIES, checksums: bool = True,
+                      adopt: bool = False) -> BuildSummary:
+    """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share) on ``client``'s cluster.
+
+    ``checksums`` and ``adopt`` are ``runner.run_build``'s.
+    """
     return run_build(job, scenes, functools.partial(_run_on_cluster, client=client, retries=retries),
-                     shard=shard, progress=progress)
+                     shard=shard, progress=progress, checksums=checksums, adopt=adopt)
 
 
 def scene_key(job: BuildJob, index: int) -> str:

@@ -1,6 +1,10 @@
 """TEST HOOK: deliberate faults in scene tasks, to test how runners survive them.
 
-Never set in production. ``DATAGEN_FAULT`` holds comma-separated faults:
+It works only under the test suite: ``DATAGEN_FAULT`` is ignored unless
+pytest's ``PYTEST_CURRENT_TEST`` is set too (pytest sets it while a test
+runs, and the processes a test starts inherit it), so a variable left in a
+production environment cannot fail or kill scenes. ``DATAGEN_FAULT`` holds
+comma-separated faults:
 
 * ``raise:INDEX``     scene INDEX raises ``InjectedFault`` on every attempt;
 * ``exit-once:INDEX`` the first attempt at scene INDEX kills its process with
@@ -23,6 +27,8 @@ from datagen.errors import UserError
 from datagen.io.atomic import TEMP_PREFIX
 
 ENVIRONMENT_VARIABLE = "DATAGEN_FAULT"
+#: Set by pytest while a test runs; without it the hook is off.
+TEST_SUITE_VARIABLE = "PYTEST_CURRENT_TEST"
 #: The exit status of a worker killed by ``exit-once``.
 EXIT_STATUS = 70
 
@@ -54,9 +60,9 @@ class Fault:
 
 
 def from_environment() -> Fault | None:
-    """The faults ``DATAGEN_FAULT`` asks for, or None when it is unset or empty."""
+    """The faults ``DATAGEN_FAULT`` asks for, or None when it is unset, empty or not under pytest."""
     text = os.environ.get(ENVIRONMENT_VARIABLE, "").strip()
-    if not text:
+    if not text or TEST_SUITE_VARIABLE not in os.environ:
         return None
     kinds = {"raise": set(), "exit-once": set(), "exit": set()}
     for item in text.split(","):

@@ -8,6 +8,16 @@ per-variant progress through a queue, read here between results.
 Each worker uses ``cpu_count // workers`` numba threads so the machine is not
 oversubscribed; results do not depend on it. Worker count and completion order change no
 byte: each scene's files depend only on (recipe, seed, index).
+
+Workers die with the build. A worker's parent is the forkserver, which
+stays alive as long as any worker does, and a worker blocked on (or busy
+with) a task does not notice that the main process is gone; so a parent-death
+signal would never come, and a main process killed by the OOM killer or
+``kill -9`` would leave workers finishing their scenes after the folder's
+lock was released. Each worker therefore watches the main process through a
+pidfd (``os.pidfd_open``: no pid reuse can fool it) on a watchdog thread,
+and SIGKILLs itself the moment the main process ends. Its half-written
+temporaries are then removed by the next build.
 """
 from __future__ import annotations
 
@@ -16,6 +26,9 @@ import functools
 import multiprocessing
 import os
 import queue
+import select
+import signal
+import threading
 
 from datagen.pipeline.runner import BuildSummary, SceneFailure, build_scene_task, describe_failure, run_build
 from datagen.pipeline.scene_job import BuildJob
@@ -23,10 +36,13 @@ from datagen.pipeline.shard import Shard
 
 
 def build_local(job: BuildJob, scenes: int, workers: int = 1, progress: bool = True,
-                shard: Shard | None = None) -> BuildSummary:
-    """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share), skipping complete ones."""
+                shard: Shard | None = None, checksums: bool = True, adopt: bool = False) -> BuildSummary:
+    """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share), skipping complete ones.
+
+    ``checksums`` and ``adopt`` are ``runner.run_build``'s.
+    """
     return run_build(job, scenes, functools.partial(_run, workers=workers), shard=shard,
-                     progress=progress)
+                     progress=progress, checksums=checksums, adopt=adopt)
 
 
 def _run(job, indices, fault, workers, progress=None):
@@ -42,7 +58,7 @@ def _run(job, indices, fault, workers, progress=None):
     events = context.Queue()
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                                 initializer=_init_worker,
-                                                initargs=(threads, events)) as pool:
+                                                initargs=(threads, events, os.getpid())) as pool:
         futures = {pool.submit(_pooled, job, index, fault): index for index in indices}
         pending = set(futures)
         try:
@@ -94,10 +110,25 @@ def _guarded(job, index, fault, progress):
         return describe_failure(exc)
 
 
-def _init_worker(threads: int, events) -> None:
+def _init_worker(threads: int, events, build_pid: int) -> None:
     global _worker_events
+    _die_with_the_build(build_pid)
     # Progress is best effort: a worker exits without waiting to flush undelivered events.
     events.cancel_join_thread()
     _worker_events = events
     import numba
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
+
+def _die_with_the_build(build_pid: int) -> None:
+    """SIGKILL this worker as soon as process ``build_pid`` ends (now, if it already has)."""
+    try:
+        pidfd = os.pidfd_open(build_pid)
+    except ProcessLookupError:
+        os._exit(1)
+
+    def watch():
+        select.select([pidfd], [], [])  # readable once the process has exited
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    threading.Thread(target=watch, name="datagen-build-watchdog", daemon=True).start()

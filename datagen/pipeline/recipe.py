@@ -26,6 +26,7 @@ from typing import Literal, get_args, get_origin
 from importlib import resources
 from pathlib import Path
 
+from datagen import limits
 from datagen.errors import UserError
 
 DistributionKind = Literal["constant", "uniform", "loguniform", "choice", "grid"]
@@ -34,8 +35,6 @@ FocusRange = Literal["absolute", "scene"]
 CorruptionKind = Literal["blur", "dilate", "erode"]
 AlphaMode = Literal["auto", "straight", "premultiplied"]
 DISTRIBUTIONS = get_args(DistributionKind)
-#: Largest K the renderers plan for (docs/conventions.md).
-K_LIMIT = 200.0
 #: The preset every recipe is read on top of: the one source of default values.
 BASE_PRESET = "default"
 
@@ -412,15 +411,20 @@ def sampler_config(recipe: Recipe):
     """The scene sampler's configuration for ``recipe`` (the sampler pads layers by ceil(K_max))."""
     from datagen.sampler import SamplerConfig
 
-    extra = {name: tuple(value) if isinstance(value, list) else value
-             for name, value in recipe.scene.sampler.items()}
-    known = {f.name for f in dataclasses.fields(SamplerConfig)}
-    unknown = sorted(set(extra) - known)
+    hints = typing.get_type_hints(SamplerConfig)
+    unknown = sorted(set(recipe.scene.sampler) - set(hints))
     if unknown:
         raise UserError(f"unknown recipe field scene.sampler.{unknown[0]}; the sampler takes "
-                        f"{', '.join(sorted(known - {'width', 'height', 'K_max', 'margin', 'n_foregrounds'}))}")
+                        f"{', '.join(sorted(set(hints) - set(_SET_BY_THE_RECIPE)))}")
+    # Typed by the sampler's own annotations (a finite number, or a [low, high] pair of them).
+    extra = {name: _scalar(value, hints[name], f"scene.sampler.{name}")
+             for name, value in recipe.scene.sampler.items() if name not in _SET_BY_THE_RECIPE}
     return SamplerConfig(width=recipe.scene.size, height=recipe.scene.size, K_max=recipe.lens.K_max,
                          n_foregrounds=recipe.scene.n_foregrounds, **extra)
+
+
+#: SamplerConfig fields the recipe sets from its own fields (scene.size, lens.K_max, ...).
+_SET_BY_THE_RECIPE = ("width", "height", "K_max", "margin", "n_foregrounds")
 
 
 # -- ranges ----------------------------------------------------------------
@@ -428,19 +432,27 @@ def sampler_config(recipe: Recipe):
 def _validate(recipe: Recipe) -> None:
     scene, lens = recipe.scene, recipe.lens
     _at_least("variants", recipe.variants, 1)
+    limits.VARIANTS.check("recipe field variants", recipe.variants)
     _at_least("scene.size", scene.size, 16)
+    limits.check_frame(f"recipe field scene.size = {scene.size}", scene.size, scene.size)
     _at_least("scene.n_foregrounds", scene.n_foregrounds, 0)
-    for name in ("width", "height", "K_max", "margin", "n_foregrounds"):
+    limits.FOREGROUNDS.check("recipe field scene.n_foregrounds", scene.n_foregrounds)
+    for name in _SET_BY_THE_RECIPE:
         if name in scene.sampler:
             raise UserError(f"recipe field scene.sampler.{name} is set by the recipe itself; "
                             "use scene.size, lens.K_max or scene.n_foregrounds instead")
-    if not 0 < lens.K_max <= K_LIMIT:
-        raise UserError(f"recipe field lens.K_max = {lens.K_max}: use 0 < K_max <= {K_LIMIT:g} pixels")
+    if not 0 < lens.K_max <= limits.K.value:
+        raise UserError(f"recipe field lens.K_max = {lens.K_max}: use 0 < K_max <= {limits.K.value:g} "
+                        f"pixels (the limit {limits.K.variable})")
     _in_range("lens.K", lens.K, 0.0, lens.K_max, "K is a blur radius in pixels; keep it in [0, lens.K_max]")
     _in_range("lens.focus_disparity", lens.focus_disparity, 0.0, 1.0, "d_f is a normalised disparity")
     _in_range("lens.gamma", lens.gamma, 1.0, 5.0, "gamma must lie in [1, 5] (BokehMe's range)")
     blades = recipe.aperture.blades
-    _in_range("aperture.blades", blades, 0.0, 64.0, "use 0 (circle) or 3..64 blades")
+    _in_range("aperture.blades", blades, 0.0, limits.BLADES.value,
+              f"use 0 (circle) or 3..{limits.BLADES.value} blades ({limits.BLADES.variable})")
+    rotation_limit = math.degrees(limits.ROTATION.value)
+    _in_range("aperture.rotation_deg", recipe.aperture.rotation_deg, -rotation_limit, rotation_limit,
+              f"angles beyond that are the same polygon rotated ({limits.ROTATION.variable})")
     blade_values = [blades.value] if blades.dist == "constant" else blades.values if blades.dist == "choice" else None
     if blade_values is None or any(v != int(v) or v in (1, 2) for v in blade_values):
         raise UserError("recipe field aperture.blades must be a constant or a choice of integers, "
@@ -452,8 +464,10 @@ def _validate(recipe: Recipe) -> None:
                         "or 1..16 bits (8 = an 8-bit photo, as BokehMe's demo reads)")
     if recipe.render.quality <= 0:
         raise UserError(f"recipe field render.quality = {recipe.render.quality}: use a quality > 0")
+    limits.check_quality("recipe field render.quality", recipe.render.quality, K_bound=lens.K_max)
     corruption = recipe.corruption
     _at_least("corruption.count", corruption.count, 0)
+    limits.CORRUPTIONS.check("recipe field corruption.count", corruption.count)
     if not corruption.kinds:
         raise UserError(f"recipe field corruption.kinds = {list(corruption.kinds)}: "
                         'choose from "blur", "dilate", "erode"')

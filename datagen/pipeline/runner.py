@@ -6,13 +6,19 @@ generator that yields ``(index, record | SceneFailure)`` as scenes finish and
 may call ``progress(VariantDone)`` (in this process) as variants finish.
 ``run_build`` does the rest the same way for both:
 
-1. ``prepare_output`` (refuse another dataset in the folder; clear leftover
-   ``.tmp-*`` files: only this shard's scene folders for a shard, since
-   other shards may be writing into the same folder right now);
-2. skip the scenes that are complete, execute the others, with one tqdm bar
-   counting variants (a large-blur variant can take minutes), with the scenes
-   done and the ray tracer's rays per second (all workers) beside it;
-3. feed every complete scene's record to the ``IndexWriter``: each index
+1. take the folder's lock (``datagen.pipeline.lock``: one writer per
+   folder, or per shard), held until the end;
+2. ``prepare_output`` (refuse another dataset in the folder; with
+   ``adopt``, first rewrite a missing or damaged ``dataset.json`` from the
+   scenes' sidecars, ``datagen.pipeline.adopt``); clear leftover ``.tmp-*``
+   files: only this shard's scene folders for a shard, since other shards
+   may be writing into the same folder right now;
+3. skip the scenes that are complete (their files match their sidecar:
+   sizes always, sha256 unless ``checksums=False``), execute the others
+   (a damaged scene is rebuilt), with one tqdm bar counting variants (a
+   large-blur variant can take minutes), with the scenes done and the ray
+   tracer's rays per second (all workers) beside it;
+4. feed every complete scene's record to the ``IndexWriter``: each index
    shard is written as soon as its scene range is complete, and at the end
    the root ``index.json`` (or the job record of a ``--shard i/n`` job),
    with each failure's error line and traceback.
@@ -34,7 +40,10 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from datagen.io.atomic import make_output_folder
 from datagen.pipeline import faults
+from datagen.pipeline.adopt import adopt_identity, refuse_orphaned_scenes
+from datagen.pipeline.lock import build_lock
 from datagen.dataset.layout import scene_dir
 from datagen.pipeline.output import IndexWriter, prepare_output, with_index_layout
 from datagen.pipeline.scene_job import STAGES, BuildJob, VariantDone, build_scene, stored_record
@@ -123,10 +132,24 @@ class BuildSummary:
 
 
 def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None,
-              progress: bool = True) -> BuildSummary:
-    """Build scenes ``0 .. scenes-1`` (or this shard's share) with ``execute``; write the index."""
-    start = time.perf_counter()
+              progress: bool = True, checksums: bool = True, adopt: bool = False) -> BuildSummary:
+    """Build scenes ``0 .. scenes-1`` (or this shard's share) with ``execute``; write the index.
+
+    ``checksums=False`` trusts a complete scene whose files have their recorded
+    sizes without reading them; ``adopt`` rewrites a missing or damaged
+    ``dataset.json`` when the scenes' sidecars agree with ``job``.
+    """
     fault = faults.from_environment()  # before any write: a bad value is refused up front
+    with build_lock(make_output_folder(job.out), shard):
+        if adopt:
+            adopt_identity(job)
+        else:
+            refuse_orphaned_scenes(job)
+        return _build_locked(job, scenes, execute, shard, progress, checksums, fault)
+
+
+def _build_locked(job, scenes, execute, shard, progress, checksums, fault) -> BuildSummary:
+    start = time.perf_counter()
     job = with_index_layout(job)
     size = job.scenes_per_shard
     if shard is None:
@@ -145,7 +168,7 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
     index_writer = IndexWriter(job, scenes, numbers, shard)
     todo = []
     for index in indices:
-        record = stored_record(job.out, index)  # the sidecar is read once per complete scene
+        record = stored_record(job.out, index, checksums)  # the sidecar is read once per scene
         if record is not None:
             index_writer.add(record)
             summary.skipped += 1

@@ -10,7 +10,12 @@ the dilated defocus of Alg. 3; Alg. 1's target error map), and writes::
     scene_000123/variant_00.exr   per (K, d_f, gamma, aperture): everything one
     ...                           training sample needs
     scene_000123/timings.json     seconds per stage (varies run to run; not checksummed)
-    scene_000123/scene.json       the sidecar, written LAST: the scene is done once it exists
+    scene_000123/scene.json       the sidecar, written LAST, with each data file's size and sha256
+
+A scene is complete when its sidecar is readable, its own ``checksum``
+matches its content, and every file it lists has the recorded size and
+(unless the resume skips checksums) sha256 (``stored_record``); anything
+else is rebuilt, so a rerun repairs a truncated, corrupted or deleted file.
 
 Each file is written under a temporary name and renamed into place, and every
 byte of the EXR files and the sidecar is a function of (recipe, seed, index)
@@ -33,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -46,7 +52,7 @@ from datagen.dataset import channels as ch
 from datagen.pipeline.corrupt import draw_corruptions
 from datagen.dataset.layout import (SCENE_FILE, SIDECAR_FORMAT, SIDECAR_NAME, TIMINGS_NAME, read_sidecar,
                                   scene_dir, scene_is_complete, variant_file)
-from datagen.dataset.index import dumps, file_entry
+from datagen.dataset.index import dumps, file_entry, file_sha256
 from datagen.pipeline.recipe import Recipe, sampler_config
 from datagen.dataset.targets import adaptive_scale
 from datagen.pipeline.variants import draw_variants
@@ -99,7 +105,7 @@ def build_scene(job: BuildJob, index: int, progress=None) -> dict:
     """Render scene ``index`` of ``job`` into ``job.out/scene_dir(index)``; idempotent.
 
     Returns ``{"index", "dir", "files": {name: {"sha256", "bytes"}}, "timings": {stage: s},
-    "skipped": bool}``; a scene already complete is not rebuilt (skipped). ``progress``,
+    "skipped": bool}``; a scene already complete (``stored_record``) is not rebuilt (skipped). ``progress``,
     if given, is called with a ``VariantDone`` after each variant (a large-blur variant
     can take minutes; the build's bar shows them).
     """
@@ -108,6 +114,8 @@ def build_scene(job: BuildJob, index: int, progress=None) -> dict:
         return stored
     folder = Path(job.out) / scene_dir(index)
     folder.mkdir(parents=True, exist_ok=True)
+    # A sidecar whose files do not match is stale: the scene is unfinished until the new one is in.
+    (folder / SIDECAR_NAME).unlink(missing_ok=True)
     recipe = job.recipe
     clock = _StageClock()
 
@@ -171,15 +179,49 @@ def build_scene(job: BuildJob, index: int, progress=None) -> dict:
     timings = {"stages": dict(clock.totals), "cpu_stages": dict(clock.cpu_totals),
                "variants": variant_timings}
     write_text_atomic(folder / TIMINGS_NAME, json.dumps(timings, indent=1, sort_keys=True) + "\n")
+    sidecar[SIDECAR_CHECKSUM] = _sidecar_checksum(sidecar)
     write_text_atomic(folder / SIDECAR_NAME, dumps(sidecar))  # last: the scene is now complete
     return _record(index, folder, sidecar, timings=timings["stages"], skipped=False)
 
 
-def stored_record(out: str, index: int) -> dict | None:
-    """``build_scene``'s record of scene ``index`` if it is complete (``skipped``), else None."""
+def stored_record(out: str, index: int, checksums: bool = True) -> dict | None:
+    """``build_scene``'s record of scene ``index`` if it is complete (``skipped``), else None.
+
+    Complete: the sidecar parses, its ``checksum`` matches the rest of it, it is
+    scene ``index``'s, and every file it lists has its recorded size and, with
+    ``checksums``, its sha256. Sizes cost one ``stat`` per file; checksums read
+    every byte (about 1 s per GB), which is what catches a flipped byte.
+    """
     folder = Path(out) / scene_dir(index)
     sidecar = read_sidecar(folder)
-    return None if sidecar is None else _record(index, folder, sidecar, timings={}, skipped=True)
+    if sidecar is None or sidecar.get("index") != index or not _files_match(folder, sidecar, checksums):
+        return None
+    return _record(index, folder, sidecar, timings={}, skipped=True)
+
+
+#: The sidecar's own sha256 (of its canonical JSON without this key): a byte flipped inside a
+#: number or a digest still parses, so parsing alone cannot tell a damaged sidecar.
+SIDECAR_CHECKSUM = "checksum"
+
+
+def _sidecar_checksum(sidecar: dict) -> str:
+    body = {key: value for key, value in sidecar.items() if key != SIDECAR_CHECKSUM}
+    return hashlib.sha256(dumps(body).encode("utf-8")).hexdigest()
+
+
+def _files_match(folder: Path, sidecar: dict, checksums: bool) -> bool:
+    try:
+        if sidecar.get(SIDECAR_CHECKSUM) != _sidecar_checksum(sidecar):
+            return False
+        for name, entry in sidecar["files"].items():
+            path = folder / name
+            if path.parent != folder or not path.is_file() or path.stat().st_size != entry["bytes"]:
+                return False
+            if checksums and file_sha256(path) != entry["sha256"]:
+                return False
+    except (KeyError, TypeError, AttributeError, ValueError, OSError):
+        return False  # a sidecar of the right format but the wrong shape: rebuild the scene
+    return True
 
 
 def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity, clock):
