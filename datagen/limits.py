@@ -79,9 +79,9 @@ def _number(value) -> str:
 
 # -- the table -------------------------------------------------------------
 #: Pixels in one frame (width x height): each frame-sized float32 RGBA buffer is 16 bytes/pixel.
-FRAME_PIXELS = Limit("FRAME_PIXELS", 8192 * 8192, "pixels in one frame (width x height)")
+FRAME_PIXELS = Limit("FRAME_PIXELS", 8192 * 8192, "pixels in one frame")
 #: Texels in one layer (its padded grid): 16 bytes each as float32 RGBA.
-LAYER_PIXELS = Limit("LAYER_PIXELS", 2 ** 27, "texels in one layer (width x height)")
+LAYER_PIXELS = Limit("LAYER_PIXELS", 2 ** 27, "texels in one layer")
 #: Texels over all layers of a scene.
 SCENE_TEXELS = Limit("SCENE_TEXELS", 2 ** 28, "texels over all layers of one scene")
 #: |offset| of a layer's grid in pixels (beyond it no blur reaches the frame).

@@ -337,3 +337,257 @@ def test_disk_full_while_rendering_is_one_line_and_leaves_no_file(tmp_path, capf
     error = one_line_error(capfd, ["render", fill_scene(tmp_path), "--out", out, "--quality", 0.05])
     assert "no space left on the device; free space and rerun the same command" in error
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fill.json"]
+
+
+# -- limits: memory and time bombs refused before anything is allocated -------------
+
+def scene_file(tmp_path, document, name="bomb.json"):
+    path = tmp_path / name
+    path.write_text(document if isinstance(document, str) else json.dumps(document))
+    return path
+
+
+def fill_document(**changes):
+    """The 4x4 WHITE_FILL scene file as a dict, with top-level or layer-0 ``changes``."""
+    layer = {**WHITE_FILL, **changes.pop("layer", {})}
+    return {"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5}, "layers": [layer],
+            **changes}
+
+
+def fifo(tmp_path):
+    path = tmp_path / "pipe.json"
+    os.mkfifo(path)
+    return path
+
+
+def deep_json(tmp_path):
+    return scene_file(tmp_path, "[" * 100000 + "]" * 100000)
+
+
+BOMB_SCENE_FILES = {
+    "frame 1e5 x 1e5": (lambda t: scene_file(t, fill_document(width=10 ** 5, height=10 ** 5)),
+                        r"width x height = 1e\+10 exceeds the limit of 67,108,864 pixels in one frame "
+                        r"\(DATAGEN_MAX_FRAME_PIXELS\); raise it with DATAGEN_MAX_FRAME_PIXELS=N"),
+    "fill layer 30000^2": (lambda t: scene_file(t, fill_document(layer={"size": [30000, 30000]})),
+                           r"layers\[0\]\.size: width x height = 900,000,000 exceeds the limit of 134,217,728 texels in "
+                           r"one layer \(DATAGEN_MAX_LAYER_PIXELS\)"),
+    "all layers together": (lambda t: scene_file(t, fill_document(
+        layers=[{**WHITE_FILL, "size": [10000, 10000]}] * 3)), r"texels over layers.* DATAGEN_MAX_SCENE_TEXELS"),
+    "offset 2^63": (lambda t: scene_file(t, fill_document(layer={"offset": [2 ** 63, 0]})),
+                    r"layers\[0\]\.offset x = 9\.22337e\+18 exceeds .* DATAGEN_MAX_COORDINATE"),
+    "deep nesting": (deep_json, r"nesting depth = 100,000 exceeds the limit of 64 levels"),
+    "fill colour 1e39": (lambda t: scene_file(t, fill_document(layer={"fill": [1e39, 1, 1, 1]})),
+                         r"layers\[0\]\.fill = 1e\+39 exceeds .* DATAGEN_MAX_COLOUR"),
+    "a million blades": (lambda t: scene_file(t, fill_document(
+        lens={"K": 2, "focus_disparity": 0.5, "aperture": {"blades": 10 ** 6}})),
+        r"lens\.aperture\.blades = 1,000,000 exceeds the limit of 64 aperture blades"),
+    "rotation 1e300": (lambda t: scene_file(t, fill_document(
+        lens={"K": 2, "focus_disparity": 0.5, "aperture": {"blades": 5, "rotation": 1e300}})),
+        r"\|lens\.aperture\.rotation\| = 1e\+300 exceeds .* DATAGEN_MAX_ROTATION"),
+    "/dev/zero": (lambda t: Path("/dev/zero"), r"scene file /dev/zero is not a regular file"),
+    "a FIFO": (fifo, r"pipe\.json is not a regular file \(a folder, device or pipe\)"),
+    "a folder": (lambda t: t, r"is not a regular file"),
+    "a huge file": (lambda t: scene_file(t, " " * (2 ** 20 + 1) + "{}"),
+                    r"size = 1,048,579 exceeds the limit of 1,048,576 bytes in a scene file"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BOMB_SCENE_FILES))
+def test_scene_file_bombs_are_refused_before_allocation(tmp_path, capfd, monkeypatch, case):
+    monkeypatch.setenv("DATAGEN_MAX_SCENE_FILE_BYTES", str(2 ** 20))  # "a huge file" without writing 64 MB
+    make, pattern = BOMB_SCENE_FILES[case]
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capfd, ["render", make(tmp_path), "--out", out])
+    assert re.search(pattern, error), error
+    assert not out.parent.exists()
+
+
+def test_a_limit_is_raised_by_its_environment_variable(tmp_path, capfd, monkeypatch):
+    path = scene_file(tmp_path, fill_document(layer={"fill": [1e10, 1, 1, 1]}))
+    out = tmp_path / "render" / "bokeh.exr"
+    assert "DATAGEN_MAX_COLOUR" in one_line_error(capfd, ["render", path, "--out", out])
+    monkeypatch.setenv("DATAGEN_MAX_COLOUR", "1e11")
+    assert main(["render", str(path), "--out", str(out), "--quality", "0.05"]) == 0
+    assert capfd.readouterr().err == ""
+    monkeypatch.setenv("DATAGEN_MAX_COLOUR", "lots")
+    assert "DATAGEN_MAX_COLOUR='lots': give a positive number" in one_line_error(
+        capfd, ["render", path, "--out", tmp_path / "again" / "bokeh.exr"])
+
+
+BAD_RENDER_FLAGS = {
+    "quality 1e12": (["--quality", "1e12"], r"--quality = 1e\+12 exceeds the limit of 1,024"),
+    "quality nan": (["--quality", "nan"], r"--quality = nan: use a finite quality > 0"),
+    "rays per pixel": (["--quality", "1000", "--K", "200", "--focus", "0"],
+                       r"rays per pixel = .* exceeds .* DATAGEN_MAX_RAYS_PER_PIXEL"),
+    "grid size 0": (["--renderer", "grid", "--grid-size", "0"], r"--grid-size 0: use at least 1"),
+    "grid size 1e5": (["--renderer", "grid", "--grid-size", "100000"], r"--grid-size = 100,000 exceeds"),
+    "spp 0": (["--renderer", "mitsuba", "--spp", "0"], r"--spp 0: use at least 1"),
+    "seed 2^64": (["--seed", str(2 ** 64)], r"--seed 18446744073709551616: use an integer in \[0, 2\^63\)"),
+    "K above 200": (["--K", "1e6"], r"--K = 1e\+06 exceeds the limit of 200 pixels of blur"),
+    "blades 1e6": (["--blades", "1000000"], r"--blades = 1,000,000 exceeds the limit of 64"),
+    "rotation 1e300": (["--rotation", "1e300"], r"\|--rotation\| = 1e\+300 exceeds"),
+    "blur past the padding": (["--K", "8", "--focus", "0"],
+                              r"largest blur radius, 4 px, exceeds the layers' padding of 2 px past the frame"
+                              r".*or pass --allow-short-padding"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RENDER_FLAGS))
+def test_bad_render_flags_are_refused_before_the_output_folder_exists(tmp_path, capfd, case):
+    flags, pattern = BAD_RENDER_FLAGS[case]
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capfd, ["render", fill_scene(tmp_path), "--out", out, *flags])
+    assert re.search(pattern, error), error
+    assert not out.parent.exists()
+
+
+def test_short_padding_is_only_a_warning_when_asked(tmp_path, capfd):
+    out = tmp_path / "render" / "bokeh.exr"
+    argv = ["render", fill_scene(tmp_path), "--out", out, "--K", "8", "--focus", "0", "--quality", "0.05",
+            "--allow-short-padding"]
+    assert main([str(arg) for arg in argv]) == 0
+    warning = capfd.readouterr().err.strip()
+    assert warning.startswith("datagen: warning: ") and "\n" not in warning and "padding of 2 px" in warning
+    assert out.is_file()
+
+
+def test_sampled_scene_rendered_past_its_margin_is_refused(tmp_path, capfd):
+    # Issue 12 item 9: a scene sampled with --K-max 10 has 10 px of padding; K 40 at d_f = 1 needs more.
+    assert main(["scene", "--seed", "0", "--index", "0", "--out", str(tmp_path / "s"), "--size", "32",
+                 "--K-max", "10", "--foregrounds-count", "2"]) == 0
+    capfd.readouterr()
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capfd, ["render", tmp_path / "s" / "scene.json", "--out", out,
+                                   "--K", "40", "--focus", "1.0"])
+    assert "exceeds the layers' padding of 10 px" in error
+    assert not out.parent.exists()
+
+
+BAD_SCENE_FLAGS = {
+    "size 1e5": (["--size", "100000"], r"--size 100000: width x height = 1e\+10 exceeds"),
+    "K-max 1e6": (["--K-max", "1e6"], r"--K-max = 1e\+06 exceeds the limit of 200"),
+    "ten million foregrounds": (["--foregrounds-count", "10000000"],
+                                r"--foregrounds-count = 10,000,000 exceeds the limit of 1,000 foregrounds"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SCENE_FLAGS))
+def test_bad_scene_flags_are_refused_before_the_output_folder_exists(tmp_path, capfd, case):
+    flags, pattern = BAD_SCENE_FLAGS[case]
+    out = tmp_path / "scene"
+    error = one_line_error(capfd, ["scene", "--seed", "0", "--index", "0", "--out", out, *flags])
+    assert re.search(pattern, error), error
+    assert not out.exists()
+
+
+BAD_BUILDS = {
+    "a billion scenes": (["--scenes", "1000000000"], r"--scenes = 1e\+09 exceeds the limit of 10,000,000"),
+    "a thousand workers": (["--workers", "1000"], r"--workers = 1,000 exceeds the limit of \d+ worker processes"),
+    "quality 1e300": (["--set", "render.quality=1e300"], r"render\.quality = 1e\+300 exceeds the limit"),
+    "rays per pixel": (["--set", "render.quality=1000", "--set", "lens.K_max=200"],
+                       r"render\.quality at K = 200: rays per pixel = .* DATAGEN_MAX_RAYS_PER_PIXEL"),
+    "size 1e5": (["--size", "100000"], r"scene\.size = 100000: width x height = 1e\+10 exceeds"),
+    "foregrounds 1e7": (["--set", "scene.n_foregrounds=10000000"], r"scene\.n_foregrounds = 10,000,000"),
+    "variants 1e9": (["--set", "variants=1000000000"], r"variants = 1e\+09 exceeds the limit of 256"),
+    "corruptions 1e9": (["--set", "corruption.count=1000000000"], r"corruption\.count = 1e\+09 exceeds"),
+    "rotation 1e300": (["--set", "aperture.rotation_deg=1e300"], r"aperture\.rotation_deg can take values"),
+    "sampler field of the wrong type": (["--set", "scene.sampler.exposure='a'"],
+                                        r"scene\.sampler\.exposure must be a list like \[0\.5, 2\.0\], got 'a'"),
+    "sampler field NaN": (["--set", "scene.sampler.foreground_gap=nan"],
+                          r"scene\.sampler\.foreground_gap must be a finite number, got nan"),
+    "sampler pair of strings": (["--set", "scene.sampler.highlight_count=['a', 'b']"],
+                                r"scene\.sampler\.highlight_count\[0\] must be an integer"),
+    "seed 2^64": (["--seed", str(2 ** 64)], r"--seed 18446744073709551616: seeds are non-negative integers "
+                                            r"below 2\^63"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_BUILDS))
+def test_bad_build_is_refused_before_the_output_folder_exists(tmp_path, capfd, case):
+    flags, pattern = BAD_BUILDS[case]
+    out = tmp_path / "out"
+    error = one_line_error(capfd, build_args(out, flags=flags))
+    assert re.search(pattern, error), error
+    assert not out.exists()
+
+
+# -- what the C library and numpy say -------------------------------------------------
+
+def test_truncated_layer_exr_is_one_line_with_what_openexr_said(tmp_path, capfd):
+    image = tmp_path / "back.exr"
+    rgba = np.random.default_rng(0).random((64, 64, 4)).astype(np.float32)
+    rgba[..., :3] *= rgba[..., 3:]
+    from datagen.io.exr import write_exr
+    write_exr(image, {"RGBA": rgba})
+    image.write_bytes(image.read_bytes()[:1500])
+    path = scene_file(tmp_path, {"width": 16, "height": 16, "layers": [
+        {"image": "back.exr", "offset": [-24, -24], "disparity_plane": [0, 0, 0.5]}]})
+    error = one_line_error(capfd, ["render", path, "--out", tmp_path / "render" / "b.exr", "--K", "1",
+                                   "--focus", "0.5"])
+    assert "layers[0].image: 'back.exr' is not a readable EXR" in error
+    assert not (tmp_path / "render").exists()
+
+
+# -- layer images stay inside the scene's folder ----------------------------------------
+
+@pytest.mark.parametrize("where", ["parent", "absolute"])
+def test_layer_image_outside_the_scene_folder_needs_a_flag(tmp_path, capfd, where):
+    from datagen.io.exr import write_exr
+    rgba = np.ones((8, 8, 4), np.float32)
+    write_exr(tmp_path / "outside.exr", {"RGBA": rgba})
+    (tmp_path / "scenes").mkdir()
+    name = "../outside.exr" if where == "parent" else str(tmp_path / "outside.exr")
+    path = scene_file(tmp_path / "scenes", {"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5},
+                                            "layers": [{"image": name, "offset": [-2, -2],
+                                                        "disparity_plane": [0, 0, 0.5]}]})
+    out = tmp_path / "render" / "bokeh.exr"
+    error = one_line_error(capfd, ["render", path, "--out", out])
+    assert "lies outside the scene file's folder" in error and "--allow-outside-images" in error
+    assert not out.parent.exists()
+    argv = ["render", path, "--out", out, "--quality", "0.05", "--allow-outside-images"]
+    assert main([str(arg) for arg in argv]) == 0 and out.is_file()
+
+
+# -- inspect on damaged files --------------------------------------------------------------
+
+def damage_scene_exr(folder):
+    path = folder / "scene_000000" / "scene.exr"
+    path.write_bytes(path.read_bytes()[:200])
+
+
+def sidecar_without_keys(folder):
+    path = folder / "scene_000000" / SIDECAR_NAME
+    document = json.loads(path.read_text())
+    del document["variants"], document["size"]
+    path.write_text(json.dumps(document))
+
+
+def manifest_scenes_not_a_list(folder):
+    path = folder / MANIFEST_NAME
+    document = json.loads(path.read_text())
+    document["scenes"] = "all of them"
+    path.write_text(json.dumps(document))
+
+
+@pytest.mark.parametrize("damage, pattern", [
+    (damage_scene_exr, r"scene_000000.* is damaged .*scene\.exr.*rerun datagen build"),
+    (sidecar_without_keys, r"scene_000000.* is damaged .*rerun datagen build"),
+    (manifest_scenes_not_a_list, r"manifest\.json is damaged .*rerun datagen build"),
+])
+def test_inspect_on_damaged_files_is_one_line(dataset, tmp_path, capfd, damage, pattern):
+    import shutil
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy)
+    damage(copy)
+    error = one_line_error(capfd, ["inspect", copy])
+    assert re.search(pattern, error), error
+
+
+# -- the fault hook ---------------------------------------------------------------------------
+
+def test_fault_hook_is_off_outside_the_test_suite(monkeypatch):
+    from datagen.pipeline import faults
+    monkeypatch.setenv("DATAGEN_FAULT", "raise:0")
+    assert faults.from_environment() is not None
+    monkeypatch.delenv("PYTEST_CURRENT_TEST")
+    assert faults.from_environment() is None

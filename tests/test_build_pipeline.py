@@ -217,3 +217,150 @@ def test_verify_reports_a_scene_the_build_failed(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
     assert main(["verify", str(out)]) == 1
     assert "scene_000001: missing, the build failed" in capsys.readouterr().out
+
+
+# -- a rerun repairs damaged files --------------------------------------------------------
+
+def damage(path: Path, how: str) -> None:
+    data = bytearray(path.read_bytes())
+    if how == "truncate":
+        path.write_bytes(bytes(data[: len(data) // 2]))
+    elif how == "flip":
+        data[len(data) // 2] ^= 0x01  # one bit: the file may still parse
+        path.write_bytes(bytes(data))
+    else:
+        path.unlink()
+
+
+@pytest.mark.parametrize("how", ["truncate", "flip", "delete"])
+@pytest.mark.parametrize("victim", ["scene_000002/scene.exr", "scene_000002/variant_01.exr",
+                                    "scene_000002/scene.json", "manifest.json"])
+def test_a_plain_rerun_repairs_a_damaged_file_byte_for_byte(reference, tmp_path, capsys, victim, how):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    damage(copy / victim, how)
+    assert main(cli_args(copy)) == 0
+    rebuilt = 0 if victim == "manifest.json" else 1
+    assert f"scenes: {rebuilt} built, {SCENES - rebuilt} already complete" in capsys.readouterr().out
+    assert digests(copy) == digests(reference)
+    assert verify_dataset(copy).ok
+
+
+def test_skip_checksums_still_catches_a_truncated_file_but_trusts_sizes(reference, tmp_path, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    damage(copy / "scene_000001" / "variant_00.exr", "flip")
+    damage(copy / "scene_000002" / "variant_00.exr", "truncate")
+    assert main(cli_args(copy) + ["--skip-checksums"]) == 0
+    assert "scenes: 1 built, 2 already complete" in capsys.readouterr().out  # the flip is not read
+    assert main(cli_args(copy)) == 0
+    assert "scenes: 1 built, 2 already complete" in capsys.readouterr().out  # now it is
+    assert digests(copy) == digests(reference)
+
+
+@pytest.mark.parametrize("how", ["truncate", "flip", "delete"])
+def test_a_lost_dataset_identity_is_refused_then_adopted(reference, tmp_path, capsys, how):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    damage(copy / "dataset.json", how)
+    assert main(cli_args(copy)) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("datagen: error: ") and "\n" not in error
+    assert main(cli_args(copy) + ["--adopt"]) == 0
+    assert digests(copy) == digests(reference)
+
+
+def test_adopt_refuses_another_seed(reference, tmp_path, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    (copy / "dataset.json").unlink()
+    assert main(cli_args(copy, seed=SEED + 1) + ["--adopt"]) == 2
+    assert "--adopt: " in capsys.readouterr().err and not (copy / "dataset.json").exists()
+
+
+# -- one writer per folder ------------------------------------------------------------------
+
+def test_a_second_build_on_a_locked_folder_is_refused_naming_the_holder(tmp_path, capsys):
+    from datagen.pipeline.lock import build_lock
+    from datagen.pipeline.shard import Shard
+
+    out = tmp_path / "locked"
+    out.mkdir()
+    with build_lock(out):
+        assert main(cli_args(out)) == 2
+        error = capsys.readouterr().err.strip()
+        assert f"is being written by another build (pid {os.getpid()} on host " in error and "\n" not in error
+        assert main(cli_args(out) + ["--shard", "0/2"]) == 2
+        capsys.readouterr()
+    with build_lock(out, Shard(0, 2)), build_lock(out, Shard(1, 2)):  # shards share the folder
+        with pytest.raises(Exception, match=r"shard 0/2 of .* is being written by another build \(pid"):
+            with build_lock(out, Shard(0, 2)):
+                pass
+        with pytest.raises(Exception, match=r"another build \(held by shard builds"):
+            with build_lock(out):
+                pass
+    assert list(out.iterdir()) == []  # the last holder removes the lock files
+
+
+def lock_holder_pid(out: Path) -> int | None:
+    try:
+        return json.loads((out / ".tmp-build.lock").read_text())["pid"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def test_concurrent_build_is_refused_and_the_first_finishes_intact(reference, tmp_path, capsys):
+    out = tmp_path / "first"
+    process = subprocess.Popen([sys.executable, "-m", "datagen", *cli_args(out)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    while lock_holder_pid(out) is None and process.poll() is None:
+        time.sleep(0.01)
+    assert main(cli_args(out)) == 2
+    assert f"(pid {process.pid} on host" in capsys.readouterr().err
+    assert process.wait() == 0, process.stderr.read().decode()
+    process.stderr.close()
+    assert digests(out) == digests(reference)
+
+
+def descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from /proc's parent links)."""
+    children = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z":
+            children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_sigkill_of_the_main_process_alone_stops_every_worker_and_resumes_identically(reference, tmp_path):
+    out = tmp_path / "orphans"
+    command = [sys.executable, "-m", "datagen", *cli_args(out, workers=2)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = set()
+    while process.poll() is None and (len(workers) < 3 or file_count(out) < 3):  # forkserver + 2 workers
+        workers = descendants(process.pid)
+        time.sleep(0.01)
+    assert process.poll() is None, "the build ended before it could be killed"
+    process.send_signal(signal.SIGKILL)  # the main process only, as the OOM killer does
+    process.wait()
+    deadline = time.monotonic() + 30
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(pid) for pid in workers), "a worker outlived the build"
+    run_and_watch(command, out)
+    assert digests(out) == digests(reference)

@@ -4,17 +4,27 @@ Invariants that hold for every scene the model accepts: every output is
 finite and every map in its documented range (``conftest``'s check), a lens
 with K = 0 reproduces the all-in-focus composite, a uniform scene stays
 uniform, Alg. 2 stays inside the range of its input, the dilated defocus is
->= the signed defocus, the error map lies in [0, 1]. Settings are
+>= the signed defocus, the error map lies in [0, 1]. And at the command
+line: a fuzzed scene file or recipe override either renders or builds with
+exit status 0 and finite output, or is refused with exit status 2, one line
+and nothing written; never a traceback. Settings are
 derandomised (the same examples on every run, so CI is reproducible) and
 small. Shrunk failures found here are kept as regular tests at the end.
 """
+import contextlib
+import io
+import json
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 from conftest import assert_every_output_finite_and_in_range, background
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from datagen.cli import main
+from datagen.io.exr import read_exr
 from renderers.color import to_display
 from renderers.error_map import target_error_map
 from renderers.raytrace.layers import hit_point
@@ -165,3 +175,96 @@ def test_shrunk_in_focus_translucent_texel_over_opaque_matches_the_composite_bit
     scene = Scene(1, 1, (Layer(front, (0, 0), (0.0, 0.0, 1.0)), Layer(back, (0, 0), (0.0, 0.0, 0.25))))
     outputs = assert_every_output_finite_and_in_range(scene, Lens(K=0.0, focus_disparity=0.0, gamma=1.0))
     np.testing.assert_array_equal(outputs.traced.linear, outputs.composite.linear)
+
+
+# -- the command line never answers fuzzed input with a traceback -------------------------
+
+#: Few examples at the command line: each one runs a renderer or a one-scene build.
+CLI_SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
+                        suppress_health_check=[HealthCheck.too_slow])
+
+#: Values of every JSON kind, the edges of each (huge, tiny, negative, NaN-like) included.
+json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(-2 ** 70, 2 ** 70),
+              st.sampled_from([0, 1, -1, 2, 3, 4, 8, 0.5, 1e-300, 1e300, 2 ** 63, 10 ** 9, 30000]),
+              st.floats(-1e6, 1e6), st.text(max_size=4)),
+    lambda children: st.one_of(st.lists(children, max_size=4),
+                               st.dictionaries(st.text(max_size=6), children, max_size=3)),
+    max_leaves=8)
+
+#: A valid 4x4 scene file: one fill layer padded by 2 px, a lens.
+VALID_SCENE = {"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5},
+               "layers": [{"fill": [1, 0.5, 0.25, 1], "size": [8, 8], "offset": [-2, -2],
+                           "disparity_plane": [0, 0, 0.5]}]}
+#: Where a fuzzed value goes: a path into VALID_SCENE (the last key may be new).
+SCENE_PATHS = [("width",), ("height",), ("lens",), ("lens", "K"), ("lens", "focus_disparity"),
+               ("lens", "gamma"), ("lens", "aperture"), ("layers",), ("layers", 0),
+               ("layers", 0, "fill"), ("layers", 0, "size"), ("layers", 0, "offset"),
+               ("layers", 0, "disparity_plane"), ("layers", 0, "image"), ("layers", 0, "name"),
+               ("metadata",), ("format",), ("version",), ("extra",)]
+
+
+def run_cli(argv) -> tuple[int, str]:
+    """``datagen.cli.main`` with stderr captured; an exception escaping it fails the test."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = main([str(arg) for arg in argv])
+    return status, err.getvalue()
+
+
+def assert_refused_or_finite(status, err, out_folder: Path, outputs):
+    if status == 2:
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("datagen: error: "), err
+        assert not out_folder.exists(), "a refused command wrote something"
+        return
+    assert status == 0 and err == "", (status, err)
+    for path in outputs:
+        channels, _ = read_exr(path)
+        for name, array in channels.items():
+            assert np.isfinite(array.astype(np.float64)).all(), (path, name)
+
+
+@CLI_SETTINGS
+@given(path=st.sampled_from(SCENE_PATHS), value=json_values)
+def test_fuzzed_scene_file_renders_finite_or_is_refused_in_one_line(path, value):
+    document = json.loads(json.dumps(VALID_SCENE))
+    node = document
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = Path(tmp) / "scene.json"
+        scene.write_text(json.dumps(document))
+        out = Path(tmp) / "render" / "bokeh.exr"
+        status, err = run_cli(["render", scene, "--out", out, "--quality", "0.05"])
+        assert_refused_or_finite(status, err, out.parent, [out])
+
+
+#: Recipe fields a fuzzed override targets, with the tiny recipe every build starts from.
+RECIPE_KEYS = ["variants", "scene.size", "scene.n_foregrounds", "scene.sampler.exposure",
+               "scene.sampler.foreground_gap", "scene.sampler.highlight_count", "lens.K", "lens.K.low",
+               "lens.K.high", "lens.K_max", "lens.blur_parameter", "lens.focus_disparity.dist",
+               "lens.gamma", "aperture.blades", "aperture.rotation_deg", "render.quality",
+               "corruption.count", "corruption.kinds", "corruption.radius", "error_map.zeta", "no.such.key"]
+TINY_RECIPE = ["variants=1", "scene.n_foregrounds=1", "lens.K.low=1.0", "lens.K.high=2.0", "lens.K_max=2.0",
+               "render.quality=0.1", "corruption.count=1"]
+#: TOML texts of every kind, edges and nonsense included.
+toml_values = st.one_of(
+    st.sampled_from(["0", "1", "-1", "2", "16", "0.5", "1e300", "-1e300", "nan", "inf", "-inf", "true",
+                     "'a'", "[]", "[1, 2]", "[0.5, 0.25]", "['a', 'b']", "{}", "{dist='constant', value=1}",
+                     "{dist='uniform', low=1, high=0}", "[1, 2, 3]", "10000000000", "x=y", "[[[[1]]]]", "",
+                     "'K'", "'max_blur'"]),
+    st.integers(-10 ** 12, 10 ** 12).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr))
+
+
+@CLI_SETTINGS
+@given(key=st.sampled_from(RECIPE_KEYS), value=toml_values)
+def test_fuzzed_recipe_override_builds_finite_or_is_refused_in_one_line(key, value):
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        argv = ["build", "--scenes", "1", "--out", out, "--size", "16", "--workers", "1", "--no-progress"]
+        for item in [*TINY_RECIPE, f"{key}={value}"]:
+            argv += ["--set", item]
+        status, err = run_cli(argv)
+        assert_refused_or_finite(status, err, out, sorted(out.rglob("*.exr")))

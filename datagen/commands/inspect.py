@@ -11,10 +11,11 @@ output, the error map and the signed defocus.
 """
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 from datagen.dataset.layout import SCENE_FILE, read_sidecar, scene_dir
-from datagen.dataset.index import IDENTITY_NAME, open_index
+from datagen.dataset.index import IDENTITY_NAME, ROOT_NAME, open_index
 from datagen.errors import UserError
 from datagen.io.atomic import make_output_folder
 
@@ -37,18 +38,31 @@ def run(args) -> int:
     if args.sheet:
         make_output_folder(Path(args.sheet).parent, "--sheet")
     if (path / IDENTITY_NAME).is_file():
-        folder = _print_dataset(path, args.scene)
+        with _damaged(path / ROOT_NAME):
+            folder = _print_dataset(path, args.scene)
     else:
         folder = path
     sidecar = read_sidecar(folder)
     if sidecar is None:
         raise UserError(f"{folder} holds no complete scene (scene.json missing or unreadable); "
                         "finish it with datagen build, or give a scene_NNNNNN folder")
-    _print_scene(folder, sidecar)
+    with _damaged(folder):
+        _print_scene(folder, sidecar)
     if args.sheet:
         from datagen.dataset.sheet import write_contact_sheet
         print(f"wrote {write_contact_sheet(folder, sidecar, args.sheet)}")
     return 0
+
+
+@contextlib.contextmanager
+def _damaged(what: Path):
+    """A file of the wrong shape (keys missing, wrong types, an EXR that does not open) is one line."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, RuntimeError) as exc:
+        detail = f"{type(exc).__name__}: {exc}" if not isinstance(exc, KeyError) else f"no key {exc}"
+        raise UserError(f"{what} is damaged ({' '.join(detail.split())}); datagen verify names the "
+                        "damaged files; rerun datagen build with the same arguments to rebuild them") from None
 
 
 def _print_dataset(root: Path, scene: int | None) -> Path:
