@@ -94,7 +94,7 @@ RAYS_PER_PIXEL = Limit("RAYS_PER_PIXEL", 2 ** 26, "pilot rays per pixel (quality
 #: The ray tracer's quality (samples per square pixel of blurred footprint).
 QUALITY = Limit("QUALITY", 1024, "ray-tracer quality (samples per square pixel of blur)", integer=False)
 #: K, pixels of blur radius per unit disparity (the field plans for K in [0, 200]).
-K = Limit("K", 200, "pixels of blur (K)", integer=False)
+K = Limit("K", 200, "pixels of blur radius per unit disparity", integer=False)
 #: Aperture blades of an Eq. 33 polygon.
 BLADES = Limit("BLADES", 64, "aperture blades")
 #: |aperture rotation| in radians (float64 angles lose their precision far beyond it).

@@ -423,7 +423,7 @@ BAD_RENDER_FLAGS = {
     "grid size 1e5": (["--renderer", "grid", "--grid-size", "100000"], r"--grid-size = 100,000 exceeds"),
     "spp 0": (["--renderer", "mitsuba", "--spp", "0"], r"--spp 0: use at least 1"),
     "seed 2^64": (["--seed", str(2 ** 64)], r"--seed 18446744073709551616: use an integer in \[0, 2\^63\)"),
-    "K above 200": (["--K", "1e6"], r"--K = 1e\+06 exceeds the limit of 200 pixels of blur"),
+    "K above 200": (["--K", "1e6"], r"--K = 1e\+06 exceeds the limit of 200 pixels of blur radius"),
     "blades 1e6": (["--blades", "1000000"], r"--blades = 1,000,000 exceeds the limit of 64"),
     "rotation 1e300": (["--rotation", "1e300"], r"\|--rotation\| = 1e\+300 exceeds"),
     "blur past the padding": (["--K", "8", "--focus", "0"],

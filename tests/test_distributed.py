@@ -149,3 +149,51 @@ def test_malformed_scheduler_is_one_line_error_and_writes_nothing(tmp_path, caps
     error = capsys.readouterr().err.strip()
     assert error.startswith("datagen: error: --scheduler") and "tcp://HOST:PORT" in error
     assert "\n" not in error and not out.exists()
+
+
+def test_tls_scheduler_without_dask_tls_settings_is_one_line(tmp_path, capsys):
+    out = tmp_path / "tls"
+    assert main(cli_args(out) + ["--scheduler", "tls://head:8786"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "TLS needs Dask's security settings; set distributed.comm.tls.ca-file" in error
+    assert "\n" not in error and not out.exists()
+
+
+def make_certificates(folder):
+    """A CA and one certificate it signed for 127.0.0.1 (every role uses it), by the openssl CLI."""
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("needs the openssl command to make test certificates")
+    ca, ca_key = folder / "ca.pem", folder / "ca.key"
+    cert, key, request = folder / "node.pem", folder / "node.key", folder / "node.csr"
+    extensions = folder / "san.cnf"
+    extensions.write_text("subjectAltName = IP:127.0.0.1, DNS:localhost\n")
+    run = lambda *args: subprocess.run(["openssl", *map(str, args)], check=True, capture_output=True)  # noqa: E731
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", ca_key, "-out", ca, "-days", "1",
+        "-subj", "/CN=datagen-test-ca")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", key, "-out", request, "-subj", "/CN=127.0.0.1")
+    run("x509", "-req", "-in", request, "-CA", ca, "-CAkey", ca_key, "-CAcreateserial", "-out", cert,
+        "-days", "1", "-extfile", extensions)
+    return ca, cert, key
+
+
+def test_build_on_a_tls_scheduler_with_dask_security_settings(reference, tmp_path):
+    import dask
+    from distributed import LocalCluster, Security
+
+    ca, cert, key = make_certificates(tmp_path)
+    settings = {"distributed.comm.tls.ca-file": str(ca), "distributed.comm.require-encryption": True}
+    for role in ("scheduler", "worker", "client"):
+        settings[f"distributed.comm.tls.{role}.cert"] = str(cert)
+        settings[f"distributed.comm.tls.{role}.key"] = str(key)
+    with dask.config.set(settings):
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tls://",
+                          security=Security(), dashboard_address=":0") as cluster:
+            address = cluster.scheduler_address
+            assert address.startswith("tls://")
+            with connect(address) as client:
+                summary = build_distributed(make_job(tmp_path / "out"), SCENES, client, progress=False)
+    assert (summary.built, summary.failures) == (SCENES, {})
+    assert digests(tmp_path / "out") == digests(reference)

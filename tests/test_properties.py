@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 from conftest import assert_every_output_finite_and_in_range, background
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from datagen.cli import main
@@ -191,6 +191,10 @@ json_values = st.recursive(
     lambda children: st.one_of(st.lists(children, max_size=4),
                                st.dictionaries(st.text(max_size=6), children, max_size=3)),
     max_leaves=8)
+#: Values near the valid ones (so that some fuzzed files are accepted and rendered).
+plausible_values = st.one_of(st.floats(0.0, 1.0), st.integers(0, 8),
+                             st.lists(st.floats(0.0, 1.0), min_size=2, max_size=4),
+                             st.lists(st.integers(-4, 8), min_size=2, max_size=3))
 
 #: A valid 4x4 scene file: one fill layer padded by 2 px, a lens.
 VALID_SCENE = {"width": 4, "height": 4, "lens": {"K": 2, "focus_disparity": 0.5},
@@ -213,6 +217,7 @@ def run_cli(argv) -> tuple[int, str]:
 
 
 def assert_refused_or_finite(status, err, out_folder: Path, outputs):
+    event(f"exit status {status}")
     if status == 2:
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("datagen: error: "), err
@@ -226,7 +231,7 @@ def assert_refused_or_finite(status, err, out_folder: Path, outputs):
 
 
 @CLI_SETTINGS
-@given(path=st.sampled_from(SCENE_PATHS), value=json_values)
+@given(path=st.sampled_from(SCENE_PATHS), value=st.one_of(json_values, plausible_values))
 def test_fuzzed_scene_file_renders_finite_or_is_refused_in_one_line(path, value):
     document = json.loads(json.dumps(VALID_SCENE))
     node = document
@@ -254,7 +259,7 @@ toml_values = st.one_of(
     st.sampled_from(["0", "1", "-1", "2", "16", "0.5", "1e300", "-1e300", "nan", "inf", "-inf", "true",
                      "'a'", "[]", "[1, 2]", "[0.5, 0.25]", "['a', 'b']", "{}", "{dist='constant', value=1}",
                      "{dist='uniform', low=1, high=0}", "[1, 2, 3]", "10000000000", "x=y", "[[[[1]]]]", "",
-                     "'K'", "'max_blur'"]),
+                     "'K'", "'max_blur'", "0.25", "1.5", "3", "[1, 3]", "[0.6, 1.2]", "0.01"]),
     st.integers(-10 ** 12, 10 ** 12).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr))
 
 

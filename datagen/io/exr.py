@@ -84,7 +84,8 @@ _STDERR_LOCK = threading.Lock()
 def _c_library_stderr(path):
     """Send file descriptor 2 to a buffer while OpenEXR reads ``path``.
 
-    On an exception, its text (joined into one line) is added to the
+    On an exception, its text (distinct lines joined into one, at most 300
+    characters) is added to the
     exception as ``RuntimeError(path: ...)``; on success it is dropped, since
     OpenEXR prints only about damaged files. Descriptor 2 is process-wide, so
     reads that capture it take turns.
@@ -98,7 +99,9 @@ def _c_library_stderr(path):
         except Exception as exc:
             os.dup2(saved, 2)
             sink.seek(0)
-            said = " ".join(sink.read(2000).decode("utf-8", "replace").split())
+            lines = sink.read(4000).decode("utf-8", "replace").splitlines()
+            said = " / ".join(dict.fromkeys(" ".join(line.split()) for line in lines if line.strip()))
+            said = said if len(said) <= 300 else said[:297] + "..."
             detail = f"{exc}; OpenEXR: {said}" if said else str(exc)
             raise RuntimeError(f"{os.fspath(path)}: {detail}") from None
         finally:
