@@ -492,7 +492,7 @@ BAD_BUILDS = {
     "corruptions 1e9": (["--set", "corruption.count=1000000000"], r"corruption\.count = 1e\+09 exceeds"),
     "rotation 1e300": (["--set", "aperture.rotation_deg=1e300"], r"aperture\.rotation_deg can take values"),
     "sampler field of the wrong type": (["--set", "scene.sampler.exposure='a'"],
-                                        r"scene\.sampler\.exposure must be a list like \[0\.5, 2\.0\], got 'a'"),
+                                        r"scene\.sampler\.exposure must be \[low, high\], got 'a'"),
     "sampler field NaN": (["--set", "scene.sampler.foreground_gap=nan"],
                           r"scene\.sampler\.foreground_gap must be a finite number, got nan"),
     "sampler pair of strings": (["--set", "scene.sampler.highlight_count=['a', 'b']"],
