@@ -190,7 +190,7 @@ def stored_record(out: str, index: int, checksums: bool = True) -> dict | None:
     Complete: the sidecar parses, its ``checksum`` matches the rest of it, it is
     scene ``index``'s, and every file it lists has its recorded size and, with
     ``checksums``, its sha256. Sizes cost one ``stat`` per file; checksums read
-    every byte (about 1 s per GB), which is what catches a flipped byte.
+    every byte, which is what catches a flipped byte.
     """
     folder = Path(out) / scene_dir(index)
     sidecar = read_sidecar(folder)
