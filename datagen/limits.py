@@ -104,7 +104,7 @@ WORKERS = Limit("WORKERS", lambda: 4 * (os.cpu_count() or 1), "worker processes 
 #: Scenes of one build.
 SCENES = Limit("SCENES", 10 ** 7, "scenes in one dataset")
 #: Variants per scene and corrupted disparities per scene.
-VARIANTS = Limit("VARIANTS", 256, "variants per scene")
+VARIANTS = Limit("VARIANTS", 1024, "variants per scene")
 CORRUPTIONS = Limit("CORRUPTIONS", 64, "corrupted disparities per scene")
 #: Foreground objects per scene.
 FOREGROUNDS = Limit("FOREGROUNDS", 1000, "foregrounds per scene")

@@ -488,7 +488,7 @@ BAD_BUILDS = {
                        r"render\.quality at K = 200: rays per pixel = .* DATAGEN_MAX_RAYS_PER_PIXEL"),
     "size 1e5": (["--size", "100000"], r"scene\.size = 100000: width x height = 1e\+10 exceeds"),
     "foregrounds 1e7": (["--set", "scene.n_foregrounds=10000000"], r"scene\.n_foregrounds = 10,000,000"),
-    "variants 1e9": (["--set", "variants=1000000000"], r"variants = 1e\+09 exceeds the limit of 256"),
+    "variants 1e9": (["--set", "variants=1000000000"], r"variants = 1e\+09 exceeds the limit of 1,024"),
     "corruptions 1e9": (["--set", "corruption.count=1000000000"], r"corruption\.count = 1e\+09 exceeds"),
     "rotation 1e300": (["--set", "aperture.rotation_deg=1e300"], r"aperture\.rotation_deg can take values"),
     "sampler field of the wrong type": (["--set", "scene.sampler.exposure='a'"],
