@@ -562,17 +562,17 @@ def sidecar_without_keys(folder):
     path.write_text(json.dumps(document))
 
 
-def manifest_scenes_not_a_list(folder):
-    path = folder / MANIFEST_NAME
+def index_shards_not_a_list(folder):
+    path = folder / ROOT_NAME
     document = json.loads(path.read_text())
-    document["scenes"] = "all of them"
+    document["shards"] = "all of them"
     path.write_text(json.dumps(document))
 
 
 @pytest.mark.parametrize("damage, pattern", [
     (damage_scene_exr, r"scene_000000.* is damaged .*scene\.exr.*rerun datagen build"),
     (sidecar_without_keys, r"scene_000000.* is damaged .*rerun datagen build"),
-    (manifest_scenes_not_a_list, r"manifest\.json is damaged .*rerun datagen build"),
+    (index_shards_not_a_list, r"index\.json"),
 ])
 def test_inspect_on_damaged_files_is_one_line(dataset, tmp_path, capfd, damage, pattern):
     import shutil

@@ -234,13 +234,13 @@ def damage(path: Path, how: str) -> None:
 
 @pytest.mark.parametrize("how", ["truncate", "flip", "delete"])
 @pytest.mark.parametrize("victim", ["scene_000002/scene.exr", "scene_000002/variant_01.exr",
-                                    "scene_000002/scene.json", "manifest.json"])
+                                    "scene_000002/scene.json", "index.json"])
 def test_a_plain_rerun_repairs_a_damaged_file_byte_for_byte(reference, tmp_path, capsys, victim, how):
     copy = tmp_path / "copy"
     shutil.copytree(reference, copy)
     damage(copy / victim, how)
     assert main(cli_args(copy)) == 0
-    rebuilt = 0 if victim == "manifest.json" else 1
+    rebuilt = 0 if victim == "index.json" else 1
     assert f"scenes: {rebuilt} built, {SCENES - rebuilt} already complete" in capsys.readouterr().out
     assert digests(copy) == digests(reference)
     assert verify_dataset(copy).ok
