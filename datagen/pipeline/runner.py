@@ -140,6 +140,8 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
     ``dataset.json`` when the scenes' sidecars agree with ``job``.
     """
     fault = faults.from_environment()  # before any write: a bad value is refused up front
+    if shard is not None and not adopt:  # a job that cannot fit is refused before the folder exists
+        shard.check_fits(scenes, with_index_layout(job).scenes_per_shard)
     with build_lock(make_output_folder(job.out), shard):
         if adopt:
             adopt_identity(job)
