@@ -591,3 +591,12 @@ def test_fault_hook_is_off_outside_the_test_suite(monkeypatch):
     assert faults.from_environment() is not None
     monkeypatch.delenv("PYTEST_CURRENT_TEST")
     assert faults.from_environment() is None
+
+
+def test_an_oversized_index_is_refused_before_it_is_read(tmp_path, capfd, monkeypatch):
+    """Issue 12: a 2 GB manifest is refused from its size, not parsed (limit lowered to keep the file small)."""
+    (tmp_path / ROOT_NAME).write_text('{"format": "x", "pad": "' + "a" * 4096 + '"}')
+    monkeypatch.setenv("DATAGEN_MAX_MANIFEST_BYTES", "1024")
+    assert main(["verify", str(tmp_path)]) == 2
+    error = capfd.readouterr().err
+    assert error.count("\n") == 1 and "DATAGEN_MAX_MANIFEST_BYTES" in error

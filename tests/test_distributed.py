@@ -124,10 +124,14 @@ def test_scene_raising_every_time_is_recorded_and_a_rerun_completes_only_it(read
     assert digests(tmp_path) == digests(reference)
 
 
-def test_scene_killing_every_worker_is_given_up_as_killed_worker_and_the_rest_complete(ready, tmp_path,
-                                                                                        monkeypatch):
+def test_scene_killing_every_worker_is_given_up_as_killed_worker_and_the_rest_complete(tmp_path, monkeypatch):
+    # A cluster of its own: this test kills every worker several times, and the
+    # module's cluster would then start the next test with its nannies still
+    # restarting them (on a loaded machine past any timeout).
     monkeypatch.setenv("DATAGEN_FAULT", "exit:3")
-    summary = build_distributed(make_job(tmp_path), SCENES, ready, progress=False)
+    with connect("local", workers=2) as own:
+        own.wait_for_workers(2, timeout=120)
+        summary = build_distributed(make_job(tmp_path), SCENES, own, progress=False)
     assert summary.built == SCENES - 1 and set(summary.failures) == {3}
     assert summary.failures[3].error.startswith("KilledWorker")
     assert all(scene_is_complete(tmp_path, index) for index in range(SCENES - 1))

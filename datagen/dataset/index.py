@@ -48,6 +48,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from datagen import limits
 from datagen.dataset.layout import scene_dir
 from datagen.errors import UserError
 
@@ -104,10 +105,12 @@ def compact_dumps(document: dict) -> str:
 
 
 def read_json(path: Path, what: str) -> dict:
-    """A JSON object from ``path``; UserError naming ``what`` if it is unreadable or not an object."""
+    """A JSON object from ``path``; UserError naming ``what`` if it is unreadable, larger than the
+    ``MANIFEST_BYTES`` limit (read no further than that) or not an object."""
+    data = limits.read_regular_file(path, limits.MANIFEST_BYTES, what)
     try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        document = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise UserError(f"{what} {path} cannot be read ({exc}); it is corrupt") from None
     if not isinstance(document, dict):
         raise UserError(f"{what} {path} is not a JSON object; it is corrupt")
