@@ -56,7 +56,7 @@ class VariantCheck:
     blades: int
     max_abs_defocus: float
     arnet_scale: float
-    iunet_steps: int      # ceil(log2 s): the loader's IUNet steps, 0 at s = 1
+    iunet_steps: int      # IUNet passes demo.py runs: int(log2 s) + 1, the last at full resolution
     rays_per_pixel: float
     estimated_db: float | None
     measured_db: float | None = None
@@ -112,7 +112,7 @@ class BuildResult:
             lines.append(
                 f"- {len(checks)} variants: max|S| {blur.min():.1f}-{blur.max():.1f} px (median "
                 f"{np.median(blur):.1f}); {np.mean(blur > 10.0):.0%} at max|S| > 10 px (ARNet scale s > 1); "
-                "IUNet steps (ceil(log2 s), datagen.dataset.targets) " + ", ".join(f"{k}: {np.mean(steps == k):.0%}" for k in sorted(set(steps.tolist())))
+                "IUNet passes (int(log2 s) + 1, datagen.dataset.targets.iunet_levels) " + ", ".join(f"{k}: {np.mean(steps == k):.0%}" for k in sorted(set(steps.tolist())))
                 + f"; rays per pixel per variant: mean {rays.mean():.0f}, max {rays.max():.0f}.")
         measured = [c for c in checks if c.measured_db is not None]
         if measured:
@@ -153,7 +153,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
     import numpy as np
 
     from datagen.dataset.layout import TIMINGS_NAME, read_sidecar, scene_dir, variant_file
-    from datagen.dataset.targets import iunet_ratios
+    from datagen.dataset.targets import iunet_levels
     from datagen.errors import UserError
     from datagen.pipeline.local import build_local
     from datagen.pipeline.recipe import load_recipe
@@ -183,7 +183,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
                 checks.append(VariantCheck(
                     scene=index, variant=number, gamma=variant["lens"]["gamma"], K=variant["lens"]["K"],
                     blades=variant["lens"]["aperture"]["blades"], max_abs_defocus=variant["max_abs_defocus"],
-                    arnet_scale=scale, iunet_steps=len(iunet_ratios(scale)),
+                    arnet_scale=scale, iunet_steps=len(iunet_levels((args.size, args.size), scale)),
                     rays_per_pixel=stats["samples_per_pixel"]["mean"],
                     estimated_db=stats["target"]["estimated_db"]))
         if args.reference_factor > 0:
