@@ -101,3 +101,15 @@ def items_under_one_seed(first, second, seeds):
             a = first[i]
             torch.manual_seed(seed)
             yield a, second[i]
+
+
+def render_on_one_thread(scene, lens, budget, tile_size):
+    """``render`` with numba limited to one thread (restored after): for the determinism tests."""
+    import numba
+
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        return render(scene, lens, budget, tile_size=tile_size)
+    finally:
+        numba.set_num_threads(threads)

@@ -1,10 +1,9 @@
 """The thin-lens layered ray tracer against closed forms and independent references."""
 import math
 
-import numba
 import numpy as np
 import pytest
-from conftest import constant_layer
+from conftest import constant_layer, render_on_one_thread
 
 from renderers.aperture import aperture_area, aperture_mask
 from renderers.color import to_display
@@ -120,12 +119,7 @@ def test_results_do_not_depend_on_thread_count_or_tiling():
     lens = Lens(K=12.0, focus_disparity=0.5, aperture=Aperture(6, 0.2))
     budget = RayBudget(quality=1.0, seed=7)
     reference = render(scene, lens, budget)
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
-        single = render(scene, lens, budget, tile_size=7)
-    finally:
-        numba.set_num_threads(threads)
+    single = render_on_one_thread(scene, lens, budget, tile_size=7)
     tiled = render(scene, lens, budget, tile_size=64)
     for other in (single, tiled):
         np.testing.assert_array_equal(other.linear, reference.linear)

@@ -2,9 +2,10 @@
 the near-focus plane without outliers, exact single layers, determinism in target mode."""
 import math
 
-import numba
 import numpy as np
 import pytest
+
+from conftest import render_on_one_thread
 
 from datagen.metrics import display_clipped, psnr_display
 from datagen.bench.raytrace import NEAR_FOCUS_REFERENCE_QUALITY, calibration_scenes, near_focus_plane
@@ -79,12 +80,7 @@ def test_target_mode_does_not_depend_on_thread_count_or_tiling():
     name, scene, lens = SCENES[0]
     budget = RayBudget(seed=7)
     reference = render(scene, lens, budget)
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
-        single = render(scene, lens, budget, tile_size=7)
-    finally:
-        numba.set_num_threads(threads)
+    single = render_on_one_thread(scene, lens, budget, tile_size=7)
     for other in (single, render(scene, lens, budget, tile_size=64)):
         np.testing.assert_array_equal(other.linear, reference.linear)
         np.testing.assert_array_equal(other.error_estimate, reference.error_estimate)
