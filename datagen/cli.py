@@ -78,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
         group_parser = subparsers.add_parser(group, help=GROUP_HELP[group], description=GROUP_HELP[group])
         group_sub = group_parser.add_subparsers(dest="member", required=True, metavar="WHAT")
         for name, module in _available(members).items():
+            # A bench module (``measure`` + ``markdown``) goes through the one writer;
+            # accuracy writes a report with plots and is a command module of its own.
             if group == "bench" and hasattr(module, "measure"):
                 from datagen.commands.bench import BenchCommand
                 module = BenchCommand(module)
