@@ -103,4 +103,6 @@ def test_a_runner_without_variant_events_still_fills_the_bar(tmp_path, capfd):
             yield index, build_scene(job, index)
 
     run_build(job, 2, execute, progress=True)
-    assert "4/4" in capfd.readouterr().err
+    bar = capfd.readouterr().err
+    assert "4/4" in bar
+    assert "rays/s" not in bar  # no rate is shown rather than a false 0 rays/s

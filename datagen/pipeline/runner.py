@@ -200,7 +200,8 @@ def _build_locked(job, scenes, execute, shard, progress, checksums, fault) -> Bu
 
 class _VariantBar:
     """The build's tqdm bar: variants done of all requested (complete scenes count in full),
-    with ``scenes done/requested`` and the ray tracer's rays per second since the start.
+    with ``scenes done/requested`` and the ray tracer's rays per second since the start
+    (left out where no variant reported yet: Dask workers report whole scenes only).
 
     A runner that reports no variants (or loses a scene's events) still advances the
     bar by the scene's remaining variants when the scene finishes.
@@ -236,5 +237,6 @@ class _VariantBar:
         summary = self.summary
         done = summary.built + summary.skipped + len(summary.failures)
         rate = self.rays / max(time.perf_counter() - self.start, 1e-9)
-        self.bar.set_postfix_str(f"scenes {done}/{self.scenes}, {self.bar.format_sizeof(rate)} rays/s"
+        rays = f", {self.bar.format_sizeof(rate)} rays/s" if self.rays else ""
+        self.bar.set_postfix_str(f"scenes {done}/{self.scenes}{rays}"
                                  + (f", {len(summary.failures)} failed" if summary.failures else ""))
