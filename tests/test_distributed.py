@@ -6,8 +6,13 @@ which the client reads and sends with every task, so the running cluster
 needs no restart to inject them.
 """
 
+import signal
+import subprocess
+import sys
+import time
+
 import pytest
-from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
+from test_build_pipeline import OVERRIDES, SEED, SIZE, alive, cli_args, descendants, digests, file_count
 
 from datagen.pipeline.distributed import build_distributed, connect, scene_key
 from datagen.dataset.index import open_index
@@ -201,3 +206,26 @@ def test_build_on_a_tls_scheduler_with_dask_security_settings(reference, tmp_pat
                 summary = build_distributed(make_job(tmp_path / "out"), SCENES, client, progress=False)
     assert (summary.built, summary.failures) == (SCENES, {})
     assert digests(tmp_path / "out") == digests(reference)
+
+
+def test_sigkill_of_the_main_process_stops_the_local_clusters_workers_and_resumes_identically(reference, tmp_path):
+    """The OOM killer's case for --scheduler local: Dask's worker processes exit once the
+    build's pipe to them closes, so no worker outlives the build, and a rerun completes it."""
+    out = tmp_path / "orphans"
+    command = [sys.executable, "-m", "datagen", *cli_args(out, scenes=SCENES, workers=2,
+                                                          extra=()), "--scheduler", "local"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = set()
+    deadline = time.monotonic() + 240
+    while process.poll() is None and (len(workers) < 2 or file_count(out) < 3) and time.monotonic() < deadline:
+        workers |= descendants(process.pid)
+        time.sleep(0.01)
+    assert process.poll() is None, "the build ended before it could be killed"
+    process.send_signal(signal.SIGKILL)  # the main process only
+    process.wait()
+    deadline = time.monotonic() + 30
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(pid) for pid in workers), "a Dask worker outlived the build"
+    assert main(cli_args(out, scenes=SCENES)) == 0
+    assert digests(out) == digests(reference)
