@@ -53,6 +53,17 @@ def level_sizes(network: Network, scale: float, shape: tuple[int, int]) -> list[
     return [{"ratio": level.ratio, "size": level.size} for level in targets.iunet_levels(shape, scale)]
 
 
+def largest_crop(size: tuple[int, int]) -> int:
+    """The largest even square crop (px) a level of ``size`` = (height, width) holds.
+
+    The torch loader keeps a (sample, level) item for crop ``c`` iff
+    ``largest_crop(size) >= c`` (crops are even: ARNet's space-to-depth by 2),
+    so this is the rule that decides which crops a dataset serves.
+    """
+    smallest = min(size)
+    return smallest - smallest % 2
+
+
 def channels_first(name: str, array: np.ndarray) -> np.ndarray:
     """A level array in C x h x w layout (maps get one channel; ``defocus_corrupted`` already is)."""
     if array.ndim == 2:

@@ -57,7 +57,7 @@ import numpy as np
 import torch
 
 from datagen.dataset.corruption import corrupt_disparity, amount, draw_corruption, reach, scaled
-from datagen.dataset.levels import INPUTS, NETWORKS, channels_first, compute_level, level_sizes
+from datagen.dataset.levels import INPUTS, NETWORKS, channels_first, compute_level, largest_crop, level_sizes
 from datagen.dataset.loader import BokehDataset
 from datagen.dataset.pack import has_pack, open_pack
 from datagen.errors import UserError
@@ -177,9 +177,7 @@ class BokehTrainingSet(torch.utils.data.Dataset):
         return self._largest_crop(sizes) >= self.crop
 
     def _largest_crop(self, sizes: dict) -> int:
-        """The largest even crop a level holds."""
-        largest = min(sizes["size"])
-        return largest - largest % 2
+        return largest_crop(sizes["size"])
 
     def _infos_from_sidecars(self) -> list[dict]:
         """Per sample what the index needs, from the sidecars (no pixels read)."""
