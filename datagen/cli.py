@@ -41,6 +41,7 @@ GROUPS = {
         "realism": "datagen.bench.realism",
         "index": "datagen.bench.index",
         "loader": "datagen.bench.loader",
+        "blur": "datagen.bench.blur",
         "accuracy": "datagen.commands.bench_accuracy",
     },
 }
