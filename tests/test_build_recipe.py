@@ -29,7 +29,7 @@ def test_overrides_reach_nested_fields_and_size_flag():
     ("scene.size=0", "scene.size"), ("lens.focus_disparity.high=1.5", "lens.focus_disparity"),
     ("lens.K.dist=\"normal\"", "lens.K.dist"), ("render.quality=0", "render.quality"),
     ("aperture.blades=2", "aperture.blades"), ("scene.sampler.foo=1", "scene.sampler.foo"),
-    ("lens.K.high=50", "lens.K"),  # above K_max = 40: outside the sampler's margin
+    ("lens.K.high=70", "lens.K"),  # above K_max = 60: outside the sampler's margin
     ("render.quality=1e12", "render.quality"), ("render.target_db=200", "render.target_db"),
 ])
 def test_bad_fields_name_the_field(override, field):
@@ -86,12 +86,19 @@ def test_blb_like_max_blur_and_evenly_spaced_focal_planes():
 
 
 def test_default_variant_draws_stay_in_their_ranges():
-    recipe = load_recipe("default", ["variants=200"])
-    disparity = np.linspace(0.3, 0.8, 16, dtype=np.float32).reshape(4, 4)
+    """The default draws the frame's largest blur, log-uniform in [2, 40] px, with K = max|S| / reach."""
+    recipe = load_recipe("default", ["variants=400"])
+    disparity = np.linspace(0.1, 0.9, 16, dtype=np.float32).reshape(4, 4)
     lenses = draw_variants(recipe, disparity, np.random.default_rng(1))
+    blur = np.array([np.abs(lens.signed_defocus(disparity)).max() for lens in lenses])
+    reach = np.array([max(0.9 - lens.focus_disparity, lens.focus_disparity - 0.1) for lens in lenses])
     K = np.array([lens.K for lens in lenses])
-    assert 2.0 <= K.min() and K.max() <= 40.0 and K.std() > 3  # log-uniform on [2, 40]: std 8.9
-    assert all(0.3 - 1e-6 <= lens.focus_disparity <= 0.8 + 1e-6 for lens in lenses)
+    assert np.all(K <= recipe.lens.K_max) and 2.0 - 1e-4 <= blur.min() and blur.max() <= 40.0 + 1e-4
+    free = K < recipe.lens.K_max  # K below its cap: the drawn max|S| is the frame's
+    np.testing.assert_allclose(K[free] * reach[free], blur[free], rtol=1e-5)
+    assert np.all(blur[~free] <= 60.0 * reach[~free] + 1e-4)
+    assert 0.4 < np.mean(blur > 10.0) < 0.55  # log-uniform on [2, 40]: ln 4 / ln 20 = 0.46, less where capped
+    assert all(0.1 - 1e-6 <= lens.focus_disparity <= 0.9 + 1e-6 for lens in lenses)
     assert {lens.aperture.blades for lens in lenses} == {0}  # circles: BokehMe's networks take no aperture
 
 
