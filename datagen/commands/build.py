@@ -30,7 +30,8 @@ fail are retried (on Dask), then listed with their tracebacks in the root
 Examples:
   datagen build --scenes 1000 --out data/train
   datagen build --scenes 8 --size 256 --out out/demo --recipe paper-fig3
-  datagen build --scenes 100 --out data/k40 --set lens.K.high=40 --set lens.K_max=40
+  datagen build --scenes 1000 --out data/arnet --recipe arnet-1024
+  datagen build --scenes 100 --out data/blur20 --set lens.K.high=20
   datagen build --scenes 1000 --out data/real --backgrounds photos/ --foregrounds mattes/
   datagen build --scenes 100000 --out /shared/train --scheduler tcp://head:8786
   datagen build --scenes 100000 --out /shared/train --scheduler tls://head:8786
@@ -49,7 +50,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--scenes", type=int, required=True, help="number of scenes (indices 0..N-1)")
     parser.add_argument("--out", required=True, help="output folder (created; or resumed)")
     parser.add_argument("--recipe", default="default",
-                        help="preset name (default, paper-fig3, blb-like) or a .toml path")
+                        help="preset name (default, polygon, arnet-1024, paper-fig3, blb-like) "
+                             "or a .toml path")
     parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="worker processes (default: min(2, cores))")
