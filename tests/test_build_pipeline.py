@@ -84,6 +84,7 @@ def test_rerun_skips_complete_scenes_and_rebuilds_a_scene_without_sidecar(refere
     copy = tmp_path / "copy"
     shutil.copytree(reference, copy)
     (copy / "scene_000001" / "scene.json").unlink()
+    (copy / "index.json").unlink()  # killed before the root listed the scenes' index shard
     (copy / "scene_000001" / ".tmp-variant_00.exr.abc.exr").write_bytes(b"partial")
     job = BuildJob(str(copy), load_recipe("default", OVERRIDES, size=SIZE), SEED)
     summary = build_local(job, SCENES, workers=1, progress=False)
@@ -235,15 +236,30 @@ def damage(path: Path, how: str) -> None:
 @pytest.mark.parametrize("how", ["truncate", "flip", "delete"])
 @pytest.mark.parametrize("victim", ["scene_000002/scene.exr", "scene_000002/variant_01.exr",
                                     "scene_000002/scene.json", "index.json"])
-def test_a_plain_rerun_repairs_a_damaged_file_byte_for_byte(reference, tmp_path, capsys, victim, how):
+def test_a_rescan_repairs_a_damaged_file_byte_for_byte(reference, tmp_path, capsys, victim, how):
     copy = tmp_path / "copy"
     shutil.copytree(reference, copy)
     damage(copy / victim, how)
-    assert main(cli_args(copy)) == 0
+    assert main(cli_args(copy) + ["--rescan"]) == 0
     rebuilt = 0 if victim == "index.json" else 1
     assert f"scenes: {rebuilt} built, {SCENES - rebuilt} already complete" in capsys.readouterr().out
     assert digests(copy) == digests(reference)
     assert verify_dataset(copy).ok
+
+
+@pytest.mark.parametrize("victim", ["scene_000002/variant_01.exr", "index.json"])
+def test_a_plain_rerun_keeps_a_complete_index_shard_unread_and_repairs_only_the_index(
+        reference, tmp_path, capsys, victim):
+    copy = tmp_path / "copy"
+    shutil.copytree(reference, copy)
+    damage(copy / victim, "flip")
+    assert main(cli_args(copy)) == 0
+    assert f"scenes: 0 built, {SCENES} already complete" in capsys.readouterr().out
+    if victim == "index.json":  # the root does not match: every scene is checked, the root rewritten
+        assert digests(copy) == digests(reference)
+    else:  # the shard is recorded complete: its scenes are not read; verify finds the damage
+        assert main(["verify", str(copy)]) == 1
+        assert "variant_01.exr: corrupt" in capsys.readouterr().out
 
 
 def test_skip_checksums_still_catches_a_truncated_file_but_trusts_sizes(reference, tmp_path, capsys):
@@ -251,9 +267,9 @@ def test_skip_checksums_still_catches_a_truncated_file_but_trusts_sizes(referenc
     shutil.copytree(reference, copy)
     damage(copy / "scene_000001" / "variant_00.exr", "flip")
     damage(copy / "scene_000002" / "variant_00.exr", "truncate")
-    assert main(cli_args(copy) + ["--skip-checksums"]) == 0
+    assert main(cli_args(copy) + ["--rescan", "--skip-checksums"]) == 0
     assert "scenes: 1 built, 2 already complete" in capsys.readouterr().out  # the flip is not read
-    assert main(cli_args(copy)) == 0
+    assert main(cli_args(copy) + ["--rescan"]) == 0
     assert "scenes: 1 built, 2 already complete" in capsys.readouterr().out  # now it is
     assert digests(copy) == digests(reference)
 

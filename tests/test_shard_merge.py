@@ -14,7 +14,7 @@ import pytest
 from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
 from datagen.cli import main
-from datagen.dataset.index import ROOT_NAME
+from datagen.dataset.index import ROOT_NAME, decode_shard
 from datagen.dataset.integrity import verify_dataset
 from datagen.pipeline.local import build_local
 from datagen.pipeline.recipe import load_recipe
@@ -23,8 +23,8 @@ from datagen.pipeline.shard import Shard
 
 SCENES = 4
 PER_SHARD = 2
-SHARD_0 = "index/scenes-000000000-000000002.json"
-SHARD_1 = "index/scenes-000000002-000000004.json"
+SHARD_0 = "index/scenes-000000000-000000002.shard"
+SHARD_1 = "index/scenes-000000002-000000004.shard"
 
 
 def make_job(out, seed=SEED):
@@ -104,7 +104,8 @@ def test_merge_reads_index_files_not_scene_folders(both, tmp_path, monkeypatch):
 def test_a_job_clears_leftover_temporaries_only_in_its_own_scene_folders(half, tmp_path):
     out = tmp_path / "shared"
     shutil.copytree(half, out)
-    (out / "scene_000000" / "scene.json").unlink()  # job 0/2 must rebuild scene 0
+    (out / "scene_000000" / "scene.json").unlink()  # job 0/2 must rebuild scene 0:
+    (out / "index" / "job-0-of-2.json").unlink()  # killed before its record listed its shard
     own = out / "scene_000000" / ".tmp-variant_00.exr.abc.exr"
     own.write_bytes(b"left by a killed writer")
     other = out / "scene_000002" / ".tmp-variant_00.exr.def.exr"  # job 1/2 may be writing it now
@@ -151,60 +152,58 @@ def test_merge_refuses_a_missing_job_or_one_with_failures(half, tmp_path, capsys
     assert set(summary.failures) == {3}
     record = json.loads((out / "index" / "job-1-of-2.json").read_text())
     assert record["failures"][0]["index"] == 3
-    assert (out / "index/scenes-000000002-000000004.partial.json").is_file()
+    assert (out / "index/scenes-000000002-000000004.partial.shard").is_file()
     assert "shard 1/2 has failed scenes (3" in refusal(out, capsys)
 
 
 def tamper_shard(out, name, change):
-    """Edit shard file ``name``'s first block with ``change(block)``, keep the file self-consistent
-    (header lengths) and record its new checksum in its job: only merge's content checks can catch it."""
-    def line(document):
-        return (json.dumps(document, sort_keys=True, separators=(",", ":")) + "\n").encode()
+    """Edit shard file ``name`` with ``change(header, rows)`` -> (header, rows), keep it self-consistent
+    (scene count, row size) and record its new checksum in its job: only merge's content checks can
+    catch it."""
     path = out / name
-    header, *blocks = [json.loads(text) for text in path.read_text().splitlines()]
-    change(blocks[0])
-    encoded = [line(block) for block in blocks]
-    header["block_bytes"] = [len(block) for block in encoded]
-    data = line(header) + b"".join(encoded)
+    first, stop = (int(part) for part in path.name.split(".")[0].split("-")[1:])
+    header_line, _, _ = path.read_bytes().partition(b"\n")
+    header, rows = change(json.loads(header_line), decode_shard(path.read_bytes(), first, stop).rows.copy())
+    header.update(scenes=len(rows), row_bytes=rows.dtype.itemsize)
+    data = (json.dumps(header, sort_keys=True, separators=(",", ":")) + "\n").encode() + rows.tobytes()
     path.write_bytes(data)
     for record_path in (out / "index").glob("job-*.json"):
         record = json.loads(record_path.read_text())
         for entry in record["shards"]:
-            if f"scenes-{entry['first']:09d}-{entry['stop']:09d}.json" == path.name:
+            if f"scenes-{entry['first']:09d}-{entry['stop']:09d}.shard" == path.name:
                 entry.update(sha256=hashlib.sha256(data).hexdigest(), bytes=len(data))
         record_path.write_text(json.dumps(record))
 
 
-def set_first_dir(document):
-    document["dir"][0] = "../../etc"
+def set_index_out_of_range(header, rows):
+    rows["index"][1] = 7
+    return header, rows
 
 
-def set_index_out_of_range(document):
-    document["index"][1] = 7
-    document["dir"][1] = "scene_000007"
+def repeat_an_index(header, rows):
+    rows["index"][1] = rows["index"][0]
+    return header, rows
 
 
-def set_string_index(document):
-    document["index"][0] = "0"
+def drop_a_scene(header, rows):
+    return header, rows[:-1]
 
 
-def drop_a_scene(document):
-    document["index"].pop()
-    document["dir"].pop()
-    for columns in document["files"].values():
-        for column in columns.values():
-            column.pop()
+def set_a_listed_flag(header, rows):
+    rows["scene.exr:listed"][0] = 2
+    return header, rows
 
 
-def set_escaping_file_name(document):
-    document["files"]["../../../etc/passwd"] = document["files"].pop("scene.exr")
+def set_escaping_file_name(header, rows):
+    header["files"][header["files"].index("scene.exr")] = "../../../etc/passwd"
+    return header, rows
 
 
 @pytest.mark.parametrize("change, words", [
-    (set_first_dir, "'../../etc' that is not scene_NNNNNN"),
     (set_index_out_of_range, "outside [0, 2)"),
-    (set_string_index, "not an integer"),
+    (repeat_an_index, "out of order or twice"),
     (drop_a_scene, "does not list every scene"),
+    (set_a_listed_flag, "neither 0 nor 1"),
     (set_escaping_file_name, "not a plain file name"),
 ])
 def test_merge_refuses_a_tampered_shard_file(both, tmp_path, capsys, change, words):

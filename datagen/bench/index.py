@@ -11,12 +11,16 @@ with a sha256 and a size). Then it times, with wall and CPU seconds:
   shard), each on a freshly opened index, at random scene indices;
 * streaming verification of the index (``datagen verify --index-only``:
   every shard file read, checked against the root and decoded, one at a time);
+* what a resume of the complete dataset checks instead of its scenes'
+  sidecars (``recorded_shards``: every shard file the root lists, read,
+  hashed and decoded);
 * the loader's start-up (``BokehDataset(root)``) and a DataLoader worker's
   memory: in a child process, its resident memory after opening the
   dataset and locating 1000 random samples, and the growth over the
   interpreter with the loader imported;
-* parsing one shard in its columnar form against the same entries as JSON
-  Lines of per-scene objects (the format's justification).
+* decoding one shard (validated, as merge and verify do) in the binary
+  format against the same entries as JSON Lines of columnar blocks, the
+  format of index version 1 (the format's justification).
 
 Merge and verify also run in child processes, so their peak resident memory
 is their own. The report is the ``index`` section of benchmarks.md.
@@ -82,13 +86,14 @@ class IndexResult:
     entry_ms: tuple[float, ...]
     entry_cpu_ms: tuple[float, ...]
     verify: Timing
+    resume: Timing
     loader_startup: Timing
     loader_rss_mb: float
     loader_growth_mb: float
-    parse_columnar_ms: float
-    parse_lines_ms: float
-    shard_bytes_columnar: int
-    shard_bytes_lines: int
+    decode_binary_ms: float
+    decode_json_lines_ms: float
+    shard_bytes_binary: int
+    shard_bytes_json_lines: int
     real_scene_size: int
     scene_bytes: int | None  # indexed files of one real scene, or None when none was built
     load_average: tuple[float, float]  # 1-minute load average before and after the run
@@ -108,20 +113,24 @@ class IndexResult:
             [f"merge {self.jobs} jobs (`datagen merge`)", self.merge.wall_s, self.merge.cpu_s, self.merge.peak_mb],
             ["streaming verification of the index (`verify --index-only`)", self.verify.wall_s,
              self.verify.cpu_s, self.verify.peak_mb],
+            ["resume of the complete dataset: check every recorded shard (no sidecar read)",
+             self.resume.wall_s, self.resume.cpu_s, self.resume.peak_mb],
             ["loader start-up (`BokehDataset(root)`, child process)", self.loader_startup.wall_s,
              self.loader_startup.cpu_s, self.loader_startup.peak_mb],
         ]
         table = markdown_table(["step", "wall s", "CPU s", "peak memory MB"], rows)
         reads = markdown_table(["read", "median ms (max), wall", "median CPU ms"], [
             ["open the index (root only)", ms(self.open_ms), "-"],
-            ["one scene's entry (freshly opened index: reads one block of one shard)", ms(self.entry_ms),
+            ["one scene's entry (freshly opened index: reads the header and one row of one shard)", ms(self.entry_ms),
              f"{statistics.median(self.entry_cpu_ms):.3g}"],
         ])
         checks = markdown_table(["at this size", "target (issue 17, at 10^7)", "measured", "met"], self.checks())
         per_scene = self.index_bytes / self.scenes
-        formats = markdown_table(["one shard of {:,} scenes".format(self.scenes_per_shard), "bytes", "json.loads ms"], [
-            ["JSON Lines of columnar blocks (the format)", self.shard_bytes_columnar, self.parse_columnar_ms],
-            ["JSON Lines, one object per scene", self.shard_bytes_lines, self.parse_lines_ms]])
+        formats = markdown_table(["one shard of {:,} scenes".format(self.scenes_per_shard), "bytes",
+                                  "decode and validate, ms"], [
+            ["binary rows (index version 2, the format)", self.shard_bytes_binary, self.decode_binary_ms],
+            ["JSON Lines of columnar blocks (index version 1)", self.shard_bytes_json_lines,
+             self.decode_json_lines_ms]])
         scale = markdown_table(["scenes", "index shards", "index GB", "root kB", "data TB"], [
             [f"10^{exponent}", -(-10 ** exponent // self.scenes_per_shard),
              f"{10 ** exponent * per_scene / 1e9:.3g}",
@@ -138,16 +147,17 @@ class IndexResult:
                 f"Index: {self.index_bytes / 1e9:.3g} GB ({per_scene:.0f} bytes per scene), root "
                 f"`index.json` {self.root_bytes / 1e3:.4g} kB. Merge, verify and the loader run in child "
                 f"processes: wall s is the step's own; CPU s is the child's and its worker processes' "
-                f"(merge checks shards in {os.cpu_count()} processes), interpreter start-up included; "
-                f"peak memory is the child's VmHWM (each merge worker holds one shard, like verify). Open and one entry: {len(self.open_ms)} random "
+                f"(merge reads and checks shards in {min(os.cpu_count() or 1, 8)} threads), interpreter start-up "
+                f"included; peak memory is the child's VmHWM. Open and one entry: {len(self.open_ms)} random "
                 f"scenes, each on a freshly opened index. The loader worker's resident memory after opening "
                 f"and locating 1000 random samples is {self.loader_rss_mb:.1f} MB, of which "
                 f"{self.loader_growth_mb:.2f} MB over the interpreter with the loader imported. 1-minute "
                 f"load average {self.load_average[0]:.1f} before and {self.load_average[1]:.1f} after, on "
                 f"{os.cpu_count()} cores: wall seconds include waiting for a core, CPU seconds do not."
                 f"\n\n{table}\n\n"
-                f"{reads}\n\n{checks}\n\nWhy columnar: parsing one shard, the format against JSON Lines of "
-                f"the same entries.\n\n{formats}\n\n{storage}Projected from these figures (index and root "
+                f"{reads}\n\n{checks}\n\nWhy binary: one shard decoded and validated (what merge, verify "
+                f"and a resume do per shard, after its sha256), the format against the JSON Lines of index "
+                f"version 1, the same entries (best of 3).\n\n{formats}\n\n{storage}Projected from these figures (index and root "
                 f"bytes scale with the scene and shard counts; data with the real scene's size):\n\n{scale}\n")
 
 
@@ -200,12 +210,20 @@ def _measure(args, out: Path, progress) -> IndexResult:
         report = verify_dataset(root, files=False)
         assert report.ok and report.scenes == {args.scenes}, report.problems[:3]"""))
     progress(f"verified the index in {verify.wall_s:.1f} s")
+    resume = _child(out, textwrap.dedent(f"""\
+        from datagen.pipeline.output import recorded_shards, with_index_layout
+        from datagen.pipeline.recipe import load_recipe
+        from datagen.pipeline.scene_job import BuildJob
+        job = with_index_layout(BuildJob(str(root), load_recipe("default", ["variants={args.variants}"]), 0))
+        shards = -(-{args.scenes} // job.scenes_per_shard)
+        assert len(recorded_shards(job, {args.scenes}, range(shards))) == shards"""))
+    progress(f"checked the recorded shards as a resume does in {resume.wall_s:.1f} s")
     loader = _loader_child(out, args)
-    columnar, lines = _formats(open_index(out))
+    binary, json_lines = _formats(open_index(out))
     return IndexResult(args.scenes, args.scenes_per_shard, args.jobs, args.variants,
                        -(-args.scenes // args.scenes_per_shard), index_bytes, root_bytes, write, merge,
-                       tuple(opened), tuple(entries), tuple(entries_cpu), verify, loader["startup"],
-                       loader["rss_mb"], loader["growth_mb"], columnar[0], lines[0], columnar[1], lines[1],
+                       tuple(opened), tuple(entries), tuple(entries_cpu), verify, resume, loader["startup"],
+                       loader["rss_mb"], loader["growth_mb"], binary[0], json_lines[0], binary[1], json_lines[1],
                        args.real_scene_size, sum(sizes.values()) if sizes else None,
                        (load_before, os.getloadavg()[0]))
 
@@ -316,21 +334,22 @@ def _loader_child(out: Path, args) -> dict:
 
 
 def _formats(index) -> tuple[tuple[float, int], tuple[float, int]]:
-    """(ms, bytes) of json.loads on the first shard's lines as stored (columnar blocks) and as JSON
-    Lines of one object per scene (the same entries)."""
-    from datagen.dataset.index import compact_dumps, read_shard_bytes
+    """(ms, bytes) of decoding and validating the first shard as stored (binary rows) and as the JSON
+    Lines of columnar blocks of index version 1 (the same entries)."""
+    from datagen.dataset.index import (decode_json_lines_shard, decode_shard, encode_json_lines_shard,
+                                       read_shard_bytes)
 
     info = index.shards[0]
-    columnar = read_shard_bytes(index.root, info)
+    binary = read_shard_bytes(index.root, info)
     table = index.table(info)
-    lines = "".join(compact_dumps(table.entry(p)) for p in range(len(table.indices))).encode()
+    json_lines = encode_json_lines_shard(info.first, info.stop, [table.entry(p) for p in range(len(table.indices))])
 
-    def best_ms(parse):
+    def best_ms(decode, data):
         times = []
         for _ in range(3):
             started = time.perf_counter()
-            parse()
+            decode(data, info.first, info.stop)
             times.append(1e3 * (time.perf_counter() - started))
         return min(times)
-    return ((best_ms(lambda: [json.loads(line) for line in columnar.splitlines()]), len(columnar)),
-            (best_ms(lambda: [json.loads(line) for line in lines.splitlines()]), len(lines)))
+    return ((best_ms(decode_shard, binary), len(binary)),
+            (best_ms(decode_json_lines_shard, json_lines), len(json_lines)))

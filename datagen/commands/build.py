@@ -1,9 +1,14 @@
 """Build a dataset: N scenes, each with its variants, as EXR stacks with JSON sidecars.
 
 Resumable: rerunning the same command skips finished scenes and completes
-the rest. A scene is finished when its files match its sidecar scene.json
-(each file's size, and its sha256 unless --skip-checksums); a truncated,
-corrupted or deleted file makes the rerun rebuild its scene. The same
+the rest. The index shards that index.json (or the --shard job's record)
+lists as complete, and that match their recorded sha256, are kept without
+reading their scenes; in the other ranges a scene is finished when its
+files match its sidecar scene.json (each file's size, and its sha256
+unless --skip-checksums), and a truncated, corrupted or deleted file makes
+the rerun rebuild its scene. A data file damaged after its index shard
+completed is found by datagen verify, and rebuilt by a rerun with
+--rescan (which checks every scene against its sidecar). The same
 --seed and recipe give byte-identical data files whatever --workers is.
 A folder that holds another seed or recipe is refused; one whose
 dataset.json was lost is resumed with --adopt. One build writes into a
@@ -76,6 +81,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--skip-checksums", action="store_true",
                         help="on resume, trust a finished scene whose files have their recorded sizes "
                              "without reading them (default: also compare each file's sha256)")
+    parser.add_argument("--rescan", action="store_true",
+                        help="on resume, check every scene against its sidecar, also those of index shards "
+                             "recorded complete (reads every sidecar: what rebuilds the data files datagen "
+                             "verify reports damaged; default: keep recorded complete shards unread)")
     parser.add_argument("--adopt", action="store_true",
                         help="resume a folder whose dataset.json is missing or damaged: rewrite it "
                              "for this command once the scenes' sidecars and index agree with it")
@@ -110,11 +119,13 @@ def run(args) -> int:
     if args.scheduler is None:
         from datagen.pipeline.local import build_local
         summary = build_local(job, args.scenes, workers=args.workers, progress=progress, shard=shard,
-                              checksums=not args.skip_checksums, adopt=args.adopt)
+                              checksums=not args.skip_checksums, adopt=args.adopt,
+                              rescan=args.rescan)
     else:
         from datagen.pipeline.distributed import build_distributed, connect
         with connect(args.scheduler, args.workers) as client:
             summary = build_distributed(job, args.scenes, client, shard=shard, progress=progress,
-                                        checksums=not args.skip_checksums, adopt=args.adopt)
+                                        checksums=not args.skip_checksums, adopt=args.adopt,
+                                        rescan=args.rescan)
     print(summary.format())
     return 1 if summary.failures else 0

@@ -2,11 +2,11 @@
 
 Layout (docs/dataset-format.md)::
 
-    DATASET/dataset.json                          identity, written before any scene
-    DATASET/index.json                            root: identity, counts, shard list (atomic)
-    DATASET/index/scenes-000000000-000010000.json scenes [0, 10000), written once, when complete
-    DATASET/index/scenes-000010000-000020000.partial.json   a range with failed scenes
-    DATASET/index/job-3-of-16.json                a ``--shard 3/16`` job's record (merge input)
+    DATASET/dataset.json                           identity, written before any scene
+    DATASET/index.json                             root: identity, counts, shard list (atomic)
+    DATASET/index/scenes-000000000-000010000.shard scenes [0, 10000), written once, when complete
+    DATASET/index/scenes-000010000-000020000.partial.shard   a range with failed scenes
+    DATASET/index/job-3-of-16.json                 a ``--shard 3/16`` job's record (merge input)
 
 * ``dataset.json``: format version, master seed, the fully resolved recipe
   and ``index.scenes_per_shard`` (S). Written first, so that a rerun with
@@ -15,14 +15,18 @@ Layout (docs/dataset-format.md)::
   It is written when every scene of the range is complete and is then never
   rewritten: a rerun produces the same bytes and leaves it alone. A range
   that still has failed scenes at the end of a run is written as a
-  ``.partial.json`` file listing the complete ones; it is replaced by the
-  complete file once the range completes. A shard file is JSON Lines: a
-  header line (range and the byte length of each block), then one line per
-  block of 250 scene indices, each columnar (one list per field: the
-  per-scene records of ``build_scene`` transposed), see ``encode_shard``.
-  Columns parse about 3x faster than one JSON object per scene (measured by
-  ``datagen bench index``), which matters because merge and verify parse
-  every shard; blocks let a reader parse one block to get one scene's entry.
+  ``.partial.shard`` file listing the complete ones; it is replaced by the
+  complete file once the range completes. A shard file (index version 2)
+  is one JSON header line (range, scene count, file names, row size)
+  followed by one fixed-size little-endian binary row per scene, in
+  index order: the scene index (int64), then for each file name of the
+  header, in order, a listed flag (uint8), the size (int64) and the raw
+  sha256 (32 bytes), see ``encode_shard``. Decoding is ``numpy.frombuffer``
+  plus a few vectorised checks, so merge and verify cost little more than
+  the sha256 of the file (about 50x less CPU than the JSON Lines of version
+  1, measured by ``datagen bench index``); one scene's entry is one row,
+  read at its offset. A scene's folder is not stored: it is
+  ``scene_NNNNNN`` of its index.
 * The **root** ``index.json``: the identity, S, the counts and one entry per
   shard file with its range, scene count, sha256 and size. About 200 bytes a
   shard: 10^7 scenes in 1000 shards give a root of about 0.2 MB. It is
@@ -32,21 +36,27 @@ Everything is a function of (recipe, seed, scene index) only, so a
 killed-and-resumed build, a sharded build merged and a one-worker build
 write the same bytes. Per-scene ``timings.json`` files are not indexed.
 
-Readers go through ``open_index``, which also opens datasets written with
-the single ``manifest.json`` of format version 1 (``datagen migrate-index``
-converts them). Nothing here imports the pipeline; it writes the index
+Readers go through ``open_index``, which also opens the datasets of older
+versions: a root of index version 1, whose shards are JSON Lines of
+columnar blocks (``decode_json_lines_shard``), and the single
+``manifest.json`` of dataset format version 1. ``datagen migrate-index``
+converts both. Nothing here imports the pipeline; it writes the index
 (``datagen.pipeline.output``).
 """
 from __future__ import annotations
 
 import bisect
 import collections
+import functools
 import hashlib
 import json
 import os
 import re
+import stat
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from datagen import limits
 from datagen.dataset.layout import scene_dir
@@ -60,7 +70,11 @@ INDEX_FOLDER = "index"
 ROOT_FORMAT = "bokeh-datagen-index"
 SHARD_FORMAT = "bokeh-datagen-index-shard"
 JOB_FORMAT = "bokeh-datagen-index-job"
-INDEX_VERSION = 1
+#: The index version written: binary row shards. Version 1 (JSON Lines shards) is read too.
+INDEX_VERSION = 2
+JSON_LINES_VERSION = 1
+#: A shard file's name ends with its format's suffix (the root's version says which).
+SHARD_SUFFIX = {JSON_LINES_VERSION: ".json", INDEX_VERSION: ".shard"}
 #: The single manifest of format version 1 (read for compatibility, converted by migrate-index).
 LEGACY_MANIFEST_NAME = "manifest.json"
 #: Scenes per index shard unless the dataset says otherwise (``datagen build --index-shard-size``).
@@ -69,12 +83,14 @@ DEFAULT_SCENES_PER_SHARD = 10_000
 _FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 _INT, _STR, _SHA256_LENGTH = {int}, {str}, {64}
-#: Scenes per block of a shard file: one entry is read by parsing one block (~0.1 MB), not the shard.
+#: Scenes per block of a version-1 (JSON Lines) shard file.
 BLOCK_SCENES = 250
-#: Longest shard header line read (a 10^6-scene shard has 4000 block lengths: ~30 kB).
+#: Longest shard header line read (a version-1 header of a 10^6-scene shard is ~30 kB).
 _HEADER_LIMIT = 1 << 20
 #: Shards a reader keeps decoded (a DataLoader worker reading scenes in random order re-reads others).
 _CACHED_SHARDS = 4
+#: The keys of one file's entry, and the only ones a shard stores.
+ENTRY_KEYS = frozenset({"sha256", "bytes"})
 
 
 class IndexFileError(ValueError):
@@ -100,7 +116,7 @@ def dumps(document: dict) -> str:
 
 
 def compact_dumps(document: dict) -> str:
-    """Canonical JSON without whitespace, for the shard files (most of the index's bytes)."""
+    """Canonical JSON without whitespace, for the shard headers (and version-1 shard lines)."""
     return json.dumps(document, sort_keys=True, separators=(",", ":"), allow_nan=False) + "\n"
 
 
@@ -129,9 +145,9 @@ def shard_count(scenes: int, scenes_per_shard: int) -> int:
     return -(-scenes // scenes_per_shard)
 
 
-def shard_file(first: int, stop: int, complete: bool) -> str:
+def shard_file(first: int, stop: int, complete: bool, version: int = INDEX_VERSION) -> str:
     """The shard file's path relative to the dataset, from its range: names are never free text."""
-    return f"{INDEX_FOLDER}/scenes-{first:09d}-{stop:09d}{'' if complete else '.partial'}.json"
+    return f"{INDEX_FOLDER}/scenes-{first:09d}-{stop:09d}{'' if complete else '.partial'}{SHARD_SUFFIX[version]}"
 
 
 def job_file(index: int, count: int) -> str:
@@ -140,50 +156,31 @@ def job_file(index: int, count: int) -> str:
 
 # -- one shard's content ---------------------------------------------------
 
-def encode_shard(first: int, stop: int, records: list[dict]) -> bytes:
-    """A shard file over ``records`` (``build_scene``'s ``{"index", "dir", "files"}``, any order).
+def row_dtype(names) -> np.dtype:
+    """The packed little-endian row of a shard listing files ``names`` (in this order).
 
-    Line 1 is the header ``{"format", "first", "stop", "block_scenes": B,
-    "block_bytes": [...]}``; then one line per block of B scene indices
-    (fixed ranges from ``first``, empty blocks included), each a columnar
-    object ``{"first", "stop", "index": [...], "dir": [...], "files": {name:
-    {key: [...]}}}``: ``files`` becomes one column per (file name, key), null
-    where a scene lacks that file or key, so any record shape transposes.
-    The header's byte lengths let a reader seek to the one block that holds
-    a scene instead of parsing the shard.
+    ``index`` int64, then per name: ``NAME:listed`` uint8 (1 when the scene
+    lists the file), ``NAME:bytes`` int64 and ``NAME:sha256`` 32 raw bytes
+    (both 0 when not listed). File names hold no colon, so fields never clash.
     """
-    records = sorted(records, key=lambda record: record["index"])
-    blocks, position = [], 0
-    for block_first in range(first, stop, BLOCK_SCENES):
-        block_stop = min(block_first + BLOCK_SCENES, stop)
-        end = position
-        while end < len(records) and records[end]["index"] < block_stop:
-            end += 1
-        blocks.append(compact_dumps(_columns(block_first, block_stop, records[position:end])).encode("utf-8"))
-        position = end
-    header = {"format": SHARD_FORMAT, "first": first, "stop": stop, "block_scenes": BLOCK_SCENES,
-              "block_bytes": [len(block) for block in blocks]}
-    return compact_dumps(header).encode("utf-8") + b"".join(blocks)
-
-
-def _columns(first: int, stop: int, records: list[dict]) -> dict:
-    names = sorted({name for record in records for name in record["files"]})
-    files = {}
+    fields = [("index", "<i8")]
     for name in names:
-        keys = sorted({key for record in records for key in record["files"].get(name, {})})
-        files[name] = {key: [record["files"].get(name, {}).get(key) for record in records] for key in keys}
-    return {"first": first, "stop": stop, "index": [record["index"] for record in records],
-            "dir": [record["dir"] for record in records], "files": files}
+        fields += [(f"{name}:listed", "u1"), (f"{name}:bytes", "<i8"), (f"{name}:sha256", "u1", (32,))]
+    return np.dtype(fields)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ShardTable:
-    """Decoded, validated scenes of a shard (or of one block of it): sorted indices and file columns."""
+    """Decoded, validated scenes of a shard (or one row of it): a structured array sorted by index."""
 
     first: int
     stop: int
-    indices: list
-    files: dict
+    names: tuple
+    rows: np.ndarray  # row_dtype(names)
+
+    @functools.cached_property
+    def indices(self) -> list:
+        return self.rows["index"].tolist()
 
     def position(self, index: int) -> int | None:
         position = bisect.bisect_left(self.indices, index)
@@ -191,110 +188,93 @@ class ShardTable:
 
     def entry(self, position: int) -> dict:
         """Scene ``position``'s record: ``{"index", "dir", "files": {name: {"sha256", "bytes"}}}``."""
-        index = self.indices[position]
-        files = {}
-        for name, columns in self.files.items():
-            values = {key: column[position] for key, column in columns.items() if column[position] is not None}
-            if values:
-                files[name] = values
+        row = self.rows[position]
+        index = int(row["index"])
+        files = {name: {"sha256": row[f"{name}:sha256"].tobytes().hex(), "bytes": int(row[f"{name}:bytes"])}
+                 for name in self.names if row[f"{name}:listed"]}
         return {"index": index, "dir": scene_dir(index), "files": files}
 
     @property
+    def covers_range(self) -> bool:
+        """True when every scene of [first, stop) is listed (indices are increasing inside it)."""
+        return len(self.rows) == self.stop - self.first
+
+    @property
     def file_count(self) -> int:
-        """Files listed over all scenes (a scene lists a file when any of its columns is set)."""
-        count = 0
-        for columns in self.files.values():
-            if not any(None in column for column in columns.values()):
-                count += len(self.indices)  # the usual case: every scene has the file
-            else:
-                count += sum(1 for values in zip(*columns.values()) if any(v is not None for v in values))
-        return count
+        """Files listed over all scenes."""
+        return sum(int(np.count_nonzero(self.rows[f"{name}:listed"])) for name in self.names)
+
+    def lists_every(self, names) -> bool:
+        """True when every scene lists every file of ``names``."""
+        return all(name in self.names and bool(np.all(self.rows[f"{name}:listed"])) for name in names)
 
 
-def _load_json(data: bytes, what: str):
-    try:
-        return json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise IndexFileError(f"has a {what} that is not JSON ({exc})") from None
+def _checked(first: int, stop: int, names: tuple, rows: np.ndarray) -> ShardTable:
+    """``rows`` as a ShardTable once they hold what a shard of [first, stop) may (IndexFileError).
 
-
-def _header(line: bytes, first: int, stop: int) -> list[int]:
-    """The block byte lengths of a shard header line for [first, stop) (IndexFileError)."""
-    header = _load_json(line, "header")
-    if not isinstance(header, dict) or header.get("format") != SHARD_FORMAT:
-        raise IndexFileError("is not a bokeh-datagen index shard")
-    if (header.get("first"), header.get("stop")) != (first, stop):
-        raise IndexFileError(f"covers [{header.get('first')}, {header.get('stop')}), not [{first}, {stop})")
-    lengths = header.get("block_bytes")
-    if (header.get("block_scenes") != BLOCK_SCENES or not isinstance(lengths, list)
-            or len(lengths) != -(-(stop - first) // BLOCK_SCENES)
-            or any(type(length) is not int or length < 2 for length in lengths)):
-        raise IndexFileError(f"has a header without one byte length per block of {BLOCK_SCENES} scenes")
-    return lengths
-
-
-def decode_shard(data: bytes, first: int, stop: int) -> ShardTable:
-    """Parse and validate a whole shard file for the range [first, stop); raises IndexFileError."""
-    end = data.find(b"\n") + 1
-    lengths = _header(data[:end], first, stop)
-    if end + sum(lengths) != len(data):
-        raise IndexFileError(f"holds {len(data)} bytes, not the {end + sum(lengths)} its header adds up to")
-    indices, files, position = [], {}, end
-    for number, length in enumerate(lengths):
-        block_first = first + number * BLOCK_SCENES
-        block = decode_block(data[position:position + length], block_first, min(block_first + BLOCK_SCENES, stop))
-        position += length
-        if block.indices:
-            for name, columns in block.files.items():
-                merged = files.setdefault(name, {})
-                for key, column in columns.items():
-                    merged.setdefault(key, [None] * len(indices)).extend(column)
-            indices.extend(block.indices)
-            for columns in files.values():
-                for column in columns.values():
-                    column.extend([None] * (len(indices) - len(column)))
-    return ShardTable(first, stop, indices, files)
-
-
-def decode_block(data: bytes, first: int, stop: int) -> ShardTable:
-    """Parse and validate one block line for [first, stop); raises IndexFileError.
-
-    Checked: the range, indices strictly increasing inside it, each ``dir``
-    equal to ``scene_dir(index)`` (a scene's folder is never free text, so
-    nothing outside the dataset is ever named), file names without
-    separators, every column as long as the index, each sha256 64 hex
-    digits and each size a non-negative integer.
+    Checked: indices strictly increasing inside the range, listed flags 0 or
+    1, sizes non-negative, and no size or sha256 for a file a scene does not
+    list (one content, one byte string). Digests are raw bytes: always 64
+    hex digits.
     """
-    if not data.endswith(b"\n"):
-        raise IndexFileError("has a block that does not end its line (truncated)")
-    document = _load_json(data, "block")
-    if not isinstance(document, dict) or (document.get("first"), document.get("stop")) != (first, stop):
-        raise IndexFileError(f"has a block that does not cover [{first}, {stop})")
-    indices, dirs, files = document.get("index"), document.get("dir"), document.get("files")
-    if not isinstance(indices, list) or not isinstance(dirs, list) or not isinstance(files, dict):
-        raise IndexFileError("lacks its index, dir or files columns")
-    if not set(map(type, indices)) <= _INT:
+    index = rows["index"]
+    if len(index) and (index[0] < first or index[-1] >= stop or bool(np.any(index[1:] <= index[:-1]))):
+        raise IndexFileError(f"lists scene indices outside [{first}, {stop}), out of order or twice")
+    for name in names:
+        listed, sizes, digests = rows[f"{name}:listed"], rows[f"{name}:bytes"], rows[f"{name}:sha256"]
+        if bool(np.any(listed > 1)):
+            raise IndexFileError(f"has a {name} listed flag that is neither 0 nor 1")
+        if bool(np.any(sizes < 0)):
+            raise IndexFileError(f"has a {name} size that is not a non-negative integer")
+        absent = listed == 0
+        if bool(absent.any()) and (bool(np.any(sizes[absent])) or bool(np.any(digests[absent]))):
+            raise IndexFileError(f"has a size or sha256 of {name} for a scene that does not list it")
+    return ShardTable(first, stop, tuple(names), rows)
+
+
+def shard_table(first: int, stop: int, records: list[dict]) -> ShardTable:
+    """The validated table of ``records`` (``build_scene``'s ``{"index", "dir", "files"}``, any order).
+
+    Raises IndexFileError unless each index is an integer in [first, stop),
+    listed once, each ``dir`` is ``scene_dir(index)`` (a scene's folder is
+    never free text, so nothing outside the dataset is ever named), file
+    names have no separators, and each file's entry is exactly a sha256 of
+    64 lower-case hex digits and a non-negative integer size.
+    """
+    if not all(isinstance(record, dict) and type(record.get("index")) is int for record in records):
         raise IndexFileError("has a scene index that is not an integer")
-    if indices != list(range(first, stop)) and indices and not (
-            first <= indices[0] and indices[-1] < stop and all(a < b for a, b in zip(indices, indices[1:]))):
-        raise IndexFileError(f"lists scene indices outside [{first}, {stop}) or out of order")
-    if dirs != [scene_dir(index) for index in indices]:
-        bad = next((d for d, i in zip(dirs, indices) if d != scene_dir(i)), None)
-        raise IndexFileError(f"names a scene folder {bad!r} that is not scene_NNNNNN of its index")
-    for name, columns in files.items():
-        if not isinstance(name, str) or not _FILE_NAME.match(name) or not isinstance(columns, dict):
+    records = sorted(records, key=lambda record: record["index"])
+    indices = [record["index"] for record in records]
+    if indices and (indices[0] < first or indices[-1] >= stop or any(a >= b for a, b in zip(indices, indices[1:]))):
+        raise IndexFileError(f"lists scene indices outside [{first}, {stop}), out of order or twice")
+    for record in records:
+        if record.get("dir") != scene_dir(record["index"]):
+            raise IndexFileError(f"names a scene folder {record.get('dir')!r} that is not scene_NNNNNN of its index")
+        if not isinstance(record.get("files"), dict):
+            raise IndexFileError(f"lacks the files of scene {record['index']}")
+    names = sorted({name for record in records for name in record["files"]}, key=str)
+    rows = np.zeros(len(records), row_dtype([name for name in names if isinstance(name, str)]))
+    rows["index"] = indices
+    for name in names:
+        if not isinstance(name, str) or not _FILE_NAME.match(name):
             raise IndexFileError(f"names a file {name!r} that is not a plain file name")
-        for key, column in columns.items():
-            if not isinstance(column, list) or len(column) != len(indices):
-                raise IndexFileError(f"has a {name} {key} column of another length than its index")
-        digests = [value for value in columns.get("sha256", ()) if value is not None]
-        if not (set(map(type, digests)) <= _STR and set(map(len, digests)) <= _SHA256_LENGTH
-                and _is_lower_hex("".join(digests))):
-            raise IndexFileError(f"has a {name} sha256 that is not 64 hex digits")
-        sizes = [value for value in columns.get("bytes", ()) if value is not None]
+        entries = [record["files"].get(name) for record in records]
+        listed = [entry is not None for entry in entries]
+        present = [entry for entry in entries if entry is not None]
+        if not all(isinstance(entry, dict) and entry.keys() == ENTRY_KEYS for entry in present):
+            raise IndexFileError(f"lists {name} without exactly its sha256 and size")
+        sizes, digests = [entry["bytes"] for entry in present], [entry["sha256"] for entry in present]
         if not set(map(type, sizes)) <= _INT or (sizes and min(sizes) < 0):
             raise IndexFileError(f"has a {name} size that is not a non-negative integer")
-    return ShardTable(first, stop, indices, files)
+        joined = "".join(digests) if set(map(type, digests)) <= _STR else ""
+        if not set(map(len, digests)) <= _SHA256_LENGTH or not _is_lower_hex(joined) \
+                or len(joined) != 64 * len(digests):
+            raise IndexFileError(f"has a {name} sha256 that is not 64 hex digits")
+        mask = np.array(listed, bool)
+        rows[f"{name}:listed"] = mask
+        rows[f"{name}:bytes"][mask] = sizes
+        rows[f"{name}:sha256"][mask] = np.frombuffer(bytes.fromhex(joined), np.uint8).reshape(-1, 32)
+    return ShardTable(first, stop, tuple(names), rows)
 
 
 def _is_lower_hex(text: str) -> bool:
@@ -305,30 +285,183 @@ def _is_lower_hex(text: str) -> bool:
         return False
 
 
-def read_block(path: Path, first: int, stop: int, index: int) -> ShardTable:
-    """The validated block of shard file ``path`` ([first, stop)) that holds scene ``index``.
+def encode_shard(first: int, stop: int, records: list[dict]) -> bytes:
+    """The shard file (index version 2) of [first, stop) over ``records`` (any order; IndexFileError).
 
-    Reads the header line and that one block (about 1/40 of a shard), not
-    the whole file, so it does not check the file's sha256 against the root:
+    The header line is canonical JSON ``{"files": [names, sorted], "first",
+    "format", "row_bytes", "scenes", "stop", "version": 2}``; then
+    ``scenes`` rows of ``row_dtype(files)``, in index order.
+    """
+    return encode_table(shard_table(first, stop, records))
+
+
+def encode_table(table: ShardTable) -> bytes:
+    """The shard file of a validated table (``encode_shard``)."""
+    first, stop = table.first, table.stop
+    header = {"format": SHARD_FORMAT, "version": INDEX_VERSION, "first": first, "stop": stop,
+              "scenes": len(table.rows), "files": list(table.names), "row_bytes": table.rows.dtype.itemsize}
+    return compact_dumps(header).encode("utf-8") + table.rows.tobytes()
+
+
+def _load_json(data: bytes, what: str):
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise IndexFileError(f"has a {what} that is not JSON ({exc})") from None
+
+
+def _header(line: bytes, first: int, stop: int) -> tuple[tuple, int, np.dtype]:
+    """(file names, scene count, row dtype) of a version-2 shard header for [first, stop)."""
+    header = _load_json(line, "header")
+    if not isinstance(header, dict) or header.get("format") != SHARD_FORMAT \
+            or header.get("version") != INDEX_VERSION:
+        raise IndexFileError(f"is not a version-{INDEX_VERSION} bokeh-datagen index shard")
+    if (header.get("first"), header.get("stop")) != (first, stop):
+        raise IndexFileError(f"covers [{header.get('first')}, {header.get('stop')}), not [{first}, {stop})")
+    names, scenes = header.get("files"), header.get("scenes")
+    if not isinstance(names, list) or not all(isinstance(name, str) and _FILE_NAME.match(name) for name in names):
+        bad = next((name for name in names if not isinstance(name, str) or not _FILE_NAME.match(name)), names) \
+            if isinstance(names, list) else names
+        raise IndexFileError(f"names a file {bad!r} that is not a plain file name")
+    if names != sorted(set(names)):
+        raise IndexFileError("lists its file names out of order or twice")
+    if type(scenes) is not int or not 0 <= scenes <= stop - first:
+        raise IndexFileError(f"has a scene count {scenes!r} outside 0 to {stop - first}")
+    dtype = row_dtype(names)
+    if header.get("row_bytes") != dtype.itemsize:
+        raise IndexFileError(f"has rows of {header.get('row_bytes')!r} bytes, not the {dtype.itemsize} "
+                             f"of its {len(names)} files")
+    return tuple(names), scenes, dtype
+
+
+def decode_shard(data: bytes, first: int, stop: int) -> ShardTable:
+    """Decode and validate a whole version-2 shard file for the range [first, stop); IndexFileError."""
+    end = data.find(b"\n", 0, _HEADER_LIMIT) + 1
+    if not end:
+        raise IndexFileError("has no header line")
+    names, scenes, dtype = _header(data[:end], first, stop)
+    if len(data) != end + scenes * dtype.itemsize:
+        raise IndexFileError(f"holds {len(data)} bytes, not the {end + scenes * dtype.itemsize} its header "
+                             "makes (truncated or extended)")
+    return _checked(first, stop, names, np.frombuffer(data, dtype, count=scenes, offset=end))
+
+
+def read_entry(path: Path, first: int, stop: int, index: int) -> dict | None:
+    """Scene ``index``'s record from version-2 shard file ``path`` ([first, stop)), or None.
+
+    Reads the header and one row (a complete range holds scene i in row
+    i - first; a partial one is bisected, a row per step), not the whole
+    file, so it does not check the file's sha256 against the root:
     ``datagen verify`` does.
     """
     try:
         with open(path, "rb") as handle:
-            lengths = _header(handle.readline(_HEADER_LIMIT), first, stop)
-            number = (index - first) // BLOCK_SCENES
-            handle.seek(handle.tell() + sum(lengths[:number]))
-            data = handle.read(lengths[number])
+            line = handle.readline(_HEADER_LIMIT)
+            names, scenes, dtype = _header(line, first, stop)
+            if os.fstat(handle.fileno()).st_size != len(line) + scenes * dtype.itemsize:
+                raise IndexFileError("holds another number of bytes than its header makes (truncated or extended)")
+
+            def row(position: int) -> np.ndarray:
+                handle.seek(len(line) + position * dtype.itemsize)
+                return np.frombuffer(handle.read(dtype.itemsize), dtype)
+
+            if scenes == stop - first:
+                position = index - first
+            else:  # the first row whose index is not below ``index``
+                low, high = 0, scenes
+                while low < high:
+                    middle = (low + high) // 2
+                    low, high = (middle + 1, high) if row(middle)["index"][0] < index else (low, middle)
+                position = low
+            if position >= scenes:
+                return None
+            table = _checked(first, stop, names, row(position))
     except OSError as exc:
         raise IndexFileError(f"cannot be read ({exc.strerror or exc})") from None
-    block_first = first + number * BLOCK_SCENES
-    return decode_block(data, block_first, min(block_first + BLOCK_SCENES, stop))
+    if table.indices[0] != index:
+        if scenes == stop - first:
+            raise IndexFileError(f"does not hold scene {index} in its row {index - first}")
+        return None
+    return table.entry(0)
+
+
+# -- version 1: JSON Lines of columnar blocks (read for compatibility) ------
+
+def encode_json_lines_shard(first: int, stop: int, records: list[dict]) -> bytes:
+    """A version-1 shard file: JSON Lines of columnar blocks (what versions before 2 wrote).
+
+    Line 1 is the header ``{"format", "first", "stop", "block_scenes": B,
+    "block_bytes": [...]}``; then one line per block of B scene indices,
+    each ``{"first", "stop", "index": [...], "dir": [...], "files": {name:
+    {key: [...]}}}``, null where a scene lacks a file. Written only to
+    compare the formats (``datagen bench index``) and to make version-1
+    datasets in tests.
+    """
+    records = sorted(records, key=lambda record: record["index"])
+    blocks, position = [], 0
+    for block_first in range(first, stop, BLOCK_SCENES):
+        block_stop = min(block_first + BLOCK_SCENES, stop)
+        end = position
+        while end < len(records) and records[end]["index"] < block_stop:
+            end += 1
+        block = records[position:end]
+        names = sorted({name for record in block for name in record["files"]})
+        files = {name: {key: [record["files"].get(name, {}).get(key) for record in block]
+                        for key in sorted({key for record in block for key in record["files"].get(name, {})})}
+                 for name in names}
+        blocks.append(compact_dumps({"first": block_first, "stop": block_stop,
+                                     "index": [record["index"] for record in block],
+                                     "dir": [record["dir"] for record in block], "files": files}).encode("utf-8"))
+        position = end
+    header = {"format": SHARD_FORMAT, "first": first, "stop": stop, "block_scenes": BLOCK_SCENES,
+              "block_bytes": [len(block) for block in blocks]}
+    return compact_dumps(header).encode("utf-8") + b"".join(blocks)
+
+
+def decode_json_lines_shard(data: bytes, first: int, stop: int) -> ShardTable:
+    """Decode and validate a whole version-1 shard file for [first, stop); raises IndexFileError."""
+    end = data.find(b"\n", 0, _HEADER_LIMIT) + 1
+    header = _load_json(data[:end], "header")
+    if not isinstance(header, dict) or header.get("format") != SHARD_FORMAT or "version" in header:
+        raise IndexFileError("is not a version-1 bokeh-datagen index shard")
+    if (header.get("first"), header.get("stop")) != (first, stop):
+        raise IndexFileError(f"covers [{header.get('first')}, {header.get('stop')}), not [{first}, {stop})")
+    lengths = header.get("block_bytes")
+    if (header.get("block_scenes") != BLOCK_SCENES or not isinstance(lengths, list)
+            or len(lengths) != -(-(stop - first) // BLOCK_SCENES)
+            or any(type(length) is not int or length < 2 for length in lengths)):
+        raise IndexFileError(f"has a header without one byte length per block of {BLOCK_SCENES} scenes")
+    if end + sum(lengths) != len(data):
+        raise IndexFileError(f"holds {len(data)} bytes, not the {end + sum(lengths)} its header adds up to")
+    records, position = [], end
+    for number, length in enumerate(lengths):
+        block_first = first + number * BLOCK_SCENES
+        block = _load_json(data[position:position + length], "block")
+        position += length
+        if not isinstance(block, dict) or (block.get("first"), block.get("stop")) != (
+                block_first, min(block_first + BLOCK_SCENES, stop)):
+            raise IndexFileError(f"has a block that does not cover [{block_first}, {block_first + BLOCK_SCENES})")
+        indices, dirs, files = block.get("index"), block.get("dir"), block.get("files")
+        if not isinstance(indices, list) or not isinstance(dirs, list) or not isinstance(files, dict) \
+                or len(dirs) != len(indices) or not all(
+                    isinstance(columns, dict) and all(isinstance(column, list) and len(column) == len(indices)
+                                                      for column in columns.values())
+                    for columns in files.values()):
+            raise IndexFileError("has a block whose index, dir and files columns are not of one length")
+        for position_in_block, scene in enumerate(indices):
+            entries = {name: {key: column[position_in_block] for key, column in columns.items()
+                              if column[position_in_block] is not None} for name, columns in files.items()}
+            records.append({"index": scene, "dir": dirs[position_in_block],
+                            "files": {name: entry for name, entry in entries.items() if entry}})
+    return shard_table(first, stop, records)
 
 
 # -- the root --------------------------------------------------------------
 
 @dataclass(frozen=True)
 class ShardInfo:
-    """A root's (or job record's) entry for one shard file."""
+    """A root's (or job record's) entry for one shard file; ``version`` is the index version of the
+    root that lists it (it says the file's format and name)."""
 
     first: int
     stop: int
@@ -336,6 +469,7 @@ class ShardInfo:
     files: int
     sha256: str
     bytes: int
+    version: int = INDEX_VERSION
 
     @property
     def complete(self) -> bool:
@@ -343,14 +477,14 @@ class ShardInfo:
 
     @property
     def file(self) -> str:
-        return shard_file(self.first, self.stop, self.complete)
+        return shard_file(self.first, self.stop, self.complete, self.version)
 
     def to_dict(self) -> dict:
         return {"first": self.first, "stop": self.stop, "scenes": self.scenes, "files": self.files,
                 "sha256": self.sha256, "bytes": self.bytes}
 
     @classmethod
-    def from_dict(cls, entry) -> "ShardInfo":
+    def from_dict(cls, entry, version: int = INDEX_VERSION) -> "ShardInfo":
         """Raises IndexFileError unless ``entry`` is a well-formed shard entry."""
         fields = ("first", "stop", "scenes", "files", "bytes")
         if (not isinstance(entry, dict) or any(type(entry.get(key)) is not int or entry[key] < 0
@@ -358,14 +492,29 @@ class ShardInfo:
                 or not isinstance(entry.get("sha256"), str) or not _SHA256.match(entry["sha256"])
                 or not 0 < entry["stop"] - entry["first"] or entry["scenes"] > entry["stop"] - entry["first"]):
             raise IndexFileError(f"has a malformed shard entry {str(entry)[:80]}")
-        return cls(entry["first"], entry["stop"], entry["scenes"], entry["files"], entry["sha256"], entry["bytes"])
+        return cls(entry["first"], entry["stop"], entry["scenes"], entry["files"], entry["sha256"],
+                   entry["bytes"], version)
 
 
 def read_shard_bytes(root: Path, info: ShardInfo) -> bytes:
-    """The shard file's bytes, checked against the size and sha256 recorded for it (IndexFileError)."""
+    """The shard file's bytes, checked against the size and sha256 recorded for it (IndexFileError).
+
+    The size is checked from ``stat`` before anything is read, so a file
+    that is not the recorded one is never read whole; so is the
+    ``MANIFEST_BYTES`` limit, which bounds every index file.
+    """
     path = root / info.file
     try:
-        data = path.read_bytes()
+        status = os.stat(path)
+        if not stat.S_ISREG(status.st_mode):
+            raise IndexFileError("is not a regular file")
+        if status.st_size != info.bytes:
+            raise IndexFileError(f"holds {status.st_size} bytes, not the {info.bytes} recorded for it")
+        if info.bytes > limits.MANIFEST_BYTES.value:
+            raise IndexFileError(f"holds {info.bytes} bytes, over the limit of {limits.MANIFEST_BYTES.value:.0f} "
+                                 f"{limits.MANIFEST_BYTES.what} (raise {limits.MANIFEST_BYTES.variable})")
+        with open(path, "rb") as handle:
+            data = handle.read(info.bytes + 1)
     except OSError as exc:
         raise IndexFileError(f"cannot be read ({exc.strerror or exc})") from None
     if len(data) != info.bytes:
@@ -375,9 +524,21 @@ def read_shard_bytes(root: Path, info: ShardInfo) -> bytes:
     return data
 
 
-def check_shard_list(shards: list, scenes_per_shard: int, scenes_requested: int) -> list[ShardInfo]:
+def decode_shard_file(data: bytes, info: ShardInfo) -> ShardTable:
+    """Decode ``info``'s shard file in the format of its version (IndexFileError)."""
+    decode = decode_shard if info.version == INDEX_VERSION else decode_json_lines_shard
+    return decode(data, info.first, info.stop)
+
+
+def read_shard(root: Path, info: ShardInfo) -> ShardTable:
+    """``info``'s shard file read, checked against its size and sha256 and decoded (IndexFileError)."""
+    return decode_shard_file(read_shard_bytes(root, info), info)
+
+
+def check_shard_list(shards: list, scenes_per_shard: int, scenes_requested: int,
+                     version: int = INDEX_VERSION) -> list[ShardInfo]:
     """ShardInfo of each entry, checked to lie on the fixed ranges in order (IndexFileError)."""
-    infos = [ShardInfo.from_dict(entry) for entry in shards]
+    infos = [ShardInfo.from_dict(entry, version) for entry in shards]
     numbers = []
     for info in infos:
         number = info.first // scenes_per_shard
@@ -399,6 +560,7 @@ class DatasetIndex:
 
     def __init__(self, root: Path, document: dict, shards: list[ShardInfo], legacy: dict | None = None):
         self.root = root
+        self.version = document.get("version", INDEX_VERSION)
         self.identity = document["identity"]
         self.scenes_per_shard = document["scenes_per_shard"]
         self.counts = document["counts"]
@@ -429,7 +591,7 @@ class DatasetIndex:
         if self.legacy is not None:
             return self.legacy[info.first]
         if info not in self._tables:
-            self._tables[info] = decode_shard(read_shard_bytes(self.root, info), info.first, info.stop)
+            self._tables[info] = read_shard(self.root, info)
             while len(self._tables) > _CACHED_SHARDS:
                 self._tables.popitem(last=False)
         self._tables.move_to_end(info)
@@ -452,31 +614,32 @@ class DatasetIndex:
         return None
 
     def entry(self, index: int) -> dict | None:
-        """Scene ``index``'s record (reads one shard), or None when the index does not list it."""
+        """Scene ``index``'s record (reads one row of one shard), or None when the index does not list it."""
         info = self.shard_of(index)
         if info is None:
             return None
-        if self.legacy is not None or info in self._tables:
+        if self.legacy is not None or info in self._tables or info.version != INDEX_VERSION:
             table = self._table_or_error(info)
-        else:
-            try:
-                table = read_block(self.root / info.file, info.first, info.stop, index)
-            except IndexFileError as exc:
-                raise UserError(f"{self.root / info.file} {exc}; run datagen verify {self.root}, then "
-                                "rerun datagen build with the same arguments to rewrite it") from None
-        position = table.position(index)
-        return None if position is None else table.entry(position)
+            position = table.position(index)
+            return None if position is None else table.entry(position)
+        try:
+            return read_entry(self.root / info.file, info.first, info.stop, index)
+        except IndexFileError as exc:
+            raise self._error(info, exc) from None
 
     def _table_or_error(self, info: ShardInfo) -> ShardTable:
         try:
             return self.table(info)
         except IndexFileError as exc:
-            raise UserError(f"{self.root / info.file} {exc}; run datagen verify {self.root}, then "
-                            "rerun datagen build with the same arguments to rewrite it") from None
+            raise self._error(info, exc) from None
+
+    def _error(self, info: ShardInfo, exc: IndexFileError) -> UserError:
+        return UserError(f"{self.root / info.file} {exc}; run datagen verify {self.root}, then "
+                         "rerun datagen build with the same arguments to rewrite it")
 
 
 def open_index(root: str | os.PathLike) -> DatasetIndex:
-    """Open ``root``'s index (``index.json``, or a version-1 ``manifest.json``); reads the root only."""
+    """Open ``root``'s index (``index.json`` of version 2 or 1, or a ``manifest.json``); reads the root only."""
     root = Path(root)
     path = root / ROOT_NAME
     if not path.is_file():
@@ -486,8 +649,10 @@ def open_index(root: str | os.PathLike) -> DatasetIndex:
                         "rerun datagen build to complete it (or datagen merge after a sharded build)")
     document = read_json(path, "dataset index")
     try:
-        if document.get("format") != ROOT_FORMAT or document.get("version") != INDEX_VERSION:
-            raise IndexFileError(f"is not a version-{INDEX_VERSION} bokeh-datagen index")
+        version = document.get("version")
+        if document.get("format") != ROOT_FORMAT or version not in SHARD_SUFFIX or type(version) is not int:
+            raise IndexFileError(f"is not a bokeh-datagen index of version {JSON_LINES_VERSION} "
+                                 f"or {INDEX_VERSION}")
         size, counts = document.get("scenes_per_shard"), document.get("counts")
         if (type(size) is not int or size < 1 or not isinstance(counts, dict)
                 or type(counts.get("scenes_requested")) is not int or type(counts.get("variants_per_scene")) is not int
@@ -496,7 +661,7 @@ def open_index(root: str | os.PathLike) -> DatasetIndex:
                 or not all(isinstance(failure, dict) and type(failure.get("index")) is int
                            for failure in document.get("failures", []))):
             raise IndexFileError("lacks its identity, scenes_per_shard, counts, shard list or failures")
-        shards = check_shard_list(document["shards"], size, counts["scenes_requested"])
+        shards = check_shard_list(document["shards"], size, counts["scenes_requested"], version)
     except IndexFileError as exc:
         raise UserError(f"{path} {exc}; it is corrupt: rerun datagen build with the same arguments "
                         "(or datagen merge) to rewrite it") from None
@@ -523,14 +688,14 @@ def _open_legacy(root: Path) -> DatasetIndex:
             strays.append(relative)
     stop = max(records, default=-1) + 1
     try:
-        table = decode_shard(encode_shard(0, max(stop, 1), list(records.values())), 0, max(stop, 1))
-    except (IndexFileError, TypeError) as exc:
+        table = shard_table(0, max(stop, 1), list(records.values()))
+    except IndexFileError as exc:
         raise UserError(f"{path} {exc}; it is corrupt (or was edited): rebuild the dataset") from None
     if strays:
         raise UserError(f"{path} lists {strays[0]!r}, which is not a file of a listed scene; it is "
                         "corrupt (or was edited): rebuild the dataset")
     counts = document.get("counts", {})
-    files = sum(len(record["files"]) for record in records.values())
+    files = table.file_count
     info = ShardInfo(0, max(stop, 1), len(records), files, "0" * 64, 0)
     opened = {"identity": {key: value for key, value in document.items()
                            if key not in ("counts", "scenes", "files", "failures")},

@@ -3,7 +3,7 @@
 The root must agree with the dataset identity and cover every scene range
 [0, N); each shard file must have the size and sha256 the root records and
 hold what its range must (``datagen.dataset.index.decode_shard``: scene
-folders are ``scene_NNNNNN`` of their index and file names plain names, so
+folders follow from their index and file names are plain names, so
 nothing outside the dataset is ever read, nor followed through a symbolic
 link). Then, for every scene the shard
 lists: it holds its sidecar, scene stack and one stack per variant, and
@@ -54,7 +54,7 @@ class VerifyReport:
             return (f"OK: {self.root}{scope}: {self.scenes} scenes, {self.files} files, {self.shards} index "
                     "shards, all checksums match")
         return (f"FAILED: {self.root}{scope}: {len(self.problems)} problems in {len(self.bad_scenes)} "
-                f"scenes (or dataset files); rerun datagen build with the same arguments to rebuild them")
+                f"scenes (or dataset files); rerun datagen build with the same arguments and --rescan to rebuild them")
 
 
 def verify_dataset(root: str | os.PathLike, shard: int | None = None, sample: int | None = None,
@@ -108,7 +108,7 @@ def verify_dataset(root: str | os.PathLike, shard: int | None = None, sample: in
         if unlisted:
             _problem(report, f"scenes {first}-{stop - 1}",
                      f"{info.file}: {len(unlisted)} scenes missing (not built yet), first {unlisted[0]}")
-        if not files and chosen is None and _every_scene_lists(table, index.variants_per_scene):
+        if not files and chosen is None and table.lists_every(_scene_files(index.variants_per_scene)):
             # The index alone, and every scene has its files: count by columns, not per scene.
             report.scenes += len(table.indices)
             report.files += table.file_count
@@ -121,19 +121,15 @@ def verify_dataset(root: str | os.PathLike, shard: int | None = None, sample: in
     return report
 
 
-def _every_scene_lists(table, variants: int) -> bool:
-    """True when every scene of ``table`` lists its sidecar, scene stack and each variant stack."""
-    for name in [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(variants)]:
-        columns = table.files.get(name)
-        if not columns or any(None in columns.get(key, [None]) for key in ("sha256", "bytes")):
-            return False
-    return True
+def _scene_files(variants: int) -> list[str]:
+    """The files every complete scene lists: its scene stack, sidecar and one stack per variant."""
+    return [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(variants)]
 
 
 def _check_scene(root: Path, entry: dict, variants: int, files: bool, report: VerifyReport) -> None:
     folder = entry["dir"]
     inside = root.resolve()
-    for name in [SCENE_FILE, SIDECAR_NAME] + [variant_file(v) for v in range(variants)]:
+    for name in _scene_files(variants):
         if name not in entry["files"]:
             _problem(report, folder, f"{folder}/{name}: not in the index")
     for name, recorded in sorted(entry["files"].items()):

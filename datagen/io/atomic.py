@@ -70,10 +70,11 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
-def remove_temporaries(folder: str | os.PathLike) -> int:
-    """Delete the ``.tmp-*`` files a killed writer left under ``folder`` (not lock files); return the count."""
+def remove_temporaries(folder: str | os.PathLike, recursive: bool = True) -> int:
+    """Delete the ``.tmp-*`` files a killed writer left under ``folder`` (not lock files; only those
+    directly in it unless ``recursive``); return the count."""
     count = 0
-    for tmp in Path(folder).rglob(TEMP_PREFIX + "*"):
+    for tmp in (Path(folder).rglob if recursive else Path(folder).glob)(TEMP_PREFIX + "*"):
         if tmp.is_file() and not tmp.name.startswith(LOCK_PREFIX):
             tmp.unlink()
             count += 1

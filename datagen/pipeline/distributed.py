@@ -88,13 +88,14 @@ def connect(scheduler: str, workers: int = 2):
 
 def build_distributed(job: BuildJob, scenes: int, client, shard: Shard | None = None,
                       progress: bool = True, retries: int = RETRIES, checksums: bool = True,
-                      adopt: bool = False) -> BuildSummary:
+                      adopt: bool = False, rescan: bool = False) -> BuildSummary:
     """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share) on ``client``'s cluster.
 
-    ``checksums`` and ``adopt`` are ``runner.run_build``'s.
+    ``checksums``, ``adopt`` and ``rescan`` are ``runner.run_build``'s.
     """
     return run_build(job, scenes, functools.partial(_run_on_cluster, client=client, retries=retries),
-                     shard=shard, progress=progress, checksums=checksums, adopt=adopt)
+                     shard=shard, progress=progress, checksums=checksums, adopt=adopt,
+                     rescan=rescan)
 
 
 def scene_key(job: BuildJob, index: int) -> str:

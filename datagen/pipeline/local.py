@@ -36,13 +36,14 @@ from datagen.pipeline.shard import Shard
 
 
 def build_local(job: BuildJob, scenes: int, workers: int = 1, progress: bool = True,
-                shard: Shard | None = None, checksums: bool = True, adopt: bool = False) -> BuildSummary:
+                shard: Shard | None = None, checksums: bool = True, adopt: bool = False,
+                rescan: bool = False) -> BuildSummary:
     """Build scenes ``0 .. scenes-1`` of ``job`` (or ``shard``'s share), skipping complete ones.
 
-    ``checksums`` and ``adopt`` are ``runner.run_build``'s.
+    ``checksums``, ``adopt`` and ``rescan`` are ``runner.run_build``'s.
     """
     return run_build(job, scenes, functools.partial(_run, workers=workers), shard=shard,
-                     progress=progress, checksums=checksums, adopt=adopt)
+                     progress=progress, checksums=checksums, adopt=adopt, rescan=rescan)
 
 
 def _run(job, indices, fault, workers, progress=None):

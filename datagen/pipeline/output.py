@@ -18,8 +18,9 @@ from pathlib import Path
 from datagen import __version__
 from datagen.dataset.index import (DEFAULT_SCENES_PER_SHARD, FORMAT, IDENTITY_NAME, INDEX_FOLDER,
                                    INDEX_VERSION, JOB_FORMAT, LEGACY_MANIFEST_NAME, ROOT_FORMAT,
-                                   ROOT_NAME, VERSION, ShardInfo, dumps, encode_shard, job_file,
-                                   open_index, read_json, shard_range)
+                                   ROOT_NAME, VERSION, IndexFileError, ShardInfo, ShardTable, dumps,
+                                   encode_table, job_file, open_index, read_json, read_shard,
+                                   shard_range, shard_table)
 from datagen.errors import UserError
 from datagen.pipeline.scene_job import asset_files
 from datagen.io.atomic import (TEMP_PREFIX, make_output_folder, remove_temporaries, write_bytes_atomic,
@@ -103,7 +104,13 @@ class IndexWriter:
     incomplete as ``.partial`` shards, then the root (an unsharded build) or
     the job record (``--shard i/n``: ``datagen merge`` writes the root), and
     removes this run's own stale shard files. Only the records of ranges not
-    yet complete are held, so memory does not grow with the dataset.
+    yet complete are held, so memory does not grow with the dataset. A
+    resume hands the complete shards its last root or job record lists
+    (``recorded_shards``) to ``add_recorded`` instead of their scenes.
+
+    While the build runs, the root (or the job record) is rewritten at most
+    every ``ROOT_INTERVAL_S`` after a shard completes: what a killed build's
+    resume trusts without reading the scenes' sidecars.
     """
 
     def __init__(self, job, scenes: int, numbers, shard=None):
@@ -120,9 +127,13 @@ class IndexWriter:
         records.append(record)
         first, stop = shard_range(number, self.size, self.scenes)
         if len(records) == stop - first:
-            self._written[number] = write_shard(self.out, first, stop, self._pending.pop(number))
-            if self.shard is None and time.monotonic() - self._root_written_at > ROOT_INTERVAL_S:
-                self._write_root([])
+            self._written[number] = write_shard(self.out, shard_table(first, stop, self._pending.pop(number)))
+            if time.monotonic() - self._root_written_at > ROOT_INTERVAL_S:
+                self._write_root([]) if self.shard is None else self._write_job([])
+
+    def add_recorded(self, number: int, info: ShardInfo) -> None:
+        """Shard ``number`` is complete on disk as ``info`` says (checked by ``recorded_shards``): keep it."""
+        self._written[number] = info
 
     def finish(self, failures: list[dict] = ()) -> Path:
         """Write the partial shards, the root or job record; return the path of that file.
@@ -131,7 +142,8 @@ class IndexWriter:
         not be built) are listed in it only when there are any.
         """
         for number, records in sorted(self._pending.items()):
-            self._written[number] = write_shard(self.out, *shard_range(number, self.size, self.scenes), records)
+            self._written[number] = write_shard(self.out, shard_table(*shard_range(number, self.size, self.scenes),
+                                                                      records))
         self._pending.clear()
         failures = sorted(failures, key=lambda failure: failure["index"])
         path = self._write_root(failures) if self.shard is None else self._write_job(failures)
@@ -155,6 +167,7 @@ class IndexWriter:
                     "shards": [info.to_dict() for info in self._shards()], "failures": failures}
         path = self.out / job_file(self.shard.index, self.shard.count)
         write_text_atomic(path, dumps(document))
+        self._root_written_at = time.monotonic()
         return path
 
     def _remove_stale(self) -> None:
@@ -175,10 +188,10 @@ class IndexWriter:
                 os.unlink(entry.path)
 
 
-def write_shard(out: Path, first: int, stop: int, records: list[dict]) -> ShardInfo:
-    """Write the shard file of [first, stop) over ``records`` unless it already holds these bytes."""
-    data = encode_shard(first, stop, records)
-    info = ShardInfo(first, stop, len(records), sum(len(record["files"]) for record in records),
+def write_shard(out: Path, table: ShardTable) -> ShardInfo:
+    """Write the shard file of ``table`` (``shard_table``'s) unless it already holds these bytes."""
+    data = encode_table(table)
+    info = ShardInfo(table.first, table.stop, len(table.rows), table.file_count,
                      hashlib.sha256(data).hexdigest(), len(data))
     path = out / info.file
     # A complete range gives the same bytes on every run: the file is written once and kept.
@@ -186,6 +199,51 @@ def write_shard(out: Path, first: int, stop: int, records: list[dict]) -> ShardI
     if not (path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data):
         write_bytes_atomic(path, data)
     return info
+
+
+def recorded_shards(job, scenes: int, numbers, shard=None) -> dict[int, ShardInfo]:
+    """The complete index shards of ``numbers`` that a resume may keep without reading their scenes.
+
+    They are the complete shards that the folder's root ``index.json`` (or,
+    for ``--shard i/n``, the job record) lists, when that file is of this
+    index version and records this job's identity and shard size, and whose
+    range is still [k S, min((k+1) S, N)) for this run's N; each file must
+    have its recorded size and sha256, decode, and list every scene of its
+    range and the recorded number of files. Costs one read of each shard
+    file, never a scene's sidecar or data file: a data file damaged or
+    deleted after its shard completed is not noticed here (``datagen
+    verify`` finds it; ``datagen build --rescan`` rebuilds it).
+    """
+    out = Path(job.out)
+    if shard is None:
+        path, kind = out / ROOT_NAME, ROOT_FORMAT
+    else:
+        path, kind = out / job_file(shard.index, shard.count), JOB_FORMAT
+    if not path.is_file():
+        return {}
+    try:
+        document = read_json(path, "index")
+    except UserError:
+        return {}  # damaged: the scenes' sidecars decide, and the file is rewritten
+    size, wanted = job.scenes_per_shard, set(numbers)
+    if (document.get("format"), document.get("version"), document.get("scenes_per_shard")) != (
+            kind, INDEX_VERSION, size) or document.get("identity") != identity(job) \
+            or not isinstance(document.get("shards"), list):
+        return {}
+    kept = {}
+    for entry in document["shards"]:
+        try:
+            info = ShardInfo.from_dict(entry)
+            number = info.first // size
+            if not info.complete or number not in wanted or (info.first, info.stop) != shard_range(
+                    number, size, scenes):
+                continue
+            table = read_shard(out, info)
+        except IndexFileError:
+            continue  # damaged or not this range's: its scenes are checked one by one
+        if table.covers_range and table.file_count == info.files:
+            kept[number] = info
+    return kept
 
 
 def write_root(out: Path, dataset_identity: dict, scenes_per_shard: int, scenes: int, variants: int,
@@ -206,20 +264,50 @@ def write_root(out: Path, dataset_identity: dict, scenes_per_shard: int, scenes:
         legacy.unlink()
     return path
 
-def migrate_legacy_manifest(out: str | os.PathLike) -> tuple[Path, int]:
+def migrate_index(out: str | os.PathLike) -> tuple[Path, int]:
+    """Convert an older dataset's index into this version's; return (root, scenes).
+
+    A root ``index.json`` of index version 1 (JSON Lines shards): each shard
+    file is checked against its recorded size and sha256, rewritten in the
+    binary format, then the root is replaced (atomically) and the old shard
+    files removed; a run killed midway leaves the old index whole, and a
+    rerun completes it. A version-1 ``manifest.json``: see
+    ``_migrate_manifest``. Data files are not read: check them with
+    ``datagen verify``.
+    """
+    out = Path(out)
+    if not (out / ROOT_NAME).is_file():
+        return _migrate_manifest(out)
+    index = open_index(out)
+    if index.version == INDEX_VERSION:
+        raise UserError(f"{out} already has an index of version {INDEX_VERSION} ({ROOT_NAME}); "
+                        "there is nothing to migrate")
+    shards = []
+    for old in index.shards:
+        try:
+            table = read_shard(out, old)
+        except IndexFileError as exc:
+            raise UserError(f"{out / old.file} {exc}; it cannot be migrated: rerun datagen build with the same "
+                            "arguments, which rewrites the index from the scenes' sidecars") from None
+        shards.append(write_shard(out, table))
+    path = write_root(out, index.identity, index.scenes_per_shard, int(index.counts["scenes_requested"]),
+                      index.variants_per_scene, shards, index.failures)
+    for old in index.shards:
+        (out / old.file).unlink(missing_ok=True)
+    return path, index.scenes
+
+
+def _migrate_manifest(out: Path) -> tuple[Path, int]:
     """Convert a version-1 dataset's ``manifest.json`` into the sharded index; return (root, scenes).
 
     The scene count N is one past the largest scene index listed or failed
     (the version-1 manifest does not record it). The root is the one a build
     with this version would write; ``manifest.json`` is removed once it is
-    in place. Data files are not read: check them with ``datagen verify``.
+    in place.
     """
-    out = Path(out)
-    if (out / ROOT_NAME).is_file():
-        raise UserError(f"{out} already has a sharded index ({ROOT_NAME}); there is nothing to migrate")
     if not (out / LEGACY_MANIFEST_NAME).is_file():
-        raise UserError(f"{out / LEGACY_MANIFEST_NAME} not found: {out} is not a version-1 dataset; "
-                        "give a dataset folder that holds manifest.json")
+        raise UserError(f"{out / ROOT_NAME} and {out / LEGACY_MANIFEST_NAME} not found: {out} is not a "
+                        "dataset; give a dataset folder")
     index = open_index(out)
     if not (out / IDENTITY_NAME).is_file():
         raise UserError(f"{out / IDENTITY_NAME} not found: the dataset has no identity; it cannot be migrated")
@@ -239,7 +327,7 @@ def migrate_legacy_manifest(out: str | os.PathLike) -> tuple[Path, int]:
     groups = {}
     for position, index_of_scene in enumerate(listed):
         groups.setdefault(index_of_scene // size, []).append(table.entry(position))
-    shards = [write_shard(out, *shard_range(number, size, scenes), records)
+    shards = [write_shard(out, shard_table(*shard_range(number, size, scenes), records))
               for number, records in sorted(groups.items())]
     path = write_root(out, dataset_identity, size, scenes, index.variants_per_scene, shards,
                       sorted(failures, key=lambda failure: failure.get("index", -1)))

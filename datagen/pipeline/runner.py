@@ -13,11 +13,19 @@ may call ``progress(VariantDone)`` (in this process) as variants finish.
    scenes' sidecars, ``datagen.pipeline.adopt``); clear leftover ``.tmp-*``
    files: only this shard's scene folders for a shard, since other shards
    may be writing into the same folder right now;
-3. skip the scenes that are complete (their files match their sidecar:
-   sizes always, sha256 unless ``checksums=False``), execute the others
-   (a damaged scene is rebuilt), with one tqdm bar counting variants (a
+3. skip the scenes that are complete, execute the others, with one tqdm
+   bar counting variants (a
    large-blur variant can take minutes), with the scenes done and the ray
-   tracer's rays per second (all workers) beside it;
+   tracer's rays per second (all workers) beside it. Resuming costs
+   O(shard), not O(scenes): the complete index shards that the last root
+   (or job record) lists and that match their recorded sha256
+   (``output.recorded_shards``) are kept whole, without reading their
+   scenes' sidecars. Only the scenes of the other ranges are checked
+   against their sidecar (sizes always, sha256 unless ``checksums=False``;
+   a damaged scene is rebuilt). So a data file damaged or deleted after its
+   shard completed is not noticed by a resume: ``datagen verify`` finds it,
+   and ``rescan=True`` (``datagen build --rescan``) checks every scene as
+   if no shard were recorded, which rebuilds it;
 4. feed every complete scene's record to the ``IndexWriter``: each index
    shard is written as soon as its scene range is complete, and at the end
    the root ``index.json`` (or the job record of a ``--shard i/n`` job),
@@ -44,8 +52,9 @@ from datagen.io.atomic import make_output_folder
 from datagen.pipeline import faults
 from datagen.pipeline.adopt import adopt_identity, refuse_orphaned_scenes
 from datagen.pipeline.lock import build_lock
+from datagen.dataset.index import INDEX_FOLDER, shard_count, shard_range
 from datagen.dataset.layout import scene_dir
-from datagen.pipeline.output import IndexWriter, prepare_output, with_index_layout
+from datagen.pipeline.output import IndexWriter, prepare_output, recorded_shards, with_index_layout
 from datagen.pipeline.scene_job import STAGES, BuildJob, VariantDone, build_scene, stored_record
 from datagen.pipeline.shard import Shard
 from datagen.errors import UserError, disk_full_message, is_disk_full
@@ -132,12 +141,14 @@ class BuildSummary:
 
 
 def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None,
-              progress: bool = True, checksums: bool = True, adopt: bool = False) -> BuildSummary:
+              progress: bool = True, checksums: bool = True, adopt: bool = False,
+              rescan: bool = False) -> BuildSummary:
     """Build scenes ``0 .. scenes-1`` (or this shard's share) with ``execute``; write the index.
 
     ``checksums=False`` trusts a complete scene whose files have their recorded
     sizes without reading them; ``adopt`` rewrites a missing or damaged
-    ``dataset.json`` when the scenes' sidecars agree with ``job``.
+    ``dataset.json`` when the scenes' sidecars agree with ``job``; ``rescan``
+    checks the scenes of recorded complete index shards too (O(scenes)).
     """
     fault = faults.from_environment()  # before any write: a bad value is refused up front
     if shard is not None and not adopt:  # a job that cannot fit is refused before the folder exists
@@ -147,36 +158,60 @@ def run_build(job: BuildJob, scenes: int, execute, *, shard: Shard | None = None
             adopt_identity(job)
         else:
             refuse_orphaned_scenes(job)
-        return _build_locked(job, scenes, execute, shard, progress, checksums, fault)
+        return _build_locked(job, scenes, execute, shard, progress, checksums, fault, rescan)
 
 
-def _build_locked(job, scenes, execute, shard, progress, checksums, fault) -> BuildSummary:
+def _remove_leftovers(out: Path, numbers, recorded: dict, size: int, scenes: int, shard) -> int:
+    """Delete the ``.tmp-*`` files of killed writers where this run may write; return the count.
+
+    The scene folders of the ranges not recorded complete (a recorded
+    range's scenes are not revisited, so neither are their folders); for a
+    whole build also the dataset folder itself and ``index/`` (a shard job
+    clears only its own shard files' temporaries, ``IndexWriter``: the
+    other jobs may be writing theirs).
+    """
+    removed = 0
+    for number in numbers:
+        if number not in recorded:
+            for index in range(*shard_range(number, size, scenes)):
+                if (out / scene_dir(index)).is_dir():
+                    removed += remove_temporaries(out / scene_dir(index))
+    if shard is None:
+        removed += remove_temporaries(out, recursive=False)
+        if (out / INDEX_FOLDER).is_dir():
+            removed += remove_temporaries(out / INDEX_FOLDER)
+    return removed
+
+
+def _build_locked(job, scenes, execute, shard, progress, checksums, fault, rescan) -> BuildSummary:
     start = time.perf_counter()
     job = with_index_layout(job)
     size = job.scenes_per_shard
     if shard is None:
-        numbers, indices = range(-(-scenes // size)), range(scenes)
+        numbers = range(shard_count(scenes, size))
     else:
         shard.check_fits(scenes, size)
-        numbers, indices = shard.numbers(scenes, size), list(shard.indices(scenes, size))
-    summary = BuildSummary(requested=len(indices), shard=shard)
-    if shard is None:
-        summary.temporaries_removed = prepare_output(job.out, job)
-    else:
-        prepare_output(job.out, job, remove_leftovers=False)
-        summary.temporaries_removed = sum(remove_temporaries(Path(job.out) / scene_dir(index))
-                                          for index in indices
-                                          if (Path(job.out) / scene_dir(index)).is_dir())
+        numbers = shard.numbers(scenes, size)
+    requested = sum(stop - first for first, stop in (shard_range(number, size, scenes) for number in numbers))
+    summary = BuildSummary(requested=requested, shard=shard)
+    prepare_output(job.out, job, remove_leftovers=False)
     index_writer = IndexWriter(job, scenes, numbers, shard)
+    recorded = {} if rescan else recorded_shards(job, scenes, numbers, shard)
+    summary.temporaries_removed = _remove_leftovers(Path(job.out), numbers, recorded, size, scenes, shard)
     todo = []
-    for index in indices:
-        record = stored_record(job.out, index, checksums)  # the sidecar is read once per scene
-        if record is not None:
-            index_writer.add(record)
-            summary.skipped += 1
-        else:
-            todo.append(index)
-    bar = _VariantBar(len(indices), job.recipe.variants, summary, progress)
+    for number in numbers:
+        if number in recorded:  # complete and intact: its scenes' sidecars are not read
+            index_writer.add_recorded(number, recorded[number])
+            summary.skipped += recorded[number].scenes
+            continue
+        for index in range(*shard_range(number, size, scenes)):
+            record = stored_record(job.out, index, checksums)  # the sidecar is read once per scene
+            if record is not None:
+                index_writer.add(record)
+                summary.skipped += 1
+            else:
+                todo.append(index)
+    bar = _VariantBar(requested, job.recipe.variants, summary, progress)
     try:
         if todo:
             # Closed on any exit, so a runner cancels the scenes it has not started.

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import functools
-import multiprocessing
 import os
 import re
 from dataclasses import dataclass
@@ -33,14 +32,13 @@ from pathlib import Path
 
 from datagen import __version__
 from datagen.dataset.index import (DEFAULT_SCENES_PER_SHARD, IDENTITY_NAME, INDEX_FOLDER, JOB_FORMAT,
-                                   INDEX_VERSION, IndexFileError, ShardInfo, decode_shard, job_file,
-                                   read_json, read_shard_bytes, shard_count, shard_range)
+                                   INDEX_VERSION, IndexFileError, ShardInfo, job_file, read_json,
+                                   read_shard, shard_count, shard_range)
 from datagen.pipeline.output import write_root
 from datagen.errors import UserError
 
-#: Merge checks shard files in worker processes from this many shards on (below, start-up costs more).
-PARALLEL_FROM_SHARDS = 16
-MAX_MERGE_PROCESSES = 8
+#: Threads that read and check shard files (hashing and reading release the GIL).
+MAX_MERGE_THREADS = 8
 _SHARD_SPEC = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
 _JOB_FILE = re.compile(r"^job-(\d+)-of-(\d+)\.json$")
 
@@ -142,9 +140,11 @@ def _read_job(path: Path, size: int) -> _JobRecord:
     fix = f"remove it from {path.parent} and rerun that job's build"
     try:
         job, requested = document.get("job"), document.get("scenes_requested")
-        if document.get("format") != JOB_FORMAT or document.get("version") != INDEX_VERSION \
-                or not isinstance(job, dict):
+        if document.get("format") != JOB_FORMAT or not isinstance(job, dict):
             raise IndexFileError("is not a bokeh-datagen job record")
+        if document.get("version") != INDEX_VERSION:
+            raise IndexFileError(f"is a job record of index version {document.get('version')!r}, not "
+                                 f"{INDEX_VERSION}")
         index, count = job.get("index"), job.get("count")
         if type(index) is not int or type(count) is not int or count < 1 or not 0 <= index < count:
             raise IndexFileError(f"names job {index}/{count}: a split needs n >= 1 jobs and 0 <= i < n")
@@ -207,35 +207,28 @@ def _check_split(jobs: list[_JobRecord], out: Path) -> None:
 def _check_shard_files(out: Path, owned: list) -> None:
     """Each (job, shard) pair's file is the one the job recorded and holds exactly its range.
 
-    Shard files are checked in parallel processes (each reads and decodes
-    one file at a time), in order, and the first problem is reported.
+    Shard files are read, hashed and decoded in a few threads (the binary
+    shards decode in a few vectorised checks, so the sha256 is most of the
+    work, and hashlib and file reads release the GIL), in order, and the
+    first problem is reported.
     """
-    check = functools.partial(_shard_problem, out)
-    infos = [info for _, info in owned]
-    if len(infos) < PARALLEL_FROM_SHARDS:
-        problems = map(check, infos)
-        pool = None
-    else:
-        workers = max(1, min(os.cpu_count() or 1, MAX_MERGE_PROCESSES))
-        # spawn: the workers are this process's own children (waited for, their CPU time counted
-        # in its rusage), and nothing is forked from a process that may hold threads.
-        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-        problems = pool.map(check, infos, chunksize=4)
-    try:
-        for (job, info), problem in zip(owned, problems):
-            if problem:
-                raise UserError(f"{out / info.file} (shard {job.shard}) {problem}; rerun that shard's build "
-                                "(with the files copied from where it ran), then merge")
-    finally:
-        if pool is not None:
+    workers = max(1, min(os.cpu_count() or 1, MAX_MERGE_THREADS))
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+        problems = pool.map(functools.partial(_shard_problem, out), [info for _, info in owned])
+        try:
+            for (job, info), problem in zip(owned, problems):
+                if problem:
+                    raise UserError(f"{out / info.file} (shard {job.shard}) {problem}; rerun that shard's build "
+                                    "(with the files copied from where it ran), then merge")
+        finally:
             pool.shutdown(cancel_futures=True)
 
 
 def _shard_problem(out: Path, info: ShardInfo) -> str | None:
     """What is wrong with ``info``'s shard file (reads only it), or None."""
     try:
-        table = decode_shard(read_shard_bytes(out, info), info.first, info.stop)
-        if table.indices != list(range(info.first, info.stop)):
+        table = read_shard(out, info)
+        if not table.covers_range:
             return f"does not list every scene of [{info.first}, {info.stop})"
         if table.file_count != info.files:
             return f"lists {table.file_count} files, not the {info.files} its job recorded"
