@@ -25,8 +25,8 @@ from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
 from datagen.cli import main
 from datagen.dataset.index import (IDENTITY_NAME, INDEX_FOLDER, LEGACY_MANIFEST_NAME, ROOT_NAME,
-                                   IndexFileError, decode_json_lines_shard, decode_shard, dumps,
-                                   encode_json_lines_shard, encode_shard, open_index, read_entry)
+                                   IndexFileError, decode_shard, dumps, encode_shard, open_index, read_entry)
+from datagen.dataset.index_json_lines import decode_json_lines_shard, encode_json_lines_shard
 from datagen.dataset.integrity import verify_dataset
 from datagen.dataset.layout import scene_dir
 from datagen.dataset.loader import BokehDataset

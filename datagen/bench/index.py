@@ -336,8 +336,8 @@ def _loader_child(out: Path, args) -> dict:
 def _formats(index) -> tuple[tuple[float, int], tuple[float, int]]:
     """(ms, bytes) of decoding and validating the first shard as stored (binary rows) and as the JSON
     Lines of columnar blocks of index version 1 (the same entries)."""
-    from datagen.dataset.index import (decode_json_lines_shard, decode_shard, encode_json_lines_shard,
-                                       read_shard_bytes)
+    from datagen.dataset.index import decode_shard, read_shard_bytes
+    from datagen.dataset.index_json_lines import decode_json_lines_shard, encode_json_lines_shard
 
     info = index.shards[0]
     binary = read_shard_bytes(index.root, info)

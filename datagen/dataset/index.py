@@ -22,10 +22,10 @@ Layout (docs/dataset-format.md)::
   index order: the scene index (int64), then for each file name of the
   header, in order, a listed flag (uint8), the size (int64) and the raw
   sha256 (32 bytes), see ``encode_shard``. Decoding is ``numpy.frombuffer``
-  plus a few vectorised checks, so merge and verify cost little more than
-  the sha256 of the file (about 50x less CPU than the JSON Lines of version
-  1, measured by ``datagen bench index``); one scene's entry is one row,
-  read at its offset. A scene's folder is not stored: it is
+  plus a few vectorised checks, so merge, verify and a resume cost little
+  more than the sha256 of the file (a 10^4-scene shard decodes in under
+  1 ms, the JSON Lines of version 1 in over 100 ms: ``datagen bench
+  index``); one scene's entry is one row, read at its offset. A scene's folder is not stored: it is
   ``scene_NNNNNN`` of its index.
 * The **root** ``index.json``: the identity, S, the counts and one entry per
   shard file with its range, scene count, sha256 and size. About 200 bytes a
@@ -38,7 +38,7 @@ write the same bytes. Per-scene ``timings.json`` files are not indexed.
 
 Readers go through ``open_index``, which also opens the datasets of older
 versions: a root of index version 1, whose shards are JSON Lines of
-columnar blocks (``decode_json_lines_shard``), and the single
+columnar blocks (``datagen.dataset.index_json_lines``), and the single
 ``manifest.json`` of dataset format version 1. ``datagen migrate-index``
 converts both. Nothing here imports the pipeline; it writes the index
 (``datagen.pipeline.output``).
@@ -83,10 +83,8 @@ DEFAULT_SCENES_PER_SHARD = 10_000
 _FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 _INT, _STR, _SHA256_LENGTH = {int}, {str}, {64}
-#: Scenes per block of a version-1 (JSON Lines) shard file.
-BLOCK_SCENES = 250
 #: Longest shard header line read (a version-1 header of a 10^6-scene shard is ~30 kB).
-_HEADER_LIMIT = 1 << 20
+HEADER_LIMIT = 1 << 20
 #: Shards a reader keeps decoded (a DataLoader worker reading scenes in random order re-reads others).
 _CACHED_SHARDS = 4
 #: The keys of one file's entry, and the only ones a shard stores.
@@ -303,7 +301,7 @@ def encode_table(table: ShardTable) -> bytes:
     return compact_dumps(header).encode("utf-8") + table.rows.tobytes()
 
 
-def _load_json(data: bytes, what: str):
+def load_json(data: bytes, what: str):
     try:
         return json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
@@ -312,7 +310,7 @@ def _load_json(data: bytes, what: str):
 
 def _header(line: bytes, first: int, stop: int) -> tuple[tuple, int, np.dtype]:
     """(file names, scene count, row dtype) of a version-2 shard header for [first, stop)."""
-    header = _load_json(line, "header")
+    header = load_json(line, "header")
     if not isinstance(header, dict) or header.get("format") != SHARD_FORMAT \
             or header.get("version") != INDEX_VERSION:
         raise IndexFileError(f"is not a version-{INDEX_VERSION} bokeh-datagen index shard")
@@ -336,7 +334,7 @@ def _header(line: bytes, first: int, stop: int) -> tuple[tuple, int, np.dtype]:
 
 def decode_shard(data: bytes, first: int, stop: int) -> ShardTable:
     """Decode and validate a whole version-2 shard file for the range [first, stop); IndexFileError."""
-    end = data.find(b"\n", 0, _HEADER_LIMIT) + 1
+    end = data.find(b"\n", 0, HEADER_LIMIT) + 1
     if not end:
         raise IndexFileError("has no header line")
     names, scenes, dtype = _header(data[:end], first, stop)
@@ -356,7 +354,7 @@ def read_entry(path: Path, first: int, stop: int, index: int) -> dict | None:
     """
     try:
         with open(path, "rb") as handle:
-            line = handle.readline(_HEADER_LIMIT)
+            line = handle.readline(HEADER_LIMIT)
             names, scenes, dtype = _header(line, first, stop)
             if os.fstat(handle.fileno()).st_size != len(line) + scenes * dtype.itemsize:
                 raise IndexFileError("holds another number of bytes than its header makes (truncated or extended)")
@@ -383,77 +381,6 @@ def read_entry(path: Path, first: int, stop: int, index: int) -> dict | None:
             raise IndexFileError(f"does not hold scene {index} in its row {index - first}")
         return None
     return table.entry(0)
-
-
-# -- version 1: JSON Lines of columnar blocks (read for compatibility) ------
-
-def encode_json_lines_shard(first: int, stop: int, records: list[dict]) -> bytes:
-    """A version-1 shard file: JSON Lines of columnar blocks (what versions before 2 wrote).
-
-    Line 1 is the header ``{"format", "first", "stop", "block_scenes": B,
-    "block_bytes": [...]}``; then one line per block of B scene indices,
-    each ``{"first", "stop", "index": [...], "dir": [...], "files": {name:
-    {key: [...]}}}``, null where a scene lacks a file. Written only to
-    compare the formats (``datagen bench index``) and to make version-1
-    datasets in tests.
-    """
-    records = sorted(records, key=lambda record: record["index"])
-    blocks, position = [], 0
-    for block_first in range(first, stop, BLOCK_SCENES):
-        block_stop = min(block_first + BLOCK_SCENES, stop)
-        end = position
-        while end < len(records) and records[end]["index"] < block_stop:
-            end += 1
-        block = records[position:end]
-        names = sorted({name for record in block for name in record["files"]})
-        files = {name: {key: [record["files"].get(name, {}).get(key) for record in block]
-                        for key in sorted({key for record in block for key in record["files"].get(name, {})})}
-                 for name in names}
-        blocks.append(compact_dumps({"first": block_first, "stop": block_stop,
-                                     "index": [record["index"] for record in block],
-                                     "dir": [record["dir"] for record in block], "files": files}).encode("utf-8"))
-        position = end
-    header = {"format": SHARD_FORMAT, "first": first, "stop": stop, "block_scenes": BLOCK_SCENES,
-              "block_bytes": [len(block) for block in blocks]}
-    return compact_dumps(header).encode("utf-8") + b"".join(blocks)
-
-
-def decode_json_lines_shard(data: bytes, first: int, stop: int) -> ShardTable:
-    """Decode and validate a whole version-1 shard file for [first, stop); raises IndexFileError."""
-    end = data.find(b"\n", 0, _HEADER_LIMIT) + 1
-    header = _load_json(data[:end], "header")
-    if not isinstance(header, dict) or header.get("format") != SHARD_FORMAT or "version" in header:
-        raise IndexFileError("is not a version-1 bokeh-datagen index shard")
-    if (header.get("first"), header.get("stop")) != (first, stop):
-        raise IndexFileError(f"covers [{header.get('first')}, {header.get('stop')}), not [{first}, {stop})")
-    lengths = header.get("block_bytes")
-    if (header.get("block_scenes") != BLOCK_SCENES or not isinstance(lengths, list)
-            or len(lengths) != -(-(stop - first) // BLOCK_SCENES)
-            or any(type(length) is not int or length < 2 for length in lengths)):
-        raise IndexFileError(f"has a header without one byte length per block of {BLOCK_SCENES} scenes")
-    if end + sum(lengths) != len(data):
-        raise IndexFileError(f"holds {len(data)} bytes, not the {end + sum(lengths)} its header adds up to")
-    records, position = [], end
-    for number, length in enumerate(lengths):
-        block_first = first + number * BLOCK_SCENES
-        block = _load_json(data[position:position + length], "block")
-        position += length
-        if not isinstance(block, dict) or (block.get("first"), block.get("stop")) != (
-                block_first, min(block_first + BLOCK_SCENES, stop)):
-            raise IndexFileError(f"has a block that does not cover [{block_first}, {block_first + BLOCK_SCENES})")
-        indices, dirs, files = block.get("index"), block.get("dir"), block.get("files")
-        if not isinstance(indices, list) or not isinstance(dirs, list) or not isinstance(files, dict) \
-                or len(dirs) != len(indices) or not all(
-                    isinstance(columns, dict) and all(isinstance(column, list) and len(column) == len(indices)
-                                                      for column in columns.values())
-                    for columns in files.values()):
-            raise IndexFileError("has a block whose index, dir and files columns are not of one length")
-        for position_in_block, scene in enumerate(indices):
-            entries = {name: {key: column[position_in_block] for key, column in columns.items()
-                              if column[position_in_block] is not None} for name, columns in files.items()}
-            records.append({"index": scene, "dir": dirs[position_in_block],
-                            "files": {name: entry for name, entry in entries.items() if entry}})
-    return shard_table(first, stop, records)
 
 
 # -- the root --------------------------------------------------------------
@@ -526,8 +453,11 @@ def read_shard_bytes(root: Path, info: ShardInfo) -> bytes:
 
 def decode_shard_file(data: bytes, info: ShardInfo) -> ShardTable:
     """Decode ``info``'s shard file in the format of its version (IndexFileError)."""
-    decode = decode_shard if info.version == INDEX_VERSION else decode_json_lines_shard
-    return decode(data, info.first, info.stop)
+    if info.version == INDEX_VERSION:
+        return decode_shard(data, info.first, info.stop)
+    from datagen.dataset.index_json_lines import decode_json_lines_shard  # old datasets only
+
+    return decode_json_lines_shard(data, info.first, info.stop)
 
 
 def read_shard(root: Path, info: ShardInfo) -> ShardTable:
