@@ -233,36 +233,60 @@ def _checked(first: int, stop: int, names: tuple, rows: np.ndarray) -> ShardTabl
 def shard_table(first: int, stop: int, records: list[dict]) -> ShardTable:
     """The validated table of ``records`` (``build_scene``'s ``{"index", "dir", "files"}``, any order).
 
-    Raises IndexFileError unless each index is an integer in [first, stop),
-    listed once, each ``dir`` is ``scene_dir(index)`` (a scene's folder is
-    never free text, so nothing outside the dataset is ever named), file
-    names have no separators, and each file's entry is exactly a sha256 of
-    64 lower-case hex digits and a non-negative integer size.
+    The records are transposed into columns for ``columns_table``, which
+    checks them; each file's entry must be exactly ``{"sha256", "bytes"}``.
     """
     if not all(isinstance(record, dict) and type(record.get("index")) is int for record in records):
         raise IndexFileError("has a scene index that is not an integer")
     records = sorted(records, key=lambda record: record["index"])
-    indices = [record["index"] for record in records]
+    if not all(isinstance(record.get("files"), dict) for record in records):
+        raise IndexFileError("lacks the files of a scene")
+    files = {}
+    for name in {name for record in records for name in record["files"]}:
+        entries = [record["files"].get(name) for record in records]
+        if not all(entry is None or (isinstance(entry, dict) and entry.keys() == ENTRY_KEYS) for entry in entries):
+            raise IndexFileError(f"lists {name} without exactly its sha256 and size")
+        files[name] = {key: [None if entry is None else entry[key] for entry in entries] for key in ENTRY_KEYS}
+    return columns_table(first, stop, [record["index"] for record in records],
+                         [record.get("dir") for record in records], files)
+
+
+def columns_table(first: int, stop: int, indices: list, dirs: list, files: dict) -> ShardTable:
+    """The validated table of scenes given as columns: ``files`` maps a file name to ``{"sha256":
+    [...], "bytes": [...]}``, each as long as ``indices``, None where a scene does not list the file.
+
+    Raises IndexFileError unless each index is an integer in [first, stop),
+    increasing, each ``dir`` is ``scene_dir(index)`` (a scene's folder is
+    never free text, so nothing outside the dataset is ever named), file
+    names have no separators, and each listed file has both a sha256 of 64
+    lower-case hex digits and a non-negative integer size. A name that no
+    scene lists is left out (one content, one byte string).
+    """
+    if not set(map(type, indices)) <= _INT:
+        raise IndexFileError("has a scene index that is not an integer")
     if indices and (indices[0] < first or indices[-1] >= stop or any(a >= b for a, b in zip(indices, indices[1:]))):
         raise IndexFileError(f"lists scene indices outside [{first}, {stop}), out of order or twice")
-    for record in records:
-        if record.get("dir") != scene_dir(record["index"]):
-            raise IndexFileError(f"names a scene folder {record.get('dir')!r} that is not scene_NNNNNN of its index")
-        if not isinstance(record.get("files"), dict):
-            raise IndexFileError(f"lacks the files of scene {record['index']}")
-    names = sorted({name for record in records for name in record["files"]}, key=str)
-    rows = np.zeros(len(records), row_dtype([name for name in names if isinstance(name, str)]))
-    rows["index"] = indices
-    for name in names:
+    if dirs != [scene_dir(index) for index in indices]:
+        bad = next(folder for folder, index in zip(dirs, indices) if folder != scene_dir(index))
+        raise IndexFileError(f"names a scene folder {bad!r} that is not scene_NNNNNN of its index")
+    listed_files = {}
+    for name in sorted(files, key=str):
         if not isinstance(name, str) or not _FILE_NAME.match(name):
             raise IndexFileError(f"names a file {name!r} that is not a plain file name")
-        entries = [record["files"].get(name) for record in records]
-        listed = [entry is not None for entry in entries]
-        present = [entry for entry in entries if entry is not None]
-        if not all(isinstance(entry, dict) and entry.keys() == ENTRY_KEYS for entry in present):
+        columns = files[name]
+        if not isinstance(columns, dict) or not set(columns) <= ENTRY_KEYS or not all(
+                isinstance(column, list) and len(column) == len(indices) for column in columns.values()):
+            raise IndexFileError(f"has {name} columns other than a sha256 and a size per scene")
+        digests, sizes = columns.get("sha256", [None] * len(indices)), columns.get("bytes", [None] * len(indices))
+        listed = [digest is not None for digest in digests]
+        if listed != [size is not None for size in sizes]:
             raise IndexFileError(f"lists {name} without exactly its sha256 and size")
-        sizes, digests = [entry["bytes"] for entry in present], [entry["sha256"] for entry in present]
-        if not set(map(type, sizes)) <= _INT or (sizes and min(sizes) < 0):
+        if any(listed):
+            listed_files[name] = (listed, [d for d in digests if d is not None], [b for b in sizes if b is not None])
+    rows = np.zeros(len(indices), row_dtype(listed_files))
+    rows["index"] = indices
+    for name, (listed, digests, sizes) in listed_files.items():
+        if not set(map(type, sizes)) <= _INT or min(sizes) < 0:
             raise IndexFileError(f"has a {name} size that is not a non-negative integer")
         joined = "".join(digests) if set(map(type, digests)) <= _STR else ""
         if not set(map(len, digests)) <= _SHA256_LENGTH or not _is_lower_hex(joined) \
@@ -272,7 +296,7 @@ def shard_table(first: int, stop: int, records: list[dict]) -> ShardTable:
         rows[f"{name}:listed"] = mask
         rows[f"{name}:bytes"][mask] = sizes
         rows[f"{name}:sha256"][mask] = np.frombuffer(bytes.fromhex(joined), np.uint8).reshape(-1, 32)
-    return ShardTable(first, stop, tuple(names), rows)
+    return ShardTable(first, stop, tuple(listed_files), rows)
 
 
 def _is_lower_hex(text: str) -> bool:

@@ -12,8 +12,8 @@ dataset) into the same validated ``ShardTable`` as the binary shards;
 """
 from __future__ import annotations
 
-from datagen.dataset.index import (HEADER_LIMIT, SHARD_FORMAT, IndexFileError, ShardTable, compact_dumps,
-                                   load_json, shard_table)
+from datagen.dataset.index import (HEADER_LIMIT, SHARD_FORMAT, IndexFileError, ShardTable, columns_table,
+                                   compact_dumps, load_json)
 
 #: Scenes per block of a version-1 shard file.
 BLOCK_SCENES = 250
@@ -65,7 +65,7 @@ def decode_json_lines_shard(data: bytes, first: int, stop: int) -> ShardTable:
         raise IndexFileError(f"has a header without one byte length per block of {BLOCK_SCENES} scenes")
     if end + sum(lengths) != len(data):
         raise IndexFileError(f"holds {len(data)} bytes, not the {end + sum(lengths)} its header adds up to")
-    records, position = [], end
+    indices, dirs, files, position = [], [], {}, end
     for number, length in enumerate(lengths):
         block_first = first + number * BLOCK_SCENES
         block = load_json(data[position:position + length], "block")
@@ -73,16 +73,23 @@ def decode_json_lines_shard(data: bytes, first: int, stop: int) -> ShardTable:
         if not isinstance(block, dict) or (block.get("first"), block.get("stop")) != (
                 block_first, min(block_first + BLOCK_SCENES, stop)):
             raise IndexFileError(f"has a block that does not cover [{block_first}, {block_first + BLOCK_SCENES})")
-        indices, dirs, files = block.get("index"), block.get("dir"), block.get("files")
-        if not isinstance(indices, list) or not isinstance(dirs, list) or not isinstance(files, dict) \
-                or len(dirs) != len(indices) or not all(
-                    isinstance(columns, dict) and all(isinstance(column, list) and len(column) == len(indices)
+        block_indices, block_dirs, block_files = block.get("index"), block.get("dir"), block.get("files")
+        if not isinstance(block_indices, list) or not isinstance(block_dirs, list) \
+                or not isinstance(block_files, dict) or len(block_dirs) != len(block_indices) or not all(
+                    isinstance(columns, dict) and all(isinstance(column, list) and len(column) == len(block_indices)
                                                       for column in columns.values())
-                    for columns in files.values()):
+                    for columns in block_files.values()):
             raise IndexFileError("has a block whose index, dir and files columns are not of one length")
-        for position_in_block, scene in enumerate(indices):
-            entries = {name: {key: column[position_in_block] for key, column in columns.items()
-                              if column[position_in_block] is not None} for name, columns in files.items()}
-            records.append({"index": scene, "dir": dirs[position_in_block],
-                            "files": {name: entry for name, entry in entries.items() if entry}})
-    return shard_table(first, stop, records)
+        before = len(indices)
+        indices.extend(block_indices)
+        dirs.extend(block_dirs)
+        for name, columns in block_files.items():
+            merged = files.setdefault(name, {})
+            for key, column in columns.items():
+                merged_column = merged.setdefault(key, [])
+                merged_column.extend([None] * (before - len(merged_column)))  # blocks that lack it
+                merged_column.extend(column)
+    for columns in files.values():
+        for column in columns.values():
+            column.extend([None] * (len(indices) - len(column)))
+    return columns_table(first, stop, indices, dirs, files)
