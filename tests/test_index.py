@@ -25,7 +25,8 @@ from test_build_pipeline import OVERRIDES, SEED, SIZE, cli_args, digests
 
 from datagen.cli import main
 from datagen.dataset.index import (IDENTITY_NAME, INDEX_FOLDER, LEGACY_MANIFEST_NAME, ROOT_NAME,
-                                   IndexFileError, decode_shard, dumps, encode_shard, open_index, read_entry)
+                                   IndexFileError, decode_shard, dumps, encode_shard, open_index, read_entry,
+                                   read_shard_bytes)
 from datagen.dataset.index_json_lines import decode_json_lines_shard, encode_json_lines_shard
 from datagen.dataset.integrity import verify_dataset
 from datagen.dataset.layout import scene_dir
@@ -436,3 +437,12 @@ def test_a_resume_of_a_real_build_reads_no_sidecar(per_scene, tmp_path, monkeypa
     assert main(cli_args(out) + ["--index-shard-size", "1"]) == 0
     assert reads == [] and "0 built, 3 already complete" in capsys.readouterr().out
     assert digests(out) == digests(per_scene)
+
+
+def test_a_shard_file_is_read_only_within_the_manifest_bytes_limit(per_scene, monkeypatch):
+    index = open_index(per_scene)
+    info = index.shards[0]
+    assert read_shard_bytes(per_scene, info)
+    monkeypatch.setenv("DATAGEN_MAX_MANIFEST_BYTES", str(info.bytes - 1))
+    with pytest.raises(IndexFileError, match="over the limit .* DATAGEN_MAX_MANIFEST_BYTES"):
+        read_shard_bytes(per_scene, info)

@@ -62,7 +62,8 @@ def _damaged(what: Path):
     except (KeyError, TypeError, ValueError, AttributeError, IndexError, RuntimeError) as exc:
         detail = f"{type(exc).__name__}: {exc}" if not isinstance(exc, KeyError) else f"no key {exc}"
         raise UserError(f"{what} is damaged ({' '.join(detail.split())}); datagen verify names the "
-                        "damaged files; rerun datagen build with the same arguments to rebuild them") from None
+                        "damaged files; rerun datagen build with the same arguments and --rescan to "
+                        "rebuild them") from None
 
 
 def _print_dataset(root: Path, scene: int | None) -> Path:

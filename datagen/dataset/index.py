@@ -604,7 +604,7 @@ def open_index(root: str | os.PathLike) -> DatasetIndex:
     document = read_json(path, "dataset index")
     try:
         version = document.get("version")
-        if document.get("format") != ROOT_FORMAT or version not in SHARD_SUFFIX or type(version) is not int:
+        if document.get("format") != ROOT_FORMAT or type(version) is not int or version not in SHARD_SUFFIX:
             raise IndexFileError(f"is not a bokeh-datagen index of version {JSON_LINES_VERSION} "
                                  f"or {INDEX_VERSION}")
         size, counts = document.get("scenes_per_shard"), document.get("counts")
