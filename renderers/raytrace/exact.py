@@ -49,8 +49,8 @@ CONTROL_STEP = 1.0 / 32.0
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
-    """Midpoint grid side M: >= 256 (circle) or >= 256 / sqrt(n) per triangle (n-gon), about
-    32 points per pixel of |S| along a radius."""
+    """Midpoint grid side M: >= 256 (circle, always even) or >= 256 / sqrt(n) per triangle (n-gon),
+    about 32 points per pixel of |S| along a radius."""
     size = max(256, 32 * math.ceil(abs(defocus)))
     return size if blades == 0 else max(16, math.ceil(size / math.sqrt(blades)))
 
@@ -71,11 +71,15 @@ def _add_bilinear(qx, qy, weight, radius, out):
 def _accumulate_weights(defocus, blades, corners, size, radius, out):
     step = 1.0 / size
     if blades == 0:
-        # Concentric map: piecewise smooth, equal-area cells.
-        for i in range(size):
-            for k in range(size):
+        # Concentric map: piecewise smooth, equal-area cells. It commutes with ux -> -ux and
+        # uy -> -uy, and an even grid is symmetric under both, so one quadrant of points and the
+        # mirrored tables give the same sum in a quarter of the time.
+        half = size // 2
+        for i in range(half, size):
+            for k in range(half, size):
                 ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
                 _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out)
+        out[:, :] = out + out[::-1, :] + out[:, ::-1] + out[::-1, ::-1]
         return
     # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
     # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
@@ -95,8 +99,10 @@ def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: in
     """w_S(d) as a (2R + 1, 2R + 1) float64 array, R = ceil(|S|) + 1, index [dy + R, dx + R]."""
     radius = math.ceil(abs(defocus)) + 1
     out = np.zeros((2 * radius + 1, 2 * radius + 1), np.float64)
-    _accumulate_weights(float(defocus), int(blades), corners,
-                        int(size or quadrature_size(defocus, blades)), radius, out)
+    size = int(size or quadrature_size(defocus, blades))
+    if blades == 0:
+        size += size % 2  # the circle's rule folds an even grid by symmetry
+    _accumulate_weights(float(defocus), int(blades), corners, size, radius, out)
     return out
 
 

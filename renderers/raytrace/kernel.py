@@ -40,12 +40,13 @@ SPLITS = 4
 
 
 @numba.njit(cache=True, inline="always")
-def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus, out):
-    """Composite one ray front to back through ``count`` layers; adds (r, g, b, coverage) to out.
+def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus):
+    """Composite one ray front to back through ``count`` layers.
 
-    Returns the number of layers the ray visited.
+    Returns (r, g, b, coverage, layers visited).
     """
     transmittance = 1.0
+    red = green = blue = 0.0
     visited = 0
     for slot in range(count):
         layer = pixel_layers[slot]
@@ -57,16 +58,98 @@ def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K,
         alpha = texels[texel, 3]
         if alpha == 0.0:
             continue
-        out[0] += transmittance * texels[texel, 0]
-        out[1] += transmittance * texels[texel, 1]
-        out[2] += transmittance * texels[texel, 2]
+        red += transmittance * texels[texel, 0]
+        green += transmittance * texels[texel, 1]
+        blue += transmittance * texels[texel, 2]
         transmittance *= 1.0 - alpha
         # Only at exactly 0: behind a texel of alpha 1 - 6e-8 an HDR highlight of
         # 1e4 still adds 6e-4, which the all-in-focus composite keeps too.
         if transmittance == 0.0:
             break
-    out[3] += 1.0 - transmittance
-    return visited
+    return red, green, blue, 1.0 - transmittance, visited
+
+
+#: ``_footprint_block`` verdicts on the 2x2 texels under a unit square.
+_CLEAR, _OPAQUE, _MIXED = 0, 1, 2
+
+
+@numba.njit(cache=True, inline="always")
+def _footprint_block(px, py, layer, texels, start, grid):
+    """The 2x2 box texels that the unit square centred at (px, py) overlaps, in one verdict.
+
+    Returns (verdict, r, g, b): ``_CLEAR`` if every texel there has alpha 0 (or
+    lies outside the grid), ``_OPAQUE`` if all four have alpha 1, with the
+    overlap-weighted (bilinear) mean of their premultiplied RGB, else ``_MIXED``.
+    """
+    fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
+    col, row = int(fx) - grid[layer, 0], int(fy) - grid[layer, 1]
+    width, height = grid[layer, 2], grid[layer, 3]
+    if col < -1 or row < -1 or col >= width or row >= height:
+        return _CLEAR, 0.0, 0.0, 0.0
+    if col < 0 or row < 0 or col + 1 >= width or row + 1 >= height:
+        for dy in range(2):
+            for dx in range(2):
+                if 0 <= col + dx < width and 0 <= row + dy < height \
+                        and texels[start[layer] + (row + dy) * width + col + dx, 3] != 0.0:
+                    return _MIXED, 0.0, 0.0, 0.0
+        return _CLEAR, 0.0, 0.0, 0.0
+    t00 = start[layer] + row * width + col
+    t10 = t00 + width
+    a00, a01, a10, a11 = texels[t00, 3], texels[t00 + 1, 3], texels[t10, 3], texels[t10 + 1, 3]
+    if a00 == 1.0 and a01 == 1.0 and a10 == 1.0 and a11 == 1.0:
+        wx, wy = px - 0.5 - fx, py - 0.5 - fy
+        w00, w01 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy)
+        w10, w11 = (1.0 - wx) * wy, wx * wy
+        return (_OPAQUE,
+                w00 * texels[t00, 0] + w01 * texels[t00 + 1, 0] + w10 * texels[t10, 0] + w11 * texels[t10 + 1, 0],
+                w00 * texels[t00, 1] + w01 * texels[t00 + 1, 1] + w10 * texels[t10, 1] + w11 * texels[t10 + 1, 1],
+                w00 * texels[t00, 2] + w01 * texels[t00 + 1, 2] + w10 * texels[t10, 2] + w11 * texels[t10 + 1, 2])
+    if a00 == 0.0 and a01 == 0.0 and a10 == 0.0 and a11 == 0.0:
+        return _CLEAR, 0.0, 0.0, 0.0
+    return _MIXED, 0.0, 0.0, 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus):
+    """One aperture point u with the film offset integrated out where that is exact (see the module doc).
+
+    ``(fx, fy)`` in [0, 1)^2 is the film offset, used only where a tilted layer
+    leaves a residual. Returns (r, g, b, coverage, layers visited).
+    """
+    xc, yc = col + 0.5, row + 0.5
+    tilted = False
+    visited = 0
+    verdict = _CLEAR
+    for slot in range(count):
+        layer = pixel_layers[slot]
+        visited += 1
+        a, b = plane[layer, 0], plane[layer, 1]
+        tilted = tilted or a != 0.0 or b != 0.0
+        cx, cy = hit_point(xc, yc, ux, uy, K, focus, a, b, plane[layer, 2])
+        verdict, red, green, blue = _footprint_block(cx, cy, layer, texels, start, grid)
+        if verdict == _CLEAR:
+            continue
+        if verdict == _MIXED:
+            break
+        if not tilted:
+            return red, green, blue, 1.0, visited
+        # Control variate g: the layer's texel at x shifted by the centre's hit offset (the
+        # layers in front are clear there), whose mean over x is the bilinear value above.
+        # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding.
+        x, y = col + fx, row + fy
+        left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
+        tx = min(max(math.floor(x + (cx - xc)), left), left + 1)
+        ty = min(max(math.floor(y + (cy - yc)), top), top + 1)
+        texel = texel_at(tx + 0.5, ty + 0.5, layer, start, grid)
+        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane,
+                                           K, focus)
+        return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
+                cover, visited + more)
+    if not tilted and verdict == _CLEAR:
+        return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
+    r, g, bl, cover, more = _trace_ray(col + fx, row + fy, ux, uy, pixel_layers, count, texels, start, grid,
+                                       plane, K, focus)
+    return r, g, bl, cover, visited + more
 
 
 @numba.njit(cache=True, inline="always")
@@ -103,13 +186,16 @@ def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
 
 @numba.njit(cache=True, parallel=True)
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
-                texels, start, grid, plane, K, focus, blades, corners, seed, control, sums, visited):
+                texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
+                sums, visited):
     """Trace rays ``done .. total`` of every pixel (both (H, W) int64), adding to ``sums``.
 
     sums: (H, W, SPLITS, 4) float64 per-split totals of (r, g, b, coverage); a
     pixel with ``total == 1`` gets its single exact ray in every split.
-    control: (H, W) float64 control-variate defocus, NaN for none. visited:
-    (H, W) int64 layer visits, incremented.
+    control: (H, W) float64 control-variate defocus, NaN for none. sole: (H, W) int64
+    the one layer every ray of the pixel sees (``planner.sole_visible_layer``), < 0 for none.
+    film_integral: integrate the film offset out where exact (``_film_integrated_ray``).
+    visited: (H, W) int64 layer visits, incremented.
     """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
@@ -117,6 +203,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
         state = np.zeros(4, np.uint64)
+        acc = np.zeros(4, np.float64)
         row0 = (tile // tiles_x) * tile_size
         col0 = (tile % tiles_x) * tile_size
         for row in range(row0, min(row0 + tile_size, height)):
@@ -126,45 +213,71 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                 count = _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers)
                 if count == 0:
                     continue
+                if sole[row, col] >= 0:
+                    pixel_layers[0] = sole[row, col]
+                    count = 1
                 if total[row, col] == 1:
-                    acc = sums[row, col, 0]
-                    visited[row, col] += _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, count,
-                                                    texels, start, grid, plane, K, focus, acc)
-                    for split in range(1, SPLITS):
-                        sums[row, col, split, :] = acc
+                    r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, count,
+                                                      texels, start, grid, plane, K, focus)
+                    visited[row, col] += seen
+                    for split in range(SPLITS):
+                        sums[row, col, split, 0] += r
+                        sums[row, col, split, 1] += g
+                        sums[row, col, split, 2] += b
+                        sums[row, col, split, 3] += cover
                     continue
                 begin, end = done[row, col] // SPLITS, total[row, col] // SPLITS
                 offset = control[row, col] if count == 1 else math.nan
+                single = count == 1 and offset == offset
+                seen = 0
                 for split in range(SPLITS):
                     seeds = scramble_seeds(seed, row, col, split)
-                    acc = sums[row, col, split]
                     seek(begin, state)
+                    red = green = blue = cover = 0.0
+                    acc[:] = 0.0
                     for n in range(begin, end):
                         if n > begin:
                             advance(n, state)
-                        x = col + coordinate(state, seeds, 0)
-                        y = row + coordinate(state, seeds, 1)
-                        ux, uy = sample_aperture(coordinate(state, seeds, 2), coordinate(state, seeds, 3),
+                        # Aperture on dimensions 0-1, the pair with the best 2D stratification.
+                        ux, uy = sample_aperture(coordinate(state, seeds, 0), coordinate(state, seeds, 1),
                                                  blades, corners)
-                        if count == 1:
-                            _sample_single(x, y, ux, uy, pixel_layers[0], texels, start, grid, plane,
-                                           K, focus, offset, acc)
-                            visited[row, col] += 1
+                        if single:
+                            _sample_single(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3),
+                                           ux, uy, pixel_layers[0], texels, start, grid, plane, K, focus,
+                                           offset, acc)
+                            seen += 1
+                            continue
+                        if film_integral:
+                            r, g, b, c, more = _film_integrated_ray(col, row, coordinate(state, seeds, 2),
+                                                                    coordinate(state, seeds, 3), ux, uy,
+                                                                    pixel_layers, count, texels, start, grid,
+                                                                    plane, K, focus)
                         else:
-                            visited[row, col] += _trace_ray(x, y, ux, uy, pixel_layers, count, texels,
-                                                            start, grid, plane, K, focus, acc)
+                            r, g, b, c, more = _trace_ray(col + coordinate(state, seeds, 2),
+                                                          row + coordinate(state, seeds, 3), ux, uy,
+                                                          pixel_layers, count, texels, start, grid, plane,
+                                                          K, focus)
+                        red += r
+                        green += g
+                        blue += b
+                        cover += c
+                        seen += more
+                    sums[row, col, split, 0] += red + acc[0]
+                    sums[row, col, split, 1] += green + acc[1]
+                    sums[row, col, split, 2] += blue + acc[2]
+                    sums[row, col, split, 3] += cover + acc[3]
+                visited[row, col] += seen
 
 
 @numba.njit(cache=True, parallel=True)
 def centre_rays(width, height, tile_size, reach, tile_start, tile_layers, texels, start, grid, plane,
-                K, focus, composite, visible_blur, sole_layer):
+                K, focus, composite, visible_blur):
     """The pre-pass: per pixel, the ray through the pixel centre and the aperture centre.
 
     That ray meets every layer at the pixel centre, so ``composite`` (H, W, 4)
     receives the all-in-focus composite there (exact for box texels).
     ``visible_blur`` (H, W) gets the largest |S_k| at the centre over the
-    layers that contribute to it (T alpha_k > 0), ``sole_layer`` (H, W) the
-    index of the only reaching layer, -1 for none, -2 for several.
+    layers that contribute to it (T alpha_k > 0).
     """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
@@ -176,7 +289,6 @@ def centre_rays(width, height, tile_size, reach, tile_start, tile_layers, texels
         for row in range(row0, min(row0 + tile_size, height)):
             for col in range(col0, min(col0 + tile_size, width)):
                 count = _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers)
-                sole_layer[row, col] = -1 if count == 0 else (pixel_layers[0] if count == 1 else -2)
                 x, y = col + 0.5, row + 0.5
                 transmittance = 1.0
                 blur = 0.0

@@ -90,6 +90,7 @@ class WorkArrays:
     tile_layers: np.ndarray    # int64 layer indices per tile, nearest first
     corners: np.ndarray        # aperture corner table (renderers.aperture.aperture_corners)
     control: np.ndarray        # (H, W) float64 control-variate defocus S0, NaN for none
+    sole: np.ndarray           # (H, W) int64 the one layer every ray of the pixel can see, < 0 for none
     offset: np.ndarray         # (H, W, 4) float64 exact part of each pixel (exact module)
     composite: np.ndarray      # (H, W, 4) float64 all-in-focus composite (linear RGBA)
     visible_blur: np.ndarray   # (H, W) float64 largest |S| of the layers visible at the centre
@@ -111,12 +112,14 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     reach_radius = np.zeros((height, width), np.float64)
     layer_count = np.zeros((height, width), np.int32)
     reach = np.zeros((count, 4), np.int64)
+    radii = np.zeros(count, np.float64)
     for k in range(count):
         x0, y0, w, h = (int(v) for v in layers.grid[k])
         plane = tuple(layers.plane[k])
         if w == 0:
             continue  # no coverage: reach stays empty
         radius = float(_largest_blur(lens, plane, x0, x0 + w, y0, y0 + h))
+        radii[k] = radius
         col0 = max(0, math.floor(x0 - radius))
         row0 = max(0, math.floor(y0 - radius))
         col1 = min(width, math.ceil(x0 + w + radius))
@@ -154,14 +157,15 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     corners = aperture_corners(lens.aperture.blades, lens.aperture.rotation)
     composite = np.zeros((height, width, 4), np.float64)
     visible_blur = np.zeros((height, width), np.float64)
-    sole_layer = np.zeros((height, width), np.int64)
     centre_rays(width, height, tile_size, reach, tile_start, tile_layers, layers.texels, layers.start,
                 layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity), composite,
-                visible_blur, sole_layer)
+                visible_blur)
     control = np.full((height, width), np.nan)
     offset = np.zeros((height, width, 4), np.float64)
+    sole = np.full((height, width), -2, np.int64)
     if budget.exact:
-        exact, controlled, tables = _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners,
+        sole = sole_visible_layer(layers, reach, radii, height, width)
+        exact, controlled, tables = _single_layer_pixels(lens, layers, sole, reach_radius, corners,
                                                          control, offset)
     else:
         exact, controlled, tables = np.zeros((height, width), bool), np.zeros((height, width), bool), 0
@@ -174,7 +178,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     samples[exact] = 0
 
     work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers,
-                      corners=corners, control=control, offset=offset, composite=composite,
+                      corners=corners, control=control, sole=sole, offset=offset, composite=composite,
                       visible_blur=visible_blur)
     plan = RenderPlan(
         width=width, height=height, tile_size=tile_size, tiles=len(tile_lists),
@@ -192,8 +196,59 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     return plan, work
 
 
+def _window_counts(table, rows0, rows1, cols0, cols1):
+    """Counts in the inclusive texel rectangles [rows0, rows1] x [cols0, cols1] from a summed-area table."""
+    return table[rows1 + 1, cols1 + 1] - table[rows0, cols1 + 1] - table[rows1 + 1, cols0] + table[rows0, cols0]
+
+
+def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarray, height: int,
+                       width: int) -> np.ndarray:
+    """(H, W) int64: the one layer that every ray of the pixel can see, -1 where none can, -2 where several may.
+
+    A ray of pixel (i, j) meets layer k within ``R_k`` (its largest blur) of
+    its film point, so inside the texel rectangle ``T_k`` of columns
+    ``floor(j - R_k) .. floor(j + 1 + R_k)`` (rows alike). Layer k is the
+    pixel's sole visible layer when every reaching layer in front of it has
+    alpha 0 on all of its ``T``, and layer k has alpha 1 on all of ``T_k``
+    (inside its grid) or no layer behind it reaches the pixel: then every ray
+    composites to layer k's texel alone, and the pixel is that layer's
+    integral (``exact``). Summed-area tables make each test O(1) per pixel.
+    """
+    undecided = np.ones((height, width), bool)      # every reaching layer so far is clear
+    first = np.full((height, width), -1, np.int64)  # the first layer not clear, if any
+    opaque = np.zeros((height, width), bool)        # ... and it is opaque on its T
+    behind = np.zeros((height, width), bool)        # a layer behind ``first`` reaches the pixel
+    for k in range(layers.count):
+        col0, row0, col1, row1 = (int(v) for v in reach[k])
+        if col0 >= col1:
+            continue
+        window = (slice(row0, row1), slice(col0, col1))
+        behind[window] |= first[window] >= 0
+        x0, y0, w, h = (int(v) for v in layers.grid[k])
+        alpha = layers.texels[layers.start[k]:layers.start[k] + w * h, 3].reshape(h, w)
+        radius = radii[k]
+        cols, rows = np.arange(col0, col1), np.arange(row0, row1)
+        lo_c, hi_c = np.floor(cols - radius).astype(np.int64) - x0, np.floor(cols + 1 + radius).astype(np.int64) - x0
+        lo_r, hi_r = np.floor(rows - radius).astype(np.int64) - y0, np.floor(rows + 1 + radius).astype(np.int64) - y0
+        inside = ((lo_r >= 0) & (hi_r < h))[:, None] & ((lo_c >= 0) & (hi_c < w))[None, :]
+        clip_c0, clip_c1 = np.clip(lo_c, 0, w - 1), np.clip(hi_c, 0, w - 1)
+        clip_r0, clip_r1 = np.clip(lo_r, 0, h - 1), np.clip(hi_r, 0, h - 1)
+        empty = ((lo_r > h - 1) | (hi_r < 0))[:, None] | ((lo_c > w - 1) | (hi_c < 0))[None, :]
+        sums = [np.pad(np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1), ((1, 0), (1, 0)))
+                for mask in (alpha != 0.0, alpha != 1.0)]
+        r0, r1, c0, c1 = clip_r0[:, None], clip_r1[:, None], clip_c0[None, :], clip_c1[None, :]
+        clear = empty | (_window_counts(sums[0], r0, r1, c0, c1) == 0)
+        solid = inside & (_window_counts(sums[1], r0, r1, c0, c1) == 0)
+        newly = undecided[window] & ~clear
+        first[window] = np.where(newly, k, first[window])
+        opaque[window] = np.where(newly, solid, opaque[window])
+        undecided[window] &= clear
+    return np.where(first < 0, -1, np.where(opaque | ~behind, first, -2))
+
+
 def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, control, offset):
-    """Exact values and control variates where a single layer alone reaches a blurred pixel.
+    """Exact values and control variates where a single layer is all that every ray of a blurred
+    pixel sees (``sole_visible_layer``).
 
     Fills ``control`` and ``offset`` in place; returns (exact mask, control mask, tables integrated).
     """
