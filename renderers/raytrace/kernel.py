@@ -40,15 +40,16 @@ SPLITS = 4
 
 
 @numba.njit(cache=True, inline="always")
-def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus):
-    """Composite one ray front to back through ``count`` layers.
+def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, plane, K, focus):
+    """Composite one ray front to back through layers ``first .. count - 1`` of ``pixel_layers``
+    (the caller knows the ray passes the ones before unchanged).
 
     Returns (r, g, b, coverage, layers visited).
     """
     transmittance = 1.0
     red = green = blue = 0.0
     visited = 0
-    for slot in range(count):
+    for slot in range(first, count):
         layer = pixel_layers[slot]
         visited += 1
         px, py = hit_point(x, y, ux, uy, K, focus, plane[layer, 0], plane[layer, 1], plane[layer, 2])
@@ -120,6 +121,7 @@ def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, 
     tilted = False
     visited = 0
     verdict = _CLEAR
+    passed = 0  # leading fronto-parallel layers clear under the footprint: every ray passes them
     for slot in range(count):
         layer = pixel_layers[slot]
         visited += 1
@@ -128,6 +130,8 @@ def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, 
         cx, cy = hit_point(xc, yc, ux, uy, K, focus, a, b, plane[layer, 2])
         verdict, red, green, blue = _footprint_block(cx, cy, layer, texels, start, grid)
         if verdict == _CLEAR:
+            if not tilted:
+                passed = slot + 1
             continue
         if verdict == _MIXED:
             break
@@ -141,14 +145,14 @@ def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, 
         tx = min(max(math.floor(x + (cx - xc)), left), left + 1)
         ty = min(max(math.floor(y + (cy - yc)), top), top + 1)
         texel = texel_at(tx + 0.5, ty + 0.5, layer, start, grid)
-        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane,
-                                           K, focus)
+        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, pixel_layers, passed, count, texels, start, grid,
+                                           plane, K, focus)
         return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
                 cover, visited + more)
     if not tilted and verdict == _CLEAR:
         return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
-    r, g, bl, cover, more = _trace_ray(col + fx, row + fy, ux, uy, pixel_layers, count, texels, start, grid,
-                                       plane, K, focus)
+    r, g, bl, cover, more = _trace_ray(col + fx, row + fy, ux, uy, pixel_layers, passed, count, texels, start,
+                                       grid, plane, K, focus)
     return r, g, bl, cover, visited + more
 
 
@@ -217,7 +221,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                     pixel_layers[0] = sole[row, col]
                     count = 1
                 if total[row, col] == 1:
-                    r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, count,
+                    r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, 0, count,
                                                       texels, start, grid, plane, K, focus)
                     visited[row, col] += seen
                     for split in range(SPLITS):
@@ -255,7 +259,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                         else:
                             r, g, b, c, more = _trace_ray(col + coordinate(state, seeds, 2),
                                                           row + coordinate(state, seeds, 3), ux, uy,
-                                                          pixel_layers, count, texels, start, grid, plane,
+                                                          pixel_layers, 0, count, texels, start, grid, plane,
                                                           K, focus)
                         red += r
                         green += g
