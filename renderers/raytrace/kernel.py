@@ -32,7 +32,7 @@ import numba
 import numpy as np
 
 from renderers.aperture import sample_aperture
-from renderers.raytrace.layers import hit_point, texel_at
+from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, hit_point, texel_at
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
@@ -70,57 +70,46 @@ def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, pl
     return red, green, blue, 1.0 - transmittance, visited
 
 
-#: ``_footprint_block`` verdicts on the 2x2 texels under a unit square.
-_CLEAR, _OPAQUE, _MIXED = 0, 1, 2
-
-
 @numba.njit(cache=True, inline="always")
-def _footprint_block(px, py, layer, texels, start, grid):
+def _footprint_block(px, py, layer, texels, start, grid, blocks, block_start):
     """The 2x2 box texels that the unit square centred at (px, py) overlaps, in one verdict.
 
-    Returns (verdict, r, g, b): ``_CLEAR`` if every texel there has alpha 0 (or
-    lies outside the grid), ``_OPAQUE`` if all four have alpha 1, with the
-    overlap-weighted (bilinear) mean of their premultiplied RGB, else ``_MIXED``.
+    Returns (verdict, r, g, b): ``BLOCK_CLEAR`` if every texel there has alpha 0
+    (or lies outside the grid), ``BLOCK_OPAQUE`` if all four have alpha 1, with
+    the overlap-weighted (bilinear) mean of their premultiplied RGB, else
+    ``BLOCK_MIXED`` (``layers.block_verdicts``).
     """
     fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
     col, row = int(fx) - grid[layer, 0], int(fy) - grid[layer, 1]
     width, height = grid[layer, 2], grid[layer, 3]
     if col < -1 or row < -1 or col >= width or row >= height:
-        return _CLEAR, 0.0, 0.0, 0.0
-    if col < 0 or row < 0 or col + 1 >= width or row + 1 >= height:
-        for dy in range(2):
-            for dx in range(2):
-                if 0 <= col + dx < width and 0 <= row + dy < height \
-                        and texels[start[layer] + (row + dy) * width + col + dx, 3] != 0.0:
-                    return _MIXED, 0.0, 0.0, 0.0
-        return _CLEAR, 0.0, 0.0, 0.0
+        return BLOCK_CLEAR, 0.0, 0.0, 0.0
+    verdict = blocks[block_start[layer] + (row + 1) * (width + 1) + col + 1]
+    if verdict != BLOCK_OPAQUE:
+        return verdict, 0.0, 0.0, 0.0
     t00 = start[layer] + row * width + col
     t10 = t00 + width
-    a00, a01, a10, a11 = texels[t00, 3], texels[t00 + 1, 3], texels[t10, 3], texels[t10 + 1, 3]
-    if a00 == 1.0 and a01 == 1.0 and a10 == 1.0 and a11 == 1.0:
-        wx, wy = px - 0.5 - fx, py - 0.5 - fy
-        w00, w01 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy)
-        w10, w11 = (1.0 - wx) * wy, wx * wy
-        return (_OPAQUE,
-                w00 * texels[t00, 0] + w01 * texels[t00 + 1, 0] + w10 * texels[t10, 0] + w11 * texels[t10 + 1, 0],
-                w00 * texels[t00, 1] + w01 * texels[t00 + 1, 1] + w10 * texels[t10, 1] + w11 * texels[t10 + 1, 1],
-                w00 * texels[t00, 2] + w01 * texels[t00 + 1, 2] + w10 * texels[t10, 2] + w11 * texels[t10 + 1, 2])
-    if a00 == 0.0 and a01 == 0.0 and a10 == 0.0 and a11 == 0.0:
-        return _CLEAR, 0.0, 0.0, 0.0
-    return _MIXED, 0.0, 0.0, 0.0
+    wx, wy = px - 0.5 - fx, py - 0.5 - fy
+    w00, w01 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy)
+    w10, w11 = (1.0 - wx) * wy, wx * wy
+    return (BLOCK_OPAQUE,
+            w00 * texels[t00, 0] + w01 * texels[t00 + 1, 0] + w10 * texels[t10, 0] + w11 * texels[t10 + 1, 0],
+            w00 * texels[t00, 1] + w01 * texels[t00 + 1, 1] + w10 * texels[t10, 1] + w11 * texels[t10 + 1, 1],
+            w00 * texels[t00, 2] + w01 * texels[t00 + 1, 2] + w10 * texels[t10, 2] + w11 * texels[t10 + 1, 2])
 
 
 @numba.njit(cache=True, inline="always")
-def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus):
+def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus,
+                         blocks, block_start):
     """One aperture point u with the film offset integrated out where that is exact (see the module doc).
 
-    ``(fx, fy)`` in [0, 1)^2 is the film offset, used only where a tilted layer
-    leaves a residual. Returns (r, g, b, coverage, layers visited).
+    The film offset (dimensions 2-3 of the sample ``state``, ``sampling``) is
+    drawn only where the ray needs it. Returns (r, g, b, coverage, layers visited).
     """
     xc, yc = col + 0.5, row + 0.5
     tilted = False
     visited = 0
-    verdict = _CLEAR
+    verdict = BLOCK_CLEAR
     passed = 0  # leading fronto-parallel layers clear under the footprint: every ray passes them
     for slot in range(count):
         layer = pixel_layers[slot]
@@ -128,19 +117,19 @@ def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, 
         a, b = plane[layer, 0], plane[layer, 1]
         tilted = tilted or a != 0.0 or b != 0.0
         cx, cy = hit_point(xc, yc, ux, uy, K, focus, a, b, plane[layer, 2])
-        verdict, red, green, blue = _footprint_block(cx, cy, layer, texels, start, grid)
-        if verdict == _CLEAR:
+        verdict, red, green, blue = _footprint_block(cx, cy, layer, texels, start, grid, blocks, block_start)
+        if verdict == BLOCK_CLEAR:
             if not tilted:
                 passed = slot + 1
             continue
-        if verdict == _MIXED:
+        if verdict == BLOCK_MIXED:
             break
         if not tilted:
             return red, green, blue, 1.0, visited
         # Control variate g: the layer's texel at x shifted by the centre's hit offset (the
         # layers in front are clear there), whose mean over x is the bilinear value above.
         # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding.
-        x, y = col + fx, row + fy
+        x, y = col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3)
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(x + (cx - xc)), left), left + 1)
         ty = min(max(math.floor(y + (cy - yc)), top), top + 1)
@@ -149,10 +138,10 @@ def _film_integrated_ray(col, row, fx, fy, ux, uy, pixel_layers, count, texels, 
                                            plane, K, focus)
         return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
                 cover, visited + more)
-    if not tilted and verdict == _CLEAR:
+    if not tilted and verdict == BLOCK_CLEAR:
         return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
-    r, g, bl, cover, more = _trace_ray(col + fx, row + fy, ux, uy, pixel_layers, passed, count, texels, start,
-                                       grid, plane, K, focus)
+    r, g, bl, cover, more = _trace_ray(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3), ux,
+                                       uy, pixel_layers, passed, count, texels, start, grid, plane, K, focus)
     return r, g, bl, cover, visited + more
 
 
@@ -191,14 +180,15 @@ def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
 @numba.njit(cache=True, parallel=True)
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
                 texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
-                sums, visited):
+                blocks, block_start, sums, visited):
     """Trace rays ``done .. total`` of every pixel (both (H, W) int64), adding to ``sums``.
 
     sums: (H, W, SPLITS, 4) float64 per-split totals of (r, g, b, coverage); a
     pixel with ``total == 1`` gets its single exact ray in every split.
     control: (H, W) float64 control-variate defocus, NaN for none. sole: (H, W) int64
     the one layer every ray of the pixel sees (``planner.sole_visible_layer``), < 0 for none.
-    film_integral: integrate the film offset out where exact (``_film_integrated_ray``).
+    film_integral: integrate the film offset out where exact (``_film_integrated_ray``), with
+    blocks, block_start from ``layers.PackedLayers``.
     visited: (H, W) int64 layer visits, incremented.
     """
     tiles_x = (width + tile_size - 1) // tile_size
@@ -252,10 +242,9 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                             seen += 1
                             continue
                         if film_integral:
-                            r, g, b, c, more = _film_integrated_ray(col, row, coordinate(state, seeds, 2),
-                                                                    coordinate(state, seeds, 3), ux, uy,
-                                                                    pixel_layers, count, texels, start, grid,
-                                                                    plane, K, focus)
+                            r, g, b, c, more = _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers,
+                                                                    count, texels, start, grid, plane, K, focus,
+                                                                    blocks, block_start)
                         else:
                             r, g, b, c, more = _trace_ray(col + coordinate(state, seeds, 2),
                                                           row + coordinate(state, seeds, 3), ux, uy,

@@ -42,12 +42,16 @@ class PackedLayers:
     start: (L,) int64 index of each layer's first texel.
     grid: (L, 4) int64 rows (x0, y0, w, h) in pixels of the trimmed grid (w = h = 0: empty).
     plane: (L, 3) float64 rows (a, b, c) of ``d = a x + b y + c``.
+    blocks: (sum of (h+1)*(w+1),) uint8 verdict on each 2x2 texel block (``block_verdicts``).
+    block_start: (L,) int64 index of each layer's first block.
     """
 
     texels: np.ndarray
     start: np.ndarray
     grid: np.ndarray
     plane: np.ndarray
+    blocks: np.ndarray
+    block_start: np.ndarray
 
     @property
     def count(self) -> int:
@@ -62,6 +66,25 @@ def _visible_texels(layer) -> tuple[np.ndarray, int, int]:
         return layer.rgba[:0, :0], layer.offset[0], layer.offset[1]
     crop = layer.rgba[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
     return crop, layer.offset[0] + int(cols[0]), layer.offset[1] + int(rows[0])
+
+
+#: ``block_verdicts`` codes.
+BLOCK_CLEAR, BLOCK_OPAQUE, BLOCK_MIXED = 0, 1, 2
+
+
+def block_verdicts(alpha: np.ndarray) -> np.ndarray:
+    """(h+1, w+1) uint8 verdicts on the 2x2 blocks of an (h, w) alpha grid, transparent outside.
+
+    Entry [r + 1, c + 1] judges texels rows r, r+1 x columns c, c+1 (r, c from -1):
+    ``BLOCK_CLEAR`` if all four have alpha 0, ``BLOCK_OPAQUE`` if all four have
+    alpha 1, else ``BLOCK_MIXED``. The film-integrated rays of ``kernel`` read one
+    byte instead of four alphas.
+    """
+    padded = np.pad(alpha, 1)
+    windows = (padded[:-1, :-1], padded[:-1, 1:], padded[1:, :-1], padded[1:, 1:])
+    clear = np.logical_and.reduce([w == 0.0 for w in windows])
+    opaque = np.logical_and.reduce([w == 1.0 for w in windows])
+    return np.where(clear, BLOCK_CLEAR, np.where(opaque, BLOCK_OPAQUE, BLOCK_MIXED)).astype(np.uint8)
 
 
 def pack_layers(scene: Scene) -> PackedLayers:
@@ -79,9 +102,12 @@ def pack_layers(scene: Scene) -> PackedLayers:
         plane[index] = layer.disparity_plane
         offset += crop.shape[0] * crop.shape[1]
     texels = np.empty((max(offset, 1), 4), np.float32)
+    verdicts = [block_verdicts(crop[..., 3]).ravel() for crop in crops]
+    block_start = np.concatenate([[0], np.cumsum([len(v) for v in verdicts])[:-1]]).astype(np.int64)
     for index, crop in enumerate(crops):
         texels[start[index]:start[index] + crop.shape[0] * crop.shape[1]] = crop.reshape(-1, 4)
-    return PackedLayers(texels=texels, start=start, grid=grid, plane=plane)
+    return PackedLayers(texels=texels, start=start, grid=grid, plane=plane,
+                        blocks=np.concatenate(verdicts + [np.zeros(1, np.uint8)]), block_start=block_start)
 
 
 @numba.njit(cache=True, inline="always")

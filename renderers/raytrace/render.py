@@ -83,8 +83,8 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             trace_tiles(width, height, int(tile_size), rays, total, work.reach, work.tile_start,
                         work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
                         float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
-                        work.corners, int(budget.seed), work.control, work.sole, budget.exact, sums,
-                        visited)
+                        work.corners, int(budget.seed), work.control, work.sole, budget.exact, layers.blocks,
+                        layers.block_start, sums, visited)
         rays[...] = total
         seconds["trace"] += time.perf_counter() - clock
         clock = time.perf_counter()
