@@ -20,9 +20,11 @@ continuous, so the rule converges fast (``tests`` compare M with 4 M).
 
 Two uses (``planner`` decides which pixels):
 
-* A pixel that a single fronto-parallel layer alone reaches is computed
-  exactly: no ray, no noise.
-* A pixel that a single tilted layer alone reaches, near focus, uses the
+* A pixel whose rays can only ever see one fronto-parallel layer
+  (``planner.sole_visible_layer``: the layers in front are clear and it is
+  opaque over the texels any ray can meet, or nothing lies behind it) is
+  computed exactly: no ray, no noise.
+* A pixel whose rays can only see one tilted layer, near focus, uses the
   fronto-parallel layer of its centre's defocus rounded to ``CONTROL_STEP``
   as a control variate: the kernel samples only the difference of the two
   (``kernel._sample_single``) and this module adds the exact value back.

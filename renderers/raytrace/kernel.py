@@ -1,10 +1,10 @@
 """The numba integrator: per pixel, rays over footprint x aperture, front-to-back compositing.
 
 For pixel (i, j) and the layers whose reach contains it (nearest first),
-each ray takes a 4D sample point (film offset in the pixel square, aperture
-point via ``renderers.aperture.sample_aperture``), meets each layer at its
-thin-lens hit point, reads the box texel there, and composites
-premultiplied RGBA front to back::
+each ray takes a 4D sample point (aperture point via
+``renderers.aperture.sample_aperture`` from dimensions 0-1, film offset in
+the pixel square from 2-3), meets each layer at its thin-lens hit point,
+reads the box texel there, and composites premultiplied RGBA front to back::
 
     C += T * rgb_k,   T *= 1 - alpha_k,   stop when T == 0 (an opaque texel).
 
@@ -14,15 +14,31 @@ the kernel accumulates each split's sums, so that a later round extends
 every split (Sobol points ``done/SPLITS .. total/SPLITS`` of each) without
 repeating work.
 
-Control variate (``exact``): where one layer alone reaches the pixel and
+Film integral (``film_integral``, on unless the budget asks for plain rays).
+For a fixed aperture point u the film offset x (uniform on the pixel square)
+can often be integrated exactly (Rao-Blackwellisation: the estimate keeps
+its mean, E_u[E_x[L | u]] = E[L], and loses the film part of its noise). The
+ray through the pixel centre meets layer k at c_k; on a fronto-parallel
+layer every film point's hit is c_k + (x - centre), a unit square, which
+overlaps the 2x2 texels around c_k with bilinear weights. So where, front to
+back, every layer's 2x2 block is clear (alpha 0) up to a layer whose block
+is opaque (alpha 1), E_x[L | u] is that layer's bilinear value at c_k, and
+no film offset is drawn. A tilted layer in front of it or at it bends the
+hits away from the unit square: there the ray adds the bilinear value plus
+L(x, u) - g(x, u), g the opaque layer's texel at x + (c_k - centre), whose
+mean over x is that same bilinear value. A block that is neither clear nor
+opaque (an edge, a matte) sends the ray to plain compositing.
+
+Control variate (``exact``): where one layer alone is visible and
 ``control[i, j]`` holds a defocus S0, a ray adds ``f - g``, its own texel
 minus the texel that the same (x, u) meets on the fronto-parallel layer of
 defocus S0 (``p = x + S0 u``). The exact integral of g is added back by the
 caller, so the estimate stays unbiased and only the difference is noisy.
 
 Work only where asked: a pixel with 1 ray (only in-focus content) traces
-the pixel centre through the aperture centre, once; a pixel that one layer
-reaches skips compositing; the circle never enters the polygon sampler.
+the pixel centre through the aperture centre, once; a pixel whose rays can
+only see one layer (``sole``, ``planner.sole_visible_layer``) visits only
+that layer; the circle never enters the polygon sampler.
 Tiles run in parallel (``prange``) and each pixel depends only on its own
 integers, so the sums are bit-identical for any thread count and tiling.
 """
@@ -177,7 +193,7 @@ def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
     return count
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
                 texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
                 blocks, block_start, sums, visited):

@@ -16,10 +16,11 @@ Only the work the scene calls for:
   only in-focus content reaches: one ray is exact.
 * What the pixel sees. A pre-pass (``kernel.centre_rays``) traces the ray
   through each pixel centre and the aperture centre: the all-in-focus
-  composite, the largest blur among the layers visible there, and whether a
-  single layer alone reaches the pixel. A single fronto-parallel layer is
-  computed exactly; a single tilted layer near focus gets a control variate
-  (both ``exact``).
+  composite and the largest blur among the layers visible there.
+* Sole visible layer. Where every ray of a pixel can only see one layer
+  (``sole_visible_layer``, from summed-area tables of each layer's alpha),
+  the kernel visits only that layer; a fronto-parallel one is computed
+  exactly, a tilted one near focus gets a control variate (both ``exact``).
 * Budget. ``budget.samples_for_radius`` turns a blur into pilot rays: in
   target mode from the visible blur (refinement decides the rest), in fixed
   mode from the largest reaching blur.
@@ -299,8 +300,8 @@ def _skipped(lens, samples, layer_count, tile_lengths, layers, exact) -> list:
         skipped.append(f"aperture/footprint integration on {one_ray:.1%} of pixels: only in-focus "
                        "content reaches them, one ray is exact with box texels")
     if exact.any():
-        skipped.append(f"rays on {exact.mean():.1%} of pixels: a single fronto-parallel layer reaches "
-                       "them, whose value is a fixed weighted sum of its texels (computed exactly)")
+        skipped.append(f"rays on {exact.mean():.1%} of pixels: their rays can only see one fronto-parallel "
+                       "layer, whose value is a fixed weighted sum of its texels (computed exactly)")
     single = float((layer_count == 1).mean())
     if single:
         skipped.append(f"compositing on {single:.1%} of pixels: a single layer reaches them")

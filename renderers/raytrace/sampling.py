@@ -3,9 +3,11 @@
 Pattern: the first four dimensions of the Sobol sequence (Joe-Kuo direction
 numbers), visited in Gray-code order, with hash-based Owen scrambling
 (Burley 2020, "Practical Hash-based Owen Scrambling": the Laine-Karras
-permutation applied to the bit-reversed coordinate). Dimensions 0-1 are the
-film offset inside the pixel square, 2-3 the aperture point
-(``renderers.aperture.sample_aperture``). Scrambled Sobol keeps its
+permutation applied to the bit-reversed coordinate). Dimensions 0-1 (a
+(0, 2)-sequence, the best-stratified pair) are the aperture point
+(``renderers.aperture.sample_aperture``), 2-3 the film offset inside the
+pixel square, which the film-integrated rays of ``kernel`` often do not
+draw. Scrambled Sobol keeps its
 stratification in every 2D projection, including the mixed ones (film x,
 aperture u1) that a ray's hit point ``x + S u`` depends on; a plain
 Kronecker (R4) lattice fails exactly there.
