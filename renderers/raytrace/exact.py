@@ -109,33 +109,38 @@ def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: in
 
 
 @numba.njit(cache=True, parallel=True)
-def _weighted_sums(rows, cols, table_index, tables, radii, layer, texels, start, grid, out):
-    """out[rows[n], cols[n]] = sum_d tables[table_index[n]][d] * texel(col + dx, row + dy) (RGBA)."""
-    x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
+def _weighted_sums(rows, cols, layer_of, table_index, tables, radii, texels, start, grid, out):
+    """out[rows[n], cols[n]] += sum_d tables[table_index[n]][d] * texel of layer ``layer_of[n]`` at
+    (col + dx, row + dy) (RGBA)."""
     for n in numba.prange(len(rows)):
-        row, col, table = rows[n], cols[n], table_index[n]
+        row, col, table, layer = rows[n], cols[n], table_index[n], layer_of[n]
+        x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
         radius = radii[table]
+        red = green = blue = alpha = 0.0
         for dy in range(-radius, radius + 1):
             ty = row + dy - y0
             if ty < 0 or ty >= height:
                 continue
-            for dx in range(-radius, radius + 1):
-                tx = col + dx - x0
-                if tx < 0 or tx >= width:
-                    continue
+            for dx in range(max(-radius, x0 - col), min(radius, x0 + width - 1 - col) + 1):
                 weight = tables[table, dy + radius, dx + radius]
-                if weight == 0.0:
-                    continue
-                texel = start[layer] + ty * width + tx
-                for channel in range(4):
-                    out[row, col, channel] += weight * texels[texel, channel]
+                texel = start[layer] + ty * width + col + dx - x0
+                red += weight * texels[texel, 0]
+                green += weight * texels[texel, 1]
+                blue += weight * texels[texel, 2]
+                alpha += weight * texels[texel, 3]
+        out[row, col, 0] += red
+        out[row, col, 1] += green
+        out[row, col, 2] += blue
+        out[row, col, 3] += alpha
 
 
-def add_exact_values(rows, cols, defocus, layer, layers, blades, corners, out) -> int:
-    """Add sum_d w_{S0}(d) t(d) of ``layer`` at pixels (rows, cols) to ``out`` (H, W, 4).
+def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out) -> int:
+    """Add sum_d w_{S0}(d) t(d) of layer ``layer_of[n]`` at pixels (rows[n], cols[n]) to ``out`` (H, W, 4).
 
     ``defocus`` holds each pixel's S0; pixels sharing a value share one weight
-    table. Returns the number of tables integrated.
+    table, whatever their layer. One parallel pass for every pixel (a pass per
+    layer would pay the thread pool's start-up per layer). Returns the number
+    of tables integrated.
     """
     if len(rows) == 0:
         return 0
@@ -146,6 +151,7 @@ def add_exact_values(rows, cols, defocus, layer, layers, blades, corners, out) -
     for index, value in enumerate(values):
         weights = footprint_weights(float(value), blades, corners)
         tables[index, :weights.shape[0], :weights.shape[1]] = weights
-    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), table_index.astype(np.int64).ravel(),
-                   tables, radii, int(layer), layers.texels, layers.start, layers.grid, out)
+    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), np.asarray(layer_of, np.int64),
+                   table_index.astype(np.int64).ravel(), tables, radii, layers.texels, layers.start,
+                   layers.grid, out)
     return len(values)

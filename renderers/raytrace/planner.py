@@ -257,6 +257,7 @@ def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, contro
     exact = np.zeros((height, width), bool)
     tables = 0
     blades = lens.aperture.blades
+    pixels = []
     for k in np.unique(sole_layer[(sole_layer >= 0) & (reach_radius > 0.0)]):
         rows, cols = np.nonzero((sole_layer == k) & (reach_radius > 0.0))
         a, b, c = layers.plane[k]
@@ -272,7 +273,10 @@ def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, contro
             rows, cols = rows[near], cols[near]
             value = np.round(centre[near] / CONTROL_STEP) * CONTROL_STEP
         control[rows, cols] = value
-        tables += add_exact_values(rows, cols, value, k, layers, blades, corners, offset)
+        pixels.append((rows, cols, value, np.full(len(rows), k)))
+    if pixels:
+        rows, cols, value, layer_of = (np.concatenate(part) for part in zip(*pixels))
+        tables = add_exact_values(rows, cols, value, layer_of, layers, blades, corners, offset)
     controlled = np.isfinite(control) & ~exact
     return exact, controlled, tables
 
