@@ -76,7 +76,8 @@ class RayBudget:
     quality: samples per square pixel of blurred footprint (fixed mode, or the pilot's density);
     pixel_error: bound on each pixel's estimated RMS display error (None: none); max_rays_per_pixel:
     the ray cap; seed: sample pattern seed; exact: use ``exact``'s closed forms and control
-    variates (False traces every pixel: a reference that shares no closed form with the default)."""
+    variates and ``kernel``'s film-integrated rays (False traces every pixel with plain rays: a
+    reference that shares no closed form with the default)."""
 
     target_db: float | None = None
     quality: float | None = None
