@@ -20,9 +20,11 @@ continuous, so the rule converges fast (``tests`` compare M with 4 M).
 
 Two uses (``planner`` decides which pixels):
 
-* A pixel that a single fronto-parallel layer alone reaches is computed
-  exactly: no ray, no noise.
-* A pixel that a single tilted layer alone reaches, near focus, uses the
+* A pixel whose rays can only ever see one fronto-parallel layer
+  (``planner.sole_visible_layer``: the layers in front are clear and it is
+  opaque over the texels any ray can meet, or nothing lies behind it) is
+  computed exactly: no ray, no noise.
+* A pixel whose rays can only see one tilted layer, near focus, uses the
   fronto-parallel layer of its centre's defocus rounded to ``CONTROL_STEP``
   as a control variate: the kernel samples only the difference of the two
   (``kernel._sample_single``) and this module adds the exact value back.
@@ -49,8 +51,8 @@ CONTROL_STEP = 1.0 / 32.0
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
-    """Midpoint grid side M: >= 256 (circle) or >= 256 / sqrt(n) per triangle (n-gon), about
-    32 points per pixel of |S| along a radius."""
+    """Midpoint grid side M: >= 256 (circle, always even) or >= 256 / sqrt(n) per triangle (n-gon),
+    about 32 points per pixel of |S| along a radius."""
     size = max(256, 32 * math.ceil(abs(defocus)))
     return size if blades == 0 else max(16, math.ceil(size / math.sqrt(blades)))
 
@@ -71,11 +73,15 @@ def _add_bilinear(qx, qy, weight, radius, out):
 def _accumulate_weights(defocus, blades, corners, size, radius, out):
     step = 1.0 / size
     if blades == 0:
-        # Concentric map: piecewise smooth, equal-area cells.
-        for i in range(size):
-            for k in range(size):
+        # Concentric map: piecewise smooth, equal-area cells. It commutes with ux -> -ux and
+        # uy -> -uy, and an even grid is symmetric under both, so one quadrant of points and the
+        # mirrored tables give the same sum in a quarter of the time.
+        half = size // 2
+        for i in range(half, size):
+            for k in range(half, size):
                 ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
                 _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out)
+        out[:, :] = out + out[::-1, :] + out[:, ::-1] + out[::-1, ::-1]
         return
     # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
     # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
@@ -95,39 +101,46 @@ def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: in
     """w_S(d) as a (2R + 1, 2R + 1) float64 array, R = ceil(|S|) + 1, index [dy + R, dx + R]."""
     radius = math.ceil(abs(defocus)) + 1
     out = np.zeros((2 * radius + 1, 2 * radius + 1), np.float64)
-    _accumulate_weights(float(defocus), int(blades), corners,
-                        int(size or quadrature_size(defocus, blades)), radius, out)
+    size = int(size or quadrature_size(defocus, blades))
+    if blades == 0:
+        size += size % 2  # the circle's rule folds an even grid by symmetry
+    _accumulate_weights(float(defocus), int(blades), corners, size, radius, out)
     return out
 
 
 @numba.njit(cache=True, parallel=True)
-def _weighted_sums(rows, cols, table_index, tables, radii, layer, texels, start, grid, out):
-    """out[rows[n], cols[n]] = sum_d tables[table_index[n]][d] * texel(col + dx, row + dy) (RGBA)."""
-    x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
+def _weighted_sums(rows, cols, layer_of, table_index, tables, radii, texels, start, grid, out):
+    """out[rows[n], cols[n]] += sum_d tables[table_index[n]][d] * texel of layer ``layer_of[n]`` at
+    (col + dx, row + dy) (RGBA)."""
     for n in numba.prange(len(rows)):
-        row, col, table = rows[n], cols[n], table_index[n]
+        row, col, table, layer = rows[n], cols[n], table_index[n], layer_of[n]
+        x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
         radius = radii[table]
+        red = green = blue = alpha = 0.0
         for dy in range(-radius, radius + 1):
             ty = row + dy - y0
             if ty < 0 or ty >= height:
                 continue
-            for dx in range(-radius, radius + 1):
-                tx = col + dx - x0
-                if tx < 0 or tx >= width:
-                    continue
+            for dx in range(max(-radius, x0 - col), min(radius, x0 + width - 1 - col) + 1):
                 weight = tables[table, dy + radius, dx + radius]
-                if weight == 0.0:
-                    continue
-                texel = start[layer] + ty * width + tx
-                for channel in range(4):
-                    out[row, col, channel] += weight * texels[texel, channel]
+                texel = start[layer] + ty * width + col + dx - x0
+                red += weight * texels[texel, 0]
+                green += weight * texels[texel, 1]
+                blue += weight * texels[texel, 2]
+                alpha += weight * texels[texel, 3]
+        out[row, col, 0] += red
+        out[row, col, 1] += green
+        out[row, col, 2] += blue
+        out[row, col, 3] += alpha
 
 
-def add_exact_values(rows, cols, defocus, layer, layers, blades, corners, out) -> int:
-    """Add sum_d w_{S0}(d) t(d) of ``layer`` at pixels (rows, cols) to ``out`` (H, W, 4).
+def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out) -> int:
+    """Add sum_d w_{S0}(d) t(d) of layer ``layer_of[n]`` at pixels (rows[n], cols[n]) to ``out`` (H, W, 4).
 
     ``defocus`` holds each pixel's S0; pixels sharing a value share one weight
-    table. Returns the number of tables integrated.
+    table, whatever their layer. One parallel pass for every pixel (a pass per
+    layer would pay the thread pool's start-up per layer). Returns the number
+    of tables integrated.
     """
     if len(rows) == 0:
         return 0
@@ -138,6 +151,7 @@ def add_exact_values(rows, cols, defocus, layer, layers, blades, corners, out) -
     for index, value in enumerate(values):
         weights = footprint_weights(float(value), blades, corners)
         tables[index, :weights.shape[0], :weights.shape[1]] = weights
-    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), table_index.astype(np.int64).ravel(),
-                   tables, radii, int(layer), layers.texels, layers.start, layers.grid, out)
+    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), np.asarray(layer_of, np.int64),
+                   table_index.astype(np.int64).ravel(), tables, radii, layers.texels, layers.start,
+                   layers.grid, out)
     return len(values)

@@ -1,10 +1,10 @@
 """The numba integrator: per pixel, rays over footprint x aperture, front-to-back compositing.
 
 For pixel (i, j) and the layers whose reach contains it (nearest first),
-each ray takes a 4D sample point (film offset in the pixel square, aperture
-point via ``renderers.aperture.sample_aperture``), meets each layer at its
-thin-lens hit point, reads the box texel there, and composites
-premultiplied RGBA front to back::
+each ray takes a 4D sample point (aperture point via
+``renderers.aperture.sample_aperture`` from dimensions 0-1, film offset in
+the pixel square from 2-3), meets each layer at its thin-lens hit point,
+reads the box texel there, and composites premultiplied RGBA front to back::
 
     C += T * rgb_k,   T *= 1 - alpha_k,   stop when T == 0 (an opaque texel).
 
@@ -14,15 +14,31 @@ the kernel accumulates each split's sums, so that a later round extends
 every split (Sobol points ``done/SPLITS .. total/SPLITS`` of each) without
 repeating work.
 
-Control variate (``exact``): where one layer alone reaches the pixel and
+Film integral (``film_integral``, on unless the budget asks for plain rays).
+For a fixed aperture point u the film offset x (uniform on the pixel square)
+can often be integrated exactly (Rao-Blackwellisation: the estimate keeps
+its mean, E_u[E_x[L | u]] = E[L], and loses the film part of its noise). The
+ray through the pixel centre meets layer k at c_k; on a fronto-parallel
+layer every film point's hit is c_k + (x - centre), a unit square, which
+overlaps the 2x2 texels around c_k with bilinear weights. So where, front to
+back, every layer's 2x2 block is clear (alpha 0) up to a layer whose block
+is opaque (alpha 1), E_x[L | u] is that layer's bilinear value at c_k, and
+no film offset is drawn. A tilted layer in front of it or at it bends the
+hits away from the unit square: there the ray adds the bilinear value plus
+L(x, u) - g(x, u), g the opaque layer's texel at x + (c_k - centre), whose
+mean over x is that same bilinear value. A block that is neither clear nor
+opaque (an edge, a matte) sends the ray to plain compositing.
+
+Control variate (``exact``): where one layer alone is visible and
 ``control[i, j]`` holds a defocus S0, a ray adds ``f - g``, its own texel
 minus the texel that the same (x, u) meets on the fronto-parallel layer of
 defocus S0 (``p = x + S0 u``). The exact integral of g is added back by the
 caller, so the estimate stays unbiased and only the difference is noisy.
 
 Work only where asked: a pixel with 1 ray (only in-focus content) traces
-the pixel centre through the aperture centre, once; a pixel that one layer
-reaches skips compositing; the circle never enters the polygon sampler.
+the pixel centre through the aperture centre, once; a pixel whose rays can
+only see one layer (``sole``, ``planner.sole_visible_layer``) visits only
+that layer; the circle never enters the polygon sampler.
 Tiles run in parallel (``prange``) and each pixel depends only on its own
 integers, so the sums are bit-identical for any thread count and tiling.
 """
@@ -32,7 +48,7 @@ import numba
 import numpy as np
 
 from renderers.aperture import sample_aperture
-from renderers.raytrace.layers import hit_point, texel_at
+from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, hit_point, texel_at
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
@@ -40,14 +56,16 @@ SPLITS = 4
 
 
 @numba.njit(cache=True, inline="always")
-def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus, out):
-    """Composite one ray front to back through ``count`` layers; adds (r, g, b, coverage) to out.
+def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, plane, K, focus):
+    """Composite one ray front to back through layers ``first .. count - 1`` of ``pixel_layers``
+    (the caller knows the ray passes the ones before unchanged).
 
-    Returns the number of layers the ray visited.
+    Returns (r, g, b, coverage, layers visited).
     """
     transmittance = 1.0
+    red = green = blue = 0.0
     visited = 0
-    for slot in range(count):
+    for slot in range(first, count):
         layer = pixel_layers[slot]
         visited += 1
         px, py = hit_point(x, y, ux, uy, K, focus, plane[layer, 0], plane[layer, 1], plane[layer, 2])
@@ -57,16 +75,90 @@ def _trace_ray(x, y, ux, uy, pixel_layers, count, texels, start, grid, plane, K,
         alpha = texels[texel, 3]
         if alpha == 0.0:
             continue
-        out[0] += transmittance * texels[texel, 0]
-        out[1] += transmittance * texels[texel, 1]
-        out[2] += transmittance * texels[texel, 2]
+        red += transmittance * texels[texel, 0]
+        green += transmittance * texels[texel, 1]
+        blue += transmittance * texels[texel, 2]
         transmittance *= 1.0 - alpha
         # Only at exactly 0: behind a texel of alpha 1 - 6e-8 an HDR highlight of
         # 1e4 still adds 6e-4, which the all-in-focus composite keeps too.
         if transmittance == 0.0:
             break
-    out[3] += 1.0 - transmittance
-    return visited
+    return red, green, blue, 1.0 - transmittance, visited
+
+
+@numba.njit(cache=True, inline="always")
+def _footprint_block(px, py, layer, texels, start, grid, blocks, block_start):
+    """The 2x2 box texels that the unit square centred at (px, py) overlaps, in one verdict.
+
+    Returns (verdict, r, g, b): ``BLOCK_CLEAR`` if every texel there has alpha 0
+    (or lies outside the grid), ``BLOCK_OPAQUE`` if all four have alpha 1, with
+    the overlap-weighted (bilinear) mean of their premultiplied RGB, else
+    ``BLOCK_MIXED`` (``layers.block_verdicts``).
+    """
+    fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
+    col, row = int(fx) - grid[layer, 0], int(fy) - grid[layer, 1]
+    width, height = grid[layer, 2], grid[layer, 3]
+    if col < -1 or row < -1 or col >= width or row >= height:
+        return BLOCK_CLEAR, 0.0, 0.0, 0.0
+    verdict = blocks[block_start[layer] + (row + 1) * (width + 1) + col + 1]
+    if verdict != BLOCK_OPAQUE:
+        return verdict, 0.0, 0.0, 0.0
+    t00 = start[layer] + row * width + col
+    t10 = t00 + width
+    wx, wy = px - 0.5 - fx, py - 0.5 - fy
+    w00, w01 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy)
+    w10, w11 = (1.0 - wx) * wy, wx * wy
+    return (BLOCK_OPAQUE,
+            w00 * texels[t00, 0] + w01 * texels[t00 + 1, 0] + w10 * texels[t10, 0] + w11 * texels[t10 + 1, 0],
+            w00 * texels[t00, 1] + w01 * texels[t00 + 1, 1] + w10 * texels[t10, 1] + w11 * texels[t10 + 1, 1],
+            w00 * texels[t00, 2] + w01 * texels[t00 + 1, 2] + w10 * texels[t10, 2] + w11 * texels[t10 + 1, 2])
+
+
+@numba.njit(cache=True, inline="always")
+def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus,
+                         blocks, block_start):
+    """One aperture point u with the film offset integrated out where that is exact (see the module doc).
+
+    The film offset (dimensions 2-3 of the sample ``state``, ``sampling``) is
+    drawn only where the ray needs it. Returns (r, g, b, coverage, layers visited).
+    """
+    xc, yc = col + 0.5, row + 0.5
+    tilted = False
+    visited = 0
+    verdict = BLOCK_CLEAR
+    passed = 0  # leading fronto-parallel layers clear under the footprint: every ray passes them
+    for slot in range(count):
+        layer = pixel_layers[slot]
+        visited += 1
+        a, b = plane[layer, 0], plane[layer, 1]
+        tilted = tilted or a != 0.0 or b != 0.0
+        cx, cy = hit_point(xc, yc, ux, uy, K, focus, a, b, plane[layer, 2])
+        verdict, red, green, blue = _footprint_block(cx, cy, layer, texels, start, grid, blocks, block_start)
+        if verdict == BLOCK_CLEAR:
+            if not tilted:
+                passed = slot + 1
+            continue
+        if verdict == BLOCK_MIXED:
+            break
+        if not tilted:
+            return red, green, blue, 1.0, visited
+        # Control variate g: the layer's texel at x shifted by the centre's hit offset (the
+        # layers in front are clear there), whose mean over x is the bilinear value above.
+        # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding.
+        x, y = col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3)
+        left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
+        tx = min(max(math.floor(x + (cx - xc)), left), left + 1)
+        ty = min(max(math.floor(y + (cy - yc)), top), top + 1)
+        texel = texel_at(tx + 0.5, ty + 0.5, layer, start, grid)
+        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, pixel_layers, passed, count, texels, start, grid,
+                                           plane, K, focus)
+        return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
+                cover, visited + more)
+    if not tilted and verdict == BLOCK_CLEAR:
+        return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
+    r, g, bl, cover, more = _trace_ray(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3), ux,
+                                       uy, pixel_layers, passed, count, texels, start, grid, plane, K, focus)
+    return r, g, bl, cover, visited + more
 
 
 @numba.njit(cache=True, inline="always")
@@ -101,15 +193,19 @@ def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
     return count
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
-                texels, start, grid, plane, K, focus, blades, corners, seed, control, sums, visited):
+                texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
+                blocks, block_start, sums, visited):
     """Trace rays ``done .. total`` of every pixel (both (H, W) int64), adding to ``sums``.
 
     sums: (H, W, SPLITS, 4) float64 per-split totals of (r, g, b, coverage); a
     pixel with ``total == 1`` gets its single exact ray in every split.
-    control: (H, W) float64 control-variate defocus, NaN for none. visited:
-    (H, W) int64 layer visits, incremented.
+    control: (H, W) float64 control-variate defocus, NaN for none. sole: (H, W) int64
+    the one layer every ray of the pixel sees (``planner.sole_visible_layer``), < 0 for none.
+    film_integral: integrate the film offset out where exact (``_film_integrated_ray``), with
+    blocks, block_start from ``layers.PackedLayers``.
+    visited: (H, W) int64 layer visits, incremented.
     """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
@@ -117,6 +213,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
         state = np.zeros(4, np.uint64)
+        acc = np.zeros(4, np.float64)
         row0 = (tile // tiles_x) * tile_size
         col0 = (tile % tiles_x) * tile_size
         for row in range(row0, min(row0 + tile_size, height)):
@@ -126,45 +223,70 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                 count = _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers)
                 if count == 0:
                     continue
+                if sole[row, col] >= 0:
+                    pixel_layers[0] = sole[row, col]
+                    count = 1
                 if total[row, col] == 1:
-                    acc = sums[row, col, 0]
-                    visited[row, col] += _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, count,
-                                                    texels, start, grid, plane, K, focus, acc)
-                    for split in range(1, SPLITS):
-                        sums[row, col, split, :] = acc
+                    r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, 0, count,
+                                                      texels, start, grid, plane, K, focus)
+                    visited[row, col] += seen
+                    for split in range(SPLITS):
+                        sums[row, col, split, 0] += r
+                        sums[row, col, split, 1] += g
+                        sums[row, col, split, 2] += b
+                        sums[row, col, split, 3] += cover
                     continue
                 begin, end = done[row, col] // SPLITS, total[row, col] // SPLITS
                 offset = control[row, col] if count == 1 else math.nan
+                single = count == 1 and offset == offset
+                seen = 0
                 for split in range(SPLITS):
                     seeds = scramble_seeds(seed, row, col, split)
-                    acc = sums[row, col, split]
                     seek(begin, state)
+                    red = green = blue = cover = 0.0
+                    acc[:] = 0.0
                     for n in range(begin, end):
                         if n > begin:
                             advance(n, state)
-                        x = col + coordinate(state, seeds, 0)
-                        y = row + coordinate(state, seeds, 1)
-                        ux, uy = sample_aperture(coordinate(state, seeds, 2), coordinate(state, seeds, 3),
+                        # Aperture on dimensions 0-1, the pair with the best 2D stratification.
+                        ux, uy = sample_aperture(coordinate(state, seeds, 0), coordinate(state, seeds, 1),
                                                  blades, corners)
-                        if count == 1:
-                            _sample_single(x, y, ux, uy, pixel_layers[0], texels, start, grid, plane,
-                                           K, focus, offset, acc)
-                            visited[row, col] += 1
+                        if single:
+                            _sample_single(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3),
+                                           ux, uy, pixel_layers[0], texels, start, grid, plane, K, focus,
+                                           offset, acc)
+                            seen += 1
+                            continue
+                        if film_integral:
+                            r, g, b, c, more = _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers,
+                                                                    count, texels, start, grid, plane, K, focus,
+                                                                    blocks, block_start)
                         else:
-                            visited[row, col] += _trace_ray(x, y, ux, uy, pixel_layers, count, texels,
-                                                            start, grid, plane, K, focus, acc)
+                            r, g, b, c, more = _trace_ray(col + coordinate(state, seeds, 2),
+                                                          row + coordinate(state, seeds, 3), ux, uy,
+                                                          pixel_layers, 0, count, texels, start, grid, plane,
+                                                          K, focus)
+                        red += r
+                        green += g
+                        blue += b
+                        cover += c
+                        seen += more
+                    sums[row, col, split, 0] += red + acc[0]
+                    sums[row, col, split, 1] += green + acc[1]
+                    sums[row, col, split, 2] += blue + acc[2]
+                    sums[row, col, split, 3] += cover + acc[3]
+                visited[row, col] += seen
 
 
 @numba.njit(cache=True, parallel=True)
 def centre_rays(width, height, tile_size, reach, tile_start, tile_layers, texels, start, grid, plane,
-                K, focus, composite, visible_blur, sole_layer):
+                K, focus, composite, visible_blur):
     """The pre-pass: per pixel, the ray through the pixel centre and the aperture centre.
 
     That ray meets every layer at the pixel centre, so ``composite`` (H, W, 4)
     receives the all-in-focus composite there (exact for box texels).
     ``visible_blur`` (H, W) gets the largest |S_k| at the centre over the
-    layers that contribute to it (T alpha_k > 0), ``sole_layer`` (H, W) the
-    index of the only reaching layer, -1 for none, -2 for several.
+    layers that contribute to it (T alpha_k > 0).
     """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
@@ -176,7 +298,6 @@ def centre_rays(width, height, tile_size, reach, tile_start, tile_layers, texels
         for row in range(row0, min(row0 + tile_size, height)):
             for col in range(col0, min(col0 + tile_size, width)):
                 count = _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers)
-                sole_layer[row, col] = -1 if count == 0 else (pixel_layers[0] if count == 1 else -2)
                 x, y = col + 0.5, row + 0.5
                 transmittance = 1.0
                 blur = 0.0
