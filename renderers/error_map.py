@@ -82,17 +82,21 @@ def target_error_map(disparity, signed_defocus, delta1=4.0, delta2=2.0 / 3.0, ze
     grad_x = cv2.Sobel(disparity, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
     grad_y = cv2.Sobel(disparity, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
     threshold = boundary_threshold(*disparity.shape, zeta)
+    sources = _boundary_sources(grad_x.astype(np.float64), grad_y.astype(np.float64), threshold,
+                                np.abs(defocus).astype(np.float64), float(delta2))
+    # The max is order-free, so sources are visited by radius: each radius's disc profile is built once.
+    order = np.argsort(sources[:, 2], kind="stable")
     error = np.zeros(disparity.shape, np.float32)
-    _dilate_boundaries(grad_x.astype(np.float64), grad_y.astype(np.float64), threshold,
-                       np.abs(defocus).astype(np.float64), float(delta1), float(delta2), error)
+    _dilate_sources(sources[order], float(delta1), error)
     return error
 
 
 @numba.njit(cache=True)
-def _dilate_boundaries(grad_x, grad_y, threshold, radius, delta1, delta2, error):
-    # Serial: boundary pixels are sparse, and a max-scatter in one thread is
-    # race-free and deterministic.
+def _boundary_sources(grad_x, grad_y, threshold, radius, delta2):
+    """Rows (y, x, r_max, side weight) of the boundary pixels of Eq. 30 with r_max > 0 (Eqs. 31, 32, 26)."""
     height, width = radius.shape
+    sources = np.empty((height * width, 4))
+    count = 0
     for y in range(height):
         for x in range(width):
             magnitude = math.hypot(grad_x[y, x], grad_y[y, x])
@@ -111,13 +115,49 @@ def _dilate_boundaries(grad_x, grad_y, threshold, radius, delta1, delta2, error)
             if r_max == 0.0:
                 continue
             beta = min(r_plus, r_minus) / r_max
-            side_weight = 0.5 + 0.5 * math.tanh(10.0 * (delta2 - beta))
-            half = int(math.floor(min(r_max, height + width)))
-            for target_y in range(max(y - half, 0), min(y + half + 1, height)):
-                for target_x in range(max(x - half, 0), min(x + half + 1, width)):
-                    distance = math.hypot(target_x - x, target_y - y)
+            sources[count, 0] = y
+            sources[count, 1] = x
+            sources[count, 2] = r_max
+            sources[count, 3] = 0.5 + 0.5 * math.tanh(10.0 * (delta2 - beta))
+            count += 1
+    return sources[:count]
+
+
+@numba.njit(cache=True)
+def _dilate_sources(sources, delta1, error):
+    """``E*_j = max(E*_j, e_ij)`` over every source i and pixel j with l_ij <= r_max (Eq. 26).
+
+    ``e_ij = (1 - (l_ij / r_max)^delta1) * side`` depends on the offset only
+    through |dx| and |dy|, so one quadrant of the disc profile
+    ``1 - (l / r_max)^delta1`` serves the whole disc and every source of the
+    same r_max (sources come sorted by r_max); each value is the same float
+    expression as a direct evaluation. Serial: a max-scatter in one thread is
+    race-free and deterministic.
+    """
+    height, width = error.shape
+    reach = int(math.floor(min(sources[:, 2].max(), height + width))) if sources.shape[0] else 0
+    profile = np.empty((reach + 1, reach + 1))
+    span = np.empty(reach + 1, np.int64)   # largest |dx| inside the disc on the row |dy| away
+    profile_radius = -1.0
+    for source in range(sources.shape[0]):
+        y = int(sources[source, 0])
+        x = int(sources[source, 1])
+        r_max = sources[source, 2]
+        side_weight = sources[source, 3]
+        half = int(math.floor(min(r_max, height + width)))
+        if r_max != profile_radius:
+            profile_radius = r_max
+            for dy in range(half + 1):
+                span[dy] = -1
+                for dx in range(half + 1):
+                    distance = math.hypot(dx, dy)
                     if distance > r_max:
-                        continue
-                    value = (1.0 - (distance / r_max) ** delta1) * side_weight
-                    if value > error[target_y, target_x]:
-                        error[target_y, target_x] = value
+                        break
+                    profile[dy, dx] = 1.0 - (distance / r_max) ** delta1
+                    span[dy] = dx
+        for target_y in range(max(y - half, 0), min(y + half + 1, height)):
+            dy = abs(target_y - y)
+            for target_x in range(max(x - span[dy], 0), min(x + span[dy] + 1, width)):
+                value = profile[dy, abs(target_x - x)] * side_weight
+                if value > error[target_y, target_x]:
+                    error[target_y, target_x] = value

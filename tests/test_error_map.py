@@ -1,11 +1,12 @@
 """Alg. 1 (renderers.error_map) against closed forms on straight edges."""
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from renderers.errors import InvalidInput
-from renderers.error_map import target_error_map
+from renderers.error_map import boundary_threshold, target_error_map
 
 
 def side_weight(beta, delta2=2 / 3):
@@ -77,6 +78,52 @@ def test_random_maps_stay_in_unit_interval():
     error = target_error_map(disparity, defocus)
     assert error.dtype == np.float32 and error.min() >= 0.0 and error.max() <= 1.0
     assert np.all(np.isfinite(error))
+
+
+def direct_error_map(disparity, defocus, delta1=4.0, delta2=2 / 3, zeta=4.0):
+    """Alg. 1 as the paper writes it: every boundary pixel, every pixel of its square, in Python floats."""
+    grad_x = cv2.Sobel(disparity, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    grad_y = cv2.Sobel(disparity, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    height, width = disparity.shape
+    radius = np.abs(defocus)
+    error = np.zeros((height, width), np.float32)
+    nearest = lambda value, size: min(max(math.floor(value + 0.5), 0), size - 1)
+    for y in range(height):
+        for x in range(width):
+            gx, gy = float(grad_x[y, x]), float(grad_y[y, x])
+            magnitude = math.hypot(gx, gy)
+            if not magnitude > boundary_threshold(height, width, zeta):
+                continue
+            ux, uy = gx / magnitude, gy / magnitude
+            r_plus = float(radius[nearest(y + uy, height), nearest(x + ux, width)])
+            r_minus = float(radius[nearest(y - uy, height), nearest(x - ux, width)])
+            r_max = max(r_plus, r_minus)
+            if r_max == 0.0:
+                continue
+            side = side_weight(min(r_plus, r_minus) / r_max, delta2)
+            half = math.floor(r_max)
+            for ty in range(max(y - half, 0), min(y + half + 1, height)):
+                for tx in range(max(x - half, 0), min(x + half + 1, width)):
+                    distance = math.hypot(tx - x, ty - y)
+                    if distance <= r_max:
+                        error[ty, tx] = max(error[ty, tx], (1.0 - (distance / r_max) ** delta1) * side)
+    return error
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_equals_the_direct_evaluation_on_random_layered_maps(seed):
+    # Discs of random depth over a tilted plane, random focus: many edges, radii shared and not.
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:40, :44]
+    disparity = (0.1 + 0.3 * xx / 44).astype(np.float32)
+    for _ in range(6):
+        cx, cy, size = rng.uniform(0, 44), rng.uniform(0, 40), rng.uniform(3, 12)
+        disparity = np.where(np.hypot(xx - cx, yy - cy) < size, rng.uniform(0.4, 1.0), disparity)
+    disparity = disparity.astype(np.float32)
+    defocus = (rng.uniform(5, 25) * (disparity - rng.uniform(0, 1))).astype(np.float32)
+    delta1 = [4.0, 2.5, 1.0][seed]
+    np.testing.assert_array_equal(target_error_map(disparity, defocus, delta1=delta1),
+                                  direct_error_map(disparity, defocus, delta1=delta1))
 
 
 @pytest.mark.parametrize("kwargs, message", [
