@@ -228,6 +228,31 @@ def _band_pattern(r, dy, core_first, core_last, outer_first, outer_last, blades,
 
 
 @numba.njit(cache=True, inline="always")
+def _range_max(best, floor_log2, lo, hi, value):
+    """Alg. 3's max of ``value`` over pixels [lo, hi]: two O(1) writes to the sparse table ``best``."""
+    level = floor_log2[hi - lo + 1]
+    best[level, lo] = max(best[level, lo], value)
+    other = hi - (1 << level) + 1
+    best[level, other] = max(best[level, other], value)
+
+
+@numba.njit(cache=True, inline="always")
+def _circle_covered_half_width(r, dy):
+    """Largest dx >= 0 with ``sqrt(dx^2 + dy^2) < r`` (the circle's hard aperture on row dy), -1 if none.
+
+    Exactly the band's test: the float sqrt of the integer ``dx^2 + dy^2``.
+    """
+    if not math.sqrt(dy * dy) < r:
+        return -1
+    covered = int(math.sqrt(max(r * r - dy * dy, 0.0)))
+    while math.sqrt(covered * covered + dy * dy) >= r:
+        covered -= 1
+    while math.sqrt((covered + 1) * (covered + 1) + dy * dy) < r:
+        covered += 1
+    return covered
+
+
+@numba.njit(cache=True, inline="always")
 def _circle_band_start(core_first, core_last):
     """First |dx| of a circle's band: past the core, or 0 when the row has none."""
     return core_last + 1 if core_first <= core_last else 0
@@ -346,12 +371,18 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, rotation, s
                     for channel in range(4):
                         core_differences[core_lo, channel] += source[channel]
                         core_differences[core_hi + 1, channel] -= source[channel]
-                    core_lit[core_lo] += 1
-                    core_lit[core_hi + 1] -= 1
-                    level = floor_log2[core_hi - core_lo + 1]
-                    best[level, core_lo] = max(best[level, core_lo], source_defocus)
-                    other = core_hi - (1 << level) + 1
-                    best[level, other] = max(best[level, other], source_defocus)
+                    if blades > 0:
+                        core_lit[core_lo] += 1
+                        core_lit[core_hi + 1] -= 1
+                        _range_max(best, floor_log2, core_lo, core_hi, source_defocus)
+                if blades == 0:
+                    # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
+                    covered = _circle_covered_half_width(r, dy)
+                    if covered >= 0:
+                        covered_lo = max(source_x - covered, 0)
+                        covered_hi = min(source_x + covered, width - 1)
+                        if covered_lo <= covered_hi:
+                            _range_max(best, floor_log2, covered_lo, covered_hi, source_defocus)
                 # The band: the rest of the span, on both sides of the core. Its
                 # steps depend only on (r, dy, dx), so a run of equal radii along
                 # the source row (a fronto-parallel layer) evaluates them once.
@@ -362,14 +393,22 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, rotation, s
                                                    pattern_step, pattern_covered)
                 if blades == 0:
                     start = _circle_band_start(core_first, core_last)
-                    for offset in range(pattern_length):
-                        dx = start + offset
-                        if source_x - dx >= 0:
-                            _add_band_pixel(source_x - dx, pattern_step[offset], source,
-                                            pattern_covered[offset], source_defocus, sums, band_lit, dilated)
-                        if dx > 0 and source_x + dx < width:
-                            _add_band_pixel(source_x + dx, pattern_step[offset], source,
-                                            pattern_covered[offset], source_defocus, sums, band_lit, dilated)
+                    # It lights the run |dx| < start + pattern_length (core and band): one span count.
+                    lit_lo = max(source_x - start - pattern_length + 1, 0)
+                    lit_hi = min(source_x + start + pattern_length - 1, width - 1)
+                    if lit_lo <= lit_hi:
+                        core_lit[lit_lo] += 1
+                        core_lit[lit_hi + 1] -= 1
+                    for offset in range(min(pattern_length, source_x - start + 1)):
+                        step = pattern_step[offset]
+                        x = source_x - start - offset
+                        for channel in range(4):
+                            sums[x, channel] += step * source[channel]
+                    for offset in range(max(1 - start, 0), min(pattern_length, width - source_x - start)):
+                        step = pattern_step[offset]
+                        x = source_x + start + offset
+                        for channel in range(4):
+                            sums[x, channel] += step * source[channel]
                 else:
                     # Left of the core, then right of it (the whole span if there is none).
                     split = core_lo if core_first <= core_last and core_lo <= core_hi else hi + 1
