@@ -48,8 +48,9 @@ every source row that can reach it. A source crosses the row in one span
 (of the circle ``r + TAIL_MARGIN``, or of the polygon with its edges moved
 out by TAIL_MARGIN, which contains its tail); the middle of that span, inside the core,
 adds constant weight and is accumulated in O(1) by difference arrays (and,
-for Alg. 3, by an O(1) range-max update of a sparse table); only the band
-around the rim, about ``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per
+for Alg. 3, by an O(1) range-max update of a sparse table; a circle's
+whole covered run ``l < r`` and the count of sources lighting each pixel are
+spans too, so its band pixels only add light); only the band around the rim, about ``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per
 source, evaluates the soft step. There the step is tabulated every
 1/4096 px and interpolated linearly (error <= 6.2 / (8 * 4096^2) = 4.6e-8
 of its peak) and Eq. 33's k comes from a table of the window's offsets, so
