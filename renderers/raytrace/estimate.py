@@ -18,23 +18,41 @@ The image estimate is the mean over pixels and channels (the expected
 squared display error, i.e. the PSNR the render reaches), with the standard
 error of that mean from the jackknife's own spread (a jackknife variance
 from S splits has relative variance ~ 2 / (S - 1)); ``datagen bench
-raytrace`` measures its calibration against independent renders. For
-allocating rays (``refine``) each pixel takes the larger of its own per-ray
-variance and its 5x5 neighbourhood's mean (``pooled``): rare events (a
-blurred HDR highlight that a pixel's rays all missed) show in the
-neighbours that met them, and without pooling such pixels starve.
+raytrace`` measures its calibration against independent renders. What the
+render stops on is the jackknife times a measured correction, ``CALIBRATION``.
+
+For allocating rays (``refine``) each pixel takes the larger of its own
+per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``pooled``):
+rare events (a blurred HDR highlight that a pixel's rays all missed) show
+in the neighbours that met them, and without pooling such pixels starve.
+The per-pixel bound is checked on the same pooling of the largest channel's
+jackknife variance (``bound``): a single pixel's 3-degree-of-freedom
+jackknife is too noisy to bound its own tail.
 
 Never zero by accident: where all splits of a pixel agree exactly in a
 channel (every ray returned the same value there, typically 0) while the
-pixel's footprint holds several values, the estimate of that channel is at
-least the display error of missing a part of weight 1 / (n + 2) of the
-footprint (Laplace's rule of succession after n agreeing rays):
-``(D(m +- range / (n + 2)) - D(m))^2``,
+pixel's footprint may hold several values, the estimate of that channel is
+the expected squared display error of having missed a part of the footprint.
+Prior: even odds on "the footprint is constant in that channel" (error 0)
+against "it holds another value, of weight w", w with Jeffreys' prior
+Beta(1/2, 1/2). After n agreeing rays the second has posterior odds
+``a = E[(1 - w)^n] = Gamma(n + 1/2) / (Gamma(1/2) Gamma(n + 1)) ~ 1 / sqrt(pi (n + 1/2))``
+and w the posterior mean 1 / (2 (n + 1)), so
+
+    floor = a / (1 + a)  (D(m +- range / (2 (n + 1))) - D(m))^2,
+
 with ``range`` the spread of the all-in-focus linear values within the
 footprint (the pixel square dilated by the visible layers' blur: the texels
-within ceil(r) px). Near black at
-high gamma this is large, as the display error there is.
+within ceil(r) px). At a black pixel it falls as n^-(1/2 + 2/gamma): near
+black at high gamma a highlight that n rays missed is still likely and
+visible (a weight of 1e-6 of a highlight of 10 is 0.09 in display at gamma
+4.7), and an even prior on w (Laplace) would make it fall as 1/n^(1 + 2/gamma),
+which ``datagen bench build`` measured 5x optimistic on such variants.
 Exact pixels (one in-focus ray, or ``exact``'s closed form) have zero error.
+
+Rounds (``render``) re-estimate only the pixels whose rays changed
+(``ErrorEstimator.update``); the footprint spreads are computed once per
+window size and kept.
 """
 from __future__ import annotations
 
@@ -47,24 +65,31 @@ import numpy as np
 
 from renderers.raytrace.kernel import SPLITS
 
+#: Measured correction of the jackknife: a render stops and spends its rays where its estimate
+#: is low, so the estimate it ends with errs low (estimated / measured variance 0.89-1.0 on
+#: the calibration scenes of ``datagen bench raytrace``, 0.76-0.93 on default-recipe variants
+#: against 8x references); the stop and the reported error use jackknife x CALIBRATION.
+CALIBRATION = 1.15
+#: Pooling window (px) for allocation and the per-pixel bound.
+_POOL = 5
 #: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
 #: the first one that covers its blur (a superset of its footprint).
-_POOL = 5
 _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 
 
 @dataclass(frozen=True, eq=False)
 class ErrorEstimate:
-    """variance: (H, W, 3) float64 estimated display variance; pooled: the same, each pixel at least
-    its neighbourhood's per-ray variance (``pooled``, for allocating rays); sampled: ``pooled``
-    without the never-zero floor (the per-pixel bound is checked on what the rays measured: a
-    floor near black at high gamma can demand more rays than any cap); mse: the mean of
-    ``variance``; mse_error: the standard error of ``mse``; jackknife_mse: the mean before the
-    floor; floored: pixels where some channel's splits agreed and took the floor."""
+    """variance: (H, W, 3) float64 estimated display variance (jackknife, floored where the splits
+    agreed); pooled: (H, W) RGB-mean variance, each pixel at least its neighbourhood's per-ray
+    variance (``pooled``, for allocating rays); bound: (H, W) the same pooling of the largest
+    channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
+    high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
+    standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
+    channel's splits agreed and took the floor."""
 
     variance: np.ndarray
     pooled: np.ndarray
-    sampled: np.ndarray
+    bound: np.ndarray
     mse: float
     mse_error: float
     jackknife_mse: float
@@ -88,19 +113,20 @@ def to_display_signed(linear: np.ndarray, gamma: float) -> np.ndarray:
     return np.sign(linear) * np.minimum(np.abs(linear) ** (1.0 / gamma), 1.0)
 
 
-def pooled(variance: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """max(own, 5x5 neighbourhood mean) of the per-ray variance n v, divided by n again (per channel).
+def pooled(per_ray: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """max(own, 5x5 neighbourhood mean) of a per-ray variance map ``n v`` (H, W), divided by n again.
 
     A highlight that a pixel's rays all missed, or a rare control-variate
     difference, shows in the neighbours whose rays met it: the error is
     spatially coherent, the per-pixel jackknife has 3 degrees of freedom.
+    Pixels with fewer than SPLITS rays (exact ones) keep ``per_ray`` as it is.
     """
     sampled = (rays >= SPLITS).astype(np.float32)
-    n = np.maximum(rays, 1).astype(np.float64)[..., None]
-    per_ray = (variance * n).astype(np.float32)
-    weight = cv2.blur(sampled, (_POOL, _POOL))[..., None]
-    local = cv2.blur(per_ray * sampled[..., None], (_POOL, _POOL)) / np.maximum(weight, 1e-12)
-    return np.where(sampled[..., None] > 0, np.maximum(per_ray, local) / n, variance)
+    n = np.maximum(rays, 1).astype(np.float64)
+    own = per_ray.astype(np.float32)
+    weight = cv2.blur(sampled, (_POOL, _POOL))
+    local = cv2.blur(own * sampled, (_POOL, _POOL)) / np.maximum(weight, 1e-12)
+    return np.where(sampled > 0, np.maximum(own, local), own) / n
 
 
 def rays_per_split(rays: np.ndarray) -> np.ndarray:
@@ -113,39 +139,56 @@ def resolve(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray) -> np.ndarra
     return offset + sums.sum(axis=2) / (SPLITS * rays_per_split(rays))[..., None]
 
 
-def footprint_range(composite: np.ndarray, radius: np.ndarray, where: np.ndarray) -> np.ndarray:
-    """(H, W, 3) max - min of the (linear) composite over the texels within ceil(radius) px of the pixel.
+class FootprintRange:
+    """max - min of the (linear) composite over the texels within ceil(radius) px of each pixel, (H, W, 3).
 
-    Evaluated only at pixels ``where`` (0 elsewhere).
+    Computed on demand per window size (``_RANGE_LEVELS``) and kept: rounds ask for few pixels at a time.
     """
-    out = np.zeros(composite.shape, np.float64)
-    if not where.any():
+
+    def __init__(self, composite: np.ndarray, radius: np.ndarray):
+        self._image = composite.astype(np.float32)
+        window = np.ceil(radius)
+        levels = np.asarray(_RANGE_LEVELS, np.float64)
+        self._level = np.searchsorted(levels, window)  # index into _RANGE_LEVELS; len = the whole image
+        self._spread: dict[int, np.ndarray] = {}
+        self._blurred = radius > 0.0
+
+    def _at_level(self, index: int) -> np.ndarray:
+        if index not in self._spread:
+            if index == len(_RANGE_LEVELS):
+                flat = self._image.reshape(-1, 3)
+                self._spread[index] = np.broadcast_to(flat.max(axis=0) - flat.min(axis=0), self._image.shape)
+            else:
+                size = 2 * _RANGE_LEVELS[index] + 1
+                kernel = np.ones((size, size), np.uint8)
+                self._spread[index] = cv2.dilate(self._image, kernel) - cv2.erode(self._image, kernel)
+        return self._spread[index]
+
+    def known(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Whether every texel of the pixels' window lies in their footprint: 0 < blur <= 1 px (the
+        pixel square dilated by any r > 0 meets its 8 neighbours)."""
+        return (self._level[rows, cols] == 1) & self._blurred[rows, cols]
+
+    def at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """(len(rows), 3) float64 ranges at the given pixels."""
+        out = np.zeros((len(rows), 3), np.float64)
+        levels = self._level[rows, cols]
+        for index in np.unique(levels):
+            chosen = levels == index
+            out[chosen] = self._at_level(int(index))[rows[chosen], cols[chosen]]
         return out
-    image = composite.astype(np.float32)
-    window = np.ceil(radius)
-    pending = where.copy()
-    for level in _RANGE_LEVELS:
-        chosen = pending & (window <= level)
-        if chosen.any():
-            kernel = np.ones((2 * level + 1, 2 * level + 1), np.uint8)
-            spread = cv2.dilate(image, kernel) - cv2.erode(image, kernel)
-            out[chosen] = spread[chosen]
-            pending &= ~chosen
-        if not pending.any():
-            return out
-    flat = image.reshape(-1, 3)
-    out[pending] = flat.max(axis=0) - flat.min(axis=0)
-    return out
 
 
 @numba.njit(cache=True, parallel=True)
-def _jackknife(sums, offset, rays, exponent, variance, value, agreed):
-    """Per pixel and channel: the delete-one jackknife variance of D over the splits, the linear
-    value (exact part + mean of the split means) and whether every split agreed exactly."""
+def _jackknife(sums, offset, rays, changed, exponent, variance, value, agreed):
+    """Per changed pixel and channel: the delete-one jackknife variance of D over the splits, the
+    linear value (exact part + mean of the split means) and whether every split agreed exactly."""
     height, width = rays.shape
     for row in numba.prange(height):
         leave_one_out = np.empty(SPLITS)
         for col in range(width):
+            if not changed[row, col]:
+                continue
             n = rays[row, col]
             per_split = max(n // SPLITS, 1)
             for channel in range(3):
@@ -154,6 +197,8 @@ def _jackknife(sums, offset, rays, exponent, variance, value, agreed):
                 for split in range(SPLITS):
                     total += sums[row, col, split, channel]
                 value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
+                variance[row, col, channel] = 0.0
+                agreed[row, col, channel] = False
                 if n < SPLITS:
                     continue
                 first = sums[row, col, 0, channel]
@@ -173,29 +218,60 @@ def _jackknife(sums, offset, rays, exponent, variance, value, agreed):
                 agreed[row, col, channel] = same
 
 
-def estimate_error(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray, gamma: float,
-                   composite_linear: np.ndarray, visible_blur: np.ndarray) -> ErrorEstimate:
-    """The jackknife display variance of every pixel (see the module docstring)."""
-    height, width = rays.shape
-    variance = np.zeros((height, width, 3), np.float64)
-    value = np.zeros((height, width, 3), np.float64)
-    agreed = np.zeros((height, width, 3), np.bool_)
-    _jackknife(sums, offset, rays, 1.0 / gamma, variance, value, agreed)
-    jackknife_mse = float(variance.mean())
-    sampled_only = pooled(variance, rays)
-    # All splits equal in a channel: every ray most likely returned the same value there.
-    if agreed.any():
-        pixels = agreed.any(axis=2)
-        spread_range = footprint_range(composite_linear, visible_blur, pixels)[agreed]
-        missed = spread_range / (np.broadcast_to(rays[..., None], agreed.shape)[agreed].astype(np.float64) + 2.0)
-        centre = value[agreed]
-        shown = to_display_signed(centre, gamma)
-        floor = np.maximum(np.square(to_display_signed(centre + missed, gamma) - shown),
-                           np.square(shown - to_display_signed(centre - missed, gamma)))
-        variance[agreed] = np.maximum(variance[agreed], floor)
-    mse = float(variance.mean())
-    # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
-    measured = np.where(agreed, 0.0, variance)
-    mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(measured).sum())) / variance.size
-    return ErrorEstimate(variance=variance, pooled=pooled(variance, rays), sampled=sampled_only, mse=mse,
-                         mse_error=mse_error, jackknife_mse=jackknife_mse, floored=int(agreed.any(axis=2).sum()))
+def _missed_odds(rays: np.ndarray) -> np.ndarray:
+    """Gamma(n + 1/2) / (Gamma(1/2) Gamma(n + 1)): the odds that n agreeing rays missed a part of the
+    footprint (Jeffreys' prior on its weight; see the module docstring), per entry of ``rays``."""
+    counts, inverse = np.unique(rays, return_inverse=True)
+    odds = np.array([math.exp(math.lgamma(c + 0.5) - math.lgamma(0.5) - math.lgamma(c + 1.0)) for c in counts])
+    return odds[inverse].reshape(rays.shape)
+
+
+class ErrorEstimator:
+    """The estimate of one render, kept between rounds: ``update`` re-estimates the changed pixels."""
+
+    def __init__(self, offset: np.ndarray, gamma: float, composite_linear: np.ndarray, visible_blur: np.ndarray):
+        height, width = visible_blur.shape
+        self._offset = offset
+        self._gamma = float(gamma)
+        self._range = FootprintRange(composite_linear, visible_blur)
+        self._jackknife = np.zeros((height, width, 3), np.float64)
+        self._variance = np.zeros((height, width, 3), np.float64)
+        self._value = np.zeros((height, width, 3), np.float64)
+        self._agreed = np.zeros((height, width, 3), np.bool_)
+        self._bounded = np.zeros((height, width, 3), np.float64)
+
+    def update(self, sums: np.ndarray, rays: np.ndarray, changed: np.ndarray) -> ErrorEstimate:
+        """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
+        _jackknife(sums, self._offset, rays, changed, 1.0 / self._gamma, self._jackknife, self._value,
+                   self._agreed)
+        self._variance[changed] = CALIBRATION * self._jackknife[changed]
+        self._bounded[changed] = self._jackknife[changed]
+        # All splits equal in a channel: every ray most likely returned the same value there.
+        redo = changed & self._agreed.any(axis=2)
+        if redo.any():
+            rows, cols = np.nonzero(redo)
+            agreed = self._agreed[rows, cols]
+            n = rays[rows, cols].astype(np.float64)[:, None]
+            missed = self._range.at(rows, cols) / (2.0 * (n + 1.0))
+            # Within 1 px of blur the window is inside the footprint: it does hold those values.
+            odds = _missed_odds(n)
+            chance = np.where(self._range.known(rows, cols)[:, None], 1.0, odds / (1.0 + odds))
+            centre = self._value[rows, cols]
+            shown = to_display_signed(centre, self._gamma)
+            floor = np.maximum(np.square(to_display_signed(centre + missed, self._gamma) - shown),
+                               np.square(shown - to_display_signed(centre - missed, self._gamma))) \
+                * chance
+            variance = self._variance[rows, cols]
+            self._variance[rows, cols] = np.where(agreed, np.maximum(variance, floor), variance)
+            self._bounded[rows, cols] = np.where(agreed & self._range.known(rows, cols)[:, None],
+                                                 self._variance[rows, cols], self._jackknife[rows, cols])
+        variance, agreed = self._variance, self._agreed
+        mse = float(variance.mean())
+        # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
+        measured = np.where(agreed, 0.0, variance)
+        mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(measured).sum())) / variance.size
+        n = np.maximum(rays, 1).astype(np.float64)
+        return ErrorEstimate(variance=variance, pooled=pooled(variance.mean(axis=2) * n, rays),
+                             bound=pooled(self._bounded.max(axis=2) * n, rays), mse=mse, mse_error=mse_error,
+                             jackknife_mse=float(self._jackknife.mean()), floored=int(agreed.any(axis=2).sum()))
+

@@ -1,29 +1,42 @@
 """Variance-driven refinement: where the next rays go, from the jackknife estimate.
 
-Per pixel i, ``estimate`` gives the display variance ``v_i`` (RGB mean) of
-its current n_i rays (pooled with its neighbours', ``estimate.pooled``), so
-its per-ray display variance is ``sigma_i^2 = n_i v_i``.
+Per pixel i with n_i rays, ``estimate`` gives the display variance ``v_i``
+(RGB mean, the calibrated estimate the target is checked on) and the pooled
+variance ``p_i >= v_i`` (at least its neighbourhood's per-ray variance,
+``estimate.pooled``), so its per-ray display standard deviation is
+``sigma_i = sqrt(n_i p_i)``.
 
-Target mode. The image MSE after refinement is ``(1/N) sum sigma_i^2 / n_i``;
-the smallest total that brings it to ``AIM x M`` (M = the target MSE) is
+Target mode. With n_i' rays the pixel's variance becomes ``v_i n_i / n_i'``
+(the 1/n law), so the image MSE after the round is predicted as
+``(1/N) sum_i v_i n_i / n_i'``. The allocation is the Lagrange optimum for
+the per-ray deviations, ``n_i' = c sigma_i``, clipped to what a pixel may
+get this round,
 
-    n_i = sigma_i  (sum_j sigma_j) / (N AIM M)          (Lagrange multiplier),
+    n_i' = clip(c sigma_i, lo_i, hi_i),   lo_i = n_i (counts only grow),   hi_i = GROWTH n_i (and the cap),
 
-and a per-pixel bound b on the RMS error (max over RGB) adds
-``n_i >= sigma_max,i^2 / b^2``. AIM < 1 aims slightly beyond the target so
-that the last round does not fall just short; growth per round is limited to
-``MAX_GROWTH`` (the 1/n law overshoots for randomised QMC, so each round
-re-measures) and capped at the budget's ``max_rays_per_pixel``.
+with the smallest c whose prediction reaches ``AIM x M`` (M the target MSE;
+bisection, ``_scale``). The shape follows the pooled deviation (a pixel
+whose rays all missed a highlight its neighbours met is not starved); the
+scale follows the calibrated estimate, so the round lands at the target
+instead of at the pooled estimate's 1.4-1.6x pessimism. Scrambled Sobol
+converges faster than 1/n, so the prediction errs on the safe side and a
+round re-measures. A per-pixel bound b on the RMS error (max over RGB,
+checked on ``estimate.bound``) raises ``lo_i`` to ``n_i bound_i / (AIM b^2)``
+(at most ``PIXEL_GROWTH`` n_i), only where it binds.
 
 Fixed mode (``RayBudget(quality=q)``): one pass adds ``REFINE_FACTOR x pilot``
 rays, shared in proportion to sigma_i (the allocation that minimises the
 image MSE for a fixed total).
 
 Counts only grow, stay multiples of SPLITS, and are a deterministic function
-of the sums, so the result stays independent of threads and tiling.
+of the sums (the bisection runs on one thread in a fixed order), so the
+result stays independent of threads and tiling.
 """
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from renderers.raytrace.budget import round_up_to_splits
@@ -31,44 +44,124 @@ from renderers.raytrace.kernel import SPLITS
 
 #: Fixed mode: refinement rays as a multiple of the pilot's.
 REFINE_FACTOR = 2.0
-#: Target mode: allocate for AIM x the target MSE.
+#: Target mode: allocate for AIM x the target MSE (the margin the stop rule asks for).
 AIM = 0.9
-#: Target mode: at most this factor more rays per pixel per round. The 1/n law the
-#: allocation assumes is pessimistic for scrambled Sobol points (their error falls
-#: faster), so a pilot's extrapolation overshoots; doubling and re-measuring does not.
-MAX_GROWTH = 2
-#: Target mode: growth per round that a pixel's own bound may ask for.
+#: Target mode: at most this factor more rays in the image per round (the allocation then
+#: follows sigma for that total): a noisy pilot's extrapolation is re-measured before the rest.
+MAX_GROWTH = 4
+#: Target mode: at most this factor more rays per pixel per round.
 PIXEL_GROWTH = 16
+#: The fastest convergence the allocation assumes (v ~ n^-a; scrambled Sobol reaches
+#: n^-(1 + 2/d) = n^-1.5 on the 4D integrals' discontinuities at best).
+MAX_EXPONENT = 1.5
 
 
 def per_ray_sigma(variance: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sigma, sampled): per-ray display standard deviation (RGB mean of the pooled variance) and
-    the mask of sampled pixels (>= SPLITS rays)."""
+    """(sigma, sampled): per-ray display standard deviation from an (H, W) variance map and the mask
+    of sampled pixels (>= SPLITS rays)."""
     sampled = rays >= SPLITS
-    return np.where(sampled, np.sqrt(variance.mean(axis=2) * rays), 0.0), sampled
+    return np.where(sampled, np.sqrt(variance * rays), 0.0), sampled
 
 
-def target_samples(variance: np.ndarray, rays: np.ndarray, target_mse: float, pixel_error: float | None,
-                   cap: int, measured: np.ndarray | None = None) -> np.ndarray:
-    """Next ray totals (int64) for the target from the pooled variance (``measured``: the same
-    without the never-zero floor, for the per-pixel bound); see the module docstring."""
-    sigma, sampled = per_ray_sigma(variance, rays)
-    wanted = np.zeros(rays.shape, np.float64)
-    if sigma.sum() > 0.0:
-        wanted = sigma * sigma.sum(dtype=np.float64) / (rays.size * AIM * target_mse)
-    wanted = np.minimum(wanted, MAX_GROWTH * rays.astype(np.float64))
+@numba.njit(cache=True)
+def _predicted(scale, sigma, variance, rays, low, high, exponent):
+    """sum_i v_i (n_i / clip(scale sigma_i, lo_i, hi_i)) ** exponent over the sampled pixels."""
+    total = 0.0
+    for i in range(sigma.size):
+        wanted = min(max(scale * sigma[i], low[i]), high[i])
+        total += variance[i] * (rays[i] / wanted) ** exponent
+    return total
+
+
+@numba.njit(cache=True)
+def _rays(scale, sigma, low, high):
+    total = 0.0
+    for i in range(sigma.size):
+        total += min(max(scale * sigma[i], low[i]), high[i])
+    return total
+
+
+@numba.njit(cache=True)
+def _scale(sigma, variance, rays, low, high, goal, budget, exponent):
+    """The smallest c with _predicted(c) <= goal, or the largest c whose rays stay within ``budget``
+    if that is smaller (bisection in log c); 0 if lo already meets the goal."""
+    if _predicted(0.0, sigma, variance, rays, low, high, exponent) <= goal:
+        return 0.0
+    smallest, largest = math.inf, 0.0
+    for i in range(sigma.size):
+        if sigma[i] > 0.0:
+            smallest = min(smallest, low[i] / sigma[i])
+            largest = max(largest, high[i] / sigma[i])
+    if largest == 0.0:
+        return 0.0
+    lo, hi = math.log(smallest), math.log(largest)
+    for _ in range(64):
+        middle = 0.5 * (lo + hi)
+        scale = math.exp(middle)
+        if _predicted(scale, sigma, variance, rays, low, high, exponent) <= goal \
+                or _rays(scale, sigma, low, high) > budget:
+            hi = middle
+        else:
+            lo = middle
+    return math.exp(hi) if _rays(math.exp(hi), sigma, low, high) <= budget else math.exp(lo)
+
+
+@numba.njit(cache=True)
+def _fit_exponent(before, rays_before, after, rays_after):
+    """The exponent a in [1, MAX_EXPONENT] with sum before_i (n_i / n_i') ** a = sum after_i (bisection)."""
+    measured = 0.0
+    for i in range(before.size):
+        measured += after[i]
+    lo, hi = 1.0, MAX_EXPONENT
+    for _ in range(40):
+        middle = 0.5 * (lo + hi)
+        predicted = 0.0
+        for i in range(before.size):
+            predicted += before[i] * (rays_before[i] / rays_after[i]) ** middle
+        if predicted > measured:
+            lo = middle
+        else:
+            hi = middle
+    return 0.5 * (lo + hi)
+
+
+def convergence_exponent(before: np.ndarray, rays_before: np.ndarray, after: np.ndarray,
+                         rays_after: np.ndarray) -> float:
+    """How fast the last round's estimate fell: the a of v ~ n^-a over the pixels it gave rays
+    (variance maps (H, W), RGB mean), 1 (the 1/n law) where it cannot tell."""
+    grown = (rays_before >= SPLITS) & (rays_after > rays_before)
+    if not grown.any() or before[grown].sum() <= 0.0:
+        return 1.0
+    return float(_fit_exponent(before[grown], rays_before[grown].astype(np.float64), after[grown],
+                               rays_after[grown].astype(np.float64)))
+
+
+def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: float | None,
+                   cap: int, exponent: float = 1.0) -> np.ndarray:
+    """Next ray totals (int64) for the target MSE from an ``estimate.ErrorEstimate``, with variance
+    falling as n^-exponent (``convergence_exponent``); see the module docstring."""
+    sigma, sampled = per_ray_sigma(estimate.pooled, rays)
+    capped = SPLITS * (cap // SPLITS)
+    n = rays.astype(np.float64)
+    low = n.copy()
     if pixel_error is not None:
         # A pixel's own bound may jump further: few pixels, and each round re-measures them.
-        worst = (variance if measured is None else measured).max(axis=2) * rays
-        wanted = np.maximum(wanted, np.minimum(worst / (AIM * pixel_error ** 2),
-                                               PIXEL_GROWTH * rays.astype(np.float64)))
-    capped = SPLITS * (cap // SPLITS)
-    new = np.minimum(np.maximum(rays, round_up_to_splits(np.minimum(wanted, capped))), capped)
+        low = np.maximum(low, estimate.bound * n / (AIM * pixel_error ** 2))
+    high = np.minimum(PIXEL_GROWTH * n, float(capped))
+    low = np.minimum(low, high)
+    variance = estimate.variance.mean(axis=2)
+    goal = rays.size * AIM * target_mse - float(variance[~sampled].sum())
+    budget = max(MAX_GROWTH * float(n[sampled].sum()), float(low[sampled].sum()))
+    scale = _scale(sigma[sampled], variance[sampled], n[sampled], low[sampled], high[sampled], goal, budget,
+                   float(exponent)) if sampled.any() else 0.0
+    new = np.minimum(np.maximum(rays, round_up_to_splits(np.clip(scale * sigma, low, high))), capped)
     return np.where(sampled, np.maximum(new, rays), rays).astype(np.int64)
 
 
 def refined_samples(variance: np.ndarray, rays: np.ndarray, cap: int) -> np.ndarray:
-    """Fixed mode: new totals (int64) with REFINE_FACTOR x the pilot's rays shared by sigma."""
+    """Fixed mode: new totals (int64) with REFINE_FACTOR x the pilot's rays shared by sigma
+    (``variance``: (H, W, 3) per channel or (H, W) RGB mean)."""
+    variance = variance.mean(axis=2) if variance.ndim == 3 else variance
     sigma, sampled = per_ray_sigma(variance, rays)
     if sigma.sum() == 0.0:
         return rays

@@ -2,8 +2,14 @@
 
 Target mode: pilot (``planner``), then up to ``MAX_ROUNDS`` rounds of
 ``refine.target_samples`` until the estimate (``estimate``) says the target
-is met with margin, ``mse + 2 * mse_error <= M`` (about 97.5 % one-sided
-confidence), or no pixel below the ray cap wants more. Fixed mode: pilot and
+is met with margin, ``mse + 2 * mse_error <= M / (1 + REFERENCE_SHARE)``
+(about 97.5 % one-sided confidence, with room for the error of an 8x
+reference that checks it), and every pixel's pooled estimate is within the
+per-pixel bound, or no pixel below the ray cap wants more. Each round
+re-estimates only the pixels it traced (``estimate.ErrorEstimator``) and
+allocates with the convergence rate the last round showed
+(``refine.convergence_exponent``), so a render takes a few rounds and most
+of its time is rays. Fixed mode: pilot and
 one refinement pass. Either way ``stats["target"]`` reports what was asked,
 what the estimate reached, the rays spent and whether the cap stopped it.
 """
@@ -18,15 +24,19 @@ import numpy as np
 
 from renderers.errors import InvalidInput
 from renderers.raytrace.budget import RayBudget
-from renderers.raytrace.estimate import ErrorEstimate, estimate_error, resolve
+from renderers.raytrace.estimate import ErrorEstimate, ErrorEstimator, resolve
 from renderers.raytrace.kernel import SPLITS, trace_tiles
 from renderers.raytrace.layers import pack_layers
 from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
-from renderers.raytrace.refine import refined_samples, target_samples
+from renderers.raytrace.refine import convergence_exponent, refined_samples, target_samples
 from renderers.scene import Lens, Scene
 
 #: Target mode: refinement rounds after the pilot, at most.
 MAX_ROUNDS = 16
+#: Target mode: a target is met when it holds against an independent reference of 8x the
+#: rays (how ``datagen bench build`` checks every variant), whose own error, 1/8 of ours,
+#: adds to the measured one: the estimate must reach M / (1 + 1/8).
+REFERENCE_SHARE = 1.0 / 8.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,12 +58,17 @@ def _psnr(mse: float) -> float | None:
     return None if mse <= 0.0 else -10.0 * math.log10(mse)
 
 
+def _goal(budget: RayBudget) -> float:
+    """The MSE the estimate must reach for the target (display, peak 1)."""
+    return budget.target_mse / (1.0 + REFERENCE_SHARE)
+
+
 def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
-    if estimate.mse + 2.0 * estimate.mse_error > budget.target_mse:
+    if estimate.mse + 2.0 * estimate.mse_error > _goal(budget):
         return False
     # The per-pixel bound is checked on the pooled variance: a single pixel's 3-degree-of-freedom
     # jackknife is too noisy to bound its own tail.
-    return budget.pixel_error is None or float(estimate.sampled.max(initial=0.0)) <= budget.pixel_error ** 2
+    return budget.pixel_error is None or float(estimate.bound.max(initial=0.0)) <= budget.pixel_error ** 2
 
 
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
@@ -74,9 +89,10 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     sums = np.zeros((height, width, SPLITS, 4), np.float64)
     visited = np.zeros((height, width), np.int64)
     rays = np.zeros((height, width), np.int64)
-    composite = work.composite[..., :3]
+    estimator = ErrorEstimator(work.offset, lens.gamma, work.composite[..., :3], work.visible_blur)
 
-    def trace(total):
+    def trace(total, changed=None):
+        changed = total != rays if changed is None else changed
         clock = time.perf_counter()
         # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
         with numba.parallel_chunksize(1):
@@ -88,23 +104,26 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         rays[...] = total
         seconds["trace"] += time.perf_counter() - clock
         clock = time.perf_counter()
-        estimate = estimate_error(sums, work.offset, rays, lens.gamma, composite, work.visible_blur)
+        estimate = estimator.update(sums, rays, changed)
         seconds["estimate"] += time.perf_counter() - clock
         history.append({"rays": int(rays.sum(dtype=np.int64)), "estimated_db": _psnr(estimate.mse)})
         return estimate
 
     history = []
-    estimate = trace(work.samples)
+    # The pilot sets every pixel, also those it gives no ray (their value is the exact part).
+    estimate = trace(work.samples, np.ones((height, width), np.bool_))
     cap = budget.max_rays_per_pixel
     if budget.targeted:
+        exponent = 1.0
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
-            total = target_samples(estimate.pooled, rays, budget.target_mse, budget.pixel_error, cap,
-                                   estimate.sampled)
+            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent)
             if np.array_equal(total, rays):
                 break  # every pixel that wants more is at the cap
+            before, rays_before = estimate.variance.mean(axis=2), rays.copy()
             estimate = trace(total)
+            exponent = convergence_exponent(before, rays_before, estimate.variance.mean(axis=2), rays)
     else:
         estimate = trace(refined_samples(estimate.pooled, rays, cap))
     plan = replace(plan, refinement={
