@@ -93,3 +93,59 @@ def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
     bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.01))
     assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.01 + 1e-7
     assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]
+
+
+@pytest.mark.parametrize("name, scene, lens", SCENES[:2], ids=[s[0] for s in SCENES[:2]])
+def test_the_stop_lands_near_the_target_not_far_beyond_it(name, scene, lens):
+    # Against an independent render at 64x the target's rays (18 dB more, its own error negligible):
+    # at or above 45 dB, and within 2.5 dB of it (the stop's margin for an 8x reference is 0.5 dB).
+    reference = render(scene, lens, RayBudget(target_db=45.0 + 10 * math.log10(64), seed=78, exact=False))
+    result = render(scene, lens, RayBudget(seed=2))
+    assert 45.0 <= psnr_display(result.linear, reference.linear, lens.gamma) <= 47.5
+    assert result.stats["target"]["rounds"] <= 6
+
+
+def test_rounds_re_estimate_only_traced_pixels_and_agree_with_a_fresh_estimate():
+    from renderers.raytrace.estimate import ErrorEstimator
+    rng = np.random.default_rng(5)
+    height, width = 12, 16
+    sums = rng.random((height, width, 4, 4))
+    sums[:3, :, :, 1] = 0.25  # agreeing splits in one channel: the floor
+    rays = np.full((height, width), 64, np.int64)
+    offset = np.zeros((height, width, 4))
+    composite = rng.random((height, width, 3))
+    blur = np.full((height, width), 3.0)
+    blur[:, :4] = 0.5  # footprint known to hold its window
+    rolling = ErrorEstimator(offset, 2.2, composite, blur)
+    rolling.update(sums, rays, np.ones((height, width), bool))
+    changed = np.zeros((height, width), bool)
+    changed[2:7, 3:9] = True
+    sums[changed] *= 1.7
+    rays[changed] = 256
+    incremental = rolling.update(sums, rays, changed)
+    fresh = ErrorEstimator(offset, 2.2, composite, blur).update(sums, rays, np.ones((height, width), bool))
+    for field in ("variance", "pooled", "bound"):
+        np.testing.assert_array_equal(getattr(incremental, field), getattr(fresh, field))
+    assert incremental.mse == fresh.mse and incremental.floored == fresh.floored > 0
+
+
+def test_allocation_meets_the_predicted_target_within_the_round_budget():
+    from types import SimpleNamespace
+
+    from renderers.raytrace.refine import MAX_GROWTH, convergence_exponent, target_samples
+    rays = np.full((20, 30), 16, np.int64)
+    variance = np.full((20, 30, 3), 1e-4)
+    variance[:, 15:] = 4e-4
+    estimate = SimpleNamespace(variance=variance, pooled=variance.mean(axis=2), bound=variance.max(axis=2))
+    goal = 1e-4  # 2.5x below the current mean: within one round's growth
+    total = target_samples(estimate, rays, goal, None, 1 << 16)
+    assert np.all(total >= rays) and np.all(total % 4 == 0)
+    predicted = np.mean(variance.mean(axis=2) * rays / total)
+    assert 0.8 * goal <= predicted <= goal  # lands at AIM x goal, up to rounding to 4
+    assert abs(total[:, 20:].mean() / total[:, :10].mean() - 2.0) < 0.15  # n proportional to sigma
+    # Far from the goal: the round stops at MAX_GROWTH x the rays (up to rounding to 4), shared by sigma.
+    far = target_samples(estimate, rays, 1e-7, None, 1 << 16)
+    assert far.sum() <= MAX_GROWTH * rays.sum() * 1.05 and far[:, 20:].mean() > far[:, :10].mean()
+    # The rate a round shows: variance falling as n^-1.25 is read back.
+    after = variance.mean(axis=2) * (rays / far) ** 1.25
+    assert convergence_exponent(variance.mean(axis=2), rays, after, far) == pytest.approx(1.25, abs=1e-3)
