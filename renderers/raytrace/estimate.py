@@ -122,8 +122,8 @@ def pooled(per_ray: np.ndarray, rays: np.ndarray) -> np.ndarray:
     Pixels with fewer than SPLITS rays (exact ones) keep ``per_ray`` as it is.
     """
     sampled = (rays >= SPLITS).astype(np.float32)
-    n = np.maximum(rays, 1).astype(np.float64)
-    own = per_ray.astype(np.float32)
+    n = np.maximum(rays, 1).astype(np.float32)
+    own = per_ray.astype(np.float32, copy=False)
     weight = cv2.blur(sampled, (_POOL, _POOL))
     local = cv2.blur(own * sampled, (_POOL, _POOL)) / np.maximum(weight, 1e-12)
     return np.where(sampled > 0, np.maximum(own, local), own) / n
@@ -265,13 +265,46 @@ class ErrorEstimator:
             self._variance[rows, cols] = np.where(agreed, np.maximum(variance, floor), variance)
             self._bounded[rows, cols] = np.where(agreed & self._range.known(rows, cols)[:, None],
                                                  self._variance[rows, cols], self._jackknife[rows, cols])
-        variance, agreed = self._variance, self._agreed
-        mse = float(variance.mean())
+        mean_per_ray, max_per_ray, totals = _summaries(self._variance, self._jackknife, self._bounded, self._agreed,
+                                                       rays)
+        size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
-        measured = np.where(agreed, 0.0, variance)
-        mse_error = math.sqrt(2.0 / (SPLITS - 1) * float(np.square(measured).sum())) / variance.size
-        n = np.maximum(rays, 1).astype(np.float64)
-        return ErrorEstimate(variance=variance, pooled=pooled(variance.mean(axis=2) * n, rays),
-                             bound=pooled(self._bounded.max(axis=2) * n, rays), mse=mse, mse_error=mse_error,
-                             jackknife_mse=float(self._jackknife.mean()), floored=int(agreed.any(axis=2).sum()))
+        mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
+        return ErrorEstimate(variance=self._variance, pooled=pooled(mean_per_ray, rays),
+                             bound=pooled(max_per_ray, rays), mse=totals[0] / size, mse_error=mse_error,
+                             jackknife_mse=totals[2] / size, floored=int(totals[3]))
 
+
+@numba.njit(cache=True, parallel=True)
+def _summaries(variance, jackknife, bounded, agreed, rays):
+    """One pass over the image: per-ray RGB-mean variance and per-ray largest-channel bounded variance
+    (H, W) float32, and (sum of variance, sum of squared unfloored variance, sum of jackknife,
+    floored pixels); row partials are added in order, so the sums do not depend on threads."""
+    height, width = rays.shape
+    mean_per_ray = np.empty((height, width), np.float32)
+    max_per_ray = np.empty((height, width), np.float32)
+    partial = np.zeros((height, 4))
+    for row in numba.prange(height):
+        for col in range(width):
+            n = max(rays[row, col], 1)
+            total = 0.0
+            largest = 0.0
+            floored = False
+            for channel in range(3):
+                v = variance[row, col, channel]
+                total += v
+                largest = max(largest, bounded[row, col, channel])
+                partial[row, 2] += jackknife[row, col, channel]
+                if agreed[row, col, channel]:
+                    floored = True
+                else:
+                    partial[row, 1] += v * v
+            partial[row, 0] += total
+            partial[row, 3] += floored
+            mean_per_ray[row, col] = total / 3.0 * n
+            max_per_ray[row, col] = largest * n
+    totals = np.zeros(4)
+    for row in range(height):
+        for k in range(4):
+            totals[k] += partial[row, k]
+    return mean_per_ray, max_per_ray, totals

@@ -6,23 +6,25 @@ variance ``p_i >= v_i`` (at least its neighbourhood's per-ray variance,
 ``estimate.pooled``), so its per-ray display standard deviation is
 ``sigma_i = sqrt(n_i p_i)``.
 
-Target mode. With n_i' rays the pixel's variance becomes ``v_i n_i / n_i'``
-(the 1/n law), so the image MSE after the round is predicted as
-``(1/N) sum_i v_i n_i / n_i'``. The allocation is the Lagrange optimum for
-the per-ray deviations, ``n_i' = c sigma_i``, clipped to what a pixel may
-get this round,
+Target mode. With n_i' rays the pixel's variance becomes
+``v_i (n_i / n_i')^a``, a = 1 the 1/n law, larger where scrambled Sobol
+converges faster (``convergence_exponent`` reads a from the last round, in
+[1, MAX_EXPONENT]), so the image MSE after the round is predicted as
+``(1/N) sum_i v_i (n_i / n_i')^a``. The allocation is the Lagrange optimum
+for the per-ray deviations, ``n_i' = c sigma_i``, clipped,
 
-    n_i' = clip(c sigma_i, lo_i, hi_i),   lo_i = n_i (counts only grow),   hi_i = GROWTH n_i (and the cap),
+    n_i' = clip(c sigma_i, lo_i, cap),   lo_i = n_i (counts only grow),
 
 with the smallest c whose prediction reaches ``AIM x M`` (M the target MSE;
-bisection, ``_scale``). The shape follows the pooled deviation (a pixel
-whose rays all missed a highlight its neighbours met is not starved); the
-scale follows the calibrated estimate, so the round lands at the target
-instead of at the pooled estimate's 1.4-1.6x pessimism. Scrambled Sobol
-converges faster than 1/n, so the prediction errs on the safe side and a
-round re-measures. A per-pixel bound b on the RMS error (max over RGB,
-checked on ``estimate.bound``) raises ``lo_i`` to ``n_i bound_i / (AIM b^2)``
-(at most ``PIXEL_GROWTH`` n_i), only where it binds.
+bisection, ``_scale``); a round then takes its share of that,
+at most ``PIXEL_GROWTH`` n_i per pixel and ``MAX_GROWTH`` x the rays in all
+(a smaller c if that binds), and re-measures. The shape follows the pooled
+deviation (a pixel whose rays all missed a highlight its neighbours met is
+not starved); the scale follows the calibrated estimate, so the round lands
+at the target instead of at the pooled estimate's 1.4-1.6x pessimism. A
+per-pixel bound b on the RMS error (max over RGB, checked on
+``estimate.bound``) raises ``lo_i`` to ``n_i bound_i / (AIM b^2)``, only
+where it binds.
 
 Fixed mode (``RayBudget(quality=q)``): one pass adds ``REFINE_FACTOR x pilot``
 rays, shared in proportion to sigma_i (the allocation that minimises the
@@ -84,7 +86,8 @@ def _rays(scale, sigma, low, high):
 @numba.njit(cache=True)
 def _scale(sigma, variance, rays, low, high, goal, budget, exponent):
     """The smallest c with _predicted(c) <= goal, or the largest c whose rays stay within ``budget``
-    if that is smaller (bisection in log c); 0 if lo already meets the goal."""
+    if that is smaller (bisection in log c); 0 if lo already meets the goal (goal = -inf: the
+    largest c within the budget)."""
     if _predicted(0.0, sigma, variance, rays, low, high, exponent) <= goal:
         return 0.0
     smallest, largest = math.inf, 0.0
@@ -151,9 +154,16 @@ def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: f
     low = np.minimum(low, high)
     variance = estimate.variance.mean(axis=2)
     goal = rays.size * AIM * target_mse - float(variance[~sampled].sum())
+    if not sampled.any():
+        return rays
+    args = sigma[sampled], variance[sampled], n[sampled], low[sampled]
+    # The allocation that reaches the goal with no limit but the cap, then this round's share of it:
+    # at most PIXEL_GROWTH x per pixel and MAX_GROWTH x in all (a pixel that needs more than a
+    # round may give does not inflate the others).
+    ideal = _scale(*args, np.full(int(sampled.sum()), float(capped)), goal, math.inf, float(exponent))
     budget = max(MAX_GROWTH * float(n[sampled].sum()), float(low[sampled].sum()))
-    scale = _scale(sigma[sampled], variance[sampled], n[sampled], low[sampled], high[sampled], goal, budget,
-                   float(exponent)) if sampled.any() else 0.0
+    affordable = _scale(*args, high[sampled], -math.inf, budget, float(exponent))
+    scale = min(ideal, affordable)
     new = np.minimum(np.maximum(rays, round_up_to_splits(np.clip(scale * sigma, low, high))), capped)
     return np.where(sampled, np.maximum(new, rays), rays).astype(np.int64)
 
