@@ -70,8 +70,9 @@ def _predicted(scale, sigma, variance, rays, low, high, exponent):
     """sum_i v_i (n_i / clip(scale sigma_i, lo_i, hi_i)) ** exponent over the sampled pixels."""
     total = 0.0
     for i in range(sigma.size):
-        wanted = min(max(scale * sigma[i], low[i]), high[i])
-        total += variance[i] * (rays[i] / wanted) ** exponent
+        if variance[i] > 0.0:
+            ratio = rays[i] / min(max(scale * sigma[i], low[i]), high[i])
+            total += variance[i] * (ratio if exponent == 1.0 else ratio ** exponent)
     return total
 
 
@@ -98,15 +99,16 @@ def _scale(sigma, variance, rays, low, high, goal, budget, exponent):
     if largest == 0.0:
         return 0.0
     lo, hi = math.log(smallest), math.log(largest)
-    for _ in range(64):
+    # 1e-4 relative precision in c is far below the rounding of counts to SPLITS.
+    for _ in range(int(math.ceil(math.log2(max(hi - lo, 1e-4) / 1e-4)))):
         middle = 0.5 * (lo + hi)
         scale = math.exp(middle)
-        if _predicted(scale, sigma, variance, rays, low, high, exponent) <= goal \
-                or _rays(scale, sigma, low, high) > budget:
+        if (goal > -math.inf and _predicted(scale, sigma, variance, rays, low, high, exponent) <= goal) \
+                or (budget < math.inf and _rays(scale, sigma, low, high) > budget):
             hi = middle
         else:
             lo = middle
-    return math.exp(hi) if _rays(math.exp(hi), sigma, low, high) <= budget else math.exp(lo)
+    return math.exp(hi) if budget == math.inf or _rays(math.exp(hi), sigma, low, high) <= budget else math.exp(lo)
 
 
 @numba.njit(cache=True)
@@ -116,7 +118,7 @@ def _fit_exponent(before, rays_before, after, rays_after):
     for i in range(before.size):
         measured += after[i]
     lo, hi = 1.0, MAX_EXPONENT
-    for _ in range(40):
+    for _ in range(16):  # 1e-5 in the exponent
         middle = 0.5 * (lo + hi)
         predicted = 0.0
         for i in range(before.size):
