@@ -35,10 +35,11 @@ def test_jackknife_variance_matches_the_spread_of_independent_renders(name, scen
 
     def ratio(key):
         return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
-    # Measured by datagen bench raytrace at 0.89-0.98 (the render stops when its estimate is
-    # low, which biases it low by about a tenth); the floor only adds (gamma 5: 1.15-1.24).
-    assert 0.85 <= ratio("jackknife_db") <= 1.15
-    assert ratio("jackknife_db") <= ratio("estimated_db") <= 1.3
+    # The plain jackknife errs low (the render stops when its estimate is low; 0.85-1.0 here, 0.76-0.93
+    # on default-recipe variants); the estimate it stops on is the jackknife x estimate.CALIBRATION
+    # (1.15) with the floor (0.97-1.18 on these scenes, datagen bench raytrace).
+    assert 0.8 <= ratio("jackknife_db") <= 1.15
+    assert max(0.9, ratio("jackknife_db")) <= ratio("estimated_db") <= 1.3
     # The pooled estimate that allocates the rays errs high, never low.
     assert ratio("pooled_db") >= ratio("estimated_db")
 

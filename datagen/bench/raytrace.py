@@ -17,8 +17,9 @@ highest target (a target 9.0 dB higher).
 * Calibration: on a colour, an HDR (highlights 5-50, the sampler's range) and
   a gamma-5 scene, two renders with different seeds; the estimated variance
   (the sum of both estimates) over the measured one, mean (D(A) - D(B))^2.
-  Reported for the plain jackknife, with the never-zero floor (what the
-  renderer stops on) and pooled (what it allocates rays with).
+  Reported for the plain jackknife, the estimate (its measured correction
+  and never-zero floor: what the renderer stops on) and pooled (what it
+  allocates rays with).
 * Near-focus plane: 96 px of four saturated colours at random per texel,
   tilted through the focal plane (|S| <= 1.4 px), K = 30, at the default
   target, against the plain tracer at quality 1024 (8192x the default
@@ -134,7 +135,8 @@ class RaytraceResult:
             if fixed and target:
                 ratios.append(f"{aperture}: target 45 dB uses {fixed[2] / target[2]:.2f}x fewer rays than "
                               f"fixed quality {FIXED_QUALITY:g} ({target[6]:.1f} against {fixed[6]:.1f} dB measured)")
-        calibration = markdown_table(["scene", "budget", "jackknife / measured", "with floor / measured",
+        from renderers.raytrace.estimate import CALIBRATION
+        calibration = markdown_table(["scene", "budget", "jackknife / measured", "estimate / measured",
                                       "pooled / measured", "estimated dB", "measured dB (A vs B, each)"],
                                      self.calibration)
         near = self.near_focus
@@ -150,9 +152,10 @@ class RaytraceResult:
             "### Calibration of the error estimate", "",
             "Two renders A and B with different seeds; estimated variance (estimate of A + estimate of B) "
             "over the measured mean (D(A) - D(B))^2, D the clipped display transform at the scene's gamma. "
-            "The renderer stops on the jackknife estimate with its never-zero floor (where every ray of a "
-            "pixel agreed in a channel) and allocates rays on the pooled one (each pixel at least its 5x5 "
-            "neighbourhood's per-ray variance); the floor and the pooling are meant to err high.", "",
+            "The renderer stops on the estimate: the jackknife times its measured correction "
+            f"(x{CALIBRATION:g}) with its never-zero floor (where every ray of a pixel agreed in a channel), "
+            "and allocates rays on the pooled one (each pixel at least its 5x5 neighbourhood's per-ray "
+            "variance), which is meant to err high; the goal for the estimate is [0.9, 1.1].", "",
             calibration, "",
             "### Near-focus textured plane", "",
             f"96 px, four saturated colours at random per texel, tilted through focus (|S| <= 1.4 px), K = 30, "

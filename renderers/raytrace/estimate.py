@@ -43,11 +43,17 @@ and w the posterior mean 1 / (2 (n + 1)), so
 
 with ``range`` the spread of the all-in-focus linear values within the
 footprint (the pixel square dilated by the visible layers' blur: the texels
-within ceil(r) px). At a black pixel it falls as n^-(1/2 + 2/gamma): near
-black at high gamma a highlight that n rays missed is still likely and
-visible (a weight of 1e-6 of a highlight of 10 is 0.09 in display at gamma
-4.7), and an even prior on w (Laplace) would make it fall as 1/n^(1 + 2/gamma),
-which ``datagen bench build`` measured 5x optimistic on such variants.
+within ceil(r) px). Where the blur is at most 1 px that window (the pixel and
+its 8 neighbours) lies inside the footprint, which therefore does hold those
+values: there the odds are 1 and the per-pixel bound covers the floor too
+(the near-focus texture of ``datagen bench raytrace``). At a black pixel the
+floor falls as n^-(1/2 + 2/gamma) (n^-0.9 at gamma 5): near black at high
+gamma a highlight that n rays missed is still likely and visible (a weight
+of 1e-6 of a highlight of 10 is 0.09 in display at gamma 4.7). An even prior
+on w (Laplace) with these odds falls as n^-(1 + 2/gamma) and was measured 5x
+optimistic on such pixels of a gamma-4.7 default-recipe variant against a
+reference at 10x the rays; the bound without odds falls as n^-(2/gamma) and
+sent them to the ray cap.
 Exact pixels (one in-focus ray, or ``exact``'s closed form) have zero error.
 
 Rounds (``render``) re-estimate only the pixels whose rays changed
@@ -275,16 +281,16 @@ class ErrorEstimator:
                              jackknife_mse=totals[2] / size, floored=int(totals[3]))
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _summaries(variance, jackknife, bounded, agreed, rays):
     """One pass over the image: per-ray RGB-mean variance and per-ray largest-channel bounded variance
     (H, W) float32, and (sum of variance, sum of squared unfloored variance, sum of jackknife,
-    floored pixels); row partials are added in order, so the sums do not depend on threads."""
+    floored pixels); one thread (a few ms), row partials added in order."""
     height, width = rays.shape
     mean_per_ray = np.empty((height, width), np.float32)
     max_per_ray = np.empty((height, width), np.float32)
     partial = np.zeros((height, 4))
-    for row in numba.prange(height):
+    for row in range(height):
         for col in range(width):
             n = max(rays[row, col], 1)
             total = 0.0

@@ -53,9 +53,14 @@ AIM = 0.9
 MAX_GROWTH = 4
 #: Target mode: at most this factor more rays per pixel per round.
 PIXEL_GROWTH = 16
-#: The fastest convergence the allocation assumes (v ~ n^-a; scrambled Sobol reaches
-#: n^-(1 + 2/d) = n^-1.5 on the 4D integrals' discontinuities at best).
-MAX_EXPONENT = 1.5
+#: The fastest convergence the allocation assumes (v ~ n^-a). Scrambled Sobol reaches
+#: n^-(1 + 2/d) = n^-1.5 on the 4D integrals' discontinuities asymptotically, but a pilot's
+#: 4 rays per split overstate the variance more than that: the estimate fell 16x for 3x the
+#: rays after the pilot of the bench raytrace scene.
+MAX_EXPONENT = 3.0
+#: The rate the first round after the pilot assumes (none measured yet): an undershoot
+#: costs a round, an overshoot rays.
+PILOT_EXPONENT = 2.0
 
 
 def per_ray_sigma(variance: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from renderers.raytrace.estimate import ErrorEstimate, ErrorEstimator, resolve
 from renderers.raytrace.kernel import SPLITS, trace_tiles
 from renderers.raytrace.layers import pack_layers
 from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
-from renderers.raytrace.refine import convergence_exponent, refined_samples, target_samples
+from renderers.raytrace.refine import PILOT_EXPONENT, convergence_exponent, refined_samples, target_samples
 from renderers.scene import Lens, Scene
 
 #: Target mode: refinement rounds after the pilot, at most.
@@ -114,7 +114,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     estimate = trace(work.samples, np.ones((height, width), np.bool_))
     cap = budget.max_rays_per_pixel
     if budget.targeted:
-        exponent = 1.0
+        exponent = PILOT_EXPONENT
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
