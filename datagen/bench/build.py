@@ -198,7 +198,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
     recipe_line = (f"{recipe.variants} variants per scene, "
                    + (f"target {render.target_db:g} dB per variant (pilot quality {render.quality:g})"
                       if target else f"fixed quality {render.quality:g}")
-                   + f", K {recipe.lens.K.dist} {recipe.lens.K.bounds()}, {recipe.scene.n_foregrounds} foregrounds.")
+                   + f", {_blur_draw(recipe.lens)}, {recipe.scene.n_foregrounds} foregrounds.")
     return BuildResult(command=command, recipe_line=recipe_line, scenes=args.scenes, workers=args.workers,
                        wall_seconds=summary.wall_seconds, load=(load_before, load_after),
                        cores=os.cpu_count() or 1, stages=[(s, wall[s], cpu[s]) for s in STAGES],
@@ -247,3 +247,9 @@ def _check_against_references(job, args, checks, target, progress):
                      f"{measured:.1f} dB" + (f"; quality {args.compare_quality:g}: {fixed_rays:.0f} rays/px, "
                                              f"{fixed_db:.1f} dB" if fixed_rays else ""))
     return checked
+
+
+def _blur_draw(lens) -> str:
+    """What the recipe's K draw means: K itself, or the frame's largest blur |S| (px)."""
+    what = "K" if lens.blur_parameter == "K" else "largest blur max|S| (px)"
+    return f"{what} {lens.K.dist} {lens.K.bounds()}, K <= {lens.K_max:g}"
