@@ -27,22 +27,29 @@ Output is linear HDR (premultiplied over black, may exceed 1) with its
 coverage alpha; the display image is ``renderers.color.to_display(linear,
 gamma)`` = ``linear ** (1 / gamma)``, which this package never applies.
 
-Estimation: per pixel, a deterministic 4D low-discrepancy pattern
-(``sampling``: Owen-scrambled Sobol) split into two independent halves. A
-pilot pass gives each pixel a ray count that follows the largest circle of
-confusion that can reach it (``budget``, ``planner``: one ray where only
-in-focus content does); a second pass adds rays where the pilot's halves
-disagree most on the display image (``refine``). ``error_estimate =
-|half_A - half_B| / 2`` (linear, mean over RGB).
+Estimation (details in docs/raytrace.md): per pixel, a deterministic 4D
+low-discrepancy pattern (``sampling``: Owen-scrambled Sobol) dealt to
+``kernel.SPLITS`` = 4 independent splits. Where a ray's footprint meets one
+opaque layer the film offset is integrated out exactly (a bilinear lookup);
+a pixel whose rays can only see one fronto-parallel layer is computed
+exactly, with no ray, and one tilted layer near focus serves as a control
+variate (``exact``). The budget (``budget``) is a display-PSNR target by
+default: a pilot whose ray counts follow the blur of the layers visible at
+the pixel (``planner``), then rounds that put rays where the 4-split
+jackknife variance of the display image says they help (``refine``,
+``estimate``) until the calibrated estimate meets the target and the
+per-pixel bound, or the ray cap stops it (reported). ``error_estimate`` is
+each pixel's estimated RMS display error.
 
 Modules: ``layers`` (packing, ray-layer hit, texel lookup), ``sampling``,
-``budget``, ``planner``, ``kernel`` (numba integrator), ``refine``,
-``render`` (orchestration; no file I/O).
+``budget``, ``planner``, ``exact`` (closed forms, control variates),
+``kernel`` (numba integrator), ``estimate``, ``refine``, ``render``
+(orchestration; no file I/O).
 
 Public API::
 
     from renderers.raytrace import RayBudget, render
-    result = render(scene, lens, RayBudget(quality=1.0, seed=0))
+    result = render(scene, lens, RayBudget(target_db=45.0, seed=0))
     result.linear, result.alpha, result.error_estimate, result.plan.to_dict(), result.stats
 """
 from renderers.raytrace.budget import DEFAULT_QUALITY, DEFAULT_TARGET_DB, MAX_QUALITY, MAX_TARGET_DB, RayBudget
