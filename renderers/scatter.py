@@ -238,14 +238,18 @@ def _range_max(best, floor_log2, lo, hi, value):
 
 
 @numba.njit(cache=True, inline="always")
-def _circle_covered_half_width(r, dy):
-    """Largest dx >= 0 with ``sqrt(dx^2 + dy^2) < r`` (the circle's hard aperture on row dy), -1 if none.
+def _circle_covered_half_width(r, dy, limit):
+    """Largest dx in [0, limit] with ``sqrt(dx^2 + dy^2) < r`` (the circle's hard aperture on row dy),
+    -1 if none.
 
-    Exactly the band's test: the float sqrt of the integer ``dx^2 + dy^2``.
+    Exactly the band's test: the float sqrt of the integer ``dx^2 + dy^2``. ``limit``
+    (the row's width) bounds the answer, so a huge radius (1e30) never overflows the integer.
     """
     if not math.sqrt(dy * dy) < r:
         return -1
-    covered = int(math.sqrt(max(r * r - dy * dy, 0.0)))
+    covered = int(min(math.sqrt(max(r * r - dy * dy, 0.0)), float(limit)))
+    if covered >= limit and math.sqrt(limit * limit + dy * dy) < r:
+        return limit
     while math.sqrt(covered * covered + dy * dy) >= r:
         covered -= 1
     while math.sqrt((covered + 1) * (covered + 1) + dy * dy) < r:
@@ -378,7 +382,7 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, rotation, s
                         _range_max(best, floor_log2, core_lo, core_hi, source_defocus)
                 if blades == 0:
                     # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
-                    covered = _circle_covered_half_width(r, dy)
+                    covered = _circle_covered_half_width(r, dy, width)
                     if covered >= 0:
                         covered_lo = max(source_x - covered, 0)
                         covered_hi = min(source_x + covered, width - 1)
