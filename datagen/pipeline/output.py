@@ -129,7 +129,7 @@ class IndexWriter:
         if len(records) == stop - first:
             self._written[number] = write_shard(self.out, shard_table(first, stop, self._pending.pop(number)))
             if time.monotonic() - self._root_written_at > ROOT_INTERVAL_S:
-                self._write_root([]) if self.shard is None else self._write_job([])
+                self._write_index([])
 
     def add_recorded(self, number: int, info: ShardInfo) -> None:
         """Shard ``number`` is complete on disk as ``info`` says (checked by ``recorded_shards``): keep it."""
@@ -146,9 +146,13 @@ class IndexWriter:
                                                                       records))
         self._pending.clear()
         failures = sorted(failures, key=lambda failure: failure["index"])
-        path = self._write_root(failures) if self.shard is None else self._write_job(failures)
+        path = self._write_index(failures)
         self._remove_stale()
         return path
+
+    def _write_index(self, failures: list[dict]) -> Path:
+        """The root (an unsharded build) or this job's record (``--shard i/n``)."""
+        return self._write_root(failures) if self.shard is None else self._write_job(failures)
 
     def _shards(self) -> list[ShardInfo]:
         return [self._written[number] for number in sorted(self._written)]
