@@ -17,7 +17,9 @@ forms or control variates, ``RayBudget(exact=False)``) with another seed at
 10 log10(8) = 9.0 dB higher. ``--compare-quality Q`` (default 0.25, the
 former fixed default; 0 = skip) also renders every variant at that fixed
 quality and reports its rays and PSNR against the same reference. The report
-is the ``build`` section of benchmarks.md.
+is the ``build`` section of benchmarks.md for the default recipe, ``build-NAME``
+for another (``--recipe polygon``: the same check over circle and polygon
+apertures).
 """
 from __future__ import annotations
 
@@ -67,6 +69,7 @@ class VariantCheck:
 @dataclass(frozen=True)
 class BuildResult:
     command: str
+    recipe_name: str
     recipe_line: str
     scenes: int
     workers: int
@@ -81,6 +84,11 @@ class BuildResult:
     check_cpu_seconds: float = 0.0
 
     @property
+    def section(self) -> str:
+        """benchmarks.md section: ``build`` for the default recipe, ``build-NAME`` for another."""
+        return SECTION if self.recipe_name == "default" else f"{SECTION}-{self.recipe_name}"
+
+    @property
     def cpu_per_scene(self) -> float:
         return sum(cpu for _, _, cpu in self.stages)
 
@@ -93,7 +101,7 @@ class BuildResult:
         cores = min(self.cores, self.workers)
         verdict = "meets" if total_cpu <= GOAL_CPU_SECONDS_PER_SCENE else "misses"
         lines = [
-            "## build", "",
+            f"## {self.section}", "",
             f"`{self.command}`: {self.recipe_line}",
             " Wall time includes starting the worker processes (numba loads its cache there).", "",
             markdown_table(["stage", "wall s per scene (one worker)", "CPU s per scene", "CPU share %"], rows), "",
@@ -122,6 +130,13 @@ class BuildResult:
                 f"the target's rays): **{len(met)} of {len(measured)} variants ({len(met) / len(measured):.0%}) "
                 f"at >= {self.target_db:g} dB**, min {min(c.measured_db for c in measured):.1f} dB. "
                 f"The check took {self.check_cpu_seconds:.0f} CPU s.")
+            polygons = [c for c in measured if c.blades]
+            if polygons:
+                circles = [c for c in measured if not c.blades]
+                lines.append("- By aperture: " + "; ".join(
+                    f"{name} {sum(c.measured_db >= self.target_db for c in group)} of {len(group)} "
+                    f"(min {min(c.measured_db for c in group):.1f} dB)"
+                    for name, group in (("circle", circles), ("polygon", polygons)) if group) + ".")
         fixed = [c for c in measured if c.fixed_rays_per_pixel is not None]
         if fixed:
             ours = sum(c.rays_per_pixel for c in fixed)
@@ -199,7 +214,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
                    + (f"target {render.target_db:g} dB per variant (pilot quality {render.quality:g})"
                       if target else f"fixed quality {render.quality:g}")
                    + f", {_blur_draw(recipe.lens)}, {recipe.scene.n_foregrounds} foregrounds.")
-    return BuildResult(command=command, recipe_line=recipe_line, scenes=args.scenes, workers=args.workers,
+    return BuildResult(command=command, recipe_name=Path(args.recipe).stem, recipe_line=recipe_line, scenes=args.scenes, workers=args.workers,
                        wall_seconds=summary.wall_seconds, load=(load_before, load_after),
                        cores=os.cpu_count() or 1, stages=[(s, wall[s], cpu[s]) for s in STAGES],
                        variants=checks, target_db=target, reference_factor=args.reference_factor,

@@ -2,7 +2,8 @@
 
 A bench module declares ``HELP``, ``SECTION``, ``add_arguments(parser)`` and
 ``measure(args, progress) -> result``, where ``result.markdown()`` renders
-the report. This command only parses, prints and writes: by default the
+the report (a result with a ``section`` attribute names its own section, e.g. one
+per recipe). This command only parses, prints and writes: by default the
 section goes into ``./benchmarks.md`` (the current directory); ``--docs
 docs/`` regenerates the project's ``docs/benchmarks.md``; ``--no-write``
 prints only. Nothing is ever written next to the installed package.
@@ -47,8 +48,9 @@ class BenchCommand:
         text = result.markdown()
         print(text)
         if not args.no_write:
-            path = write_section(self.module.SECTION, text, report_path(args, self.module))
-            print(f"wrote section '{self.module.SECTION}' of {path}")
+            section = getattr(result, "section", self.module.SECTION)
+            path = write_section(section, text, report_path(args, self.module))
+            print(f"wrote section '{section}' of {path}")
             # A bench may also return figures to write beside its report (``result.files()``).
             for name, data in (result.files() if hasattr(result, "files") else {}).items():
                 write_bytes_atomic(path.parent / name, data)
