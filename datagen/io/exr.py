@@ -3,7 +3,11 @@
 A key ``"bokeh"`` with an (H, W, 3) array becomes channels ``bokeh.R/G/B``
 (``(H, W, 4)``: ``.R/G/B/A``; ``(H, W)``: the bare name). The pixel type follows
 the dtype: float16 -> HALF, float32 -> FLOAT, uint32 -> UINT. Compression is
-ZIP (lossless). Custom header attributes (strings, numbers) round-trip.
+ZIP (lossless deflate, blocks of 16 scanlines) at deflate level ``ZIP_LEVEL`` = 1
+rather than OpenEXR's default 4: on the variant stacks of a 512 px build it
+spends about 35 % less CPU for files about 2 % larger, and any ZIP reader
+decodes it (the level is the encoder's effort; the stream format is the same).
+Custom header attributes (strings, numbers) round-trip.
 
 OpenEXR's Python API reads every channel of a file, so group what one
 consumer loads together into one file.
@@ -21,6 +25,8 @@ the exception's one line instead.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import io
 import os
 import sys
@@ -31,6 +37,9 @@ import numpy as np
 import OpenEXR
 
 from datagen.io.atomic import write_bytes_atomic
+
+#: Deflate level of the ZIP compression (1 = fastest, 9 = smallest; OpenEXR's default is 4).
+ZIP_LEVEL = 1
 
 _ALLOWED = (np.float16, np.float32, np.uint32)
 _RESERVED = {"channels", "compression", "dataWindow", "displayWindow", "lineOrder",
@@ -57,9 +66,30 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray],
         if key in _RESERVED:
             raise ValueError(f"attribute {key!r} is reserved by OpenEXR")
         header[key] = value
+    _set_zip_level()
     encoded = io.BytesIO()
     OpenEXR.File(header, prepared).write(encoded)
     write_bytes_atomic(path, encoded.getvalue())
+
+
+@functools.cache
+def _set_zip_level() -> None:
+    """Make ``ZIP_LEVEL`` OpenEXR's deflate level for the files this process writes.
+
+    The Python binding has no argument for it; the level is a process-wide
+    default of OpenEXR's core library (its public C API
+    ``exr_set_default_zip_compression_level``, linked into the binding), which
+    every header created afterwards takes. Read back, so a binding that
+    ignores it fails here rather than writing at another level unnoticed.
+    """
+    core = ctypes.CDLL(OpenEXR.__file__)
+    core.exr_set_default_zip_compression_level.restype = None
+    core.exr_get_default_zip_compression_level.restype = None
+    core.exr_set_default_zip_compression_level(ctypes.c_int(ZIP_LEVEL))
+    level = ctypes.c_int(-2)
+    core.exr_get_default_zip_compression_level(ctypes.byref(level))
+    if level.value != ZIP_LEVEL:
+        raise RuntimeError(f"OpenEXR kept ZIP level {level.value}, not {ZIP_LEVEL}")
 
 
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
