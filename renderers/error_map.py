@@ -128,15 +128,18 @@ def _dilate_sources(sources, delta1, error):
     """``E*_j = max(E*_j, e_ij)`` over every source i and pixel j with l_ij <= r_max (Eq. 26).
 
     ``e_ij = (1 - (l_ij / r_max)^delta1) * side`` depends on the offset only
-    through |dx| and |dy|, so one quadrant of the disc profile
-    ``1 - (l / r_max)^delta1`` serves the whole disc and every source of the
-    same r_max (sources come sorted by r_max); each value is the same float
-    expression as a direct evaluation. Serial: a max-scatter in one thread is
-    race-free and deterministic.
+    through ``l = hypot(|dx|, |dy|)``, so one disc profile
+    ``1 - (l / r_max)^delta1`` serves every source of the same r_max (sources
+    come sorted by r_max), and its power is evaluated on one octant
+    (``|dx| >= |dy|``; hypot is symmetric in its arguments) and mirrored. The
+    profile is stored as whole rows ``dx = -reach..reach``, so each row of a
+    disc is one contiguous max with a slice of it. Every value is the same
+    float expression as a direct evaluation, so the map is bit for bit the
+    same. Serial: a max-scatter in one thread is race-free and deterministic.
     """
     height, width = error.shape
     reach = int(math.floor(min(sources[:, 2].max(), height + width))) if sources.shape[0] else 0
-    profile = np.empty((reach + 1, reach + 1))
+    profile = np.empty((reach + 1, 2 * reach + 1))  # row |dy|, column dx + reach
     span = np.empty(reach + 1, np.int64)   # largest |dx| inside the disc on the row |dy| away
     profile_radius = -1.0
     for source in range(sources.shape[0]):
@@ -147,17 +150,34 @@ def _dilate_sources(sources, delta1, error):
         half = int(math.floor(min(r_max, height + width)))
         if r_max != profile_radius:
             profile_radius = r_max
-            for dy in range(half + 1):
-                span[dy] = -1
-                for dx in range(half + 1):
-                    distance = math.hypot(dx, dy)
-                    if distance > r_max:
-                        break
-                    profile[dy, dx] = 1.0 - (distance / r_max) ** delta1
-                    span[dy] = dx
+            _disc_profile(r_max, half, delta1, reach, profile, span)
         for target_y in range(max(y - half, 0), min(y + half + 1, height)):
             dy = abs(target_y - y)
-            for target_x in range(max(x - span[dy], 0), min(x + span[dy] + 1, width)):
-                value = profile[dy, abs(target_x - x)] * side_weight
-                if value > error[target_y, target_x]:
-                    error[target_y, target_x] = value
+            first = max(x - span[dy], 0)
+            last = min(x + span[dy] + 1, width)
+            row = profile[dy, first - x + reach:last - x + reach]
+            out = error[target_y, first:last]
+            for k in range(last - first):
+                value = row[k] * side_weight
+                current = out[k]
+                out[k] = value if value > current else current
+
+
+@numba.njit(cache=True)
+def _disc_profile(r_max, half, delta1, reach, profile, span):
+    """Fill ``profile[|dy|, dx + reach] = 1 - (hypot(dx, dy) / r_max)^delta1`` inside the disc
+    ``hypot <= r_max`` and ``span[|dy|]`` (the disc's half-width on that row), for |dy| <= ``half``."""
+    for dy in range(half + 1):
+        span[dy] = -1
+    for dy in range(half + 1):
+        for dx in range(dy, half + 1):
+            distance = math.hypot(dx, dy)
+            if distance > r_max:
+                break
+            value = 1.0 - (distance / r_max) ** delta1
+            profile[dy, reach + dx] = value
+            profile[dy, reach - dx] = value
+            profile[dx, reach + dy] = value
+            profile[dx, reach - dy] = value
+            span[dy] = max(span[dy], dx)
+            span[dx] = max(span[dx], dy)
