@@ -20,11 +20,17 @@ Outputs, all (height, width):
 * ``layer_id``: index of that layer in ``scene.layers`` (int32), -1 where
   nothing covers the pixel.
 * ``coverage``: that layer's front-to-back weight in [0, 1] (float32).
+
+Each layer is composited by one compiled pass over its intersection with the
+frame (``_over_layer``), with the same float64 expressions, in the same
+order, as the array form ``color += T c; T *= 1 - a``, so the result does not
+depend on how it is evaluated.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from renderers.scene import Scene
@@ -53,18 +59,35 @@ def composite_all_in_focus(scene: Scene) -> Composite:
         fx0, fy0, fx1, fy1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
         if fx0 >= fx1 or fy0 >= fy1:
             continue
-        texels = layer.rgba[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0].astype(np.float64)
-        frame = (slice(fy0, fy1), slice(fx0, fx1))
-        weight = transmittance[frame] * texels[..., 3]
-        color[frame] += transmittance[frame][..., None] * texels[..., :3]
-        transmittance[frame] *= 1.0 - texels[..., 3]
-        wins = weight > coverage[frame]
-        if np.any(wins):
-            ys, xs = np.mgrid[fy0:fy1, fx0:fx1]
-            layer_disparity = layer.disparity_at(xs + 0.5, ys + 0.5).astype(np.float32)
-            disparity[frame] = np.where(wins, layer_disparity, disparity[frame])
-            layer_id[frame] = np.where(wins, index, layer_id[frame])
-            coverage[frame] = np.where(wins, weight, coverage[frame])
+        a, b, c = layer.disparity_plane
+        _over_layer(layer.rgba[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0], fx0, fy0, index, a, b, c,
+                    color, transmittance, disparity, layer_id, coverage)
     alpha = np.clip(1.0 - transmittance, 0.0, 1.0).astype(np.float32)
     return Composite(linear=color.astype(np.float32), alpha=alpha, disparity=disparity,
                      layer_id=layer_id, coverage=coverage)
+
+
+@numba.njit(cache=True)
+def _over_layer(texels, fx0, fy0, index, a, b, c, color, transmittance, disparity, layer_id, coverage):
+    """Composite one layer's texels (float32 RGBA, frame pixels from (fx0, fy0)) under what is in front.
+
+    Per pixel, in float64: the layer's weight ``T alpha``, ``color += T rgb``,
+    ``T *= 1 - alpha``; where the weight beats the best so far, the pixel takes
+    the layer's disparity ``a (x + 0.5) + b (y + 0.5) + c`` at its centre, its
+    index and the weight.
+    """
+    rows, columns = texels.shape[0], texels.shape[1]
+    for row in range(rows):
+        y = fy0 + row
+        for column in range(columns):
+            x = fx0 + column
+            alpha = np.float64(texels[row, column, 3])
+            through = transmittance[y, x]
+            weight = through * alpha
+            for channel in range(3):
+                color[y, x, channel] += through * np.float64(texels[row, column, channel])
+            transmittance[y, x] = through * (1.0 - alpha)
+            if weight > coverage[y, x]:
+                disparity[y, x] = a * (x + 0.5) + b * (y + 0.5) + c
+                layer_id[y, x] = index
+                coverage[y, x] = weight
