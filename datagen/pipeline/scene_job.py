@@ -291,9 +291,13 @@ class _Half:
 
 def _to_half(values: np.ndarray, what: str) -> _Half:
     """Clamp linear or display colour to [0, HALF_MAX] and convert; refuse NaN/inf."""
-    values = _finite(values, what)
-    clamped = int(np.count_nonzero(values > HALF_MAX))
-    return _Half(np.clip(values, 0.0, HALF_MAX).astype(np.float16), clamped)
+    values = np.asarray(values)
+    low, high = _extremes(values, what)
+    # Most images need no clamp: then the count and the clip (an identity, -0.0 kept) are skipped.
+    clamped = int(np.count_nonzero(values > HALF_MAX)) if high > HALF_MAX else 0
+    if low < 0.0 or high > HALF_MAX:
+        values = np.clip(values, 0.0, HALF_MAX)
+    return _Half(values.astype(np.float16), clamped)
 
 
 def _finite(values: np.ndarray, what: str) -> np.ndarray:
@@ -301,6 +305,20 @@ def _finite(values: np.ndarray, what: str) -> np.ndarray:
     if not np.all(np.isfinite(values)):
         raise FloatingPointError(f"{what} holds NaN or infinite values; not writing it")
     return values
+
+
+def _extremes(values: np.ndarray, what: str) -> tuple[float, float]:
+    """(min, max) of ``values``; FloatingPointError if any is NaN or infinite.
+
+    NaN propagates through both reductions and an infinity is an extreme, so
+    both are finite exactly when every value is (``_finite``'s check, for free).
+    """
+    if values.size == 0:
+        return 0.0, 0.0
+    low, high = float(values.min()), float(values.max())
+    if not (np.isfinite(low) and np.isfinite(high)):
+        raise FloatingPointError(f"{what} holds NaN or infinite values; not writing it")
+    return low, high
 
 
 def recipe_library(recipe: Recipe):
