@@ -6,10 +6,18 @@ amplitude ``persistence**o``. Octaves finer than about 1.5 px are skipped
 (they would alias). The result is standardised to zero mean and unit
 standard deviation per channel. With persistence near 0.5 the power spectrum
 falls roughly as 1/f^2, the statistic of natural images.
+
+The standardisation of a three-channel noise is one compiled pass
+(``_standardise``) with NumPy's own arithmetic for ``mean`` and ``std`` over
+axes (0, 1): float32 sums accumulated pixel after pixel (NumPy's order for
+a reduction whose output runs along the innermost axis) and divided in
+float64. The result is the same bits, at a fraction of the cost of NumPy's
+length-3 inner loops.
 """
 from __future__ import annotations
 
 import cv2
+import numba
 import numpy as np
 
 
@@ -27,6 +35,52 @@ def fbm_noise(rng: np.random.Generator, height: int, width: int, channels: int,
         layer = cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC)
         total += amplitude * layer.reshape(height, width, channels)
         amplitude *= persistence
+    if channels == 3:
+        return _standardise(total.reshape(-1, channels)).reshape(height, width, channels)
+    # One channel reduces along the innermost axis, where NumPy sums pairwise.
     total -= total.mean(axis=(0, 1))
     std = total.std(axis=(0, 1))
     return total / np.where(std > 0, std, 1.0)
+
+
+@numba.njit(cache=True)
+def _standardise(values):
+    """``v -= mean; v /= (std or 1)`` per column of (pixels, channels) float32, in place; returned.
+
+    Exactly NumPy's ``mean`` then ``std`` over the pixels: float32 running
+    sums in pixel order, each divided by the count in float64 and rounded to
+    float32; std from the mean of the already centred values, squares and
+    their sum in float32.
+    """
+    pixels, channels = values.shape
+    mean = _column_means(values)
+    for pixel in range(pixels):
+        for channel in range(channels):
+            values[pixel, channel] -= mean[channel]
+    centre = _column_means(values)
+    squares = np.zeros(channels, np.float32)
+    for pixel in range(pixels):
+        for channel in range(channels):
+            deviation = values[pixel, channel] - centre[channel]
+            squares[channel] += deviation * deviation
+    scale = np.empty(channels, np.float32)
+    for channel in range(channels):
+        std = np.sqrt(np.float32(np.float64(squares[channel]) / pixels))
+        scale[channel] = std if std > 0 else np.float32(1.0)
+    for pixel in range(pixels):
+        for channel in range(channels):
+            values[pixel, channel] /= scale[channel]
+    return values
+
+
+@numba.njit(cache=True)
+def _column_means(values):
+    pixels, channels = values.shape
+    sums = np.zeros(channels, np.float32)
+    for pixel in range(pixels):
+        for channel in range(channels):
+            sums[channel] += values[pixel, channel]
+    means = np.empty(channels, np.float32)
+    for channel in range(channels):
+        means[channel] = np.float32(np.float64(sums[channel]) / pixels)
+    return means
