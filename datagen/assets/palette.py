@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-from skimage.color import hsv2rgb
 
 from renderers.color import to_linear
 
@@ -26,9 +26,43 @@ ASSET_GAMMA = 2.2
 def random_colors(rng: np.random.Generator, count: int, saturation: tuple[float, float],
                   value: tuple[float, float]) -> np.ndarray:
     """``count`` random display-space RGB colours, float32 ``(count, 3)``: uniform hue, given S and V ranges."""
-    hsv = np.stack([rng.uniform(0.0, 1.0, count), rng.uniform(*saturation, count),
-                    rng.uniform(*value, count)], axis=-1)
-    return hsv2rgb(hsv[None]).astype(np.float32)[0]
+    hue, sat, val = rng.uniform(0.0, 1.0, count), rng.uniform(*saturation, count), rng.uniform(*value, count)
+    return hsv_to_rgb(hue, sat, val).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def hsv_to_rgb(hue, saturation, value):
+    """HSV (each in [0, 1], float64 arrays) to RGB, float64 ``(n, 3)``: the hexcone model.
+
+    Sector ``i = floor(6 h) mod 6``, ``f = 6 h - floor(6 h)``, ``p = v (1 - s)``,
+    ``q = v (1 - f s)``, ``t = v (1 - (1 - f) s)``; RGB is (v, t, p), (q, v, p),
+    (p, v, t), (p, q, v), (t, p, v), (v, p, q) for sectors 0-5. The same float64
+    expressions as ``skimage.color.hsv2rgb``, hence the same values, without its
+    per-call array work (dead-leaves textures draw tens of thousands of colours).
+    """
+    rgb = np.empty((hue.shape[0], 3))
+    for index in range(hue.shape[0]):
+        h, s, v = hue[index], saturation[index], value[index]
+        sector = math.floor(h * 6)
+        f = h * 6 - sector
+        p = v * (1 - s)
+        q = v * (1 - f * s)
+        t = v * (1 - (1 - f) * s)
+        choice = int(sector) % 6
+        if choice == 0:
+            r, g, b = v, t, p
+        elif choice == 1:
+            r, g, b = q, v, p
+        elif choice == 2:
+            r, g, b = p, v, t
+        elif choice == 3:
+            r, g, b = p, q, v
+        elif choice == 4:
+            r, g, b = t, p, v
+        else:
+            r, g, b = v, p, q
+        rgb[index, 0], rgb[index, 1], rgb[index, 2] = r, g, b
+    return rgb
 
 
 def linearise(display: np.ndarray) -> np.ndarray:
