@@ -372,3 +372,30 @@ def test_colour_matrix_is_the_documented_augmentation():
     # A 120 degree turn about the grey axis permutes the primaries: red becomes green.
     assert np.allclose(np.eye(3, dtype=np.float32)[0] @ colour_matrix(120.0, 1.0, (1, 1, 1)), [0, 1, 0], atol=1e-6)
     assert np.allclose(colours @ colour_matrix(0.0, 1.0, (2, 1, 0.5)), colours * [2, 1, 0.5], atol=1e-6)
+
+
+def test_hsv_to_rgb_equals_scikit_image_bit_for_bit():
+    # The compiled conversion must give skimage.color.hsv2rgb's values exactly, sector borders included.
+    from skimage.color import hsv2rgb
+
+    from datagen.assets.palette import hsv_to_rgb
+
+    rng = np.random.default_rng(4)
+    hue, saturation, value = rng.uniform(0, 1, (3, 5000))
+    hue[:8] = [0.0, 1 / 6, 2 / 6, 0.5, 4 / 6, 5 / 6, 1 - 2 ** -53, 1e-300]
+    saturation[:3] = [0.0, 1.0, 0.5]
+    expected = hsv2rgb(np.stack([hue, saturation, value], axis=-1)[None])[0]
+    assert hsv_to_rgb(hue, saturation, value).tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 5), (64, 48), (300, 211)])
+def test_fbm_standardisation_is_numpys_mean_and_std_bit_for_bit(shape):
+    # _standardise restates NumPy's float32 reduction order; if NumPy changes it, this says so.
+    from datagen.assets.noise import _standardise
+
+    values = (np.random.default_rng(shape[0]).standard_normal((*shape, 3)) * 3 + 1).astype(np.float32)
+    expected = values - values.mean(axis=(0, 1))
+    std = expected.std(axis=(0, 1))
+    expected = expected / np.where(std > 0, std, 1.0)
+    got = _standardise(values.reshape(-1, 3).copy()).reshape(values.shape)
+    assert got.dtype == np.float32 and got.tobytes() == expected.tobytes()

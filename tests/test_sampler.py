@@ -16,7 +16,7 @@ from datagen.io.scene_file import load_scene, save_scene
 from datagen.sampler import SamplerConfig, augment_colour, sample_scene
 from renderers import Lens
 from renderers.composite import composite_all_in_focus
-from renderers.scene import MAX_PLANE_SLOPE_BLUR
+from renderers.scene import MAX_PLANE_SLOPE_BLUR, Layer, Scene
 
 LIBRARY = load_library()
 SMALL = SamplerConfig(width=96, height=80, K_max=20.0)
@@ -214,3 +214,45 @@ def test_every_layer_names_its_source():
     sampled = sample_scene(SamplerConfig(width=64, height=64, K_max=4, n_foregrounds=6), 0, 2, load_library())
     metas = sampled.metadata["foregrounds"] + [sampled.metadata["background"]]
     assert [meta["source"]["family"] for meta in metas] == [meta["family"] for meta in metas]
+
+
+def test_composite_equals_the_array_form_of_the_over_operator():
+    # The compiled per-layer pass against the whole-array NumPy form of the same float64 expressions.
+    rng = np.random.default_rng(8)
+    layers = []
+    for index in range(6):
+        height, width = rng.integers(1, 40, 2)
+        alpha = (rng.random((height, width)) * (rng.random((height, width)) < 0.8)).astype(np.float32)
+        rgba = np.concatenate([rng.random((height, width, 3)) * 3 * alpha[..., None], alpha[..., None]],
+                              axis=-1).astype(np.float32)
+        plane = (0.0, 0.0, 0.9 - 0.1 * index) if index < 5 else (0.001, -0.002, 0.3)
+        offset = (int(rng.integers(-10, 30)), int(rng.integers(-10, 30)))
+        layers.append(Layer(rgba, offset, plane))
+    scene = Scene(32, 24, tuple(layers))
+    color = np.zeros((24, 32, 3))
+    transmittance = np.ones((24, 32))
+    disparity = np.zeros((24, 32), np.float32)
+    layer_id = np.full((24, 32), -1, np.int32)
+    coverage = np.zeros((24, 32), np.float32)
+    for index, layer in enumerate(layers):
+        x0, y0, x1, y1 = layer.bounds
+        fx0, fy0, fx1, fy1 = max(x0, 0), max(y0, 0), min(x1, 32), min(y1, 24)
+        if fx0 >= fx1 or fy0 >= fy1:
+            continue
+        texels = layer.rgba[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0].astype(np.float64)
+        frame = (slice(fy0, fy1), slice(fx0, fx1))
+        weight = transmittance[frame] * texels[..., 3]
+        color[frame] += transmittance[frame][..., None] * texels[..., :3]
+        transmittance[frame] *= 1.0 - texels[..., 3]
+        wins = weight > coverage[frame]
+        ys, xs = np.mgrid[fy0:fy1, fx0:fx1]
+        disparity[frame] = np.where(wins, layer.disparity_at(xs + 0.5, ys + 0.5).astype(np.float32),
+                                    disparity[frame])
+        layer_id[frame] = np.where(wins, index, layer_id[frame])
+        coverage[frame] = np.where(wins, weight, coverage[frame])
+    got = composite_all_in_focus(scene)
+    expected = {"linear": color.astype(np.float32), "disparity": disparity, "layer_id": layer_id,
+                "coverage": coverage,
+                "alpha": np.clip(1.0 - transmittance, 0.0, 1.0).astype(np.float32)}
+    for name, array in expected.items():
+        assert getattr(got, name).dtype == array.dtype and getattr(got, name).tobytes() == array.tobytes(), name
