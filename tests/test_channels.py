@@ -77,6 +77,7 @@ def test_writer_names_and_dtypes_come_from_the_table():
     (lambda a: a.update({ch.DISPARITY: a[ch.DEFOCUS]}), "not of this scope"),
     (lambda a: a.update({ch.IMAGE: a[ch.DEFOCUS]}), "component"),
     (lambda a: a.update({ch.BOKEH: np.full((4, 5, 3), 1e6)}), "65504"),
+    (lambda a: a.update({ch.BOKEH_NOISE: np.full((4, 5), -np.inf, np.float16)}), "65504"),
 ])
 def test_encode_refuses_a_stack_that_does_not_match_the_table(change, match):
     arrays = {c: np.zeros((4, 5, 3) if c.components == 3 else (4, 5)) for c in ch.VARIANT_CHANNELS}

@@ -169,10 +169,19 @@ def encode(scope: Scope, arrays: dict[Channel, np.ndarray | list[np.ndarray]]) -
             if array.ndim not in (2, 3) or components != channel.components:
                 raise ValueError(f"channel {name}: shape {array.shape}, expected "
                                  f"{channel.components} component(s)")
-            if channel.pixel_type == "HALF" and np.abs(array).max(initial=0) > np.finfo(np.float16).max:
+            if channel.pixel_type == "HALF" and _beyond_half(array):
                 raise ValueError(f"channel {name}: values beyond HALF's 65504; clamp before encoding")
             stored[name] = np.ascontiguousarray(array, dtype=channel.dtype)
     return stored
+
+
+def _beyond_half(array: np.ndarray) -> bool:
+    """Whether a value's magnitude exceeds HALF's 65504 (so it would be stored as infinity)."""
+    if array.dtype == np.float16:
+        # Only an infinity lies beyond 65504 in float16: exponent all ones, significand 0. A bit
+        # test, since float16 arithmetic (abs, max) runs in software, ~3 ns a value.
+        return bool(np.any((array.view(np.uint16) & 0x7FFF) == 0x7C00))
+    return bool(np.abs(array).max(initial=0) > np.finfo(np.float16).max)
 
 
 def decode(channel: Channel, stored: dict[str, np.ndarray]) -> np.ndarray:
