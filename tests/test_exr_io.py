@@ -36,7 +36,7 @@ def test_exr_zip_level_is_the_fast_one_and_lossless(tmp_path):
     core.exr_get_default_zip_compression_level.restype = None
     level = ctypes.c_int(-2)
     core.exr_get_default_zip_compression_level(ctypes.byref(level))
-    assert level.value == exr.ZIP_LEVEL == 1
+    assert level.value == exr.ZIP_LEVEL == 1 == exr._set_zip_level()
     with OpenEXR.File(str(tmp_path / "fast.exr")) as stored:
         assert stored.header()["compression"] == OpenEXR.ZIP_COMPRESSION
         np.testing.assert_array_equal(stored.channels()["bokeh"].pixels, channels["bokeh"])

@@ -73,23 +73,26 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray],
 
 
 @functools.cache
-def _set_zip_level() -> None:
-    """Make ``ZIP_LEVEL`` OpenEXR's deflate level for the files this process writes.
+def _set_zip_level() -> int:
+    """Make ``ZIP_LEVEL`` OpenEXR's deflate level for the files this process writes; return the level in use.
 
     The Python binding has no argument for it; the level is a process-wide
     default of OpenEXR's core library (its public C API
     ``exr_set_default_zip_compression_level``, linked into the binding), which
-    every header created afterwards takes. Read back, so a binding that
-    ignores it fails here rather than writing at another level unnoticed.
+    every header created afterwards takes. The level is only the encoder's
+    effort, so a binding that does not export the call (OpenEXR is ``>= 3.3``,
+    not pinned) keeps its default and writes the same pixels, a little slower.
     """
-    core = ctypes.CDLL(OpenEXR.__file__)
-    core.exr_set_default_zip_compression_level.restype = None
-    core.exr_get_default_zip_compression_level.restype = None
-    core.exr_set_default_zip_compression_level(ctypes.c_int(ZIP_LEVEL))
+    try:
+        core = ctypes.CDLL(OpenEXR.__file__)
+        setter, getter = core.exr_set_default_zip_compression_level, core.exr_get_default_zip_compression_level
+    except (OSError, AttributeError):
+        return -1  # OpenEXR's own default
+    setter.restype = getter.restype = None
+    setter(ctypes.c_int(ZIP_LEVEL))
     level = ctypes.c_int(-2)
-    core.exr_get_default_zip_compression_level(ctypes.byref(level))
-    if level.value != ZIP_LEVEL:
-        raise RuntimeError(f"OpenEXR kept ZIP level {level.value}, not {ZIP_LEVEL}")
+    getter(ctypes.byref(level))
+    return level.value
 
 
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
