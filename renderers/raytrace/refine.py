@@ -16,15 +16,25 @@ for the per-ray deviations, ``n_i' = c sigma_i``, clipped,
     n_i' = clip(c sigma_i, lo_i, cap),   lo_i = n_i (counts only grow),
 
 with the smallest c whose prediction reaches ``AIM x M`` (M the target MSE;
-bisection, ``_scale``); a round then takes its share of that,
-at most ``PIXEL_GROWTH`` n_i per pixel and ``MAX_GROWTH`` x the rays in all
-(a smaller c if that binds), and re-measures. The shape follows the pooled
-deviation (a pixel whose rays all missed a highlight its neighbours met is
-not starved); the scale follows the calibrated estimate, so the round lands
-at the target instead of at the pooled estimate's 1.4-1.6x pessimism. A
-per-pixel bound b on the RMS error (max over RGB, checked on
-``estimate.bound``) raises ``lo_i`` to ``n_i bound_i / (AIM b^2)``, only
-where it binds.
+bisection in log c, ``_scale_for_goal``, over per-pixel pieces computed once
+a round so that no power is taken inside it); a round then takes its share
+of that, at most ``PIXEL_GROWTH`` n_i per pixel and ``MAX_GROWTH`` x the
+rays in all (a smaller c if that binds, ``_scale_for_budget``), and
+re-measures. Once the estimate meets the goal no bisection runs: only the
+bound's pixels get rays. The shape follows the pooled deviation (a pixel
+whose rays all missed a highlight its neighbours met is not starved); the
+scale follows the calibrated estimate, so the round lands at the target
+instead of at the pooled estimate's 1.4-1.6x pessimism.
+
+Per-pixel bound b on the RMS error (max over RGB, checked on
+``estimate.bound``): a pixel over it (``bound_i > b^2``, only those) has
+``lo_i`` raised to the rays that bring it to ``BOUND_AIM x b^2`` if its bound
+falls as n^-r_i, ``n_i (bound_i / (BOUND_AIM b^2))^(1/r_i)``: r_i = 1 (the
+1/n law) while the goal is ahead or the pixel is newly over; once only the
+bound is left, a pixel that was over, got rays and still is takes the rate
+its bound showed, in [2/gamma, 1] (``bound_rates``; a floored pixel near
+black falls as n^-(2/gamma)), so that it is done in a round or two rather
+than a ray or so per pixel for each of many rounds.
 
 Fixed mode (``RayBudget(quality=q)``): one pass adds ``REFINE_FACTOR x pilot``
 rays, shared in proportion to sigma_i (the allocation that minimises the
@@ -48,6 +58,8 @@ from renderers.raytrace.kernel import SPLITS
 REFINE_FACTOR = 2.0
 #: Target mode: allocate for AIM x the target MSE (the margin the stop rule asks for).
 AIM = 0.9
+#: Target mode: a pixel over the per-pixel bound gets the rays that bring it to BOUND_AIM x the bound.
+BOUND_AIM = 0.9
 #: Target mode: at most this factor more rays in the image per round (the allocation then
 #: follows sigma for that total): a noisy pilot's extrapolation is re-measured before the rest.
 MAX_GROWTH = 4
@@ -71,18 +83,47 @@ def per_ray_sigma(variance: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, n
 
 
 @numba.njit(cache=True)
-def _predicted(scale, sigma, variance, rays, low, high, exponent):
-    """sum_i v_i (n_i / clip(scale sigma_i, lo_i, hi_i)) ** exponent over the sampled pixels."""
-    total = 0.0
-    for i in range(sigma.size):
+def _pieces(sigma, variance, rays, low, high, exponent):
+    """Per pixel, what the prediction and the rays are as a function of c, computed once per round:
+    n_i' = lo_i for c <= c_lo_i = lo_i / sigma_i, hi_i for c >= c_hi_i = hi_i / sigma_i, c sigma_i
+    between, so v_i (n_i / n_i')^a is v_i (n_i / lo_i)^a, v_i (n_i / hi_i)^a or c^-a v_i (n_i / sigma_i)^a
+    (no power inside the bisection)."""
+    size = sigma.size
+    c_lo, c_hi = np.empty(size), np.empty(size)
+    at_lo, at_hi, between = np.empty(size), np.empty(size), np.empty(size)
+    for i in range(size):
+        low_i = min(low[i], high[i])
+        if sigma[i] > 0.0:
+            c_lo[i], c_hi[i] = low_i / sigma[i], high[i] / sigma[i]
+        else:  # n_i' = lo_i whatever c
+            c_lo[i], c_hi[i] = math.inf, math.inf
         if variance[i] > 0.0:
-            ratio = rays[i] / min(max(scale * sigma[i], low[i]), high[i])
-            total += variance[i] * (ratio if exponent == 1.0 else ratio ** exponent)
+            at_lo[i] = variance[i] * (rays[i] / low_i) ** exponent
+            at_hi[i] = variance[i] * (rays[i] / high[i]) ** exponent
+            between[i] = variance[i] * (rays[i] / sigma[i]) ** exponent if sigma[i] > 0.0 else 0.0
+        else:
+            at_lo[i] = at_hi[i] = between[i] = 0.0
+    return c_lo, c_hi, at_lo, at_hi, between
+
+
+@numba.njit(cache=True)
+def _predicted(scale, c_lo, c_hi, at_lo, at_hi, between, exponent):
+    """sum_i v_i (n_i / clip(scale sigma_i, lo_i, hi_i))^a from ``_pieces``, in pixel order."""
+    total = 0.0
+    power = scale ** -exponent if scale > 0.0 else math.inf
+    for i in range(c_lo.size):
+        if scale <= c_lo[i]:
+            total += at_lo[i]
+        elif scale >= c_hi[i]:
+            total += at_hi[i]
+        else:
+            total += between[i] * power
     return total
 
 
 @numba.njit(cache=True)
 def _rays(scale, sigma, low, high):
+    """sum_i clip(scale sigma_i, lo_i, hi_i), in pixel order."""
     total = 0.0
     for i in range(sigma.size):
         total += min(max(scale * sigma[i], low[i]), high[i])
@@ -90,30 +131,57 @@ def _rays(scale, sigma, low, high):
 
 
 @numba.njit(cache=True)
-def _scale(sigma, variance, rays, low, high, goal, budget, exponent):
-    """The smallest c with _predicted(c) <= goal, or the largest c whose rays stay within ``budget``
-    if that is smaller (bisection in log c); 0 if lo already meets the goal (goal = -inf: the
-    largest c within the budget)."""
-    if _predicted(0.0, sigma, variance, rays, low, high, exponent) <= goal:
-        return 0.0
+def _steps(lo, hi):
+    """Bisection steps on [lo, hi] in log c for 1e-4 relative precision in c (far below the rounding
+    of counts to SPLITS)."""
+    return int(math.ceil(math.log2(max(hi - lo, 1e-4) / 1e-4)))
+
+
+@numba.njit(cache=True)
+def _bracket(sigma, low, high):
+    """log of the c range over which some n_i' = clip(c sigma_i, lo_i, hi_i) changes (lo > hi: none)."""
     smallest, largest = math.inf, 0.0
     for i in range(sigma.size):
         if sigma[i] > 0.0:
             smallest = min(smallest, low[i] / sigma[i])
             largest = max(largest, high[i] / sigma[i])
     if largest == 0.0:
+        return 0.0, -1.0
+    return math.log(smallest), math.log(largest)
+
+
+@numba.njit(cache=True)
+def _scale_for_goal(sigma, variance, rays, low, high, goal, exponent):
+    """The smallest c with sum_i v_i (n_i / clip(c sigma_i, lo_i, hi_i))^a <= goal (bisection in
+    log c); 0 if lo already meets the goal."""
+    c_lo, c_hi, at_lo, at_hi, between = _pieces(sigma, variance, rays, low, high, exponent)
+    if _predicted(0.0, c_lo, c_hi, at_lo, at_hi, between, exponent) <= goal:
         return 0.0
-    lo, hi = math.log(smallest), math.log(largest)
-    # 1e-4 relative precision in c is far below the rounding of counts to SPLITS.
-    for _ in range(int(math.ceil(math.log2(max(hi - lo, 1e-4) / 1e-4)))):
+    lo, hi = _bracket(sigma, low, high)
+    if lo > hi:
+        return 0.0
+    for _ in range(_steps(lo, hi)):
         middle = 0.5 * (lo + hi)
-        scale = math.exp(middle)
-        if (goal > -math.inf and _predicted(scale, sigma, variance, rays, low, high, exponent) <= goal) \
-                or (budget < math.inf and _rays(scale, sigma, low, high) > budget):
+        if _predicted(math.exp(middle), c_lo, c_hi, at_lo, at_hi, between, exponent) <= goal:
             hi = middle
         else:
             lo = middle
-    return math.exp(hi) if budget == math.inf or _rays(math.exp(hi), sigma, low, high) <= budget else math.exp(lo)
+    return math.exp(hi)
+
+
+@numba.njit(cache=True)
+def _scale_for_budget(sigma, low, high, budget):
+    """The largest c with sum_i clip(c sigma_i, lo_i, hi_i) <= budget (bisection in log c)."""
+    lo, hi = _bracket(sigma, low, high)
+    if lo > hi:
+        return 0.0
+    for _ in range(_steps(lo, hi)):
+        middle = 0.5 * (lo + hi)
+        if _rays(math.exp(middle), sigma, low, high) > budget:
+            hi = middle
+        else:
+            lo = middle
+    return math.exp(hi) if _rays(math.exp(hi), sigma, low, high) <= budget else math.exp(lo)
 
 
 @numba.njit(cache=True)
@@ -146,33 +214,58 @@ def convergence_exponent(before: np.ndarray, rays_before: np.ndarray, after: np.
                                rays_after[grown].astype(np.float64)))
 
 
+def bound_rates(bound: np.ndarray, rays: np.ndarray, bound_before: np.ndarray, rays_before: np.ndarray,
+                pixel_error: float, slowest: float) -> np.ndarray:
+    """The rate a (bound ~ n^-a) at which each pixel's pooled bound is taken to fall in the next round,
+    (H, W) float64: 1 (the 1/n law of sampling noise) for a pixel newly over the bound ``pixel_error^2``;
+    for one that was over it, got rays and still is, the rate the last round showed, in
+    [slowest, 1] (a floored pixel's bound falls as n^-(2/gamma) near black, ``estimate``)."""
+    limit = pixel_error ** 2
+    stubborn = (bound > limit) & (bound_before > limit) & (rays > rays_before) & (rays_before >= SPLITS)
+    rate = np.ones(rays.shape)
+    if stubborn.any():
+        shown = np.log(bound_before[stubborn] / bound[stubborn]) / np.log(rays[stubborn] / rays_before[stubborn])
+        rate[stubborn] = np.clip(shown, slowest, 1.0)
+    return rate
+
+
 def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: float | None,
-                   cap: int, exponent: float = 1.0) -> np.ndarray:
+                   cap: int, exponent: float = 1.0, bound_rate: np.ndarray | None = None) -> np.ndarray:
     """Next ray totals (int64) for the target MSE from an ``estimate.ErrorEstimate``, with variance
-    falling as n^-exponent (``convergence_exponent``); see the module docstring."""
+    falling as n^-exponent (``convergence_exponent``) and each pixel's bound as n^-bound_rate
+    (``bound_rates``; None: 1); see the module docstring."""
     sigma, sampled = per_ray_sigma(estimate.pooled, rays)
+    if not sampled.any():
+        return rays
     capped = SPLITS * (cap // SPLITS)
     n = rays.astype(np.float64)
+    high = np.minimum(PIXEL_GROWTH * n, float(capped))
     low = n.copy()
     if pixel_error is not None:
-        # A pixel's own bound may jump further: few pixels, and each round re-measures them.
-        low = np.maximum(low, estimate.bound * n / (AIM * pixel_error ** 2))
-    high = np.minimum(PIXEL_GROWTH * n, float(capped))
+        # Only pixels over the bound, each to BOUND_AIM x it at its own rate: few pixels, and a
+        # round that leaves one over costs a full round for it alone.
+        over = estimate.bound > pixel_error ** 2
+        rate = 1.0 if bound_rate is None else bound_rate[over]
+        low[over] = n[over] * (estimate.bound[over] / (BOUND_AIM * pixel_error ** 2)) ** (1.0 / rate)
     low = np.minimum(low, high)
     variance = estimate.variance.mean(axis=2)
     goal = rays.size * AIM * target_mse - float(variance[~sampled].sum())
-    if not sampled.any():
-        return rays
-    args = sigma[sampled], variance[sampled], n[sampled], low[sampled]
-    # The allocation that reaches the goal with no limit but the cap, then this round's share of it:
-    # at most PIXEL_GROWTH x per pixel and MAX_GROWTH x in all (a pixel that needs more than a
-    # round may give does not inflate the others).
-    ideal = _scale(*args, np.full(int(sampled.sum()), float(capped)), goal, math.inf, float(exponent))
-    budget = max(MAX_GROWTH * float(n[sampled].sum()), float(low[sampled].sum()))
-    affordable = _scale(*args, high[sampled], -math.inf, budget, float(exponent))
-    scale = min(ideal, affordable)
-    new = np.minimum(np.maximum(rays, round_up_to_splits(np.clip(scale * sigma, low, high))), capped)
-    return np.where(sampled, np.maximum(new, rays), rays).astype(np.int64)
+    sigma, variance, n_s, low_s, high_s = sigma[sampled], variance[sampled], n[sampled], low[sampled], high[sampled]
+    # This round's share of the allocation that reaches the goal with no limit but the cap: at most
+    # PIXEL_GROWTH x per pixel and MAX_GROWTH x in all (a pixel that needs more than a round may
+    # give does not inflate the others).
+    if float(variance.sum()) <= goal:
+        scale = 0.0  # the goal holds already: only the bound's pixels get rays (counts only grow)
+    else:
+        budget = max(MAX_GROWTH * float(n_s.sum()), float(low_s.sum()))
+        scale = _scale_for_budget(sigma, low_s, high_s, budget)
+        if goal > 0.0:
+            uncapped = np.full(sigma.size, float(capped))
+            scale = min(scale, _scale_for_goal(sigma, variance, n_s, low_s, uncapped, goal, float(exponent)))
+    new = rays.copy()
+    new[sampled] = np.minimum(np.maximum(rays[sampled], round_up_to_splits(np.clip(scale * sigma, low_s, high_s))),
+                              capped)
+    return new.astype(np.int64)
 
 
 def refined_samples(variance: np.ndarray, rays: np.ndarray, cap: int) -> np.ndarray:

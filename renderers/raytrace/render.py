@@ -5,11 +5,13 @@ Target mode: pilot (``planner``), then up to ``MAX_ROUNDS`` rounds of
 is met with margin, ``mse + 2 * mse_error <= M / (1 + REFERENCE_SHARE)``
 (about 97.5 % one-sided confidence, with room for the error of an 8x
 reference that checks it), and every pixel's pooled estimate is within the
-per-pixel bound, or no pixel below the ray cap wants more. Each round
-re-estimates only the pixels it traced (``estimate.ErrorEstimator``) and
-allocates with the convergence rate the last round showed
-(``refine.convergence_exponent``), so a render takes a few rounds and most
-of its time is rays. Fixed mode: pilot and
+per-pixel bound, or no pixel below the ray cap wants more, or (once the
+goal holds and ``BOUND_ROUNDS`` rounds went to the bound alone) a round
+would add under ``NEGLIGIBLE_SHARE`` of the rays. Each round re-estimates
+only the pixels it traced (``estimate.ErrorEstimator``) and allocates with
+the convergence rate the last round showed (``refine.convergence_exponent``;
+for the bound's pixels ``refine.bound_rates``), so a render takes a few
+rounds and most of its time is rays. Fixed mode: pilot and
 one refinement pass. Either way ``stats["target"]`` reports what was asked,
 what the estimate reached, the rays spent and whether the cap stopped it.
 """
@@ -28,11 +30,18 @@ from renderers.raytrace.estimate import ErrorEstimate, ErrorEstimator, resolve
 from renderers.raytrace.kernel import SPLITS, trace_tiles
 from renderers.raytrace.layers import pack_layers
 from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
-from renderers.raytrace.refine import PILOT_EXPONENT, convergence_exponent, refined_samples, target_samples
+from renderers.raytrace.refine import (PILOT_EXPONENT, bound_rates, convergence_exponent, refined_samples,
+                                      target_samples)
 from renderers.scene import Lens, Scene
 
 #: Target mode: refinement rounds after the pilot, at most.
 MAX_ROUNDS = 16
+#: Target mode: once the goal holds and BOUND_ROUNDS rounds for the per-pixel bound alone were
+#: traced, a further one that would add less than NEGLIGIBLE_SHARE of the rays is not (it costs a
+#: full round's estimate and scan for a few pixels, most of them on their way to the cap); the
+#: bound is then reported unmet (``stats["target"]``: ``stop``, ``pixels_over_bound``).
+BOUND_ROUNDS = 2
+NEGLIGIBLE_SHARE = 0.01
 #: Target mode: a target is met when it holds against an independent reference of 8x the
 #: rays (how ``datagen bench build`` checks every variant), whose own error, 1/8 of ours,
 #: adds to the measured one: the estimate must reach M / (1 + 1/8).
@@ -114,18 +123,34 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     estimate = trace(work.samples, np.ones((height, width), np.bool_))
     cap = budget.max_rays_per_pixel
     if budget.targeted:
-        exponent = PILOT_EXPONENT
+        exponent, bound_rate, stop, bound_rounds = PILOT_EXPONENT, None, "rounds", 0
+        # The slowest a pixel's bound falls: a floor near black, n^-(2/gamma) (``estimate``).
+        slowest = min(1.0, 2.0 / lens.gamma)
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
-            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent)
-            if np.array_equal(total, rays):
-                break  # every pixel that wants more is at the cap
-            before, rays_before = estimate.variance.mean(axis=2), rays.copy()
+            # While the goal is still ahead the next rounds re-measure every pixel anyway; once only
+            # the bound is left, each round is for a few pixels and must finish them.
+            settled = estimate.mse + 2.0 * estimate.mse_error <= _goal(budget)
+            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent,
+                                   bound_rate if settled else None)
+            added = int(total.sum(dtype=np.int64)) - int(rays.sum(dtype=np.int64))
+            if added == 0:
+                stop = "cap"  # every pixel that wants more is at the cap
+                break
+            if settled and bound_rounds >= BOUND_ROUNDS and added < NEGLIGIBLE_SHARE * int(rays.sum(dtype=np.int64)):
+                stop = "negligible"
+                break
+            bound_rounds += settled
+            before, bound_before, rays_before = estimate.variance.mean(axis=2), estimate.bound, rays.copy()
             estimate = trace(total)
             exponent = convergence_exponent(before, rays_before, estimate.variance.mean(axis=2), rays)
+            if budget.pixel_error is not None:
+                bound_rate = bound_rates(estimate.bound, rays, bound_before, rays_before, budget.pixel_error,
+                                         slowest)
+        stop = "met" if _met(estimate, budget) else stop
     else:
-        estimate = trace(refined_samples(estimate.pooled, rays, cap))
+        estimate, stop = trace(refined_samples(estimate.pooled, rays, cap)), None
     plan = replace(plan, refinement={
         "pixels_refined_fraction": float((rays > work.samples).mean()),
         "samples_per_pixel": summarise_samples(rays)})
@@ -147,7 +172,9 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                    "rays": total_rays, "rounds": len(history) - 1, "history": history,
                    "max_rays_per_pixel": cap, "pixels_at_cap": at_cap,
                    "cap_hit": bool(budget.targeted and at_cap and not _met(estimate, budget)),
-                   "floored_pixels": estimate.floored},
+                   "floored_pixels": estimate.floored, "stop": stop,
+                   "pixels_over_bound": None if budget.pixel_error is None
+                   else int((estimate.bound > budget.pixel_error ** 2).sum())},
         "samples_per_pixel": summarise_samples(rays),
         "pilot_samples_per_pixel": summarise_samples(work.samples),
         "layers_visited": {"per_ray": float(visited.sum()) / max(total_rays, 1),
