@@ -93,6 +93,7 @@ def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
     plain = render(scene, lens, RayBudget(seed=3, pixel_error=None))
     bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.01))
     assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.01 + 1e-7
+    assert bounded.stats["target"]["stop"] == "met" and bounded.stats["target"]["pixels_over_bound"] == 0
     assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]
 
 
@@ -150,3 +151,30 @@ def test_allocation_meets_the_predicted_target_within_the_round_budget():
     # The rate a round shows: variance falling as n^-1.25 is read back.
     after = variance.mean(axis=2) * (rays / far) ** 1.25
     assert convergence_exponent(variance.mean(axis=2), rays, after, far) == pytest.approx(1.25, abs=1e-3)
+
+
+def test_the_bound_raises_only_pixels_over_it_and_at_the_rate_their_bound_showed():
+    from types import SimpleNamespace
+
+    from renderers.raytrace.refine import BOUND_AIM, bound_rates, target_samples
+    rays = np.full((10, 12), 400, np.int64)
+    variance = np.full((10, 12, 3), 1e-6)  # the image's goal holds: only the bound asks for rays
+    bound = np.full((10, 12), 0.5e-4)
+    bound[2, 3] = 2.0e-4  # over a bound of 0.01^2, newly
+    bound[5, 6] = 0.95e-4  # within it, though above BOUND_AIM x it: left alone
+    bound[7, 8] = 1.5e-4  # over it again after a round that gave it rays: rate 0.5 shown
+    estimate = SimpleNamespace(variance=variance, pooled=variance.mean(axis=2), bound=bound)
+    before, rays_before = bound.copy(), rays.copy()
+    before[7, 8], rays_before[7, 8] = 1.5e-4 * 2 ** 0.5, 200
+    rate = bound_rates(bound, rays, before, rays_before, 0.01, slowest=0.4)
+    assert rate[7, 8] == pytest.approx(0.5) and rate[2, 3] == 1.0 and (rate == 1.0).sum() == rate.size - 1
+    total = target_samples(estimate, rays, 1e-4, 0.01, 1 << 16, bound_rate=rate)
+    changed = total != rays
+    assert changed.sum() == 2 and changed[2, 3] and changed[7, 8]
+    assert total[2, 3] == 4 * math.ceil(400 * 2.0 / BOUND_AIM / 4)  # the 1/n law to BOUND_AIM x the bound
+    assert total[7, 8] == 4 * math.ceil(400 * (1.5 / BOUND_AIM) ** 2 / 4)  # the rate its bound showed
+    # A bound that rose after its rays is taken to fall at the slowest rate, never faster than 1/n.
+    before[7, 8] = 1.2e-4
+    assert bound_rates(bound, rays, before, rays_before, 0.01, slowest=0.4)[7, 8] == 0.4
+    before[7, 8] = 1.5e-4 * 8
+    assert bound_rates(bound, rays, before, rays_before, 0.01, slowest=0.4)[7, 8] == 1.0

@@ -229,43 +229,82 @@ def bound_rates(bound: np.ndarray, rays: np.ndarray, bound_before: np.ndarray, r
     return rate
 
 
+@numba.njit(cache=True)
+def _gather(pooled, variance, bound, rays, rate, limit, capped):
+    """One pass over the image in pixel order: for the sampled pixels (>= SPLITS rays), their
+    per-ray deviation sigma_i, RGB-mean variance v_i, count n_i and the round's limits lo_i <= hi_i
+    (``target_samples``); and the summed variance of the others (exact pixels, fixed error)."""
+    height, width = rays.shape
+    size = 0
+    for row in range(height):
+        for col in range(width):
+            size += rays[row, col] >= SPLITS
+    sigma, mean, count = np.empty(size), np.empty(size), np.empty(size)
+    low, high = np.empty(size), np.empty(size)
+    fixed = 0.0
+    i = 0
+    for row in range(height):
+        for col in range(width):
+            v = (variance[row, col, 0] + variance[row, col, 1] + variance[row, col, 2]) / 3.0
+            n = float(rays[row, col])
+            if rays[row, col] < SPLITS:
+                fixed += v
+                continue
+            sigma[i] = math.sqrt(float(pooled[row, col]) * n)
+            mean[i], count[i] = v, n
+            high[i] = min(PIXEL_GROWTH * n, capped)
+            wanted = n
+            if bound[row, col] > limit:
+                wanted = n * (bound[row, col] / (BOUND_AIM * limit)) ** (1.0 / rate[row, col])
+            low[i] = min(wanted, high[i])
+            i += 1
+    return sigma, mean, count, low, high, fixed
+
+
+@numba.njit(cache=True)
+def _scatter(rays, scale, sigma, low, high, capped):
+    """New totals (int64): clip(scale sigma_i, lo_i, hi_i) rounded up to SPLITS at the sampled
+    pixels, in ``_gather``'s order, never fewer than before nor above the cap."""
+    height, width = rays.shape
+    new = rays.copy()
+    i = 0
+    for row in range(height):
+        for col in range(width):
+            if rays[row, col] < SPLITS:
+                continue
+            wanted = SPLITS * math.ceil(min(max(scale * sigma[i], low[i]), high[i]) / SPLITS)
+            new[row, col] = min(max(rays[row, col], np.int64(wanted)), np.int64(capped))
+            i += 1
+    return new
+
+
 def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: float | None,
                    cap: int, exponent: float = 1.0, bound_rate: np.ndarray | None = None) -> np.ndarray:
     """Next ray totals (int64) for the target MSE from an ``estimate.ErrorEstimate``, with variance
     falling as n^-exponent (``convergence_exponent``) and each pixel's bound as n^-bound_rate
     (``bound_rates``; None: 1); see the module docstring."""
-    sigma, sampled = per_ray_sigma(estimate.pooled, rays)
-    if not sampled.any():
-        return rays
     capped = SPLITS * (cap // SPLITS)
-    n = rays.astype(np.float64)
-    high = np.minimum(PIXEL_GROWTH * n, float(capped))
-    low = n.copy()
-    if pixel_error is not None:
-        # Only pixels over the bound, each to BOUND_AIM x it at its own rate: few pixels, and a
-        # round that leaves one over costs a full round for it alone.
-        over = estimate.bound > pixel_error ** 2
-        rate = 1.0 if bound_rate is None else bound_rate[over]
-        low[over] = n[over] * (estimate.bound[over] / (BOUND_AIM * pixel_error ** 2)) ** (1.0 / rate)
-    low = np.minimum(low, high)
-    variance = estimate.variance.mean(axis=2)
-    goal = rays.size * AIM * target_mse - float(variance[~sampled].sum())
-    sigma, variance, n_s, low_s, high_s = sigma[sampled], variance[sampled], n[sampled], low[sampled], high[sampled]
+    # Only pixels over the bound, each to BOUND_AIM x it at its own rate: few pixels, and a round
+    # that leaves one over costs a full round for it alone.
+    limit = math.inf if pixel_error is None else float(pixel_error) ** 2
+    rate = np.ones(rays.shape) if bound_rate is None else bound_rate
+    sigma, variance, n, low, high, fixed = _gather(estimate.pooled, estimate.variance, estimate.bound, rays,
+                                                   rate, limit, float(capped))
+    if sigma.size == 0:
+        return rays
+    goal = rays.size * AIM * target_mse - fixed
     # This round's share of the allocation that reaches the goal with no limit but the cap: at most
     # PIXEL_GROWTH x per pixel and MAX_GROWTH x in all (a pixel that needs more than a round may
     # give does not inflate the others).
     if float(variance.sum()) <= goal:
         scale = 0.0  # the goal holds already: only the bound's pixels get rays (counts only grow)
     else:
-        budget = max(MAX_GROWTH * float(n_s.sum()), float(low_s.sum()))
-        scale = _scale_for_budget(sigma, low_s, high_s, budget)
+        budget = max(MAX_GROWTH * float(n.sum()), float(low.sum()))
+        scale = _scale_for_budget(sigma, low, high, budget)
         if goal > 0.0:
             uncapped = np.full(sigma.size, float(capped))
-            scale = min(scale, _scale_for_goal(sigma, variance, n_s, low_s, uncapped, goal, float(exponent)))
-    new = rays.copy()
-    new[sampled] = np.minimum(np.maximum(rays[sampled], round_up_to_splits(np.clip(scale * sigma, low_s, high_s))),
-                              capped)
-    return new.astype(np.int64)
+            scale = min(scale, _scale_for_goal(sigma, variance, n, low, uncapped, goal, float(exponent)))
+    return _scatter(rays, scale, sigma, low, high, capped)
 
 
 def refined_samples(variance: np.ndarray, rays: np.ndarray, cap: int) -> np.ndarray:

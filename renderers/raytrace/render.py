@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -60,6 +61,14 @@ class RenderResult:
     error_estimate: np.ndarray
     plan: RenderPlan
     stats: dict
+
+
+class _Round(NamedTuple):
+    """What a round started from: RGB-mean variance and pooled bound (H, W) and the ray counts."""
+
+    variance: np.ndarray
+    bound: np.ndarray
+    rays: np.ndarray
 
 
 def _psnr(mse: float) -> float | None:
@@ -123,17 +132,21 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     estimate = trace(work.samples, np.ones((height, width), np.bool_))
     cap = budget.max_rays_per_pixel
     if budget.targeted:
-        exponent, bound_rate, stop, bound_rounds = PILOT_EXPONENT, None, "rounds", 0
+        exponent, stop, bound_rounds, last = PILOT_EXPONENT, "rounds", 0, None
         # The slowest a pixel's bound falls: a floor near black, n^-(2/gamma) (``estimate``).
         slowest = min(1.0, 2.0 / lens.gamma)
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
-            # While the goal is still ahead the next rounds re-measure every pixel anyway; once only
-            # the bound is left, each round is for a few pixels and must finish them.
+            # While the goal is ahead, the rate the last round showed sets the allocation; once only
+            # the bound is left, each round is for a few pixels and must finish them, at their rate.
             settled = estimate.mse + 2.0 * estimate.mse_error <= _goal(budget)
-            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent,
-                                   bound_rate if settled else None)
+            bound_rate = None
+            if last is not None and not settled:
+                exponent = convergence_exponent(last.variance, last.rays, estimate.variance.mean(axis=2), rays)
+            elif last is not None and budget.pixel_error is not None:
+                bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error, slowest)
+            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
             added = int(total.sum(dtype=np.int64)) - int(rays.sum(dtype=np.int64))
             if added == 0:
                 stop = "cap"  # every pixel that wants more is at the cap
@@ -142,12 +155,8 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                 stop = "negligible"
                 break
             bound_rounds += settled
-            before, bound_before, rays_before = estimate.variance.mean(axis=2), estimate.bound, rays.copy()
+            last = _Round(estimate.variance.mean(axis=2), estimate.bound, rays.copy())
             estimate = trace(total)
-            exponent = convergence_exponent(before, rays_before, estimate.variance.mean(axis=2), rays)
-            if budget.pixel_error is not None:
-                bound_rate = bound_rates(estimate.bound, rays, bound_before, rays_before, budget.pixel_error,
-                                         slowest)
         stop = "met" if _met(estimate, budget) else stop
     else:
         estimate, stop = trace(refined_samples(estimate.pooled, rays, cap)), None
