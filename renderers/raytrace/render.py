@@ -147,11 +147,12 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             elif last is not None and budget.pixel_error is not None:
                 bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error, slowest)
             total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
-            added = int(total.sum(dtype=np.int64)) - int(rays.sum(dtype=np.int64))
+            spent = int(rays.sum(dtype=np.int64))
+            added = int(total.sum(dtype=np.int64)) - spent
             if added == 0:
                 stop = "cap"  # every pixel that wants more is at the cap
                 break
-            if settled and bound_rounds >= BOUND_ROUNDS and added < NEGLIGIBLE_SHARE * int(rays.sum(dtype=np.int64)):
+            if settled and bound_rounds >= BOUND_ROUNDS and added < NEGLIGIBLE_SHARE * spent:
                 stop = "negligible"
                 break
             bound_rounds += settled
