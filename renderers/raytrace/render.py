@@ -5,9 +5,9 @@ Target mode: pilot (``planner``), then up to ``MAX_ROUNDS`` rounds of
 is met with margin, ``mse + 2 * mse_error <= M / (1 + REFERENCE_SHARE)``
 (about 97.5 % one-sided confidence, with room for the error of an 8x
 reference that checks it), and every pixel's pooled estimate is within the
-per-pixel bound, or no pixel below the ray cap wants more, or (once the
-goal holds and ``BOUND_ROUNDS`` rounds went to the bound alone) a round
-would add under ``NEGLIGIBLE_SHARE`` of the rays. Each round re-estimates
+per-pixel bound, or no pixel below the ray cap wants more
+(``stats["target"]["stop"]``: ``met``, ``cap`` or ``rounds``, with the
+pixels still over the bound). Each round re-estimates
 only the pixels it traced (``estimate.ErrorEstimator``) and allocates with
 the convergence rate the last round showed (``refine.convergence_exponent``;
 for the bound's pixels ``refine.bound_rates``), so a render takes a few
@@ -37,12 +37,6 @@ from renderers.scene import Lens, Scene
 
 #: Target mode: refinement rounds after the pilot, at most.
 MAX_ROUNDS = 16
-#: Target mode: once the goal holds and BOUND_ROUNDS rounds for the per-pixel bound alone were
-#: traced, a further one that would add less than NEGLIGIBLE_SHARE of the rays is not (it costs a
-#: full round's estimate and scan for a few pixels, most of them on their way to the cap); the
-#: bound is then reported unmet (``stats["target"]``: ``stop``, ``pixels_over_bound``).
-BOUND_ROUNDS = 2
-NEGLIGIBLE_SHARE = 0.01
 #: Target mode: a target is met when it holds against an independent reference of 8x the
 #: rays (how ``datagen bench build`` checks every variant), whose own error, 1/8 of ours,
 #: adds to the measured one: the estimate must reach M / (1 + 1/8).
@@ -132,7 +126,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     estimate = trace(work.samples, np.ones((height, width), np.bool_))
     cap = budget.max_rays_per_pixel
     if budget.targeted:
-        exponent, stop, bound_rounds, last = PILOT_EXPONENT, "rounds", 0, None
+        exponent, stop, last = PILOT_EXPONENT, "rounds", None
         # The slowest a pixel's bound falls: a floor near black, n^-(2/gamma) (``estimate``).
         slowest = min(1.0, 2.0 / lens.gamma)
         for _ in range(MAX_ROUNDS):
@@ -147,15 +141,9 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             elif last is not None and budget.pixel_error is not None:
                 bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error, slowest)
             total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
-            spent = int(rays.sum(dtype=np.int64))
-            added = int(total.sum(dtype=np.int64)) - spent
-            if added == 0:
+            if np.array_equal(total, rays):
                 stop = "cap"  # every pixel that wants more is at the cap
                 break
-            if settled and bound_rounds >= BOUND_ROUNDS and added < NEGLIGIBLE_SHARE * spent:
-                stop = "negligible"
-                break
-            bound_rounds += settled
             last = _Round(estimate.variance.mean(axis=2), estimate.bound, rays.copy())
             estimate = trace(total)
         stop = "met" if _met(estimate, budget) else stop
