@@ -23,9 +23,13 @@ pure function of integers: results do not depend on threads or tiling.
 """
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 _BITS = 32
-_U32 = np.uint64(0xFFFFFFFF)
+#: Multipliers of the Laine-Karras permutation (Burley 2020, listing 3).
+_LAINE_KARRAS = (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6)
 
 
 def _direction_numbers() -> np.ndarray:
@@ -62,25 +66,18 @@ def _splitmix64(state):
 
 
 @numba.njit(cache=True, inline="always")
-def _reverse32(x):
-    x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
-    x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
-    x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
-    x = ((x >> np.uint64(8)) & np.uint64(0x00FF00FF)) | ((x & np.uint64(0x00FF00FF)) << np.uint64(8))
-    return ((x >> np.uint64(16)) | (x << np.uint64(16))) & _U32
-
-
-@numba.njit(cache=True)
 def scramble_seeds(seed, row, col, split):
-    """Four 32-bit Owen-scrambling seeds for one pixel's split estimate (split < 8)."""
+    """Four 32-bit Owen-scrambling seeds for one pixel's split estimate (split < 8), as a tuple
+    (no allocation: the kernel draws them once per pixel, split and round)."""
     key = _splitmix64(np.uint64(seed))
     key = _splitmix64(key ^ np.uint64(row))
     key = _splitmix64(key ^ (np.uint64(col) << np.uint64(3)) ^ np.uint64(split))
-    seeds = np.empty(4, np.uint64)
-    for dim in range(4):
-        key = _splitmix64(key)
-        seeds[dim] = key >> np.uint64(32)
-    return seeds
+    first = _splitmix64(key)
+    second = _splitmix64(first)
+    third = _splitmix64(second)
+    fourth = _splitmix64(third)
+    shift = np.uint64(32)
+    return first >> shift, second >> shift, third >> shift, fourth >> shift
 
 
 @numba.njit(cache=True, inline="always")
@@ -97,22 +94,43 @@ def seek(index, state):
         bit += 1
 
 
+@intrinsic
+def _trailing_zeros(typingctx, value):
+    """Count of trailing zero bits of an int64 > 0 (one ``tzcnt``; LLVM's cttz)."""
+    def codegen(context, builder, signature, args):
+        return builder.cttz(args[0], ir.Constant(ir.IntType(1), 1))
+    return types.int64(types.int64), codegen
+
+
 @numba.njit(cache=True, inline="always")
 def advance(index, state):
-    """Move the state from point ``index - 1`` to point ``index`` (one XOR per dimension)."""
-    bit = 0
-    while not (index >> bit) & 1:
-        bit += 1
+    """Move the state from point ``index - 1`` to point ``index`` (one XOR per dimension): Gray
+    code flips the bit numbered by the trailing zeros of ``index`` (> 0)."""
+    bit = _trailing_zeros(index)
     for dim in range(4):
         state[dim] ^= SOBOL_REVERSED[dim, bit]
+
+
+@intrinsic
+def _owen_scrambled(typingctx, reversed_point, seed):
+    """Burley's nested uniform scramble of one reversed 32-bit coordinate, as a float in [0, 1).
+
+    In 32-bit arithmetic: ``x = point + seed``, then ``x ^= x * m`` for the four
+    Laine-Karras multipliers (an Owen permutation of the reversed bits), then
+    the bit reversal back (LLVM's ``bitreverse``, a few instructions where the
+    CPU has them) and ``x / 2^32``, exact in float64.
+    """
+    def codegen(context, builder, signature, args):
+        word = ir.IntType(32)
+        x = builder.trunc(builder.add(args[0], args[1]), word)
+        for multiplier in _LAINE_KARRAS:
+            x = builder.xor(x, builder.mul(x, ir.Constant(word, multiplier)))
+        unit = builder.uitofp(builder.bitreverse(x), ir.DoubleType())
+        return builder.fmul(unit, ir.Constant(ir.DoubleType(), 1.0 / 4294967296.0))
+    return types.float64(types.uint64, types.uint64), codegen
 
 
 @numba.njit(cache=True, inline="always")
 def coordinate(state, seeds, dim):
     """Owen-scrambled coordinate ``dim`` of the current point, in [0, 1)."""
-    x = (state[dim] + seeds[dim]) & _U32  # Laine-Karras permutation on reversed bits
-    x ^= (x * np.uint64(0x6C50B47C)) & _U32
-    x ^= (x * np.uint64(0xB82F1E52)) & _U32
-    x ^= (x * np.uint64(0xC7AFE638)) & _U32
-    x ^= (x * np.uint64(0x8D22F6E6)) & _U32
-    return _reverse32(x) * (1.0 / 4294967296.0)
+    return _owen_scrambled(state[dim], seeds[dim])
