@@ -26,8 +26,12 @@ is opaque (alpha 1), E_x[L | u] is that layer's bilinear value at c_k, and
 no film offset is drawn. A tilted layer in front of it or at it bends the
 hits away from the unit square: there the ray adds the bilinear value plus
 L(x, u) - g(x, u), g the opaque layer's texel at x + (c_k - centre), whose
-mean over x is that same bilinear value. A block that is neither clear nor
-opaque (an edge, a matte) sends the ray to plain compositing.
+mean over x is that same bilinear value. The hit is affine in the film
+point, p(x) = p(xc) + (x - xc) + K u g.(x - xc) / (1 - K g.u), so where every
+layer in front is passed and that lean cannot carry p(x) out of g's texel,
+L = g exactly and the ray takes no second solve (bit-identical to tracing
+it). A block that is neither clear nor opaque (an edge, a matte) sends the
+ray to plain compositing.
 
 Control variate (``exact``): where one layer alone is visible and
 ``control[i, j]`` holds a defocus S0, a ray adds ``f - g``, its own texel
@@ -53,6 +57,11 @@ from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, see
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
 SPLITS = 4
+#: Pixels: a bound on how far two float64 evaluations of one ray-layer hit (``layers.hit_point``
+#: and its affine form in the film point) can differ. Hits lie within 2^20 px of the frame and
+#: the solve's denominator is >= 0.1, so they agree to ~1e-9 px; a hit that lands closer than
+#: this to a texel edge takes the exact solve.
+_HIT_ROUNDING = 1e-6
 
 
 @numba.njit(cache=True, inline="always")
@@ -146,10 +155,23 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, te
         # layers in front are clear there), whose mean over x is the bilinear value above.
         # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding.
         x, y = col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3)
+        sx, sy = x + (cx - xc), y + (cy - yc)
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
-        tx = min(max(math.floor(x + (cx - xc)), left), left + 1)
-        ty = min(max(math.floor(y + (cy - yc)), top), top + 1)
+        tx = min(max(math.floor(sx), left), left + 1)
+        ty = min(max(math.floor(sy), top), top + 1)
         texel = texel_at(tx + 0.5, ty + 0.5, layer, start, grid)
+        if passed == slot:
+            # Every layer in front is passed by every film point, and the solve is affine in x: the
+            # ray's own hit is p(x) = s + u K g.(x - xc) / den with s = x + (c - xc). Where that lean
+            # cannot carry p(x) out of g's texel (by more than the solve's rounding), the ray meets
+            # g's texel, opaque, and L - g is that texel minus itself: no second solve.
+            den = 1.0 - K * (a * ux + b * uy)
+            lean = K * abs(a * (x - xc) + b * (y - yc))
+            room_x = min(sx - tx, tx + 1.0 - sx) - _HIT_ROUNDING
+            room_y = min(sy - ty, ty + 1.0 - sy) - _HIT_ROUNDING
+            if abs(ux) * lean < room_x * den and abs(uy) * lean < room_y * den:
+                r, g, bl = texels[texel, 0], texels[texel, 1], texels[texel, 2]
+                return red + r - r, green + g - g, blue + bl - bl, 1.0, visited
         r, g, bl, cover, more = _trace_ray(x, y, ux, uy, pixel_layers, passed, count, texels, start, grid,
                                            plane, K, focus)
         return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
