@@ -17,6 +17,8 @@ import math
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
 
 @numba.njit(cache=True, inline="always")
@@ -42,16 +44,28 @@ _SIN = (1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0, -1.0 / 3991
 _COS = (1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0, 1.0 / 479001600.0)
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c in one rounding (LLVM's fma: one instruction where the CPU has FMA)."""
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+    return types.float64(types.float64, types.float64, types.float64), codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _sin_cos_quarter(phi):
-    """(sin phi, cos phi) for |phi| <= pi/4 by Horner polynomials: no libm call per sample."""
+    """(sin phi, cos phi) for |phi| <= pi/4 by polynomials in phi^2: no libm call per sample.
+
+    Estrin's scheme (pairs of terms, then powers phi^4 and phi^8) with fused
+    multiply-adds: the ray's chain from its sample to its hit waits 4-5 FMAs
+    here instead of Horner's 6-7 multiplies and adds.
+    """
     x2 = phi * phi
-    s = _SIN[5]
-    for k in range(4, -1, -1):
-        s = s * x2 + _SIN[k]
-    c = _COS[6]
-    for k in range(5, -1, -1):
-        c = c * x2 + _COS[k]
+    x4 = x2 * x2
+    s01, s23, s45 = _fma(_SIN[1], x2, _SIN[0]), _fma(_SIN[3], x2, _SIN[2]), _fma(_SIN[5], x2, _SIN[4])
+    s = _fma(x4, _fma(x4, s45, s23), s01)
+    c01, c23, c45 = _fma(_COS[1], x2, _COS[0]), _fma(_COS[3], x2, _COS[2]), _fma(_COS[5], x2, _COS[4])
+    c = _fma(x4, _fma(x4, _fma(x4, _COS[6], c45), c23), c01)
     return s * phi, c
 
 
