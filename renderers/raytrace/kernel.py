@@ -74,16 +74,17 @@ def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, pl
     transmittance = 1.0
     red = green = blue = 0.0
     visited = 0
+    clear = texels.shape[0] - 1  # the transparent texel after the last layer (``layers.pack_layers``)
     for slot in range(first, count):
         layer = pixel_layers[slot]
         visited += 1
         px, py = hit_point(x, y, ux, uy, K, focus, plane[layer, 0], plane[layer, 1], plane[layer, 2])
         texel = texel_at(px, py, layer, start, grid)
-        if texel < 0:
-            continue
+        # A miss reads the transparent texel and a clear texel adds 0 and keeps the transmittance
+        # (colour is premultiplied: 0 where alpha is 0), bit for bit as skipping them would;
+        # not branching on them spares the mispredictions of rays that straddle a matte edge.
+        texel = texel if texel >= 0 else clear
         alpha = texels[texel, 3]
-        if alpha == 0.0:
-            continue
         red += transmittance * texels[texel, 0]
         green += transmittance * texels[texel, 1]
         blue += transmittance * texels[texel, 2]

@@ -38,7 +38,8 @@ from renderers.scene import Scene
 class PackedLayers:
     """All layers of a scene in flat arrays, nearest first.
 
-    texels: (sum of h*w, 4) float32 premultiplied linear RGBA, row-major per layer.
+    texels: (sum of h*w + 1, 4) float32 premultiplied linear RGBA, row-major per layer, then one
+        transparent texel (0, 0, 0, 0) that a kernel reads for a ray that misses every grid.
     start: (L,) int64 index of each layer's first texel.
     grid: (L, 4) int64 rows (x0, y0, w, h) in pixels of the trimmed grid (w = h = 0: empty).
     plane: (L, 3) float64 rows (a, b, c) of ``d = a x + b y + c``.
@@ -101,7 +102,7 @@ def pack_layers(scene: Scene) -> PackedLayers:
         grid[index] = (x0, y0, crop.shape[1], crop.shape[0])
         plane[index] = layer.disparity_plane
         offset += crop.shape[0] * crop.shape[1]
-    texels = np.empty((max(offset, 1), 4), np.float32)
+    texels = np.zeros((offset + 1, 4), np.float32)  # the last: transparent, for rays that miss
     verdicts = [block_verdicts(crop[..., 3]).ravel() for crop in crops]
     block_start = np.concatenate([[0], np.cumsum([len(v) for v in verdicts])[:-1]]).astype(np.int64)
     for index, crop in enumerate(crops):
