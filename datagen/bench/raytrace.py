@@ -8,8 +8,10 @@ against an independent reference: the plain tracer (``RayBudget(exact=False)``:
 no closed form, no control variate) with another seed at 8x the rays of the
 highest target (a target 9.0 dB higher).
 
-* Cost per ray: one thread, the benchmark scene traced plainly at a fixed
-  quality; CPU seconds of the trace divided by rays and by layer visits. The
+* Cost per ray: one thread, the benchmark scene at fixed quality 0.25, traced
+  plainly (``exact=False``) and as the renderer's default traces it (film
+  integral, exact pixels, control variates: what a build's rays cost); CPU
+  seconds of the trace divided by rays traced and by layer visits. The
   aperture map alone (the corner table and polynomial disc map against the
   per-sample libm sin/cos map, ``renderers.aperture``) is timed on 4 M samples.
 * Rays to a target: target 40 / 45 / 50 dB against the former fixed quality
@@ -114,7 +116,7 @@ def near_focus_plane(size: int = 96, seed: int = 0, K: float = 30.0, max_blur: f
 class RaytraceResult:
     size: int
     focus: float
-    per_ray: list          # (aperture, rays, visits, CPU s) single thread, plain tracer
+    per_ray: list          # (aperture, tracer, rays, visits, CPU s) single thread, fixed quality 0.25
     aperture_map: list     # (map, ns per sample circle, ns per sample 6-gon)
     sweep: list            # (aperture, budget, rays/px, CPU s, wall s, estimated dB, measured dB, rounds)
     reference: list        # (aperture, rays/px, CPU s)
@@ -123,8 +125,10 @@ class RaytraceResult:
     memory_gib: float | None
 
     def markdown(self) -> str:
-        per_ray = markdown_table(["aperture", "rays", "layer visits per ray", "ns per ray", "ns per layer visit"],
-                                 [[a, f"{r / 1e6:.1f} M", v / r, 1e9 * s / r, 1e9 * s / v] for a, r, v, s in self.per_ray])
+        per_ray = markdown_table(["aperture", "tracer", "rays", "layer visits per ray", "ns per ray",
+                                  "ns per layer visit"],
+                                 [[a, t, f"{r / 1e6:.1f} M", v / r, 1e9 * s / r, 1e9 * s / v]
+                                  for a, t, r, v, s in self.per_ray])
         maps = markdown_table(["aperture map", "ns per sample, circle", "ns per sample, 6 blades"], self.aperture_map)
         sweep = markdown_table(["aperture", "budget", "rays/px", "CPU s", "wall s", "estimated dB", "measured dB",
                                 "rounds"], self.sweep)
@@ -147,7 +151,9 @@ class RaytraceResult:
             "PSNR on the display image, peak 1, against the plain tracer (no closed form or control variate) "
             f"with another seed at {REFERENCE_FACTOR:g}x the rays of the 50 dB target "
             + ", ".join(f"({a}: {r:.0f} rays/px, {s:.0f} CPU s)" for a, r, s in self.reference) + ".", "",
-            "### Cost per ray (one thread, plain tracer)", "", per_ray, "", maps, "",
+            f"### Cost per ray (one thread, fixed quality {FIXED_QUALITY:g})", "",
+            "plain: `RayBudget(exact=False)`; default: film integral, exact pixels and control variates "
+            "(exact pixels take no rays).", "", per_ray, "", maps, "",
             "### Rays to a target", "", sweep, "", *[f"- {line}" for line in sorted(ratios)], "",
             "### Calibration of the error estimate", "",
             "Two renders A and B with different seeds; estimated variance (estimate of A + estimate of B) "
@@ -245,18 +251,19 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
     for label, aperture in (("circle", Aperture()), ("6-blade", Aperture(6, 0.0))):
         lens = Lens(K=30.0, focus_disparity=focus, gamma=2.2, aperture=aperture)
         render(scene, lens, RayBudget(quality=0.01))  # compile outside the clock
-        threads = numba.get_num_threads()
-        try:
-            numba.set_num_threads(1)
-            clock = time.process_time()
-            plain = render(scene, lens, RayBudget(quality=FIXED_QUALITY, seed=3, exact=False))
-            cpu = time.process_time() - clock
-        finally:
-            numba.set_num_threads(threads)
-        trace_share = plain.stats["seconds"]["trace"] / plain.stats["seconds"]["total"]
-        per_ray.append((label, plain.stats["samples_per_pixel"]["total"], plain.stats["layers_visited"]["total"],
-                        cpu * trace_share))
-        progress(f"{label}: {1e9 * cpu * trace_share / per_ray[-1][1]:.0f} ns per ray")
+        for tracer, exact in (("plain", False), ("default", True)):
+            threads = numba.get_num_threads()
+            try:
+                numba.set_num_threads(1)
+                clock = time.process_time()
+                timed = render(scene, lens, RayBudget(quality=FIXED_QUALITY, seed=3, exact=exact))
+                cpu = time.process_time() - clock
+            finally:
+                numba.set_num_threads(threads)
+            trace_share = timed.stats["seconds"]["trace"] / timed.stats["seconds"]["total"]
+            per_ray.append((label, tracer, timed.stats["samples_per_pixel"]["total"],
+                            timed.stats["layers_visited"]["total"], cpu * trace_share))
+            progress(f"{label}, {tracer}: {1e9 * cpu * trace_share / per_ray[-1][2]:.0f} ns per ray")
         clock = time.process_time()
         reference = render(scene, lens, RayBudget(target_db=max(TARGETS_DB) + 10 * math.log10(REFERENCE_FACTOR),
                                                   seed=12345, exact=False))
