@@ -236,6 +236,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
         state = np.zeros(4, np.uint64)
+        origin = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
         row0 = (tile // tiles_x) * tile_size
         col0 = (tile % tiles_x) * tile_size
@@ -263,9 +264,14 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                 offset = control[row, col] if count == 1 else math.nan
                 single = count == 1 and offset == offset
                 seen = 0
+                # The splits' seeds are four independent hash chains: drawn together, they overlap
+                # in the CPU; the Sobol state at ``begin`` is the same for every split.
+                split_seeds = (scramble_seeds(seed, row, col, 0), scramble_seeds(seed, row, col, 1),
+                               scramble_seeds(seed, row, col, 2), scramble_seeds(seed, row, col, 3))
+                seek(begin, origin)
                 for split in range(SPLITS):
-                    seeds = scramble_seeds(seed, row, col, split)
-                    seek(begin, state)
+                    seeds = split_seeds[split]
+                    state[:] = origin
                     red = green = blue = cover = 0.0
                     acc[:] = 0.0
                     for n in range(begin, end):
