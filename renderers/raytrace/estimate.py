@@ -22,7 +22,7 @@ raytrace`` measures its calibration against independent renders. What the
 render stops on is the jackknife times a measured correction, ``CALIBRATION``.
 
 For allocating rays (``refine``) each pixel takes the larger of its own
-per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``pooled``):
+per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``_pool_at``):
 rare events (a blurred HDR highlight that a pixel's rays all missed) show
 in the neighbours that met them, and without pooling such pixels starve.
 The per-pixel bound is checked on the same pooling of the largest channel's
@@ -87,7 +87,7 @@ _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 class ErrorEstimate:
     """variance: (H, W, 3) float64 estimated display variance (jackknife, floored where the splits
     agreed); pooled: (H, W) RGB-mean variance, each pixel at least its neighbourhood's per-ray
-    variance (``pooled``, for allocating rays); bound: (H, W) the same pooling of the largest
+    variance (``_pool_at``, for allocating rays); bound: (H, W) the same pooling of the largest
     channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
     high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
     standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
@@ -117,22 +117,6 @@ def to_display_signed(linear: np.ndarray, gamma: float) -> np.ndarray:
     clamping it to 0 as D does would hide that noise from the jackknife.
     """
     return np.sign(linear) * np.minimum(np.abs(linear) ** (1.0 / gamma), 1.0)
-
-
-def pooled(per_ray: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """max(own, 5x5 neighbourhood mean) of a per-ray variance map ``n v`` (H, W), divided by n again.
-
-    A highlight that a pixel's rays all missed, or a rare control-variate
-    difference, shows in the neighbours whose rays met it: the error is
-    spatially coherent, the per-pixel jackknife has 3 degrees of freedom.
-    Pixels with fewer than SPLITS rays (exact ones) keep ``per_ray`` as it is.
-    """
-    sampled = (rays >= SPLITS).astype(np.float32)
-    n = np.maximum(rays, 1).astype(np.float32)
-    own = per_ray.astype(np.float32, copy=False)
-    weight = cv2.blur(sampled, (_POOL, _POOL))
-    local = cv2.blur(own * sampled, (_POOL, _POOL)) / np.maximum(weight, 1e-12)
-    return np.where(sampled > 0, np.maximum(own, local), own) / n
 
 
 def rays_per_split(rays: np.ndarray) -> np.ndarray:
@@ -186,27 +170,26 @@ class FootprintRange:
 
 
 @numba.njit(cache=True, parallel=True)
-def _jackknife(sums, offset, rays, changed, exponent, variance, value, agreed):
-    """Per changed pixel and channel: the delete-one jackknife variance of D over the splits, the
-    linear value (exact part + mean of the split means) and whether every split agreed exactly."""
-    height, width = rays.shape
-    for row in numba.prange(height):
+def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, value, agreed, variance, bounded):
+    """Per pixel of ``pixels`` (flat indices) and channel: the delete-one jackknife variance of D over the
+    splits, the linear value (exact part + mean of the split means), whether every split agreed exactly,
+    and the calibrated variance (``calibration`` x jackknife) and bounded variance (the jackknife) before
+    any floor."""
+    width = rays.shape[1]
+    for index in numba.prange(len(pixels)):
+        row, col = divmod(pixels[index], width)
         leave_one_out = np.empty(SPLITS)
-        for col in range(width):
-            if not changed[row, col]:
-                continue
-            n = rays[row, col]
-            per_split = max(n // SPLITS, 1)
-            for channel in range(3):
-                same = n >= SPLITS
-                total = 0.0
-                for split in range(SPLITS):
-                    total += sums[row, col, split, channel]
-                value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
-                variance[row, col, channel] = 0.0
-                agreed[row, col, channel] = False
-                if n < SPLITS:
-                    continue
+        n = rays[row, col]
+        per_split = max(n // SPLITS, 1)
+        for channel in range(3):
+            same = n >= SPLITS
+            total = 0.0
+            for split in range(SPLITS):
+                total += sums[row, col, split, channel]
+            value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
+            jackknife[row, col, channel] = 0.0
+            agreed[row, col, channel] = False
+            if n >= SPLITS:
                 first = sums[row, col, 0, channel]
                 mean = 0.0
                 for split in range(SPLITS):
@@ -220,8 +203,10 @@ def _jackknife(sums, offset, rays, changed, exponent, variance, value, agreed):
                 spread = 0.0
                 for split in range(SPLITS):
                     spread += (leave_one_out[split] - mean) ** 2
-                variance[row, col, channel] = (SPLITS - 1) / SPLITS * spread
+                jackknife[row, col, channel] = (SPLITS - 1) / SPLITS * spread
                 agreed[row, col, channel] = same
+            variance[row, col, channel] = calibration * jackknife[row, col, channel]
+            bounded[row, col, channel] = jackknife[row, col, channel]
 
 
 def _missed_odds(rays: np.ndarray) -> np.ndarray:
@@ -233,7 +218,13 @@ def _missed_odds(rays: np.ndarray) -> np.ndarray:
 
 
 class ErrorEstimator:
-    """The estimate of one render, kept between rounds: ``update`` re-estimates the changed pixels."""
+    """The estimate of one render, kept between rounds: ``update`` re-estimates the changed pixels.
+
+    The work of an update is proportional to the pixels it is given (their jackknife and floor, the
+    pooling of their 5x5 neighbourhoods, the row sums of the rows they lie in), and its result is the
+    one a fresh estimator gives for the same sums, bit for bit. The arrays of the ``ErrorEstimate`` it
+    returns are the estimator's own and change with the next update.
+    """
 
     def __init__(self, offset: np.ndarray, gamma: float, composite_linear: np.ndarray, visible_blur: np.ndarray):
         height, width = visible_blur.shape
@@ -245,23 +236,30 @@ class ErrorEstimator:
         self._value = np.zeros((height, width, 3), np.float64)
         self._agreed = np.zeros((height, width, 3), np.bool_)
         self._bounded = np.zeros((height, width, 3), np.float64)
+        # Per-ray RGB-mean and largest-channel bounded variance (n v), their pooling, row sums.
+        self._mean_per_ray = np.zeros((height, width), np.float32)
+        self._max_per_ray = np.zeros((height, width), np.float32)
+        self._pooled = np.zeros((height, width), np.float32)
+        self._bound = np.zeros((height, width), np.float32)
+        self._row_sums = np.zeros((height, 4), np.float64)
+        self._marked = np.zeros((height, width), np.bool_)
 
     def update(self, sums: np.ndarray, rays: np.ndarray, changed: np.ndarray) -> ErrorEstimate:
         """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
-        _jackknife(sums, self._offset, rays, changed, 1.0 / self._gamma, self._jackknife, self._value,
-                   self._agreed)
-        self._variance[changed] = CALIBRATION * self._jackknife[changed]
-        self._bounded[changed] = self._jackknife[changed]
+        pixels = np.flatnonzero(changed)
+        _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, CALIBRATION, self._jackknife,
+                   self._value, self._agreed, self._variance, self._bounded)
         # All splits equal in a channel: every ray most likely returned the same value there.
-        redo = changed & self._agreed.any(axis=2)
-        if redo.any():
-            rows, cols = np.nonzero(redo)
+        redo = pixels[self._agreed.reshape(-1, 3)[pixels].any(axis=1)]
+        if redo.size:
+            rows, cols = np.divmod(redo, rays.shape[1])
             agreed = self._agreed[rows, cols]
             n = rays[rows, cols].astype(np.float64)[:, None]
             missed = self._range.at(rows, cols) / (2.0 * (n + 1.0))
             # Within 1 px of blur the window is inside the footprint: it does hold those values.
+            known = self._range.known(rows, cols)[:, None]
             odds = _missed_odds(n)
-            chance = np.where(self._range.known(rows, cols)[:, None], 1.0, odds / (1.0 + odds))
+            chance = np.where(known, 1.0, odds / (1.0 + odds))
             centre = self._value[rows, cols]
             shown = to_display_signed(centre, self._gamma)
             floor = np.maximum(np.square(to_display_signed(centre + missed, self._gamma) - shown),
@@ -269,48 +267,117 @@ class ErrorEstimator:
                 * chance
             variance = self._variance[rows, cols]
             self._variance[rows, cols] = np.where(agreed, np.maximum(variance, floor), variance)
-            self._bounded[rows, cols] = np.where(agreed & self._range.known(rows, cols)[:, None],
-                                                 self._variance[rows, cols], self._jackknife[rows, cols])
-        mean_per_ray, max_per_ray, totals = _summaries(self._variance, self._jackknife, self._bounded, self._agreed,
-                                                       rays)
+            self._bounded[rows, cols] = np.where(agreed & known, self._variance[rows, cols],
+                                                 self._jackknife[rows, cols])
+        totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
+                          self._mean_per_ray, self._max_per_ray, self._pooled, self._bound, self._row_sums,
+                          self._marked)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
         mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
-        return ErrorEstimate(variance=self._variance, pooled=pooled(mean_per_ray, rays),
-                             bound=pooled(max_per_ray, rays), mse=totals[0] / size, mse_error=mse_error,
-                             jackknife_mse=totals[2] / size, floored=int(totals[3]))
+        return ErrorEstimate(variance=self._variance, pooled=self._pooled, bound=self._bound,
+                             mse=totals[0] / size, mse_error=mse_error, jackknife_mse=totals[2] / size,
+                             floored=int(totals[3]))
 
 
 @numba.njit(cache=True)
-def _summaries(variance, jackknife, bounded, agreed, rays):
-    """One pass over the image: per-ray RGB-mean variance and per-ray largest-channel bounded variance
-    (H, W) float32, and (sum of variance, sum of squared unfloored variance, sum of jackknife,
-    floored pixels); one thread (a few ms), row partials added in order."""
+def _pool_at(row, col, per_ray, rays):
+    """The pooled variance of one pixel: max(own, the mean over the sampled pixels (>= SPLITS rays) of its
+    5x5 window) of a per-ray variance map ``n v``, divided by n again; pixels with fewer than SPLITS
+    rays (exact ones) keep their own.
+
+    A highlight that a pixel's rays all missed, or a rare control-variate difference, shows in the
+    neighbours whose rays met it: the error is spatially coherent, the per-pixel jackknife has 3
+    degrees of freedom. Arithmetic of cv2.blur (box sums in float64, borders reflected without the
+    edge pixel, the means in float32), evaluated per pixel so that a round re-pools only the
+    neighbourhoods of the pixels it changed.
+    """
     height, width = rays.shape
-    mean_per_ray = np.empty((height, width), np.float32)
-    max_per_ray = np.empty((height, width), np.float32)
-    partial = np.zeros((height, 4))
-    for row in range(height):
+    half = _POOL // 2
+    count = 0.0
+    total = 0.0
+    for dr in range(-half, half + 1):
+        r = abs(row + dr)
+        r = 2 * (height - 1) - r if r >= height else r
+        for dc in range(-half, half + 1):
+            c = abs(col + dc)
+            c = 2 * (width - 1) - c if c >= width else c
+            if rays[r, c] >= SPLITS:
+                count += 1.0
+                total += per_ray[r, c]
+    own = per_ray[row, col]
+    n = np.float32(max(rays[row, col], 1))
+    if rays[row, col] < SPLITS:
+        return own / n
+    scale = 1.0 / (_POOL * _POOL)
+    local = np.float32(total * scale) / max(np.float32(count * scale), np.float32(1e-12))
+    return max(own, local) / n
+
+
+@numba.njit(cache=True, parallel=True)
+def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, max_per_ray, pooled_mean,
+             pooled_max, row_sums, marked):
+    """After ``pixels`` (flat indices) changed: their per-ray RGB-mean and largest-channel bounded
+    variance (float32), the pooling (``_pool_at``) of every pixel within 2 px of them, the row sums
+    (variance, squared unfloored variance, jackknife, floored pixels) of their rows, each added over
+    the row in order, and the totals over the rows in order; per pixel and per row, so the result
+    does not depend on which pixels a round changed or on the thread count."""
+    height, width = rays.shape
+    for index in numba.prange(len(pixels)):
+        row, col = divmod(pixels[index], width)
+        n = max(rays[row, col], 1)
+        total = 0.0
+        largest = 0.0
+        for channel in range(3):
+            total += variance[row, col, channel]
+            largest = max(largest, bounded[row, col, channel])
+        mean_per_ray[row, col] = total / 3.0 * n
+        max_per_ray[row, col] = largest * n
+    # The pixels whose pooling window holds a changed one, and the rows holding a changed one.
+    half = _POOL // 2
+    if len(pixels) * _POOL * _POOL >= height * width:
+        neighbours = np.arange(height * width)
+        rows = np.arange(height)
+    else:
+        neighbours = np.empty(len(pixels) * _POOL * _POOL, np.int64)
+        found = 0
+        row_touched = np.zeros(height, np.bool_)
+        for pixel in pixels:
+            row, col = divmod(pixel, width)
+            row_touched[row] = True
+            for r in range(max(row - half, 0), min(row + half + 1, height)):
+                for c in range(max(col - half, 0), min(col + half + 1, width)):
+                    if not marked[r, c]:
+                        marked[r, c] = True
+                        neighbours[found] = r * width + c
+                        found += 1
+        neighbours = neighbours[:found]
+        for pixel in neighbours:
+            marked[pixel // width, pixel % width] = False
+        rows = np.flatnonzero(row_touched)
+    for index in numba.prange(len(neighbours)):
+        row, col = divmod(neighbours[index], width)
+        pooled_mean[row, col] = _pool_at(row, col, mean_per_ray, rays)
+        pooled_max[row, col] = _pool_at(row, col, max_per_ray, rays)
+    for index in numba.prange(len(rows)):
+        row = rows[index]
+        partial = np.zeros(4)
         for col in range(width):
-            n = max(rays[row, col], 1)
             total = 0.0
-            largest = 0.0
             floored = False
             for channel in range(3):
                 v = variance[row, col, channel]
                 total += v
-                largest = max(largest, bounded[row, col, channel])
-                partial[row, 2] += jackknife[row, col, channel]
+                partial[2] += jackknife[row, col, channel]
                 if agreed[row, col, channel]:
                     floored = True
                 else:
-                    partial[row, 1] += v * v
-            partial[row, 0] += total
-            partial[row, 3] += floored
-            mean_per_ray[row, col] = total / 3.0 * n
-            max_per_ray[row, col] = largest * n
+                    partial[1] += v * v
+            partial[0] += total
+            partial[3] += floored
+        row_sums[row] = partial
     totals = np.zeros(4)
     for row in range(height):
         for k in range(4):
-            totals[k] += partial[row, k]
-    return mean_per_ray, max_per_ray, totals
+            totals[k] += row_sums[row, k]
+    return totals
