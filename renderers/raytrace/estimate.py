@@ -22,7 +22,7 @@ raytrace`` measures its calibration against independent renders. What the
 render stops on is the jackknife times a measured correction, ``CALIBRATION``.
 
 For allocating rays (``refine``) each pixel takes the larger of its own
-per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``_pool_at``):
+per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``_pool_row``):
 rare events (a blurred HDR highlight that a pixel's rays all missed) show
 in the neighbours that met them, and without pooling such pixels starve.
 The per-pixel bound is checked on the same pooling of the largest channel's
@@ -87,7 +87,7 @@ _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 class ErrorEstimate:
     """variance: (H, W, 3) float64 estimated display variance (jackknife, floored where the splits
     agreed); pooled: (H, W) RGB-mean variance, each pixel at least its neighbourhood's per-ray
-    variance (``_pool_at``, for allocating rays); bound: (H, W) the same pooling of the largest
+    variance (``_pool_row``, for allocating rays); bound: (H, W) the same pooling of the largest
     channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
     high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
     standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
@@ -241,8 +241,8 @@ class ErrorEstimator:
         self._max_per_ray = np.zeros((height, width), np.float32)
         self._pooled = np.zeros((height, width), np.float32)
         self._bound = np.zeros((height, width), np.float32)
+        self._across = np.zeros((height, width, 3), np.float64)  # horizontal box sums (``_row_box_sums``)
         self._row_sums = np.zeros((height, 4), np.float64)
-        self._marked = np.zeros((height, width), np.bool_)
 
     def update(self, sums: np.ndarray, rays: np.ndarray, changed: np.ndarray) -> ErrorEstimate:
         """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
@@ -270,8 +270,8 @@ class ErrorEstimator:
             self._bounded[rows, cols] = np.where(agreed & known, self._variance[rows, cols],
                                                  self._jackknife[rows, cols])
         totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
-                          self._mean_per_ray, self._max_per_ray, self._pooled, self._bound, self._row_sums,
-                          self._marked)
+                          self._mean_per_ray, self._max_per_ray, self._across, self._pooled, self._bound,
+                          self._row_sums)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
         mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
@@ -281,48 +281,79 @@ class ErrorEstimator:
 
 
 @numba.njit(cache=True)
-def _pool_at(row, col, per_ray, rays):
-    """The pooled variance of one pixel: max(own, the mean over the sampled pixels (>= SPLITS rays) of its
-    5x5 window) of a per-ray variance map ``n v``, divided by n again; pixels with fewer than SPLITS
-    rays (exact ones) keep their own.
+def _reflect(index, size):
+    """cv2's default border (BORDER_REFLECT_101: the edge pixel is not repeated) for |offset| < size."""
+    index = abs(index)
+    return 2 * (size - 1) - index if index >= size else index
+
+
+@numba.njit(cache=True)
+def _row_box_sums(row, rays, mean_per_ray, max_per_ray, across):
+    """Per pixel of ``row``: the sums over its 5 horizontal neighbours (borders reflected) of the sampled
+    pixels' (>= SPLITS rays) count and per-ray variances, into ``across[row]`` (W, 3) float64."""
+    width = rays.shape[1]
+    half = _POOL // 2
+    for col in range(width):
+        count = 0.0
+        mean = 0.0
+        largest = 0.0
+        for offset in range(-half, half + 1):
+            c = _reflect(col + offset, width)
+            if rays[row, c] >= SPLITS:
+                count += 1.0
+                mean += mean_per_ray[row, c]
+                largest += max_per_ray[row, c]
+        across[row, col, 0] = count
+        across[row, col, 1] = mean
+        across[row, col, 2] = largest
+
+
+@numba.njit(cache=True)
+def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max):
+    """The pooled variances of the pixels of ``row`` from the horizontal sums of its 5 vertical
+    neighbours (``_row_box_sums``): max(own, the window's mean over sampled pixels) / n, float32.
 
     A highlight that a pixel's rays all missed, or a rare control-variate difference, shows in the
     neighbours whose rays met it: the error is spatially coherent, the per-pixel jackknife has 3
-    degrees of freedom. Arithmetic of cv2.blur (box sums in float64, borders reflected without the
-    edge pixel, the means in float32), evaluated per pixel so that a round re-pools only the
-    neighbourhoods of the pixels it changed.
+    degrees of freedom. The arithmetic of cv2.blur (box sums in float64, borders reflected without the
+    edge pixel, the means in float32), evaluated by rows so that a round re-pools only the rows near
+    the pixels it changed. Pixels with fewer than SPLITS rays (exact ones) keep their own.
     """
     height, width = rays.shape
     half = _POOL // 2
-    count = 0.0
-    total = 0.0
-    for dr in range(-half, half + 1):
-        r = abs(row + dr)
-        r = 2 * (height - 1) - r if r >= height else r
-        for dc in range(-half, half + 1):
-            c = abs(col + dc)
-            c = 2 * (width - 1) - c if c >= width else c
-            if rays[r, c] >= SPLITS:
-                count += 1.0
-                total += per_ray[r, c]
-    own = per_ray[row, col]
-    n = np.float32(max(rays[row, col], 1))
-    if rays[row, col] < SPLITS:
-        return own / n
     scale = 1.0 / (_POOL * _POOL)
-    local = np.float32(total * scale) / max(np.float32(count * scale), np.float32(1e-12))
-    return max(own, local) / n
+    for col in range(width):
+        count = 0.0
+        mean = 0.0
+        largest = 0.0
+        for offset in range(-half, half + 1):
+            r = _reflect(row + offset, height)
+            count += across[r, col, 0]
+            mean += across[r, col, 1]
+            largest += across[r, col, 2]
+        n = np.float32(max(rays[row, col], 1))
+        own_mean = mean_per_ray[row, col]
+        own_max = max_per_ray[row, col]
+        if rays[row, col] < SPLITS:
+            pooled_mean[row, col] = own_mean / n
+            pooled_max[row, col] = own_max / n
+            continue
+        weight = max(np.float32(count * scale), np.float32(1e-12))
+        pooled_mean[row, col] = max(own_mean, np.float32(mean * scale) / weight) / n
+        pooled_max[row, col] = max(own_max, np.float32(largest * scale) / weight) / n
 
 
 @numba.njit(cache=True, parallel=True)
-def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, max_per_ray, pooled_mean,
-             pooled_max, row_sums, marked):
+def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, max_per_ray, across,
+             pooled_mean, pooled_max, row_sums):
     """After ``pixels`` (flat indices) changed: their per-ray RGB-mean and largest-channel bounded
-    variance (float32), the pooling (``_pool_at``) of every pixel within 2 px of them, the row sums
-    (variance, squared unfloored variance, jackknife, floored pixels) of their rows, each added over
-    the row in order, and the totals over the rows in order; per pixel and per row, so the result
-    does not depend on which pixels a round changed or on the thread count."""
+    variance (float32), the horizontal box sums of their rows, the pooling of every row within 2 of
+    them (``_pool_row``), the row sums (variance, squared unfloored variance, jackknife, floored
+    pixels) of their rows, each added over the row in order, and the totals over the rows in order;
+    per pixel and per row, so the result does not depend on which pixels a round changed or on the
+    thread count."""
     height, width = rays.shape
+    touched = np.zeros(height, np.bool_)
     for index in numba.prange(len(pixels)):
         row, col = divmod(pixels[index], width)
         n = max(rays[row, col], 1)
@@ -333,33 +364,14 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, m
             largest = max(largest, bounded[row, col, channel])
         mean_per_ray[row, col] = total / 3.0 * n
         max_per_ray[row, col] = largest * n
-    # The pixels whose pooling window holds a changed one, and the rows holding a changed one.
-    half = _POOL // 2
-    if len(pixels) * _POOL * _POOL >= height * width:
-        neighbours = np.arange(height * width)
-        rows = np.arange(height)
-    else:
-        neighbours = np.empty(len(pixels) * _POOL * _POOL, np.int64)
-        found = 0
-        row_touched = np.zeros(height, np.bool_)
-        for pixel in pixels:
-            row, col = divmod(pixel, width)
-            row_touched[row] = True
-            for r in range(max(row - half, 0), min(row + half + 1, height)):
-                for c in range(max(col - half, 0), min(col + half + 1, width)):
-                    if not marked[r, c]:
-                        marked[r, c] = True
-                        neighbours[found] = r * width + c
-                        found += 1
-        neighbours = neighbours[:found]
-        for pixel in neighbours:
-            marked[pixel // width, pixel % width] = False
-        rows = np.flatnonzero(row_touched)
-    for index in numba.prange(len(neighbours)):
-        row, col = divmod(neighbours[index], width)
-        pooled_mean[row, col] = _pool_at(row, col, mean_per_ray, rays)
-        pooled_max[row, col] = _pool_at(row, col, max_per_ray, rays)
+        touched[row] = True
+    rows = np.flatnonzero(touched)
+    near = np.zeros(height, np.bool_)
+    for row in rows:
+        near[max(row - _POOL // 2, 0):row + _POOL // 2 + 1] = True
+    pooled_rows = np.flatnonzero(near)
     for index in numba.prange(len(rows)):
+        _row_box_sums(rows[index], rays, mean_per_ray, max_per_ray, across)
         row = rows[index]
         partial = np.zeros(4)
         for col in range(width):
@@ -376,6 +388,8 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, m
             partial[0] += total
             partial[3] += floored
         row_sums[row] = partial
+    for index in numba.prange(len(pooled_rows)):
+        _pool_row(pooled_rows[index], rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max)
     totals = np.zeros(4)
     for row in range(height):
         for k in range(4):
