@@ -6,7 +6,7 @@ import cv2
 import numba
 import numpy as np
 
-from renderers.raytrace.estimate import CALIBRATION, ErrorEstimator
+from renderers.raytrace.estimate import ErrorEstimator, calibration
 from renderers.raytrace.kernel import SPLITS
 
 
@@ -46,6 +46,7 @@ def _scene(rng, height=40, width=56):
     rays = rng.choice([0, 1, 4, 16, 64, 256], size=(height, width)).astype(np.int64)
     offset = np.zeros((height, width, 4))
     offset[20:24] = 0.02                     # an exact part (control variate)
+    sums[20:22, :, :, 2] = 0.5               # a control variate whose splits agree: no floor
     composite = rng.random((height, width, 3)) * 3.0
     blur = rng.choice([0.0, 0.5, 3.0, 20.0, 300.0], size=(height, width))
     return sums, rays, offset, composite, blur
@@ -74,9 +75,14 @@ def test_incremental_update_equals_the_whole_image_arithmetic_bit_for_bit():
             assert estimate.mse == totals[0] / size and estimate.jackknife_mse == totals[2] / size
             assert estimate.mse_error == math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
             assert estimate.floored == int(totals[3]) > 0
-            # The calibrated jackknife where the splits disagree; the floor only raises agreeing channels.
-            np.testing.assert_array_equal(variance[~agreed], CALIBRATION * jackknife[~agreed])
-            assert np.all(variance[agreed] >= CALIBRATION * jackknife[agreed])
+            # The calibrated jackknife where the splits disagree or a control variate's do (beyond 1 px
+            # of blur); the floor only raises the other agreeing channels.
+            plain = ~agreed
+            plain[20:24] |= ~((blur[20:24] > 0) & (blur[20:24] <= 1))[..., None]  # within 1 px it stays
+            np.testing.assert_array_equal(variance[plain], calibration(gamma) * jackknife[plain])
+            assert np.all(variance[agreed] >= calibration(gamma) * jackknife[agreed])
+            assert agreed[20:22, :, 2].any()  # the control variate case is exercised
+            assert np.any(variance[agreed & ~plain] > calibration(gamma) * jackknife[agreed & ~plain])
 
 
 def test_jackknife_is_the_delete_one_variance_of_the_display_value():

@@ -35,9 +35,10 @@ def test_jackknife_variance_matches_the_spread_of_independent_renders(name, scen
 
     def ratio(key):
         return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
-    # The plain jackknife errs low (the render stops when its estimate is low; 0.85-1.0 here, 0.76-0.93
-    # on default-recipe variants); the estimate it stops on is the jackknife x estimate.CALIBRATION
-    # (1.15) with the floor (0.97-1.18 on these scenes, datagen bench raytrace).
+    # The plain jackknife errs low (the render stops when its estimate is low; 0.86-0.98 here, 0.66-0.91
+    # on default-recipe variants); the estimate it stops on is the jackknife x estimate.calibration(gamma)
+    # (1.21 at gamma 2.2, 1.31 at gamma 5, measured on default-recipe variants) with the floor: 1.02-1.28
+    # per pair of renders on these scenes, which err high.
     assert 0.8 <= ratio("jackknife_db") <= 1.15
     assert max(0.9, ratio("jackknife_db")) <= ratio("estimated_db") <= 1.3
     # The pooled estimate that allocates the rays errs high, never low.
@@ -91,8 +92,9 @@ def test_target_mode_does_not_depend_on_thread_count_or_tiling():
 def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
     name, scene, lens = SCENES[0]
     plain = render(scene, lens, RayBudget(seed=3, pixel_error=None))
-    bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.01))
-    assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.01 + 1e-7
+    # 0.008: below the largest pixel error the plain render ends with (0.011), so that the bound binds.
+    bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.008))
+    assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.008 + 1e-7
     assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]
 
 

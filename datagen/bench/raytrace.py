@@ -135,7 +135,7 @@ class RaytraceResult:
             if fixed and target:
                 ratios.append(f"{aperture}: target 45 dB uses {fixed[2] / target[2]:.2f}x fewer rays than "
                               f"fixed quality {FIXED_QUALITY:g} ({target[6]:.1f} against {fixed[6]:.1f} dB measured)")
-        from renderers.raytrace.estimate import CALIBRATION
+        from renderers.raytrace.estimate import CALIBRATION_INTERCEPT, CALIBRATION_PER_GAMMA
         calibration = markdown_table(["scene", "budget", "jackknife / measured", "estimate / measured",
                                       "pooled / measured", "estimated dB", "measured dB (A vs B, each)"],
                                      self.calibration)
@@ -153,7 +153,8 @@ class RaytraceResult:
             "Two renders A and B with different seeds; estimated variance (estimate of A + estimate of B) "
             "over the measured mean (D(A) - D(B))^2, D the clipped display transform at the scene's gamma. "
             "The renderer stops on the estimate: the jackknife times its measured correction "
-            f"(x{CALIBRATION:g}) with its never-zero floor (where every ray of a pixel agreed in a channel), "
+            f"(x({CALIBRATION_INTERCEPT:g} + {CALIBRATION_PER_GAMMA:g} gamma)) with its never-zero floor (where every "
+            "ray of a pixel agreed in a channel, but for a control variate's pixels), "
             "and allocates rays on the pooled one (each pixel at least its 5x5 neighbourhood's per-ray "
             "variance), which is meant to err high; the goal for the estimate is [0.9, 1.1].", "",
             calibration, "",

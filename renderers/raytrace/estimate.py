@@ -19,7 +19,8 @@ squared display error, i.e. the PSNR the render reaches), with the standard
 error of that mean from the jackknife's own spread (a jackknife variance
 from S splits has relative variance ~ 2 / (S - 1)); ``datagen bench
 raytrace`` measures its calibration against independent renders. What the
-render stops on is the jackknife times a measured correction, ``CALIBRATION``.
+render stops on is the jackknife times a measured correction that grows with
+gamma, ``calibration(gamma)``.
 
 For allocating rays (``refine``) each pixel takes the larger of its own
 per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``_pool_row``):
@@ -55,10 +56,21 @@ optimistic on such pixels of a gamma-4.7 default-recipe variant against a
 reference at 10x the rays; the bound without odds falls as n^-(2/gamma) and
 sent them to the ray cap.
 Exact pixels (one in-focus ray, or ``exact``'s closed form) have zero error.
+A control variate's pixels (an exact part and rays, ``exact``) take no floor
+where their blur exceeds 1 px: their footprint is integrated exactly but for
+the tilt's correction, which is non-zero only on slivers near texel edges
+(within 1 px the floor stays: the near-focus texture's tilt moves rays across
+texels of a saturated palette, 0.06 off without it). Measured on 48 default-recipe
+variants (master seed 1, 256 px) against a second independent render, the
+error of such channels where all splits agreed was nil (-0.0003 of the
+measured MSE per render) while the floor charged 1.3-8.5 % of it there (mean
+per gamma), up to 88 % on a variant of K = 4.7.
 
 Rounds (``render``) re-estimate only the pixels whose rays changed
-(``ErrorEstimator.update``); the footprint spreads are computed once per
-window size and kept.
+(``ErrorEstimator.update``): their jackknife and floor, the horizontal box
+sums and row sums of their rows and the pooling of the rows within 2 px,
+with the arithmetic of a whole-image pass bit for bit; the footprint spreads
+are computed once per window size and kept.
 """
 from __future__ import annotations
 
@@ -71,11 +83,14 @@ import numpy as np
 
 from renderers.raytrace.kernel import SPLITS
 
-#: Measured correction of the jackknife: a render stops and spends its rays where its estimate
-#: is low, so the estimate it ends with errs low (estimated / measured variance 0.89-1.0 on
-#: the calibration scenes of ``datagen bench raytrace``, 0.76-0.93 on default-recipe variants
-#: against 8x references); the stop and the reported error use jackknife x CALIBRATION.
-CALIBRATION = 1.15
+#: Measured correction of the jackknife, ``calibration(gamma) = a + b gamma``: a render stops and
+#: spends its rays where its estimate is low, so the estimate it ends with errs low, the more so at
+#: high gamma (where a few near-black pixels that met a rare highlight hold much of the error).
+#: Measured over 48 default-recipe variants (master seed 1, 256 px, 12 each at gamma 1.2, 2.2, 3.4,
+#: 5.0), two independent renders each: the spread of the two over their jackknife plus floor
+#: estimates was 1.18, 1.18, 1.22, 1.31; the line runs through the ends, on or above the middle.
+CALIBRATION_INTERCEPT = 1.136
+CALIBRATION_PER_GAMMA = 0.034
 #: Pooling window (px) for allocation and the per-pixel bound.
 _POOL = 5
 #: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
@@ -217,6 +232,11 @@ def _missed_odds(rays: np.ndarray) -> np.ndarray:
     return odds[inverse].reshape(rays.shape)
 
 
+def calibration(gamma: float) -> float:
+    """The measured correction of the jackknife at display gamma ``gamma`` (see CALIBRATION_INTERCEPT)."""
+    return CALIBRATION_INTERCEPT + CALIBRATION_PER_GAMMA * float(gamma)
+
+
 class ErrorEstimator:
     """The estimate of one render, kept between rounds: ``update`` re-estimates the changed pixels.
 
@@ -231,6 +251,11 @@ class ErrorEstimator:
         self._offset = offset
         self._gamma = float(gamma)
         self._range = FootprintRange(composite_linear, visible_blur)
+        self._calibration = calibration(gamma)
+        # A control variate's pixels (an exact part and rays): the footprint is integrated exactly but
+        # for the tilt's correction, so agreeing splits there take no floor beyond 1 px of blur (see
+        # the module docstring).
+        self._controlled = np.any(offset != 0.0, axis=2)
         self._jackknife = np.zeros((height, width, 3), np.float64)
         self._variance = np.zeros((height, width, 3), np.float64)
         self._value = np.zeros((height, width, 3), np.float64)
@@ -247,17 +272,20 @@ class ErrorEstimator:
     def update(self, sums: np.ndarray, rays: np.ndarray, changed: np.ndarray) -> ErrorEstimate:
         """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
         pixels = np.flatnonzero(changed)
-        _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, CALIBRATION, self._jackknife,
+        _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, self._calibration, self._jackknife,
                    self._value, self._agreed, self._variance, self._bounded)
         # All splits equal in a channel: every ray most likely returned the same value there.
         redo = pixels[self._agreed.reshape(-1, 3)[pixels].any(axis=1)]
-        if redo.size:
-            rows, cols = np.divmod(redo, rays.shape[1])
+        rows, cols = np.divmod(redo, rays.shape[1])
+        # Within 1 px of blur the window is inside the footprint: it does hold those values.
+        known = self._range.known(rows, cols)
+        # A control variate's pixels keep the floor only there (the near-focus texture).
+        keep = known | ~self._controlled[rows, cols]
+        rows, cols, known = rows[keep], cols[keep], known[keep][:, None]
+        if rows.size:
             agreed = self._agreed[rows, cols]
             n = rays[rows, cols].astype(np.float64)[:, None]
             missed = self._range.at(rows, cols) / (2.0 * (n + 1.0))
-            # Within 1 px of blur the window is inside the footprint: it does hold those values.
-            known = self._range.known(rows, cols)[:, None]
             odds = _missed_odds(n)
             chance = np.where(known, 1.0, odds / (1.0 + odds))
             centre = self._value[rows, cols]
