@@ -19,10 +19,11 @@ squared display error, i.e. the PSNR the render reaches), with the standard
 error of that mean from the jackknife's own spread (a jackknife variance
 from S splits has relative variance ~ 2 / (S - 1)); ``datagen bench
 raytrace`` measures its calibration against independent renders. What the
-render stops on is the jackknife times a measured correction, ``CALIBRATION``.
+render stops on is the jackknife times a measured correction that grows with
+gamma, ``calibration(gamma)``.
 
 For allocating rays (``refine``) each pixel takes the larger of its own
-per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``pooled``):
+per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``_pool_row``):
 rare events (a blurred HDR highlight that a pixel's rays all missed) show
 in the neighbours that met them, and without pooling such pixels starve.
 The per-pixel bound is checked on the same pooling of the largest channel's
@@ -55,10 +56,21 @@ optimistic on such pixels of a gamma-4.7 default-recipe variant against a
 reference at 10x the rays; the bound without odds falls as n^-(2/gamma) and
 sent them to the ray cap.
 Exact pixels (one in-focus ray, or ``exact``'s closed form) have zero error.
+A control variate's pixels (an exact part and rays, ``exact``) take no floor
+where their blur exceeds 1 px: their footprint is integrated exactly but for
+the tilt's correction, which is non-zero only on slivers near texel edges
+(within 1 px the floor stays: the near-focus texture's tilt moves rays across
+texels of a saturated palette, 0.06 off without it). Measured on 48 default-recipe
+variants (master seed 1, 256 px) against a second independent render, the
+error of such channels where all splits agreed was nil (-0.0003 of the
+measured MSE per render) while the floor charged 1.3-8.5 % of it there (mean
+per gamma), up to 88 % on a variant of K = 4.7.
 
 Rounds (``render``) re-estimate only the pixels whose rays changed
-(``ErrorEstimator.update``); the footprint spreads are computed once per
-window size and kept.
+(``ErrorEstimator.update``): their jackknife and floor, the horizontal box
+sums and row sums of their rows and the pooling of the rows within 2 px,
+with the arithmetic of a whole-image pass bit for bit; the footprint spreads
+are computed once per window size and kept.
 """
 from __future__ import annotations
 
@@ -71,11 +83,14 @@ import numpy as np
 
 from renderers.raytrace.kernel import SPLITS
 
-#: Measured correction of the jackknife: a render stops and spends its rays where its estimate
-#: is low, so the estimate it ends with errs low (estimated / measured variance 0.89-1.0 on
-#: the calibration scenes of ``datagen bench raytrace``, 0.76-0.93 on default-recipe variants
-#: against 8x references); the stop and the reported error use jackknife x CALIBRATION.
-CALIBRATION = 1.15
+#: Measured correction of the jackknife, ``calibration(gamma) = a + b gamma``: a render stops and
+#: spends its rays where its estimate is low, so the estimate it ends with errs low, the more so at
+#: high gamma (where a few near-black pixels that met a rare highlight hold much of the error).
+#: Measured over 48 default-recipe variants (master seed 1, 256 px, 12 each at gamma 1.2, 2.2, 3.4,
+#: 5.0), two independent renders each: the spread of the two over their jackknife plus floor
+#: estimates was 1.18, 1.18, 1.22, 1.31; the line runs through the ends, on or above the middle.
+CALIBRATION_INTERCEPT = 1.136
+CALIBRATION_PER_GAMMA = 0.034
 #: Pooling window (px) for allocation and the per-pixel bound.
 _POOL = 5
 #: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
@@ -87,7 +102,7 @@ _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 class ErrorEstimate:
     """variance: (H, W, 3) float64 estimated display variance (jackknife, floored where the splits
     agreed); pooled: (H, W) RGB-mean variance, each pixel at least its neighbourhood's per-ray
-    variance (``pooled``, for allocating rays); bound: (H, W) the same pooling of the largest
+    variance (``_pool_row``, for allocating rays); bound: (H, W) the same pooling of the largest
     channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
     high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
     standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
@@ -117,22 +132,6 @@ def to_display_signed(linear: np.ndarray, gamma: float) -> np.ndarray:
     clamping it to 0 as D does would hide that noise from the jackknife.
     """
     return np.sign(linear) * np.minimum(np.abs(linear) ** (1.0 / gamma), 1.0)
-
-
-def pooled(per_ray: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """max(own, 5x5 neighbourhood mean) of a per-ray variance map ``n v`` (H, W), divided by n again.
-
-    A highlight that a pixel's rays all missed, or a rare control-variate
-    difference, shows in the neighbours whose rays met it: the error is
-    spatially coherent, the per-pixel jackknife has 3 degrees of freedom.
-    Pixels with fewer than SPLITS rays (exact ones) keep ``per_ray`` as it is.
-    """
-    sampled = (rays >= SPLITS).astype(np.float32)
-    n = np.maximum(rays, 1).astype(np.float32)
-    own = per_ray.astype(np.float32, copy=False)
-    weight = cv2.blur(sampled, (_POOL, _POOL))
-    local = cv2.blur(own * sampled, (_POOL, _POOL)) / np.maximum(weight, 1e-12)
-    return np.where(sampled > 0, np.maximum(own, local), own) / n
 
 
 def rays_per_split(rays: np.ndarray) -> np.ndarray:
@@ -186,27 +185,26 @@ class FootprintRange:
 
 
 @numba.njit(cache=True, parallel=True)
-def _jackknife(sums, offset, rays, changed, exponent, variance, value, agreed):
-    """Per changed pixel and channel: the delete-one jackknife variance of D over the splits, the
-    linear value (exact part + mean of the split means) and whether every split agreed exactly."""
-    height, width = rays.shape
-    for row in numba.prange(height):
+def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, value, agreed, variance, bounded):
+    """Per pixel of ``pixels`` (flat indices) and channel: the delete-one jackknife variance of D over the
+    splits, the linear value (exact part + mean of the split means), whether every split agreed exactly,
+    and the calibrated variance (``calibration`` x jackknife) and bounded variance (the jackknife) before
+    any floor."""
+    width = rays.shape[1]
+    for index in numba.prange(len(pixels)):
+        row, col = divmod(pixels[index], width)
         leave_one_out = np.empty(SPLITS)
-        for col in range(width):
-            if not changed[row, col]:
-                continue
-            n = rays[row, col]
-            per_split = max(n // SPLITS, 1)
-            for channel in range(3):
-                same = n >= SPLITS
-                total = 0.0
-                for split in range(SPLITS):
-                    total += sums[row, col, split, channel]
-                value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
-                variance[row, col, channel] = 0.0
-                agreed[row, col, channel] = False
-                if n < SPLITS:
-                    continue
+        n = rays[row, col]
+        per_split = max(n // SPLITS, 1)
+        for channel in range(3):
+            same = n >= SPLITS
+            total = 0.0
+            for split in range(SPLITS):
+                total += sums[row, col, split, channel]
+            value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
+            jackknife[row, col, channel] = 0.0
+            agreed[row, col, channel] = False
+            if n >= SPLITS:
                 first = sums[row, col, 0, channel]
                 mean = 0.0
                 for split in range(SPLITS):
@@ -220,8 +218,10 @@ def _jackknife(sums, offset, rays, changed, exponent, variance, value, agreed):
                 spread = 0.0
                 for split in range(SPLITS):
                     spread += (leave_one_out[split] - mean) ** 2
-                variance[row, col, channel] = (SPLITS - 1) / SPLITS * spread
+                jackknife[row, col, channel] = (SPLITS - 1) / SPLITS * spread
                 agreed[row, col, channel] = same
+            variance[row, col, channel] = calibration * jackknife[row, col, channel]
+            bounded[row, col, channel] = jackknife[row, col, channel]
 
 
 def _missed_odds(rays: np.ndarray) -> np.ndarray:
@@ -232,36 +232,62 @@ def _missed_odds(rays: np.ndarray) -> np.ndarray:
     return odds[inverse].reshape(rays.shape)
 
 
+def calibration(gamma: float) -> float:
+    """The measured correction of the jackknife at display gamma ``gamma`` (see CALIBRATION_INTERCEPT)."""
+    return CALIBRATION_INTERCEPT + CALIBRATION_PER_GAMMA * float(gamma)
+
+
 class ErrorEstimator:
-    """The estimate of one render, kept between rounds: ``update`` re-estimates the changed pixels."""
+    """The estimate of one render, kept between rounds: ``update`` re-estimates the changed pixels.
+
+    The work of an update is proportional to the pixels it is given (their jackknife and floor, the
+    pooling of their 5x5 neighbourhoods, the row sums of the rows they lie in), and its result is the
+    one a fresh estimator gives for the same sums, bit for bit. The arrays of the ``ErrorEstimate`` it
+    returns are the estimator's own and change with the next update.
+    """
 
     def __init__(self, offset: np.ndarray, gamma: float, composite_linear: np.ndarray, visible_blur: np.ndarray):
         height, width = visible_blur.shape
         self._offset = offset
         self._gamma = float(gamma)
         self._range = FootprintRange(composite_linear, visible_blur)
+        self._calibration = calibration(gamma)
+        # A control variate's pixels (an exact part and rays): the footprint is integrated exactly but
+        # for the tilt's correction, so agreeing splits there take no floor beyond 1 px of blur (see
+        # the module docstring).
+        self._controlled = np.any(offset != 0.0, axis=2)
         self._jackknife = np.zeros((height, width, 3), np.float64)
         self._variance = np.zeros((height, width, 3), np.float64)
         self._value = np.zeros((height, width, 3), np.float64)
         self._agreed = np.zeros((height, width, 3), np.bool_)
         self._bounded = np.zeros((height, width, 3), np.float64)
+        # Per-ray RGB-mean and largest-channel bounded variance (n v), their pooling, row sums.
+        self._mean_per_ray = np.zeros((height, width), np.float32)
+        self._max_per_ray = np.zeros((height, width), np.float32)
+        self._pooled = np.zeros((height, width), np.float32)
+        self._bound = np.zeros((height, width), np.float32)
+        self._across = np.zeros((height, width, 3), np.float64)  # horizontal box sums (``_row_box_sums``)
+        self._row_sums = np.zeros((height, 4), np.float64)
 
     def update(self, sums: np.ndarray, rays: np.ndarray, changed: np.ndarray) -> ErrorEstimate:
         """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
-        _jackknife(sums, self._offset, rays, changed, 1.0 / self._gamma, self._jackknife, self._value,
-                   self._agreed)
-        self._variance[changed] = CALIBRATION * self._jackknife[changed]
-        self._bounded[changed] = self._jackknife[changed]
+        pixels = np.flatnonzero(changed)
+        _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, self._calibration, self._jackknife,
+                   self._value, self._agreed, self._variance, self._bounded)
         # All splits equal in a channel: every ray most likely returned the same value there.
-        redo = changed & self._agreed.any(axis=2)
-        if redo.any():
-            rows, cols = np.nonzero(redo)
+        redo = pixels[self._agreed.reshape(-1, 3)[pixels].any(axis=1)]
+        rows, cols = np.divmod(redo, rays.shape[1])
+        # Within 1 px of blur the window is inside the footprint: it does hold those values.
+        known = self._range.known(rows, cols)
+        # A control variate's pixels keep the floor only there (the near-focus texture).
+        keep = known | ~self._controlled[rows, cols]
+        rows, cols, known = rows[keep], cols[keep], known[keep][:, None]
+        if rows.size:
             agreed = self._agreed[rows, cols]
             n = rays[rows, cols].astype(np.float64)[:, None]
             missed = self._range.at(rows, cols) / (2.0 * (n + 1.0))
-            # Within 1 px of blur the window is inside the footprint: it does hold those values.
             odds = _missed_odds(n)
-            chance = np.where(self._range.known(rows, cols)[:, None], 1.0, odds / (1.0 + odds))
+            chance = np.where(known, 1.0, odds / (1.0 + odds))
             centre = self._value[rows, cols]
             shown = to_display_signed(centre, self._gamma)
             floor = np.maximum(np.square(to_display_signed(centre + missed, self._gamma) - shown),
@@ -269,48 +295,131 @@ class ErrorEstimator:
                 * chance
             variance = self._variance[rows, cols]
             self._variance[rows, cols] = np.where(agreed, np.maximum(variance, floor), variance)
-            self._bounded[rows, cols] = np.where(agreed & self._range.known(rows, cols)[:, None],
-                                                 self._variance[rows, cols], self._jackknife[rows, cols])
-        mean_per_ray, max_per_ray, totals = _summaries(self._variance, self._jackknife, self._bounded, self._agreed,
-                                                       rays)
+            self._bounded[rows, cols] = np.where(agreed & known, self._variance[rows, cols],
+                                                 self._jackknife[rows, cols])
+        totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
+                          self._mean_per_ray, self._max_per_ray, self._across, self._pooled, self._bound,
+                          self._row_sums)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
         mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
-        return ErrorEstimate(variance=self._variance, pooled=pooled(mean_per_ray, rays),
-                             bound=pooled(max_per_ray, rays), mse=totals[0] / size, mse_error=mse_error,
-                             jackknife_mse=totals[2] / size, floored=int(totals[3]))
+        return ErrorEstimate(variance=self._variance, pooled=self._pooled, bound=self._bound,
+                             mse=totals[0] / size, mse_error=mse_error, jackknife_mse=totals[2] / size,
+                             floored=int(totals[3]))
 
 
 @numba.njit(cache=True)
-def _summaries(variance, jackknife, bounded, agreed, rays):
-    """One pass over the image: per-ray RGB-mean variance and per-ray largest-channel bounded variance
-    (H, W) float32, and (sum of variance, sum of squared unfloored variance, sum of jackknife,
-    floored pixels); one thread (a few ms), row partials added in order."""
+def _reflect(index, size):
+    """cv2's default border (BORDER_REFLECT_101: the edge pixel is not repeated) for |offset| < size."""
+    index = abs(index)
+    return 2 * (size - 1) - index if index >= size else index
+
+
+@numba.njit(cache=True)
+def _row_box_sums(row, rays, mean_per_ray, max_per_ray, across):
+    """Per pixel of ``row``: the sums over its 5 horizontal neighbours (borders reflected) of the sampled
+    pixels' (>= SPLITS rays) count and per-ray variances, into ``across[row]`` (W, 3) float64."""
+    width = rays.shape[1]
+    half = _POOL // 2
+    for col in range(width):
+        count = 0.0
+        mean = 0.0
+        largest = 0.0
+        for offset in range(-half, half + 1):
+            c = _reflect(col + offset, width)
+            if rays[row, c] >= SPLITS:
+                count += 1.0
+                mean += mean_per_ray[row, c]
+                largest += max_per_ray[row, c]
+        across[row, col, 0] = count
+        across[row, col, 1] = mean
+        across[row, col, 2] = largest
+
+
+@numba.njit(cache=True)
+def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max):
+    """The pooled variances of the pixels of ``row`` from the horizontal sums of its 5 vertical
+    neighbours (``_row_box_sums``): max(own, the window's mean over sampled pixels) / n, float32.
+
+    A highlight that a pixel's rays all missed, or a rare control-variate difference, shows in the
+    neighbours whose rays met it: the error is spatially coherent, the per-pixel jackknife has 3
+    degrees of freedom. The arithmetic of cv2.blur (box sums in float64, borders reflected without the
+    edge pixel, the means in float32), evaluated by rows so that a round re-pools only the rows near
+    the pixels it changed. Pixels with fewer than SPLITS rays (exact ones) keep their own.
+    """
     height, width = rays.shape
-    mean_per_ray = np.empty((height, width), np.float32)
-    max_per_ray = np.empty((height, width), np.float32)
-    partial = np.zeros((height, 4))
-    for row in range(height):
+    half = _POOL // 2
+    scale = 1.0 / (_POOL * _POOL)
+    for col in range(width):
+        count = 0.0
+        mean = 0.0
+        largest = 0.0
+        for offset in range(-half, half + 1):
+            r = _reflect(row + offset, height)
+            count += across[r, col, 0]
+            mean += across[r, col, 1]
+            largest += across[r, col, 2]
+        n = np.float32(max(rays[row, col], 1))
+        own_mean = mean_per_ray[row, col]
+        own_max = max_per_ray[row, col]
+        if rays[row, col] < SPLITS:
+            pooled_mean[row, col] = own_mean / n
+            pooled_max[row, col] = own_max / n
+            continue
+        weight = max(np.float32(count * scale), np.float32(1e-12))
+        pooled_mean[row, col] = max(own_mean, np.float32(mean * scale) / weight) / n
+        pooled_max[row, col] = max(own_max, np.float32(largest * scale) / weight) / n
+
+
+@numba.njit(cache=True, parallel=True)
+def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, max_per_ray, across,
+             pooled_mean, pooled_max, row_sums):
+    """After ``pixels`` (flat indices) changed: their per-ray RGB-mean and largest-channel bounded
+    variance (float32), the horizontal box sums of their rows, the pooling of every row within 2 of
+    them (``_pool_row``), the row sums (variance, squared unfloored variance, jackknife, floored
+    pixels) of their rows, each added over the row in order, and the totals over the rows in order;
+    per pixel and per row, so the result does not depend on which pixels a round changed or on the
+    thread count."""
+    height, width = rays.shape
+    touched = np.zeros(height, np.bool_)
+    for index in numba.prange(len(pixels)):
+        row, col = divmod(pixels[index], width)
+        n = max(rays[row, col], 1)
+        total = 0.0
+        largest = 0.0
+        for channel in range(3):
+            total += variance[row, col, channel]
+            largest = max(largest, bounded[row, col, channel])
+        mean_per_ray[row, col] = total / 3.0 * n
+        max_per_ray[row, col] = largest * n
+        touched[row] = True
+    rows = np.flatnonzero(touched)
+    near = np.zeros(height, np.bool_)
+    for row in rows:
+        near[max(row - _POOL // 2, 0):row + _POOL // 2 + 1] = True
+    pooled_rows = np.flatnonzero(near)
+    for index in numba.prange(len(rows)):
+        _row_box_sums(rows[index], rays, mean_per_ray, max_per_ray, across)
+        row = rows[index]
+        partial = np.zeros(4)
         for col in range(width):
-            n = max(rays[row, col], 1)
             total = 0.0
-            largest = 0.0
             floored = False
             for channel in range(3):
                 v = variance[row, col, channel]
                 total += v
-                largest = max(largest, bounded[row, col, channel])
-                partial[row, 2] += jackknife[row, col, channel]
+                partial[2] += jackknife[row, col, channel]
                 if agreed[row, col, channel]:
                     floored = True
                 else:
-                    partial[row, 1] += v * v
-            partial[row, 0] += total
-            partial[row, 3] += floored
-            mean_per_ray[row, col] = total / 3.0 * n
-            max_per_ray[row, col] = largest * n
+                    partial[1] += v * v
+            partial[0] += total
+            partial[3] += floored
+        row_sums[row] = partial
+    for index in numba.prange(len(pooled_rows)):
+        _pool_row(pooled_rows[index], rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max)
     totals = np.zeros(4)
     for row in range(height):
         for k in range(4):
-            totals[k] += partial[row, k]
-    return mean_per_ray, max_per_ray, totals
+            totals[k] += row_sums[row, k]
+    return totals
