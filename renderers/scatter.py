@@ -83,6 +83,11 @@ CORE_MARGIN = 2.0
 STEP_TABLE_DENSITY = 4096
 #: Alg. 2's regulariser of the energy normalisation ``1 / (r^2 + 0.2)``.
 NORM_EPSILON = 0.2
+#: Bytes of accumulators per pixel of an output block (see ``_scatter_blocks``): sums and core
+#: differences (4 float64 each), two int64 counts, 10 float32 sparse-table levels, dilated S.
+_BYTES_PER_BLOCK_PIXEL = 4 * 8 * 2 + 8 * 2 + 4 * 10 + 8
+#: An output block's accumulators stay under this many bytes (one block per worker thread).
+BLOCK_BYTES = 16 * 2 ** 20
 
 
 def validate_scatter_inputs(image_display, signed_defocus, gamma, aperture):
@@ -122,19 +127,24 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     height, width = defocus.shape
     linear = to_linear(image, float(gamma))
     radius = np.abs(defocus).astype(np.float64)
-    row_reach = _row_reach(radius.max(axis=1))
-    half = int(math.ceil(min(float(row_reach.max()) + TAIL_MARGIN, max(height, width))))
+    row_max_radius = radius.max(axis=1)
+    # Row offsets |dy| a source row reaches: |dy| <= r + TAIL_MARGIN, within the frame.
+    source_reach = np.where(row_max_radius > 0.0,
+                            np.minimum(row_max_radius + TAIL_MARGIN, height - 1.0), 0.0).astype(np.int64)
+    half = int(math.ceil(min(float(row_max_radius.max()) + TAIL_MARGIN, max(height, width))))
+    distance = _distance_table(min(half, height - 1) + 1, min(half, width) + 2)
     if aperture.is_circle:
         factor = np.ones((1, 1))   # k = 1: the circle's band never reads the table
     else:
         factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
                                        aperture.blades, float(aperture.rotation))
+    block_rows = max(1, min(height, BLOCK_BYTES // (width * _BYTES_PER_BLOCK_PIXEL)))
     bokeh_linear = np.empty(image.shape, np.float32)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
-    _gather_rows(linear, defocus, radius, row_reach, factor, aperture.blades, float(aperture.rotation),
-                 _STEP_TABLE,
-                 bokeh_linear, dilated, lit_by_itself)
+    _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance, factor,
+                    aperture.blades, float(aperture.rotation), _STEP_TABLE,
+                    bokeh_linear, dilated, lit_by_itself)
     # A pixel that only its own light reaches is its input: skipping the
     # gamma round trip keeps it bit-exact (in focus returns the input).
     bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
@@ -152,18 +162,17 @@ _STEP_TABLE = _soft_step_table()
 
 
 @numba.njit(cache=True)
-def _row_reach(row_max_radius):
-    """For each output row, the largest radius among the source rows that can reach it."""
-    height = row_max_radius.shape[0]
-    reach = np.zeros(height)
-    for source_y in range(height):
-        r = row_max_radius[source_y]
-        if r == 0.0:
-            continue
-        span = int(min(r + TAIL_MARGIN, height))
-        for y in range(max(source_y - span, 0), min(source_y + span + 1, height)):
-            reach[y] = max(reach[y], r)
-    return reach
+def _distance_table(rows, columns):
+    """``sqrt(dx^2 + dy^2)`` for 0 <= dy < rows, 0 <= dx < columns, indexed [dy, dx].
+
+    The float sqrt of the integer ``dx^2 + dy^2``: the value every test of a
+    pixel's distance ``l`` to a source uses (band steps, a circle's covered run).
+    """
+    table = np.empty((rows, columns))
+    for dy in range(rows):
+        for dx in range(columns):
+            table[dy, dx] = math.sqrt(dx * dx + dy * dy)
+    return table
 
 
 @numba.njit(cache=True)
@@ -197,34 +206,33 @@ def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, d
 
 
 @numba.njit(cache=True)
-def _band_pattern(r, dy, core_first, core_last, outer_first, outer_last, blades, factor,
-                  half_y, half_x, step_table, steps, covered):
-    """Soft steps and Alg. 3 coverage of one source's band on the row dy away; returns the length.
+def _circle_band(r, dy, start, outer_last, distance, step_table, steps):
+    """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...;
+    returns the length (the band is even in dx and in dy)."""
+    length = 0
+    for dx in range(start, outer_last + 1):
+        t = r - distance[dy, dx]
+        if t <= -TAIL_MARGIN:
+            break
+        steps[length] = _soft_step(t, step_table)
+        length += 1
+    return length
 
-    Circle: dx = core_last + 1, ... (the band is even in dx). Polygon: dx =
-    outer_first ... outer_last, with the core and the cut tail marked by -1.
-    """
-    if blades == 0:
-        length = 0
-        for dx in range(_circle_band_start(core_first, core_last), outer_last + 1):
-            distance = math.sqrt(dx * dx + dy * dy)
-            t = r - distance
-            if t <= -TAIL_MARGIN:
-                break
-            steps[length] = _soft_step(t, step_table)
-            covered[length] = distance < r
-            length += 1
-        return length
+
+@numba.njit(cache=True)
+def _polygon_band(r, dy, core_first, core_last, outer_first, outer_last, factor, half_y, half_x,
+                  distance, step_table, steps, covered):
+    """Soft steps and Alg. 3 coverage of a polygon's band on the row dy away, at dx =
+    outer_first ... outer_last, with the core and the cut tail marked by -1; returns the length."""
     for dx in range(outer_first, outer_last + 1):
         offset = dx - outer_first
         steps[offset] = -1.0
         if core_first <= dx <= core_last or abs(dx) > half_x:
             continue
-        distance = math.sqrt(dx * dx + dy * dy)
         reach = r * factor[dy + half_y, dx + half_x]
-        if reach - distance > -TAIL_MARGIN:
-            steps[offset] = _soft_step(reach - distance, step_table)
-            covered[offset] = distance < reach
+        if reach - distance[abs(dy), abs(dx)] > -TAIL_MARGIN:
+            steps[offset] = _soft_step(reach - distance[abs(dy), abs(dx)], step_table)
+            covered[offset] = distance[abs(dy), abs(dx)] < reach
     return outer_last - outer_first + 1
 
 
@@ -238,21 +246,21 @@ def _range_max(best, floor_log2, lo, hi, value):
 
 
 @numba.njit(cache=True, inline="always")
-def _circle_covered_half_width(r, dy, limit):
-    """Largest dx in [0, limit] with ``sqrt(dx^2 + dy^2) < r`` (the circle's hard aperture on row dy),
-    -1 if none.
+def _circle_covered_half_width(r, dy, limit, distance):
+    """Largest dx in [0, limit] with ``l = distance[dy, dx] < r`` (the circle's hard aperture on
+    row dy), -1 if none.
 
-    Exactly the band's test: the float sqrt of the integer ``dx^2 + dy^2``. ``limit``
-    (the row's width) bounds the answer, so a huge radius (1e30) never overflows the integer.
+    Exactly the band's test on the same distances. ``limit`` (the row's width)
+    bounds the answer, so a huge radius (1e30) never overflows the integer.
     """
-    if not math.sqrt(dy * dy) < r:
+    if not distance[dy, 0] < r:
         return -1
     covered = int(min(math.sqrt(max(r * r - dy * dy, 0.0)), float(limit)))
-    if covered >= limit and math.sqrt(limit * limit + dy * dy) < r:
+    if covered >= limit and distance[dy, limit] < r:
         return limit
-    while math.sqrt(covered * covered + dy * dy) >= r:
+    while distance[dy, covered] >= r:
         covered -= 1
-    while math.sqrt((covered + 1) * (covered + 1) + dy * dy) < r:
+    while distance[dy, covered + 1] < r:
         covered += 1
     return covered
 
@@ -303,8 +311,8 @@ def _emitted_light(linear, radius):
 
 
 @numba.njit(cache=True, parallel=True)
-def _gather_rows(linear, defocus, radius, row_reach, factor, blades, rotation, step_table,
-                 out_linear, out_dilated, out_alone):
+def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance, factor, blades,
+                    rotation, step_table, out_linear, out_dilated, out_alone):
     height, width = defocus.shape
     # Outward edge normals of the n-gon whose vertices sit at -rotation + 2 pi m / n.
     normal_x = np.empty(blades)
@@ -321,128 +329,170 @@ def _gather_rows(linear, defocus, radius, row_reach, factor, blades, rotation, s
         floor_log2[length] = floor_log2[length // 2] + 1
     levels = floor_log2[width] + 1
     emitted = _emitted_light(linear, radius)
-    for y in numba.prange(height):
-        # Weight and RGB light: band pixels add to sums, core spans to differences.
-        sums = np.zeros((width, 4))
-        core_differences = np.zeros((width + 1, 4))
-        # How many blurred sources light each pixel (in-focus ones light only themselves).
-        band_lit = np.zeros(width, np.int64)
-        core_lit = np.zeros(width + 1, np.int64)
-        # best[k, x]: largest S of a core span covering [x, x + 2^k) (Alg. 3).
-        best = np.full((levels, width), -np.inf)
-        dilated = defocus[y].astype(np.float64)
-        pattern_step = np.empty(2 * width + 3)
-        pattern_covered = np.empty(2 * width + 3, np.bool_)
-        rows = int(math.ceil(min(row_reach[y] + TAIL_MARGIN, height))) if row_reach[y] > 0.0 else 0
-        for source_y in range(max(y - rows, 0), min(y + rows + 1, height)):
-            dy = y - source_y
-            pattern_radius = -1.0
-            pattern_length = 0
-            for source_x in range(width):
-                r = radius[source_y, source_x]
-                source = emitted[source_y, source_x]
-                if r == 0.0:
-                    # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
-                    if dy == 0:
-                        for channel in range(4):
-                            sums[source_x, channel] += 0.5 * source[channel]
+    largest_reach = source_reach.max()
+    blocks = (height + block_rows - 1) // block_rows
+    for block in numba.prange(blocks):
+        first_row = block * block_rows
+        rows = min(block_rows, height - first_row)
+        # Per output row of the block: weight and RGB light (band pixels add to
+        # sums, core spans to differences), how many blurred sources light each
+        # pixel (in-focus ones light only themselves), and best[row, k, x], the
+        # largest S of a core span covering [x, x + 2^k) (Alg. 3).
+        sums = np.zeros((rows, width, 4))
+        core_differences = np.zeros((rows, width + 1, 4))
+        band_lit = np.zeros((rows, width), np.int64)
+        core_lit = np.zeros((rows, width + 1), np.int64)
+        best = np.full((rows, levels, width), -np.inf, np.float32)
+        dilated = np.empty((rows, width))
+        dilated[:] = defocus[first_row:first_row + rows]
+        # Band patterns: the circle's serves both rows; a polygon's, one per row (index: side).
+        pattern_step = np.empty((2, 2 * width + 3))
+        pattern_covered = np.empty((2, 2 * width + 3), np.bool_)
+        pattern_radius = np.empty(2)
+        for source_y in range(max(first_row - largest_reach, 0), min(first_row + rows + largest_reach, height)):
+            reach = source_reach[source_y]
+            for dy in range(reach + 1):
+                # The rows dy below (side 0) and above (side 1) the source row, if in the block.
+                below = source_y + dy - first_row
+                above = source_y - dy - first_row
+                has_below = 0 <= below < rows
+                has_above = dy > 0 and 0 <= above < rows
+                if not (has_below or has_above):
                     continue
-                outer = r + TAIL_MARGIN
-                if dy * dy > outer * outer:
-                    continue
-                # The row's span of the source, and of its core, as dx ranges.
-                if blades == 0:
-                    outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
-                    outer_first = -outer_last
-                    core = r - CORE_MARGIN
-                    core_first, core_last = 1, 0
-                    if core > 0.0 and dy * dy <= core * core:
-                        core_last = int(min(math.sqrt(core * core - dy * dy), width))
-                        core_first = -core_last
-                else:
-                    apothem = r * inscribed
-                    outer_first, outer_last = _polygon_row_span(apothem + TAIL_MARGIN, dy, normal_x,
-                                                                normal_y, width + 1.0)
-                    core_first, core_last = _polygon_row_span(apothem - CORE_MARGIN, dy, normal_x,
-                                                              normal_y, width + 1.0)
-                lo = max(source_x + outer_first, 0)
-                hi = min(source_x + outer_last, width - 1)
-                if lo > hi:
-                    continue
-                source_defocus = defocus[source_y, source_x]
-                core_lo = max(source_x + core_first, 0)
-                core_hi = min(source_x + core_last, width - 1)
-                if core_first <= core_last and core_lo <= core_hi:
-                    for channel in range(4):
-                        core_differences[core_lo, channel] += source[channel]
-                        core_differences[core_hi + 1, channel] -= source[channel]
-                    if blades > 0:
-                        core_lit[core_lo] += 1
-                        core_lit[core_hi + 1] -= 1
-                        _range_max(best, floor_log2, core_lo, core_hi, source_defocus)
-                if blades == 0:
-                    # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
-                    covered = _circle_covered_half_width(r, dy, width)
-                    if covered >= 0:
+                pattern_radius[:] = -1.0
+                pattern_length = 0
+                for source_x in range(width):
+                    r = radius[source_y, source_x]
+                    source = emitted[source_y, source_x]
+                    if r == 0.0:
+                        # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
+                        if dy == 0:
+                            for channel in range(4):
+                                sums[below, source_x, channel] += 0.5 * source[channel]
+                        continue
+                    outer = r + TAIL_MARGIN
+                    if dy * dy > outer * outer:
+                        continue
+                    source_defocus = defocus[source_y, source_x]
+                    if blades == 0:
+                        # The row's span of the source, of its core and of its
+                        # covered run (l < r), as dx ranges, and its band's
+                        # steps: even in dy, so both rows share them. A run of
+                        # equal radii along the source row (a fronto-parallel
+                        # layer) evaluates the steps once.
+                        outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
+                        core = r - CORE_MARGIN
+                        core_first, core_last = 1, 0
+                        if core > 0.0 and dy * dy <= core * core:
+                            core_last = int(min(math.sqrt(core * core - dy * dy), width))
+                            core_first = -core_last
+                        covered = _circle_covered_half_width(r, dy, width, distance)
+                        start = _circle_band_start(core_first, core_last)
+                        if r != pattern_radius[0]:
+                            pattern_radius[0] = r
+                            pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
+                                                          pattern_step[0])
+                        steps = pattern_step[0]
+                        core_lo = max(source_x + core_first, 0)
+                        core_hi = min(source_x + core_last, width - 1)
                         covered_lo = max(source_x - covered, 0)
                         covered_hi = min(source_x + covered, width - 1)
-                        if covered_lo <= covered_hi:
-                            _range_max(best, floor_log2, covered_lo, covered_hi, source_defocus)
-                # The band: the rest of the span, on both sides of the core. Its
-                # steps depend only on (r, dy, dx), so a run of equal radii along
-                # the source row (a fronto-parallel layer) evaluates them once.
-                if r != pattern_radius:
-                    pattern_radius = r
-                    pattern_length = _band_pattern(r, dy, core_first, core_last, outer_first, outer_last,
-                                                   blades, factor, half_y, half_x, step_table,
-                                                   pattern_step, pattern_covered)
-                if blades == 0:
-                    start = _circle_band_start(core_first, core_last)
-                    # It lights the run |dx| < start + pattern_length (core and band): one span count.
-                    lit_lo = max(source_x - start - pattern_length + 1, 0)
-                    lit_hi = min(source_x + start + pattern_length - 1, width - 1)
-                    if lit_lo <= lit_hi:
-                        core_lit[lit_lo] += 1
-                        core_lit[lit_hi + 1] -= 1
-                    for offset in range(min(pattern_length, source_x - start + 1)):
-                        step = pattern_step[offset]
-                        x = source_x - start - offset
-                        for channel in range(4):
-                            sums[x, channel] += step * source[channel]
-                    for offset in range(max(1 - start, 0), min(pattern_length, width - source_x - start)):
-                        step = pattern_step[offset]
-                        x = source_x + start + offset
-                        for channel in range(4):
-                            sums[x, channel] += step * source[channel]
-                else:
-                    # Left of the core, then right of it (the whole span if there is none).
-                    split = core_lo if core_first <= core_last and core_lo <= core_hi else hi + 1
-                    resume = core_hi + 1 if split <= hi else hi + 1
-                    for index in range(lo, hi + 1 - (resume - split)):
-                        x = index + (resume - split if index >= split else 0)
-                        offset = x - source_x - outer_first
-                        if pattern_step[offset] >= 0.0:
-                            _add_band_pixel(x, pattern_step[offset], source, pattern_covered[offset],
-                                            source_defocus, sums, band_lit, dilated)
-        # Resolve the sparse table: each level hands its maxima to both halves below.
-        for level in range(levels - 1, 0, -1):
-            size = 1 << (level - 1)
-            for x in range(width - size):
-                best[level - 1, x] = max(best[level - 1, x], best[level, x])
-                best[level - 1, x + size] = max(best[level - 1, x + size], best[level, x])
-        running = np.zeros(4)
-        lit = 0
-        for x in range(width):
-            running += core_differences[x]
-            lit += core_lit[x]
-            total_weight = sums[x, 0] + running[0]
-            if total_weight > 0.0:
-                for channel in range(3):
-                    out_linear[y, x, channel] = (sums[x, 1 + channel] + running[1 + channel]) / total_weight
-            else:
-                # Unreachable for finite float32 defocus (the own weight is >= 0.5 / (r^2 + 0.2)).
-                for channel in range(3):
-                    out_linear[y, x, channel] = linear[y, x, channel]
-            out_dilated[y, x] = max(dilated[x], best[0, x])
-            # Lit only by itself: a blurred pixel lights itself once, an in-focus one not at all here.
-            out_alone[y, x] = lit + band_lit[x] == (1 if radius[y, x] > 0.0 else 0)
+                        # It lights the run |dx| < start + pattern_length (core and band): one span count.
+                        lit_lo = max(source_x - start - pattern_length + 1, 0)
+                        lit_hi = min(source_x + start + pattern_length - 1, width - 1)
+                        for side in range(2):
+                            if side == 0 and not has_below or side == 1 and not has_above:
+                                continue
+                            row = below if side == 0 else above
+                            row_sums = sums[row]
+                            if core_first <= core_last and core_lo <= core_hi:
+                                for channel in range(4):
+                                    core_differences[row, core_lo, channel] += source[channel]
+                                    core_differences[row, core_hi + 1, channel] -= source[channel]
+                            # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
+                            if covered >= 0 and covered_lo <= covered_hi:
+                                _range_max(best[row], floor_log2, covered_lo, covered_hi, source_defocus)
+                            if lit_lo <= lit_hi:
+                                core_lit[row, lit_lo] += 1
+                                core_lit[row, lit_hi + 1] -= 1
+                            for offset in range(min(pattern_length, source_x - start + 1)):
+                                step = steps[offset]
+                                x = source_x - start - offset
+                                for channel in range(4):
+                                    row_sums[x, channel] += step * source[channel]
+                            for offset in range(max(1 - start, 0), min(pattern_length, width - source_x - start)):
+                                step = steps[offset]
+                                x = source_x + start + offset
+                                for channel in range(4):
+                                    row_sums[x, channel] += step * source[channel]
+                        continue
+                    for side in range(2):
+                        if side == 0 and not has_below or side == 1 and not has_above:
+                            continue
+                        row = below if side == 0 else above
+                        signed_dy = dy if side == 0 else -dy
+                        apothem = r * inscribed
+                        outer_first, outer_last = _polygon_row_span(apothem + TAIL_MARGIN, signed_dy, normal_x,
+                                                                    normal_y, width + 1.0)
+                        core_first, core_last = _polygon_row_span(apothem - CORE_MARGIN, signed_dy, normal_x,
+                                                                  normal_y, width + 1.0)
+                        lo = max(source_x + outer_first, 0)
+                        hi = min(source_x + outer_last, width - 1)
+                        if lo > hi:
+                            continue
+                        core_lo = max(source_x + core_first, 0)
+                        core_hi = min(source_x + core_last, width - 1)
+                        if core_first <= core_last and core_lo <= core_hi:
+                            for channel in range(4):
+                                core_differences[row, core_lo, channel] += source[channel]
+                                core_differences[row, core_hi + 1, channel] -= source[channel]
+                            core_lit[row, core_lo] += 1
+                            core_lit[row, core_hi + 1] -= 1
+                            _range_max(best[row], floor_log2, core_lo, core_hi, source_defocus)
+                        if r != pattern_radius[side]:
+                            pattern_radius[side] = r
+                            _polygon_band(r, signed_dy, core_first, core_last, outer_first, outer_last, factor,
+                                          half_y, half_x, distance, step_table, pattern_step[side],
+                                          pattern_covered[side])
+                        steps = pattern_step[side]
+                        # Left of the core, then right of it (the whole span if there is none).
+                        split = core_lo if core_first <= core_last and core_lo <= core_hi else hi + 1
+                        resume = core_hi + 1 if split <= hi else hi + 1
+                        for index in range(lo, hi + 1 - (resume - split)):
+                            x = index + (resume - split if index >= split else 0)
+                            offset = x - source_x - outer_first
+                            if steps[offset] >= 0.0:
+                                _add_band_pixel(x, steps[offset], source, pattern_covered[side, offset],
+                                                source_defocus, sums[row], band_lit[row], dilated[row])
+        for row in range(rows):
+            _resolve_row(first_row + row, linear, radius, sums[row], core_differences[row], band_lit[row],
+                         core_lit[row], best[row], dilated[row], levels, out_linear, out_dilated, out_alone)
+
+
+@numba.njit(cache=True)
+def _resolve_row(y, linear, radius, sums, core_differences, band_lit, core_lit, best, dilated, levels,
+                 out_linear, out_dilated, out_alone):
+    """Row y's result: prefix sums of the core spans, C / W, and Alg. 3's S^d."""
+    width = sums.shape[0]
+    # Resolve the sparse table: each level hands its maxima to both halves below.
+    for level in range(levels - 1, 0, -1):
+        size = 1 << (level - 1)
+        for x in range(width - size):
+            best[level - 1, x] = max(best[level - 1, x], best[level, x])
+            best[level - 1, x + size] = max(best[level - 1, x + size], best[level, x])
+    running = np.zeros(4)
+    lit = 0
+    for x in range(width):
+        running += core_differences[x]
+        lit += core_lit[x]
+        total_weight = sums[x, 0] + running[0]
+        if total_weight > 0.0:
+            for channel in range(3):
+                out_linear[y, x, channel] = (sums[x, 1 + channel] + running[1 + channel]) / total_weight
+        else:
+            # Unreachable for finite float32 defocus (the own weight is >= 0.5 / (r^2 + 0.2)).
+            for channel in range(3):
+                out_linear[y, x, channel] = linear[y, x, channel]
+        out_dilated[y, x] = max(dilated[x], best[0, x])
+        # Lit only by itself: a blurred pixel lights itself once, an in-focus one not at all here.
+        out_alone[y, x] = lit + band_lit[x] == (1 if radius[y, x] > 0.0 else 0)
