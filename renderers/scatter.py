@@ -199,23 +199,37 @@ def _soft_step(t, table):
 @numba.njit(cache=True, inline="always")
 def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
     for channel in range(4):
-        sums[x, channel] += step * emitted[channel]
+        sums[channel, x] += step * emitted[channel]
     band_lit[x] += 1
     if covered and source_defocus > dilated[x]:
         dilated[x] = source_defocus
 
 
+@numba.njit(cache=True, inline="always")
+def _add_band_run(sums, first, steps, light):
+    """``sums[c, first + j] += steps[j] * light[c]``: a run of band pixels, channel by channel
+    (contiguous loops the compiler vectorises)."""
+    for channel in range(4):
+        target = sums[channel, first:first + steps.shape[0]]
+        value = light[channel]
+        for offset in range(steps.shape[0]):
+            target[offset] += steps[offset] * value
+
+
 @numba.njit(cache=True)
-def _circle_band(r, dy, start, outer_last, distance, step_table, steps):
-    """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...;
+def _circle_band(r, dy, start, outer_last, distance, step_table, steps, steps_reversed):
+    """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...
+    while ``l < r + TAIL_MARGIN``, into ``steps`` and, right to left, ``steps_reversed``;
     returns the length (the band is even in dx and in dy)."""
-    length = 0
-    for dx in range(start, outer_last + 1):
-        t = r - distance[dy, dx]
-        if t <= -TAIL_MARGIN:
-            break
-        steps[length] = _soft_step(t, step_table)
-        length += 1
+    row = distance[dy]
+    # l grows with dx, so the cut tail is a suffix of [start, outer_last]: trim it from the end.
+    length = max(outer_last - start + 1, 0)
+    while length > 0 and r - row[start + length - 1] <= -TAIL_MARGIN:
+        length -= 1
+    for offset in range(length):
+        step = _soft_step(r - row[start + offset], step_table)
+        steps[offset] = step
+        steps_reversed[length - 1 - offset] = step
     return length
 
 
@@ -338,7 +352,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
         # sums, core spans to differences), how many blurred sources light each
         # pixel (in-focus ones light only themselves), and best[row, k, x], the
         # largest S of a core span covering [x, x + 2^k) (Alg. 3).
-        sums = np.zeros((rows, width, 4))
+        sums = np.zeros((rows, 4, width))
         core_differences = np.zeros((rows, width + 1, 4))
         band_lit = np.zeros((rows, width), np.int64)
         core_lit = np.zeros((rows, width + 1), np.int64)
@@ -368,7 +382,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
                         # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                         if dy == 0:
                             for channel in range(4):
-                                sums[below, source_x, channel] += 0.5 * source[channel]
+                                sums[below, channel, source_x] += 0.5 * source[channel]
                         continue
                     outer = r + TAIL_MARGIN
                     if dy * dy > outer * outer:
@@ -391,8 +405,11 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
                         if r != pattern_radius[0]:
                             pattern_radius[0] = r
                             pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
-                                                          pattern_step[0])
-                        steps = pattern_step[0]
+                                                          pattern_step[0], pattern_step[1])
+                        # The band's runs left and right of the core: |dx| = start + offset.
+                        left = min(pattern_length, source_x - start + 1)
+                        right_first = max(1 - start, 0)
+                        right_last = min(pattern_length, width - source_x - start)
                         core_lo = max(source_x + core_first, 0)
                         core_hi = min(source_x + core_last, width - 1)
                         covered_lo = max(source_x - covered, 0)
@@ -404,7 +421,6 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
                             if side == 0 and not has_below or side == 1 and not has_above:
                                 continue
                             row = below if side == 0 else above
-                            row_sums = sums[row]
                             if core_first <= core_last and core_lo <= core_hi:
                                 for channel in range(4):
                                     core_differences[row, core_lo, channel] += source[channel]
@@ -415,16 +431,12 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
                             if lit_lo <= lit_hi:
                                 core_lit[row, lit_lo] += 1
                                 core_lit[row, lit_hi + 1] -= 1
-                            for offset in range(min(pattern_length, source_x - start + 1)):
-                                step = steps[offset]
-                                x = source_x - start - offset
-                                for channel in range(4):
-                                    row_sums[x, channel] += step * source[channel]
-                            for offset in range(max(1 - start, 0), min(pattern_length, width - source_x - start)):
-                                step = steps[offset]
-                                x = source_x + start + offset
-                                for channel in range(4):
-                                    row_sums[x, channel] += step * source[channel]
+                            if left > 0:
+                                _add_band_run(sums[row], source_x - start - left + 1,
+                                              pattern_step[1, pattern_length - left:pattern_length], source)
+                            if right_first < right_last:
+                                _add_band_run(sums[row], source_x + start + right_first,
+                                              pattern_step[0, right_first:right_last], source)
                         continue
                     for side in range(2):
                         if side == 0 and not has_below or side == 1 and not has_above:
@@ -473,7 +485,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
 def _resolve_row(y, linear, radius, sums, core_differences, band_lit, core_lit, best, dilated, levels,
                  out_linear, out_dilated, out_alone):
     """Row y's result: prefix sums of the core spans, C / W, and Alg. 3's S^d."""
-    width = sums.shape[0]
+    width = sums.shape[1]
     # Resolve the sparse table: each level hands its maxima to both halves below.
     for level in range(levels - 1, 0, -1):
         size = 1 << (level - 1)
@@ -485,10 +497,10 @@ def _resolve_row(y, linear, radius, sums, core_differences, band_lit, core_lit, 
     for x in range(width):
         running += core_differences[x]
         lit += core_lit[x]
-        total_weight = sums[x, 0] + running[0]
+        total_weight = sums[0, x] + running[0]
         if total_weight > 0.0:
             for channel in range(3):
-                out_linear[y, x, channel] = (sums[x, 1 + channel] + running[1 + channel]) / total_weight
+                out_linear[y, x, channel] = (sums[1 + channel, x] + running[1 + channel]) / total_weight
         else:
             # Unreachable for finite float32 defocus (the own weight is >= 0.5 / (r^2 + 0.2)).
             for channel in range(3):
