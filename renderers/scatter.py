@@ -199,7 +199,7 @@ def _soft_step(t, table):
 @numba.njit(cache=True, inline="always")
 def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
     for channel in range(4):
-        sums[channel, x] += step * emitted[channel]
+        sums[4 * x + channel] += step * emitted[channel]
     band_lit[x] += 1
     if covered and source_defocus > dilated[x]:
         dilated[x] = source_defocus
@@ -207,13 +207,16 @@ def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, d
 
 @numba.njit(cache=True, inline="always")
 def _add_band_run(sums, first, steps, light):
-    """``sums[c, first + j] += steps[j] * light[c]``: a run of band pixels, channel by channel
-    (contiguous loops the compiler vectorises)."""
-    for channel in range(4):
-        target = sums[channel, first:first + steps.shape[0]]
-        value = light[channel]
-        for offset in range(steps.shape[0]):
-            target[offset] += steps[offset] * value
+    """``sums[4 (first + j) + c] += steps[j] * light[c]``: a run of band pixels of a row whose
+    weight and RGB light are interleaved."""
+    run = sums[4 * first:4 * (first + steps.shape[0])]
+    weight, red, green, blue = light[0], light[1], light[2], light[3]
+    for offset in range(steps.shape[0]):
+        step = steps[offset]
+        run[4 * offset] += step * weight
+        run[4 * offset + 1] += step * red
+        run[4 * offset + 2] += step * green
+        run[4 * offset + 3] += step * blue
 
 
 @numba.njit(cache=True)
@@ -352,7 +355,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
         # sums, core spans to differences), how many blurred sources light each
         # pixel (in-focus ones light only themselves), and best[row, k, x], the
         # largest S of a core span covering [x, x + 2^k) (Alg. 3).
-        sums = np.zeros((rows, 4, width))
+        sums = np.zeros((rows, 4 * width))
         core_differences = np.zeros((rows, width + 1, 4))
         band_lit = np.zeros((rows, width), np.int64)
         core_lit = np.zeros((rows, width + 1), np.int64)
@@ -382,7 +385,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
                         # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                         if dy == 0:
                             for channel in range(4):
-                                sums[below, channel, source_x] += 0.5 * source[channel]
+                                sums[below, 4 * source_x + channel] += 0.5 * source[channel]
                         continue
                     outer = r + TAIL_MARGIN
                     if dy * dy > outer * outer:
@@ -485,7 +488,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
 def _resolve_row(y, linear, radius, sums, core_differences, band_lit, core_lit, best, dilated, levels,
                  out_linear, out_dilated, out_alone):
     """Row y's result: prefix sums of the core spans, C / W, and Alg. 3's S^d."""
-    width = sums.shape[1]
+    width = sums.shape[0] // 4
     # Resolve the sparse table: each level hands its maxima to both halves below.
     for level in range(levels - 1, 0, -1):
         size = 1 << (level - 1)
@@ -497,10 +500,10 @@ def _resolve_row(y, linear, radius, sums, core_differences, band_lit, core_lit, 
     for x in range(width):
         running += core_differences[x]
         lit += core_lit[x]
-        total_weight = sums[0, x] + running[0]
+        total_weight = sums[4 * x] + running[0]
         if total_weight > 0.0:
             for channel in range(3):
-                out_linear[y, x, channel] = (sums[1 + channel, x] + running[1 + channel]) / total_weight
+                out_linear[y, x, channel] = (sums[4 * x + 1 + channel] + running[1 + channel]) / total_weight
         else:
             # Unreachable for finite float32 defocus (the own weight is >= 0.5 / (r^2 + 0.2)).
             for channel in range(3):
