@@ -193,7 +193,9 @@ def _soft_step(t, table):
     position = (t + TAIL_MARGIN) * STEP_TABLE_DENSITY
     index = int(position)
     fraction = position - index
-    return table[index] + fraction * (table[index + 1] - table[index])
+    # position > 0: an unsigned index spares the negative-index wrap-around.
+    below = table[np.uint64(index)]
+    return below + fraction * (table[np.uint64(index + 1)] - below)
 
 
 @numba.njit(cache=True, inline="always")
@@ -229,8 +231,9 @@ def _circle_band(r, dy, start, outer_last, distance, step_table, steps, steps_re
     length = max(outer_last - start + 1, 0)
     while length > 0 and r - row[start + length - 1] <= -TAIL_MARGIN:
         length -= 1
+    band = row[start:start + length]
     for offset in range(length):
-        step = _soft_step(r - row[start + offset], step_table)
+        step = _soft_step(r - band[offset], step_table)
         steps[offset] = step
         steps_reversed[length - 1 - offset] = step
     return length
