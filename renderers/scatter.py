@@ -1,8 +1,9 @@
 """The classical scattering renderer (Alg. 2, Eq. 33) and the dilated defocus map (Alg. 3).
 
-Both come out of one race-free numba *gather* pass: every output pixel p_j
-sums over the source pixels p_i that can reach it, which equals Alg. 2's
-scatter form (``renderers.scatter_reference``) term by term.
+Both come out of one race-free numba pass: every output pixel p_j sums
+over the source pixels p_i that can reach it, in raster order of the
+sources, which equals Alg. 2's scatter form (``renderers.scatter_reference``)
+term by term.
 
 Alg. 2, with ``l_ij = |p_j - p_i|`` in pixels and ``r_i = |S_i|``::
 
@@ -42,22 +43,30 @@ it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2
 (the tail would otherwise put 6.7e-4 of a pixel's weight into each
 4-neighbour).
 
-Row-span gather. Output rows are independent tasks (numba prange, so the
-result does not depend on the thread count): a row collects the sources of
-every source row that can reach it. A source crosses the row in one span
-(of the circle ``r + TAIL_MARGIN``, or of the polygon with its edges moved
-out by TAIL_MARGIN, which contains its tail); the middle of that span, inside the core,
-adds constant weight and is accumulated in O(1) by difference arrays (and,
-for Alg. 3, by an O(1) range-max update of a sparse table; a circle's
-whole covered run ``l < r`` and the count of sources lighting each pixel are
-spans too, so its band pixels only add light); only the band around the rim, about ``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per
-source, evaluates the soft step. There the step is tabulated every
-1/4096 px and interpolated linearly (error <= 6.2 / (8 * 4096^2) = 4.6e-8
-of its peak) and Eq. 33's k comes from a table of the window's offsets, so
-neither tanh nor atan2 runs per pixel pair; a run of equal radii along a
-source row (a fronto-parallel layer) reuses one band pattern. Source rows
-farther than the largest radius that can reach a row (plus the tail) are
-not visited.
+Row-span sweep. The output rows are cut into blocks of fixed size
+(``BLOCK_BYTES`` of accumulators each; numba prange over blocks, so the
+result does not depend on the thread count). A block visits every source
+row that can reach it, and for each row offset |dy| the sources of that row
+from left to right, adding each to the rows dy below and above: every
+output pixel still receives its terms in raster order of the sources, one
+term per source, so the sums are those of a per-pixel gather bit for bit.
+A source crosses an output row in one span (of the circle ``r + TAIL_MARGIN``,
+or of the polygon with its edges moved out by TAIL_MARGIN, which contains
+its tail); the middle of that span, inside the core, adds constant weight
+and is accumulated in O(1) by difference arrays (and, for Alg. 3, by an
+O(1) range-max update of a sparse table; a circle's whole covered run
+``l < r`` and the count of sources lighting each pixel are spans too, so
+its band pixels only add light); only the band around the rim, about
+``2 pi r (TAIL_MARGIN + CORE_MARGIN)`` pixels per source, evaluates the
+soft step. There the step is tabulated every 1/4096 px and interpolated
+linearly (error <= 6.2 / (8 * 4096^2) = 4.6e-8 of its peak), the
+distances ``l`` come from a table of ``sqrt(dx^2 + dy^2)`` and Eq. 33's k
+from a table of the window's offsets, so neither sqrt, tanh nor atan2 runs
+per pixel pair. A circle's spans and band steps are even in dx and in dy:
+one evaluation serves both sides of the source on both rows. A run of equal
+radii along a source row (a fronto-parallel layer) reuses one band
+pattern. A source row is swept only for the offsets |dy| its largest
+radius (plus the tail) reaches.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
