@@ -5,6 +5,7 @@ import numba
 import numpy as np
 import pytest
 
+from renderers import scatter
 from renderers.errors import InvalidInput
 from renderers.scatter import scatter_render
 from renderers.scatter_reference import scatter_render_reference
@@ -158,6 +159,17 @@ def test_result_does_not_depend_on_thread_count():
     finally:
         numba.set_num_threads(previous)
     assert np.array_equal(one[0], many[0]) and np.array_equal(one[1], many[1])
+
+
+@pytest.mark.parametrize("aperture", APERTURES[:2], ids=["circle", "hexagon"])
+def test_blocks_of_output_rows_do_not_change_the_result(aperture, monkeypatch):
+    # Blocks of 3 rows: most sources light rows of several blocks, and rows
+    # dy below and above a source fall into different blocks.
+    image, defocus = random_scene(10, height=31, width=17, max_radius=9.0)
+    whole = scatter_render(image, defocus, 2.2, aperture)
+    monkeypatch.setattr(scatter, "BLOCK_BYTES", 3 * 17 * scatter._BYTES_PER_BLOCK_PIXEL)
+    blocks = scatter_render(image, defocus, 2.2, aperture)
+    assert np.array_equal(whole[0], blocks[0]) and np.array_equal(whole[1], blocks[1])
 
 
 @pytest.mark.parametrize("image, defocus, gamma, message", [
