@@ -43,13 +43,14 @@ it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2
 (the tail would otherwise put 6.7e-4 of a pixel's weight into each
 4-neighbour).
 
-Row-span sweep. The output rows are cut into blocks of fixed size
-(``BLOCK_BYTES`` of accumulators each; numba prange over blocks, so the
-result does not depend on the thread count). A block visits every source
+Row-span sweep. The output rows are cut into blocks (about equal work
+per numba thread, at most ``BLOCK_BYTES`` of accumulators each; numba
+prange over blocks). A block visits every source
 row that can reach it, and for each row offset |dy| the sources of that row
 from left to right, adding each to the rows dy below and above: every
 output pixel still receives its terms in raster order of the sources, one
-term per source, so the sums are those of a per-pixel gather bit for bit.
+term per source, so the sums are those of a per-pixel gather bit for bit
+whatever the blocks (the result does not depend on the thread count).
 A source crosses an output row in one span (of the circle ``r + TAIL_MARGIN``,
 or of the polygon with its edges moved out by TAIL_MARGIN, which contains
 its tail); the middle of that span, inside the core, adds constant weight
@@ -95,8 +96,8 @@ NORM_EPSILON = 0.2
 #: Bytes of accumulators per pixel of an output block (see ``_scatter_blocks``): sums and core
 #: differences (4 float64 each), two int64 counts, 10 float32 sparse-table levels, dilated S.
 _BYTES_PER_BLOCK_PIXEL = 4 * 8 * 2 + 8 * 2 + 4 * 10 + 8
-#: An output block's accumulators stay under this many bytes (one block per worker thread).
-BLOCK_BYTES = 16 * 2 ** 20
+#: An output block's accumulators stay under this many bytes (a 512 x 512 frame is one block).
+BLOCK_BYTES = 64 * 2 ** 20
 
 
 def validate_scatter_inputs(image_display, signed_defocus, gamma, aperture):
@@ -147,17 +148,31 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     else:
         factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
                                        aperture.blades, float(aperture.rotation))
-    block_rows = max(1, min(height, BLOCK_BYTES // (width * _BYTES_PER_BLOCK_PIXEL)))
+    block_starts = _block_starts(radius, numba.get_num_threads())
     bokeh_linear = np.empty(image.shape, np.float32)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
-    _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance, factor,
+    _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distance, factor,
                     aperture.blades, float(aperture.rotation), _STEP_TABLE,
                     bokeh_linear, dilated, lit_by_itself)
     # A pixel that only its own light reaches is its input: skipping the
     # gamma round trip keeps it bit-exact (in focus returns the input).
     bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
     return bokeh_display, dilated
+
+
+def _block_starts(radius, threads):
+    """First output row of each block, then the frame's height: about equal work per thread
+    (a source costs about its row offsets and band pixels, both ~ r + const), no block's
+    accumulators over BLOCK_BYTES. Any cut gives the same result bit for bit."""
+    height, width = radius.shape
+    most_rows = max(1, BLOCK_BYTES // (width * _BYTES_PER_BLOCK_PIXEL))
+    work = np.cumsum((radius + TAIL_MARGIN + 1.0).sum(axis=1))
+    shares = np.searchsorted(work, work[-1] * np.arange(1, threads) / threads, side="right")
+    starts = []
+    for first, end in zip([0, *shares], [*shares, height]):
+        starts.extend(range(first, end, most_rows))
+    return np.array(sorted(set(starts)) + [height], np.int64)
 
 
 def _soft_step_table():
@@ -340,7 +355,7 @@ def _emitted_light(linear, radius):
 
 
 @numba.njit(cache=True, parallel=True)
-def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance, factor, blades,
+def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distance, factor, blades,
                     rotation, step_table, out_linear, out_dilated, out_alone):
     height, width = defocus.shape
     # Outward edge normals of the n-gon whose vertices sit at -rotation + 2 pi m / n.
@@ -359,10 +374,10 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_rows, distance,
     levels = floor_log2[width] + 1
     emitted = _emitted_light(linear, radius)
     largest_reach = source_reach.max()
-    blocks = (height + block_rows - 1) // block_rows
+    blocks = block_starts.shape[0] - 1
     for block in numba.prange(blocks):
-        first_row = block * block_rows
-        rows = min(block_rows, height - first_row)
+        first_row = block_starts[block]
+        rows = block_starts[block + 1] - first_row
         # Per output row of the block: weight and RGB light (band pixels add to
         # sums, core spans to differences), how many blurred sources light each
         # pixel (in-focus ones light only themselves), and best[row, k, x], the
