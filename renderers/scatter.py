@@ -93,9 +93,6 @@ CORE_MARGIN = 2.0
 STEP_TABLE_DENSITY = 4096
 #: Alg. 2's regulariser of the energy normalisation ``1 / (r^2 + 0.2)``.
 NORM_EPSILON = 0.2
-#: Bytes of accumulators per pixel of an output block (see ``_scatter_blocks``): sums and core
-#: differences (4 float64 each), two int64 counts, 10 float32 sparse-table levels, dilated S.
-_BYTES_PER_BLOCK_PIXEL = 4 * 8 * 2 + 8 * 2 + 4 * 10 + 8
 #: An output block's accumulators stay under this many bytes (a 512 x 512 frame is one block).
 BLOCK_BYTES = 64 * 2 ** 20
 
@@ -161,12 +158,19 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     return bokeh_display, dilated
 
 
+def block_bytes_per_pixel(width):
+    """Bytes of accumulators per pixel of an output block (``_scatter_blocks``): sums and core
+    differences (4 float64 each), two int64 counts, dilated S, and one float32 per level of
+    the sparse table (floor(log2 width) + 1 levels)."""
+    return 4 * 8 * 2 + 8 * 2 + 8 + 4 * int(width).bit_length()
+
+
 def _block_starts(radius, threads):
     """First output row of each block, then the frame's height: about equal work per thread
     (a source costs about its row offsets and band pixels, both ~ r + const), no block's
     accumulators over BLOCK_BYTES. Any cut gives the same result bit for bit."""
     height, width = radius.shape
-    most_rows = max(1, BLOCK_BYTES // (width * _BYTES_PER_BLOCK_PIXEL))
+    most_rows = max(1, BLOCK_BYTES // (width * block_bytes_per_pixel(width)))
     work = np.cumsum((radius + TAIL_MARGIN + 1.0).sum(axis=1))
     shares = np.searchsorted(work, work[-1] * np.arange(1, threads) / threads, side="right")
     starts = []

@@ -167,7 +167,7 @@ def test_blocks_of_output_rows_do_not_change_the_result(aperture, monkeypatch):
     # dy below and above a source fall into different blocks.
     image, defocus = random_scene(10, height=31, width=17, max_radius=9.0)
     whole = scatter_render(image, defocus, 2.2, aperture)
-    monkeypatch.setattr(scatter, "BLOCK_BYTES", 3 * 17 * scatter._BYTES_PER_BLOCK_PIXEL)
+    monkeypatch.setattr(scatter, "BLOCK_BYTES", 3 * 17 * scatter.block_bytes_per_pixel(17))
     blocks = scatter_render(image, defocus, 2.2, aperture)
     assert np.array_equal(whole[0], blocks[0]) and np.array_equal(whole[1], blocks[1])
 
