@@ -45,9 +45,9 @@ it lights only its own pixel, with the step's value at l = 0, 0.5 / 0.2
 
 Row-span sweep. The output rows are cut into blocks (about equal work
 per numba thread, at most ``BLOCK_BYTES`` of accumulators each; numba
-prange over blocks). A block visits every source
-row that can reach it, and for each row offset |dy| the sources of that row
-from left to right, adding each to the rows dy below and above: every
+prange over blocks). A block visits every source row that can reach it,
+and for each row offset |dy| the sources of that row from left to right,
+adding each to the rows dy below and above: every
 output pixel still receives its terms in raster order of the sources, one
 term per source, so the sums are those of a per-pixel gather bit for bit
 whatever the blocks (the result does not depend on the thread count).
@@ -93,7 +93,7 @@ CORE_MARGIN = 2.0
 STEP_TABLE_DENSITY = 4096
 #: Alg. 2's regulariser of the energy normalisation ``1 / (r^2 + 0.2)``.
 NORM_EPSILON = 0.2
-#: An output block's accumulators stay under this many bytes (a 512 x 512 frame is one block).
+#: An output block's accumulators stay under this many bytes (512 x 512 on one thread: one block, 32 MiB).
 BLOCK_BYTES = 64 * 2 ** 20
 
 
