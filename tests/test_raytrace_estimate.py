@@ -85,6 +85,19 @@ def test_incremental_update_equals_the_whole_image_arithmetic_bit_for_bit():
             assert np.any(variance[agreed & ~plain] > calibration(gamma) * jackknife[agreed & ~plain])
 
 
+def test_pooling_of_frames_narrower_than_its_window_matches_cv2():
+    # A one-row render (the edge experiment's) or a 2 px frame reflects the 5x5 window more than once;
+    # reading past the arrays there gave different rays to the same pixels from run to run.
+    rng = np.random.default_rng(4)
+    for height, width in ((1, 60), (2, 7), (60, 1), (1, 1), (3, 2)):
+        sums, rays, offset, composite, blur = _scene(rng, height, width)
+        estimate = ErrorEstimator(offset, 2.2, composite, blur).update(sums, rays, np.ones(rays.shape, bool))
+        n = np.maximum(rays, 1)
+        mean_per_ray = (estimate.variance.sum(axis=2) / 3.0 * n).astype(np.float32)
+        np.testing.assert_array_equal(estimate.pooled, _whole_image_pooling(mean_per_ray, rays))
+        assert np.all(np.isfinite(estimate.pooled))
+
+
 def test_jackknife_is_the_delete_one_variance_of_the_display_value():
     rng = np.random.default_rng(3)
     sums, rays, offset, composite, blur = _scene(rng, 8, 9)

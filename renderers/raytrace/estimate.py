@@ -310,9 +310,13 @@ class ErrorEstimator:
 
 @numba.njit(cache=True)
 def _reflect(index, size):
-    """cv2's default border (BORDER_REFLECT_101: the edge pixel is not repeated) for |offset| < size."""
-    index = abs(index)
-    return 2 * (size - 1) - index if index >= size else index
+    """cv2's default border (BORDER_REFLECT_101: the edge pixel is not repeated), for any index: a frame
+    narrower than the 5 px window (1 or 2 px, e.g. a one-row render) reflects more than once."""
+    if size == 1:
+        return 0
+    period = 2 * (size - 1)
+    index = abs(index) % period
+    return period - index if index >= size else index
 
 
 @numba.njit(cache=True)
