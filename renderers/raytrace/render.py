@@ -75,8 +75,13 @@ def _goal(budget: RayBudget) -> float:
     return budget.target_mse / (1.0 + REFERENCE_SHARE)
 
 
+def _goal_met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
+    """The image MSE holds with margin: ``mse + 2 se <= goal`` (the per-pixel bound aside)."""
+    return estimate.mse + 2.0 * estimate.mse_error <= _goal(budget)
+
+
 def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
-    if estimate.mse + 2.0 * estimate.mse_error > _goal(budget):
+    if not _goal_met(estimate, budget):
         return False
     # The per-pixel bound is checked on the pooled variance: a single pixel's 3-degree-of-freedom
     # jackknife is too noisy to bound its own tail.
@@ -134,7 +139,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                 break
             # While the goal is ahead, the rate the last round showed sets the allocation; once only
             # the bound is left, each round is for a few pixels and must finish them, at their rate.
-            settled = estimate.mse + 2.0 * estimate.mse_error <= _goal(budget)
+            settled = _goal_met(estimate, budget)
             bound_rate = None
             if last is not None and not settled:
                 exponent = convergence_exponent(last.variance, last.rays, estimate.variance.mean(axis=2), rays)
