@@ -302,8 +302,7 @@ def _to_half(values: np.ndarray, what: str) -> _Half:
 
 def _finite(values: np.ndarray, what: str) -> np.ndarray:
     values = np.asarray(values)
-    if not np.all(np.isfinite(values)):
-        raise FloatingPointError(f"{what} holds NaN or infinite values; not writing it")
+    _extremes(values, what)
     return values
 
 
@@ -311,7 +310,7 @@ def _extremes(values: np.ndarray, what: str) -> tuple[float, float]:
     """(min, max) of ``values``; FloatingPointError if any is NaN or infinite.
 
     NaN propagates through both reductions and an infinity is an extreme, so
-    both are finite exactly when every value is (``_finite``'s check, for free).
+    both are finite exactly when every value is (the check ``_finite`` makes).
     """
     if values.size == 0:
         return 0.0, 0.0
