@@ -20,7 +20,7 @@ import pytest
 from datagen.dataset.layout import TIMINGS_NAME
 from datagen.pipeline.local import build_local
 from datagen.pipeline.recipe import load_recipe
-from datagen.pipeline.scene_job import BuildJob
+from datagen.pipeline.scene_job import BuildJob, camera_input
 from datagen.dataset.integrity import verify_dataset
 from datagen.cli import main
 from datagen.io.exr import read_exr
@@ -380,3 +380,22 @@ def test_sigkill_of_the_main_process_alone_stops_every_worker_and_resumes_identi
     assert not any(alive(pid) for pid in workers), "a worker outlived the build"
     run_and_watch(command, out)
     assert digests(out) == digests(reference)
+
+
+@pytest.mark.parametrize("gamma, bits", [(1.0, 8), (2.2, 8), (4.7, 0), (3.1, 10)])
+def test_camera_input_by_table_equals_the_per_pixel_chain_bit_for_bit(gamma, bits):
+    # Every finite non-negative HALF value (HDR above 1, subnormals, -0.0), in random order.
+    codes = np.arange(2 ** 16, dtype=np.uint32).astype(np.uint16)
+    values = codes.view(np.float16)
+    stored = np.random.default_rng(7).permutation(values[np.isfinite(values) & (values >= 0)])
+    stored = np.resize(stored, (100, 110, 3))  # every value at least once
+    image, clipped = camera_input(stored, gamma, bits)
+    display = np.power(np.maximum(stored.astype(np.float32), 0.0), 1.0 / gamma, dtype=np.float32) \
+        if gamma != 1.0 else stored.astype(np.float32)
+    expected = np.clip(display, 0.0, 1.0).astype(np.float32)
+    if bits:
+        levels = np.float32(2 ** bits - 1)
+        expected = np.rint(expected * levels) / levels
+    assert image.dtype == np.float32 and image.shape == stored.shape
+    assert np.array_equal(image.view(np.uint32), expected.view(np.uint32))
+    assert clipped == np.count_nonzero(display > 1.0) > 0

@@ -123,7 +123,6 @@ def build_scene(job: BuildJob, index: int, progress=None) -> dict:
         sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
         scene, composite = sampled.scene, sampled.composite
         aif_linear = _to_half(composite.linear, "all-in-focus")
-        aif_linear_f32 = aif_linear.array.astype(np.float32)
         disparity = np.ascontiguousarray(composite.disparity, dtype=np.float32)
     with clock("corrupt"):
         corruptions = draw_corruptions(disparity, recipe.corruption,
@@ -142,7 +141,7 @@ def build_scene(job: BuildJob, index: int, progress=None) -> dict:
         before = dict(clock.totals)
         seed = scene_int_seed(job.seed, index, f"render/{number}")
         record, stats = _build_variant(folder / variant_file(number), scene, lens, seed,
-                                       recipe, aif_linear_f32, disparity, clock)
+                                       recipe, aif_linear.array, disparity, clock)
         variant_records.append({"file": variant_file(number), **record})
         render_seconds = _jsonable(stats.get("seconds", {}))
         variant_timings.append({"seconds": {stage: clock.totals[stage] - before.get(stage, 0.0)
@@ -265,19 +264,35 @@ def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity
 
 
 def camera_input(aif_linear: np.ndarray, gamma: float, bits: int) -> tuple[np.ndarray, int]:
-    """The network input from the linear all-in-focus image, as a camera gives it.
+    """The network input from the stored (HALF, float16) linear all-in-focus image, as a camera gives it.
 
-    ``clip(aif_linear ** (1 / gamma), 0, 1)``, then with ``bits > 0``
-    ``round(v (2^bits - 1)) / (2^bits - 1)`` (round half to even), float32;
-    the values equal BokehMe's demo's ``uint8 / 255.0`` at 8 bits. Returns the
-    image and how many values the clip lowered (HDR highlights above 1).
+    ``clip(aif_linear ** (1 / gamma), 0, 1)`` in float32, then with ``bits > 0``
+    ``round(v (2^bits - 1)) / (2^bits - 1)`` (round half to even); the values
+    equal BokehMe's demo's ``uint8 / 255.0`` at 8 bits. Returns the image and
+    how many values the clip lowered (HDR highlights above 1).
+
+    A pixel's value depends on its HALF value alone, so the chain is evaluated
+    once for each of the 65,536 HALF bit patterns and looked up per pixel: the
+    same float32 values as evaluating it per pixel (the same NumPy operations on
+    the same inputs), for about a third of the CPU of a 512 px frame.
     """
-    display = to_display(aif_linear, gamma)
-    clipped = int(np.count_nonzero(display > 1.0))
-    image = np.clip(display, 0.0, 1.0).astype(np.float32)
-    if bits:
-        levels = np.float32(2 ** bits - 1)
-        image = np.rint(image * levels) / levels
+    if aif_linear.dtype != np.float16:
+        raise TypeError(f"camera_input takes the HALF (float16) all-in-focus image, got {aif_linear.dtype}")
+    image_of, clipped_of = _camera_table(float(gamma), int(bits))
+    codes = aif_linear.view(np.uint16)
+    return np.take(image_of, codes), int(np.count_nonzero(np.take(clipped_of, codes)))
+
+
+def _camera_table(gamma: float, bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """``camera_input``'s float32 value and whether the clip lowered it, per HALF bit pattern (index)."""
+    halves = np.arange(2 ** 16, dtype=np.uint32).astype(np.uint16).view(np.float16).astype(np.float32)
+    with np.errstate(invalid="ignore"):  # NaN patterns: never looked up (stored images are finite)
+        display = to_display(halves, gamma)
+        clipped = display > 1.0
+        image = np.clip(display, 0.0, 1.0).astype(np.float32)
+        if bits:
+            levels = np.float32(2 ** bits - 1)
+            image = np.rint(image * levels) / levels
     return image, clipped
 
 
