@@ -21,7 +21,13 @@ highest target (a target 9.0 dB higher).
   (the sum of both estimates) over the measured one, mean (D(A) - D(B))^2.
   Reported for the plain jackknife, the estimate (its measured correction
   and never-zero floor: what the renderer stops on) and pooled (what it
-  allocates rays with).
+  allocates rays with). The same on default-recipe variants the correction
+  was not measured on (``--variant-scenes`` scenes of 4 variants, default
+  16, at ``--variant-size`` px, default 256, master seed ``--variant-seed``,
+  default 2; the correction's are seed 1): each variant at the recipe's
+  target twice, per gamma band and per kind (colour, HDR highlights, high
+  gamma), the mean over variants of estimated / measured against the goal
+  [0.9, 1.1].
 * Near-focus plane: 96 px of four saturated colours at random per texel,
   tilted through the focal plane (|S| <= 1.4 px), K = 30, at the default
   target, against the plain tracer at quality 1024 (8192x the default
@@ -41,12 +47,28 @@ TARGETS_DB = (40.0, 45.0, 50.0)
 FIXED_QUALITY = 0.25
 REFERENCE_FACTOR = 8.0
 NEAR_FOCUS_REFERENCE_QUALITY = 1024.0
+#: The master seed of the default-recipe variants ``estimate.calibration`` was measured on.
+FITTED_SEED = 1
+#: Goal for estimated / measured variance.
+CALIBRATION_GOAL = (0.9, 1.1)
+#: Gamma bands of the default recipe's uniform 1-5 draw; gamma >= 4 is the "high gamma" kind.
+GAMMA_BANDS = ((1.0, 2.0), (2.0, 3.0), (3.0, 4.0), (4.0, 5.0))
+HIGH_GAMMA = 4.0
+#: Linear values above this are the sampler's highlights (5-50), beyond any foreground's colour
+#: augmentation (exposure <= 2 x channel gain <= 1.15 of an albedo <= 1).
+HDR_LEVEL = 4.0
 
 
 def add_arguments(parser):
     parser.add_argument("--size", type=int, default=512, help="benchmark frame width = height (default 512)")
     parser.add_argument("--calibration-size", type=int, default=40,
                         help="calibration scenes' width = height (default 40)")
+    parser.add_argument("--variant-scenes", type=int, default=16,
+                        help="default-recipe scenes (4 variants each) for the held-out calibration (default 16; 0 = skip)")
+    parser.add_argument("--variant-size", type=int, default=256,
+                        help="their width = height (default 256)")
+    parser.add_argument("--variant-seed", type=int, default=2,
+                        help=f"their master seed (default 2; the correction was measured on seed {FITTED_SEED})")
     parser.add_argument("--memory", action="store_true",
                         help="also measure peak memory of a 1024 x 1024 render (a child process)")
 
@@ -123,6 +145,8 @@ class RaytraceResult:
     calibration: list      # (scene, mode, jackknife ratio, pooled ratio, estimated dB, measured dB)
     near_focus: dict
     memory_gib: float | None
+    variant_calibration: list = ()   # VariantCalibration rows (default-recipe variants)
+    variant_setting: tuple = ()      # (scenes, size, master seed, CPU s)
 
     def markdown(self) -> str:
         per_ray = markdown_table(["aperture", "tracer", "rays", "layer visits per ray", "ns per ray",
@@ -146,7 +170,9 @@ class RaytraceResult:
         near = self.near_focus
         text = [
             "## Ray tracer", "",
-            f"`datagen bench raytrace --size {self.size}`. Benchmark scene: default sampler, 36 foregrounds "
+            f"`datagen bench raytrace --size {self.size}"
+            + (" --variant-scenes {} --variant-size {} --variant-seed {}".format(*self.variant_setting[:3])
+               if self.variant_setting else " --variant-scenes 0") + "`. Benchmark scene: default sampler, 36 foregrounds "
             f"(master seed 0, scene 0), {self.size}x{self.size}, K = 30, d_f = {self.focus:.3f}, gamma 2.2. "
             "PSNR on the display image, peak 1, against the plain tracer (no closed form or control variate) "
             f"with another seed at {REFERENCE_FACTOR:g}x the rays of the 50 dB target "
@@ -164,6 +190,7 @@ class RaytraceResult:
             "and allocates rays on the pooled one (each pixel at least its 5x5 neighbourhood's per-ray "
             "variance), which is meant to err high; the goal for the estimate is [0.9, 1.1].", "",
             calibration, "",
+            *self._variant_calibration_text(),
             "### Near-focus textured plane", "",
             f"96 px, four saturated colours at random per texel, tilted through focus (|S| <= 1.4 px), K = 30, "
             f"gamma 2.2, default target: **{near['psnr']:.1f} dB**, largest pixel error {near['max_abs']:.3f}, "
@@ -175,6 +202,36 @@ class RaytraceResult:
         if self.memory_gib is not None:
             text += ["", f"Peak resident memory, 1024x1024 at the default target, whole process: {self.memory_gib:.2f} GiB."]
         return "\n".join(text) + "\n"
+
+
+    def _variant_calibration_text(self) -> list:
+        if not self.variant_calibration:
+            return []
+        scenes, size, seed, cpu = self.variant_setting
+        summary = calibration_summary(self.variant_calibration)
+        overall = next(row for row in summary if row[0] == "all")
+        groups = [row for row in summary if row[0] != "all"]
+        low, high = CALIBRATION_GOAL
+        met = [row[0] for row in groups if row[-1] == "yes"]
+        missed = [row[0] for row in groups if row[-1] != "yes"]
+        synthetic = [f"{row[0]} ({row[3]:.2f})" for row in self.calibration
+                     if row[1] == "target 45 dB" and not low <= row[3] <= high]
+        verdict = (f"On these held-out variants the estimate meets the goal [{low:g}, {high:g}] "
+                   + ("in every group" if not missed else f"in {', '.join(met) or 'no group'}; not in {', '.join(missed)}")
+                   + f" (all {overall[1]} variants: {overall[2]})")
+        verdict += ("; the synthetic scenes above are outside it at the target: " + ", ".join(synthetic) + "."
+                    if synthetic else "; the synthetic scenes above are within it too.")
+        table = markdown_table(["variants", "count", "estimate / measured, mean (range)",
+                                "sum of estimates / sum of measured", "jackknife / measured, mean",
+                                f"mean within [{low:g}, {high:g}]"], summary)
+        return [f"Held out: every variant of default-recipe scenes 0-{scenes - 1} (master seed {seed}; the "
+                f"correction was measured on seed {FITTED_SEED}), {size} px, rendered at the recipe's target "
+                "twice (the build's render seed and another); per variant the sum of both estimates over the "
+                "measured mean (D(A) - D(B))^2 in its own display space, then the mean over the variants of "
+                f"a gamma band or kind (colour: no linear value above {HDR_LEVEL:g} and gamma < {HIGH_GAMMA:g}; "
+                f"HDR highlights: values above {HDR_LEVEL:g}, the sampler's highlights, and gamma < "
+                f"{HIGH_GAMMA:g}; high gamma: gamma >= {HIGH_GAMMA:g}). {len(self.variant_calibration)} "
+                f"variants, {cpu:.0f} CPU s.", "", table, "", verdict, ""]
 
 
 def _peak_memory_1024() -> float:
@@ -245,8 +302,10 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
     from renderers.raytrace import RayBudget, render
     from renderers.scene import Aperture, Lens
 
-    if args.size < 16 or args.calibration_size < 16:
-        raise UserError("--size and --calibration-size must be at least 16 px")
+    if args.size < 16 or args.calibration_size < 16 or args.variant_size < 16:
+        raise UserError("--size, --calibration-size and --variant-size must be at least 16 px")
+    if args.variant_scenes < 0:
+        raise UserError("--variant-scenes must be >= 0 (0 = skip the default-recipe calibration)")
     scene, focus = benchmark_scene(args.size)
     per_ray, sweep, references = [], [], []
     for label, aperture in (("circle", Aperture()), ("6-blade", Aperture(6, 0.0))):
@@ -291,11 +350,94 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
             calibration.append([name, mode, ratio("jackknife_db"), ratio("estimated_db"), ratio("pooled_db"),
                                 a.stats["target"]["estimated_db"], -10 * math.log10(measured / 2)])
             progress(f"calibration {name}, {mode}: {jackknife / measured:.2f}")
+    variants, variant_setting = [], ()
+    if args.variant_scenes > 0:
+        clock = time.process_time()
+        variants = default_variant_calibration(args.variant_scenes, args.variant_size, args.variant_seed, progress)
+        variant_setting = (args.variant_scenes, args.variant_size, args.variant_seed, time.process_time() - clock)
     near_focus = near_focus_measurement(progress)
     memory = _peak_memory_1024() if args.memory else None
     return RaytraceResult(size=args.size, focus=focus, per_ray=per_ray, aperture_map=_aperture_map_ns(),
                           sweep=sweep, reference=references, calibration=calibration, near_focus=near_focus,
-                          memory_gib=memory)
+                          memory_gib=memory, variant_calibration=variants, variant_setting=variant_setting)
+
+
+@dataclass(frozen=True)
+class VariantCalibration:
+    """One default-recipe variant rendered twice: the estimates' sum over the measured variance."""
+    scene: int
+    variant: int
+    gamma: float
+    K: float
+    hdr: bool            # the all-in-focus composite holds highlights (linear values > HDR_LEVEL)
+    estimated: float     # estimated display variance of A plus that of B (what the render stops on)
+    jackknife: float     # the same for the plain jackknife (no correction, no floor)
+    measured: float      # mean (D(A) - D(B))^2 over pixels and channels
+
+    @property
+    def kind(self) -> str:
+        if self.gamma >= HIGH_GAMMA:
+            return f"high gamma (>= {HIGH_GAMMA:g})"
+        return "HDR highlights" if self.hdr else "colour"
+
+
+def default_variant_calibration(scenes: int, size: int, seed: int, progress=lambda line: None) -> list:
+    """Every variant of default-recipe scenes 0 .. scenes-1 (master ``seed``) at ``size`` px, rendered at the
+    recipe's target twice: A with the build's render seed, B with another; per variant the estimated variance
+    (both renders' estimates added) and the measured mean (D(A) - D(B))^2 in its own display space."""
+    import numpy as np
+
+    from datagen.metrics import display_clipped
+    from datagen.pipeline.recipe import load_recipe, sampler_config
+    from datagen.pipeline.scene_job import recipe_library
+    from datagen.pipeline.variants import draw_variants
+    from datagen.sampler import sample_scene
+    from datagen.seeds import scene_int_seed, scene_rng
+    from renderers.raytrace import render
+
+    recipe = load_recipe("default", size=size)
+    rows = []
+    for index in range(scenes):
+        sampled = sample_scene(sampler_config(recipe), seed, index, recipe_library(recipe))
+        disparity = sampled.composite.disparity.astype(np.float32)
+        hdr = bool(np.max(sampled.composite.linear[..., :3]) > HDR_LEVEL)
+        lenses = draw_variants(recipe, disparity, scene_rng(seed, index, "variants"))
+        for number, lens in enumerate(lenses):
+            a, b = (render(sampled.scene, lens, recipe.render.budget(scene_int_seed(seed, index, stream)))
+                    for stream in (f"render/{number}", f"calibration/{number}"))
+            measured = float(np.mean((display_clipped(a.linear, lens.gamma)
+                                      - display_clipped(b.linear, lens.gamma)) ** 2))
+            def both(key):
+                return sum(10.0 ** (-r.stats["target"][key] / 10.0) for r in (a, b))
+            rows.append(VariantCalibration(index, number, float(lens.gamma), float(lens.K), hdr,
+                                           both("estimated_db"), both("jackknife_db"), measured))
+            progress(f"calibration scene {index} variant {number}: gamma {lens.gamma:.2f}, K {lens.K:.1f}, "
+                     f"estimate / measured {rows[-1].estimated / measured:.2f}")
+    return rows
+
+
+def calibration_summary(rows: list) -> list:
+    """Per gamma band, per kind and over all: [group, variants, mean estimate / measured (min - max),
+    sum of estimates / sum of measured, mean jackknife / measured, within the goal]."""
+    import numpy as np
+
+    groups = [(f"gamma {low:g}-{high:g}", [r for r in rows if low <= r.gamma < high or (high == GAMMA_BANDS[-1][1]
+                                                                                         and r.gamma == high)])
+              for low, high in GAMMA_BANDS]
+    groups += [(kind, [r for r in rows if r.kind == kind])
+               for kind in ("colour", "HDR highlights", f"high gamma (>= {HIGH_GAMMA:g})")]
+    groups.append(("all", rows))
+    table = []
+    for name, members in groups:
+        if not members:
+            continue
+        ratios = np.array([r.estimated / r.measured for r in members])
+        jackknife = np.mean([r.jackknife / r.measured for r in members])
+        low, high = CALIBRATION_GOAL
+        table.append([name, len(members), f"{ratios.mean():.3f} ({ratios.min():.2f} - {ratios.max():.2f})",
+                      sum(r.estimated for r in members) / sum(r.measured for r in members), jackknife,
+                      "yes" if low <= ratios.mean() <= high else "no"])
+    return table
 
 
 def near_focus_measurement(progress=lambda line: None) -> dict:
