@@ -83,9 +83,11 @@ import numpy as np
 
 from renderers.raytrace.kernel import SPLITS
 
-#: Measured correction of the jackknife, ``calibration(gamma) = a + b gamma``: a render stops and
-#: spends its rays where its estimate is low, so the estimate it ends with errs low, the more so at
-#: high gamma (where a few near-black pixels that met a rare highlight hold much of the error).
+#: Measured correction of the jackknife, ``calibration(gamma) = a + b gamma``: for the target's
+#: rounds, not the jackknife (unbiased at a fixed allocation, 0.96-0.99 on default-recipe variants).
+#: Each round sends rays where a pixel's estimate reads high, so the pixels it leaves are those whose
+#: estimate read low, from the very rays that decided: after the rounds the ordinary sampled pixels'
+#: jackknife reads ~0.8 of their measured variance, the more so at high gamma.
 #: Measured over 48 default-recipe variants (master seed 1, 256 px, 12 each at gamma 1.2, 2.2, 3.4,
 #: 5.0), two independent renders each: the spread of the two over their jackknife plus floor
 #: estimates was 1.18, 1.18, 1.22, 1.31; the line runs through the ends, on or above the middle.
