@@ -133,3 +133,21 @@ def test_update_does_not_depend_on_the_thread_count():
         for field in ("variance", "pooled", "bound"):
             np.testing.assert_array_equal(getattr(other, field), getattr(results[0], field))
         assert other.mse == results[0].mse and other.mse_error == results[0].mse_error
+
+
+def test_footprint_range_sees_what_a_blurred_neighbour_brings_past_a_sharp_centre():
+    """A pixel whose centre sees a sharp layer (blur 0.5 px) beside one whose centre sees a layer blurred
+    by 6 px: rays past the edge meet that layer at its blur, so the range reaches a highlight 6 px
+    away, while the own window (the pixel and its 8 neighbours, known to lie in the footprint) does not."""
+    from renderers.raytrace.estimate import FootprintRange
+    composite = np.full((24, 24, 3), 0.2)
+    composite[5, 11] = 20.0  # a highlight 6 px to the right
+    radius = np.full((24, 24), 0.5)
+    radius[:, 6:] = 6.0      # the blurred layer's centres start one column to the right
+    spread = FootprintRange(composite, radius)
+    rows, cols = np.array([5]), np.array([5])
+    assert spread.known(rows, cols)[0]
+    assert np.allclose(spread.at(rows, cols), 19.8)
+    assert np.allclose(spread.at(rows, cols, own=True), 0.0)
+    # Away from the blurred layer the window stays the pixel's own.
+    assert np.allclose(spread.at(np.array([5]), np.array([1])), 0.0)

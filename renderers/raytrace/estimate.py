@@ -44,10 +44,13 @@ and w the posterior mean 1 / (2 (n + 1)), so
 
 with ``range`` the spread of the all-in-focus linear values within the
 footprint (the pixel square dilated by the visible layers' blur: the texels
-within ceil(r) px). Where the blur is at most 1 px that window (the pixel and
-its 8 neighbours) lies inside the footprint, which therefore does hold those
-values: there the odds are 1 and the per-pixel bound covers the floor too
-(the near-focus texture of ``datagen bench raytrace``). At a black pixel the
+within ceil(r) px), the window widened to the largest blur visible at the
+centres within it (rays that pass the edge of a sharper layer meet what its
+neighbours see: a highlight behind the edge reaches the pixel, not its centre).
+Where the blur is at most 1 px the own window (the pixel and its 8
+neighbours) lies inside the footprint, which therefore does hold those
+values: there the floor of that window takes odds 1 and the per-pixel bound
+covers it too (the near-focus texture of ``datagen bench raytrace``). At a black pixel the
 floor falls as n^-(1/2 + 2/gamma) (n^-0.9 at gamma 5): near black at high
 gamma a highlight that n rays missed is still likely and visible (a weight
 of 1e-6 of a highlight of 10 is 0.09 in display at gamma 4.7). An even prior
@@ -150,15 +153,34 @@ class FootprintRange:
     """max - min of the (linear) composite over the texels within ceil(radius) px of each pixel, (H, W, 3).
 
     Computed on demand per window size (``_RANGE_LEVELS``) and kept: rounds ask for few pixels at a time.
+    The window is that of the largest blur visible within the pixel's own (``_window``).
     """
 
     def __init__(self, composite: np.ndarray, radius: np.ndarray):
         self._image = composite.astype(np.float32)
-        window = np.ceil(radius)
-        levels = np.asarray(_RANGE_LEVELS, np.float64)
-        self._level = np.searchsorted(levels, window)  # index into _RANGE_LEVELS; len = the whole image
+        self._radius = radius.astype(np.float32)
+        self._levels = np.asarray(_RANGE_LEVELS, np.float64)
+        self._own = np.searchsorted(self._levels, np.ceil(radius))  # index into _RANGE_LEVELS; len = the whole image
+        self._seen: dict[int, np.ndarray] = {}
         self._spread: dict[int, np.ndarray] = {}
         self._blurred = radius > 0.0
+
+    def _window(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """The window (index into _RANGE_LEVELS) of the largest blur visible within the pixels' own window:
+        rays that pass a layer's edge there meet what the neighbours' centres see, at its blur (a highlight
+        behind the edge of a sharper layer reaches the pixel but not its centre)."""
+        own = self._own[rows, cols]
+        seen = np.zeros(len(rows), np.float64)
+        for index in np.unique(own):
+            chosen = own == index
+            if index not in self._seen:
+                if index == len(_RANGE_LEVELS):
+                    self._seen[index] = np.broadcast_to(self._radius.max(), self._radius.shape)
+                else:
+                    size = 2 * _RANGE_LEVELS[index] + 1
+                    self._seen[index] = cv2.dilate(self._radius, np.ones((size, size), np.uint8))
+            seen[chosen] = self._seen[int(index)][rows[chosen], cols[chosen]]
+        return np.maximum(own, np.searchsorted(self._levels, np.ceil(seen)))
 
     def _at_level(self, index: int) -> np.ndarray:
         if index not in self._spread:
@@ -172,14 +194,15 @@ class FootprintRange:
         return self._spread[index]
 
     def known(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Whether every texel of the pixels' window lies in their footprint: 0 < blur <= 1 px (the
-        pixel square dilated by any r > 0 meets its 8 neighbours)."""
-        return (self._level[rows, cols] == 1) & self._blurred[rows, cols]
+        """Whether every texel of the pixels' own window (``at(..., own=True)``) lies in their footprint:
+        0 < blur <= 1 px (the pixel square dilated by any r > 0 meets its 8 neighbours)."""
+        return (self._own[rows, cols] == 1) & self._blurred[rows, cols]
 
-    def at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """(len(rows), 3) float64 ranges at the given pixels."""
+    def at(self, rows: np.ndarray, cols: np.ndarray, own: bool = False) -> np.ndarray:
+        """(len(rows), 3) float64 ranges at the given pixels: over the window of the largest blur visible
+        within the pixel's own window, or (``own``) over its own window."""
         out = np.zeros((len(rows), 3), np.float64)
-        levels = self._level[rows, cols]
+        levels = self._own[rows, cols] if own else self._window(rows, cols)
         for index in np.unique(levels):
             chosen = levels == index
             out[chosen] = self._at_level(int(index))[rows[chosen], cols[chosen]]
@@ -287,14 +310,19 @@ class ErrorEstimator:
         if rows.size:
             agreed = self._agreed[rows, cols]
             n = rays[rows, cols].astype(np.float64)[:, None]
-            missed = self._range.at(rows, cols) / (2.0 * (n + 1.0))
             odds = _missed_odds(n)
-            chance = np.where(known, 1.0, odds / (1.0 + odds))
             centre = self._value[rows, cols]
             shown = to_display_signed(centre, self._gamma)
-            floor = np.maximum(np.square(to_display_signed(centre + missed, self._gamma) - shown),
-                               np.square(shown - to_display_signed(centre - missed, self._gamma))) \
-                * chance
+
+            def missed(spread):
+                step = spread / (2.0 * (n + 1.0))
+                return np.maximum(np.square(to_display_signed(centre + step, self._gamma) - shown),
+                                  np.square(shown - to_display_signed(centre - step, self._gamma)))
+
+            # Beyond the own window (what other layers' blur may bring) at the odds; within it, where the
+            # window is known to lie in the footprint, for certain.
+            floor = missed(self._range.at(rows, cols)) * (odds / (1.0 + odds))
+            floor = np.where(known, np.maximum(floor, missed(self._range.at(rows, cols, own=True))), floor)
             variance = self._variance[rows, cols]
             self._variance[rows, cols] = np.where(agreed, np.maximum(variance, floor), variance)
             self._bounded[rows, cols] = np.where(agreed & known, self._variance[rows, cols],
