@@ -216,10 +216,71 @@ def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
     return count
 
 
+@numba.njit(cache=True, inline="always")
+def _footprint_counts(row, col, layer, grid, plane, K, focus, coverage, block_start):
+    """How many texels with alpha != 0 and with alpha != 1 the pixel's rays can meet on ``layer``,
+    and whether all of that texel rectangle lies inside the layer's grid.
+
+    A ray from film point x in the pixel square meets the layer at p with
+    |p - x| <= |S(p)| (|u| <= 1), S = K (g.p + c - d_f). With
+    |S(p)| <= |S(xc)| + K|g| (|p - x| + |x - xc|) and |x - xc| <= sqrt(1/2),
+    |p - x| <= r = (|S(xc)| + K|g| sqrt(1/2)) / (1 - K|g|) (K|g| <= 0.9,
+    ``Scene.validate_for``): p lies in the texel rectangle of columns
+    floor(col - r) .. floor(col + 1 + r), rows alike. r is widened by far
+    more than the float rounding of a hit (``_HIT_ROUNDING``).
+    """
+    a, b = plane[layer, 0], plane[layer, 1]
+    lean = K * math.sqrt(a * a + b * b)
+    centre = K * (a * (col + 0.5) + b * (row + 0.5) + plane[layer, 2] - focus)
+    radius = (abs(centre) + lean * math.sqrt(0.5)) / (1.0 - lean) * (1.0 + _HIT_ROUNDING) + _HIT_ROUNDING
+    x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
+    lo_c, hi_c = int(math.floor(col - radius)) - x0, int(math.floor(col + 1 + radius)) - x0
+    lo_r, hi_r = int(math.floor(row - radius)) - y0, int(math.floor(row + 1 + radius)) - y0
+    inside = lo_c >= 0 and lo_r >= 0 and hi_c < width and hi_r < height
+    lo_c, hi_c = max(lo_c, 0), min(hi_c, width - 1)
+    lo_r, hi_r = max(lo_r, 0), min(hi_r, height - 1)
+    if lo_c > hi_c or lo_r > hi_r:
+        return 0, 1, False
+    base, stride = block_start[layer], width + 1
+    top, bottom = base + lo_r * stride, base + (hi_r + 1) * stride
+    counts = (coverage[bottom + hi_c + 1, 0] - coverage[top + hi_c + 1, 0] - coverage[bottom + lo_c, 0]
+              + coverage[top + lo_c, 0],
+              coverage[bottom + hi_c + 1, 1] - coverage[top + hi_c + 1, 1] - coverage[bottom + lo_c, 1]
+              + coverage[top + lo_c, 1])
+    return counts[0], counts[1], inside
+
+
+@numba.njit(cache=True, inline="always")
+def _visible_layers(row, col, count, pixel_layers, grid, plane, K, focus, coverage, block_start):
+    """Narrow the pixel's ``count`` listed layers to those its rays can see; return the new count.
+
+    A fronto-parallel layer clear (alpha 0) on every texel the pixel's rays can
+    meet (``_footprint_counts``) is dropped: every ray passes it unchanged (it adds
+    0 and keeps the transmittance, and the film integral counts it as passed). The
+    list ends at a layer opaque (alpha 1) on all of them: every ray stops there.
+    Both leave the sums bit for bit as the full list gives them.
+    """
+    kept = 0
+    for slot in range(count):
+        layer = pixel_layers[slot]
+        covered, translucent, inside = _footprint_counts(row, col, layer, grid, plane, K, focus, coverage,
+                                                         block_start)
+        # Only a fronto-parallel layer is dropped: the film integral treats a ray differently once
+        # a tilted layer is in front of it (``_film_integrated_ray``), even a clear one, and
+        # keeping those keeps every sum bit for bit what visiting the dropped layers gives.
+        if covered == 0 and plane[layer, 0] == 0.0 and plane[layer, 1] == 0.0:
+            continue
+        pixel_layers[kept] = layer
+        kept += 1
+        if inside and translucent == 0:
+            break
+    return kept
+
+
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
                 texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
-                blocks, block_start, sums, visited):
+                blocks, block_start, coverage, sums, visited):
     """Trace rays ``done .. total`` of every pixel (both (H, W) int64), adding to ``sums``.
 
     sums: (H, W, SPLITS, 4) float64 per-split totals of (r, g, b, coverage); a
@@ -250,6 +311,11 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                 if sole[row, col] >= 0:
                     pixel_layers[0] = sole[row, col]
                     count = 1
+                else:
+                    count = _visible_layers(row, col, count, pixel_layers, grid, plane, K, focus, coverage,
+                                            block_start)
+                    if count == 0:
+                        continue
                 if total[row, col] == 1:
                     r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, 0, count,
                                                       texels, start, grid, plane, K, focus)

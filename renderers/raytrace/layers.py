@@ -45,6 +45,9 @@ class PackedLayers:
     plane: (L, 3) float64 rows (a, b, c) of ``d = a x + b y + c``.
     blocks: (sum of (h+1)*(w+1),) uint8 verdict on each 2x2 texel block (``block_verdicts``).
     block_start: (L,) int64 index of each layer's first block.
+    coverage: (sum of (h+1)*(w+1), 2) int32 summed-area tables of each layer's texels with
+        alpha != 0 and with alpha != 1 (``coverage_tables``), laid out like ``blocks``, so
+        ``block_start`` indexes them too.
     """
 
     texels: np.ndarray
@@ -53,6 +56,7 @@ class PackedLayers:
     plane: np.ndarray
     blocks: np.ndarray
     block_start: np.ndarray
+    coverage: np.ndarray
 
     @property
     def count(self) -> int:
@@ -88,6 +92,30 @@ def block_verdicts(alpha: np.ndarray) -> np.ndarray:
     return np.where(clear, BLOCK_CLEAR, np.where(opaque, BLOCK_OPAQUE, BLOCK_MIXED)).astype(np.uint8)
 
 
+@numba.njit(cache=True)
+def coverage_tables(texels, start, grid, block_start, size):
+    """(size, 2) int32: per layer, the (h+1, w+1) summed-area tables of alpha != 0 and alpha != 1.
+
+    Entry [r, c] of layer k's tables counts texels of rows < r and columns < c
+    (row-major from ``block_start[k]``), so any texel rectangle's count is four
+    reads: the kernel's per-pixel test of what a pixel's rays can meet.
+    """
+    tables = np.zeros((size, 2), np.int32)
+    for layer in range(len(start)):
+        width, height = grid[layer, 2], grid[layer, 3]
+        base = block_start[layer]
+        for row in range(height):
+            clear = opaque = 0  # this row's running counts of alpha != 0 and alpha != 1
+            above, here = base + row * (width + 1), base + (row + 1) * (width + 1)
+            for col in range(width):
+                alpha = texels[start[layer] + row * width + col, 3]
+                clear += alpha != 0.0
+                opaque += alpha != 1.0
+                tables[here + col + 1, 0] = tables[above + col + 1, 0] + clear
+                tables[here + col + 1, 1] = tables[above + col + 1, 1] + opaque
+    return tables
+
+
 def pack_layers(scene: Scene) -> PackedLayers:
     count = len(scene.layers)
     start = np.zeros(count, np.int64)
@@ -107,8 +135,9 @@ def pack_layers(scene: Scene) -> PackedLayers:
     block_start = np.concatenate([[0], np.cumsum([len(v) for v in verdicts])[:-1]]).astype(np.int64)
     for index, crop in enumerate(crops):
         texels[start[index]:start[index] + crop.shape[0] * crop.shape[1]] = crop.reshape(-1, 4)
-    return PackedLayers(texels=texels, start=start, grid=grid, plane=plane,
-                        blocks=np.concatenate(verdicts + [np.zeros(1, np.uint8)]), block_start=block_start)
+    blocks = np.concatenate(verdicts + [np.zeros(1, np.uint8)])
+    return PackedLayers(texels=texels, start=start, grid=grid, plane=plane, blocks=blocks, block_start=block_start,
+                        coverage=coverage_tables(texels, start, grid, block_start, len(blocks)))
 
 
 @numba.njit(cache=True, inline="always")

@@ -117,7 +117,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                         work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
                         float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
                         work.corners, int(budget.seed), work.control, work.sole, budget.exact, layers.blocks,
-                        layers.block_start, sums, visited)
+                        layers.block_start, layers.coverage, sums, visited)
         rays[...] = total
         seconds["trace"] += time.perf_counter() - clock
         clock = time.perf_counter()
