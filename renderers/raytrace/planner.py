@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+import numba
 import numpy as np
 
 from renderers.aperture import aperture_corners
@@ -97,29 +98,32 @@ class WorkArrays:
     visible_blur: np.ndarray   # (H, W) float64 largest |S| of the layers visible at the centre
 
 
-def _largest_blur(lens: Lens, plane, x_lo, x_hi, y_lo, y_hi):
-    """max |K (a x + b y + c - d_f)| over the rectangles [x_lo, x_hi] x [y_lo, y_hi] (broadcasts)."""
-    a, b, c = plane
-    ax_lo, ax_hi = np.minimum(a * x_lo, a * x_hi), np.maximum(a * x_lo, a * x_hi)
-    by_lo, by_hi = np.minimum(b * y_lo, b * y_hi), np.maximum(b * y_lo, b * y_hi)
-    low = lens.K * (ax_lo + by_lo + c - lens.focus_disparity)
-    high = lens.K * (ax_hi + by_hi + c - lens.focus_disparity)
-    return np.maximum(np.abs(low), np.abs(high))
+@numba.njit(cache=True, inline="always")
+def _largest_blur(K, focus, a, b, c, x_lo, x_hi, y_lo, y_hi):
+    """max |K (a x + b y + c - d_f)| over the rectangle [x_lo, x_hi] x [y_lo, y_hi] (a plane's extremes
+    over a rectangle sit at its corners)."""
+    ax_lo, ax_hi = min(a * x_lo, a * x_hi), max(a * x_lo, a * x_hi)
+    by_lo, by_hi = min(b * y_lo, b * y_hi), max(b * y_lo, b * y_hi)
+    low = K * (ax_lo + by_lo + c - focus)
+    high = K * (ax_hi + by_hi + c - focus)
+    return max(abs(low), abs(high))
 
 
-def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget: RayBudget,
-              tile_size: int = DEFAULT_TILE_SIZE) -> tuple[RenderPlan, WorkArrays]:
-    count = layers.count
-    reach_radius = np.zeros((height, width), np.float64)
-    layer_count = np.zeros((height, width), np.int32)
+@numba.njit(cache=True)
+def _reach(grid, plane, K, focus, width, height):
+    """Per layer its reach (col0, row0, col1, row1) and largest blur R_k; per pixel the largest blur
+    that can reach it and the number of layers whose reach contains it (see the module docstring)."""
+    count = grid.shape[0]
     reach = np.zeros((count, 4), np.int64)
     radii = np.zeros(count, np.float64)
+    reach_radius = np.zeros((height, width), np.float64)
+    layer_count = np.zeros((height, width), np.int32)
     for k in range(count):
-        x0, y0, w, h = (int(v) for v in layers.grid[k])
-        plane = tuple(layers.plane[k])
+        x0, y0, w, h = grid[k, 0], grid[k, 1], grid[k, 2], grid[k, 3]
         if w == 0:
             continue  # no coverage: reach stays empty
-        radius = float(_largest_blur(lens, plane, x0, x0 + w, y0, y0 + h))
+        a, b, c = plane[k, 0], plane[k, 1], plane[k, 2]
+        radius = _largest_blur(K, focus, a, b, c, x0, x0 + w, y0, y0 + h)
         radii[k] = radius
         col0 = max(0, math.floor(x0 - radius))
         row0 = max(0, math.floor(y0 - radius))
@@ -127,33 +131,61 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         row1 = min(height, math.ceil(y0 + h + radius))
         if col0 >= col1 or row0 >= row1:
             continue  # cannot reach the frame: reach stays empty
-        reach[k] = (col0, row0, col1, row1)
-        window = (slice(row0, row1), slice(col0, col1))
-        layer_count[window] += 1
-        if plane[0] == 0.0 and plane[1] == 0.0:
-            reach_radius[window] = np.maximum(reach_radius[window], radius)
-            continue
-        # The part of the grid within R_k of each pixel square, as separable intervals.
-        cols = np.arange(col0, col1, dtype=np.float64)
-        rows = np.arange(row0, row1, dtype=np.float64)
-        x_lo = np.maximum(x0, cols - radius)[None, :]
-        x_hi = np.minimum(x0 + w, cols + 1 + radius)[None, :]
-        y_lo = np.maximum(y0, rows - radius)[:, None]
-        y_hi = np.minimum(y0 + h, rows + 1 + radius)[:, None]
-        local = _largest_blur(lens, plane, x_lo, x_hi, y_lo, y_hi)
-        reach_radius[window] = np.maximum(reach_radius[window], local)
+        reach[k, 0], reach[k, 1], reach[k, 2], reach[k, 3] = col0, row0, col1, row1
+        fronto = a == 0.0 and b == 0.0
+        for row in range(row0, row1):
+            # The part of the grid within R_k of the pixel square, [x_lo, x_hi] x [y_lo, y_hi].
+            y_lo = max(float(y0), row - radius)
+            y_hi = min(float(y0 + h), row + 1.0 + radius)
+            for col in range(col0, col1):
+                layer_count[row, col] += 1
+                if fronto:
+                    local = radius
+                else:
+                    x_lo = max(float(x0), col - radius)
+                    x_hi = min(float(x0 + w), col + 1.0 + radius)
+                    local = _largest_blur(K, focus, a, b, c, x_lo, x_hi, y_lo, y_hi)
+                reach_radius[row, col] = max(reach_radius[row, col], local)
+    return reach, radii, reach_radius, layer_count
+
+
+@numba.njit(cache=True)
+def _tile_meets(reach, k, tile, tiles_x, tile_size, width, height):
+    """Whether layer k's reach meets the tile (tiles row-major)."""
+    c0, r0 = (tile % tiles_x) * tile_size, (tile // tiles_x) * tile_size
+    c1, r1 = min(width, c0 + tile_size), min(height, r0 + tile_size)
+    return reach[k, 0] < c1 and reach[k, 2] > c0 and reach[k, 1] < r1 and reach[k, 3] > r0
+
+
+@numba.njit(cache=True)
+def _tile_lists(reach, width, height, tile_size):
+    """CSR lists (tile_start, tile_layers) of the layers whose reach meets each tile, tiles row-major,
+    layers nearest first."""
     tiles_x = -(-width // tile_size)
-    tiles_y = -(-height // tile_size)
-    tile_lists = []
-    for ty in range(tiles_y):
-        for tx in range(tiles_x):
-            c0, r0 = tx * tile_size, ty * tile_size
-            c1, r1 = min(width, c0 + tile_size), min(height, r0 + tile_size)
-            hits = (reach[:, 0] < c1) & (reach[:, 2] > c0) & (reach[:, 1] < r1) & (reach[:, 3] > r0)
-            tile_lists.append(np.flatnonzero(hits))
-    lengths = np.array([len(t) for t in tile_lists], np.int64)
-    tile_start = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    tile_layers = np.concatenate(tile_lists).astype(np.int64) if lengths.sum() else np.zeros(0, np.int64)
+    tiles = tiles_x * -(-height // tile_size)
+    tile_start = np.zeros(tiles + 1, np.int64)
+    for tile in range(tiles):
+        size = 0
+        for k in range(reach.shape[0]):
+            size += _tile_meets(reach, k, tile, tiles_x, tile_size, width, height)
+        tile_start[tile + 1] = tile_start[tile] + size
+    tile_layers = np.zeros(tile_start[tiles], np.int64)
+    for tile in range(tiles):
+        slot = tile_start[tile]
+        for k in range(reach.shape[0]):
+            if _tile_meets(reach, k, tile, tiles_x, tile_size, width, height):
+                tile_layers[slot] = k
+                slot += 1
+    return tile_start, tile_layers
+
+
+def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget: RayBudget,
+              tile_size: int = DEFAULT_TILE_SIZE) -> tuple[RenderPlan, WorkArrays]:
+    count = layers.count
+    reach, radii, reach_radius, layer_count = _reach(layers.grid, layers.plane, float(lens.K),
+                                                     float(lens.focus_disparity), int(width), int(height))
+    tile_start, tile_layers = _tile_lists(reach, int(width), int(height), int(tile_size))
+    lengths = np.diff(tile_start)
 
     corners = aperture_corners(lens.aperture.blades, lens.aperture.rotation)
     composite = np.zeros((height, width, 4), np.float64)
@@ -182,7 +214,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
                       corners=corners, control=control, sole=sole, offset=offset, composite=composite,
                       visible_blur=visible_blur)
     plan = RenderPlan(
-        width=width, height=height, tile_size=tile_size, tiles=len(tile_lists),
+        width=width, height=height, tile_size=tile_size, tiles=len(lengths),
         tiles_empty=int((lengths == 0).sum()), layers=count,
         layers_per_tile={"mean": float(lengths.mean()), "max": int(lengths.max())},
         samples_per_pixel=summarise_samples(samples),
@@ -197,9 +229,53 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     return plan, work
 
 
-def _window_counts(table, rows0, rows1, cols0, cols1):
-    """Counts in the inclusive texel rectangles [rows0, rows1] x [cols0, cols1] from a summed-area table."""
-    return table[rows1 + 1, cols1 + 1] - table[rows0, cols1 + 1] - table[rows1 + 1, cols0] + table[rows0, cols0]
+@numba.njit(cache=True, inline="always")
+def _window_count(table, row0, row1, col0, col1):
+    """Count in the inclusive texel rectangle [row0, row1] x [col0, col1] from a summed-area table."""
+    return table[row1 + 1, col1 + 1] - table[row0, col1 + 1] - table[row1 + 1, col0] + table[row0, col0]
+
+
+@numba.njit(cache=True)
+def _sole_visible(texels, start, grid, reach, radii, height, width):
+    undecided = np.ones((height, width), np.bool_)  # every reaching layer so far is clear
+    first = np.full((height, width), -1, np.int64)  # the first layer not clear, if any
+    opaque = np.zeros((height, width), np.bool_)    # ... and it is opaque on its T
+    behind = np.zeros((height, width), np.bool_)    # a layer behind ``first`` reaches the pixel
+    for k in range(len(start)):
+        col0, row0, col1, row1 = reach[k, 0], reach[k, 1], reach[k, 2], reach[k, 3]
+        if col0 >= col1:
+            continue
+        x0, y0, w, h = grid[k, 0], grid[k, 1], grid[k, 2], grid[k, 3]
+        # Summed-area tables of the texels with alpha != 0 and with alpha != 1.
+        seen = np.zeros((h + 1, w + 1), np.int64)
+        holed = np.zeros((h + 1, w + 1), np.int64)
+        for r in range(h):
+            for c in range(w):
+                alpha = texels[start[k] + r * w + c, 3]
+                seen[r + 1, c + 1] = seen[r, c + 1] + seen[r + 1, c] - seen[r, c] + (alpha != 0.0)
+                holed[r + 1, c + 1] = holed[r, c + 1] + holed[r + 1, c] - holed[r, c] + (alpha != 1.0)
+        radius = radii[k]
+        for row in range(row0, row1):
+            lo_r, hi_r = math.floor(row - radius) - y0, math.floor(row + 1 + radius) - y0
+            rows_inside = lo_r >= 0 and hi_r < h
+            rows_empty = lo_r > h - 1 or hi_r < 0
+            r0, r1 = min(max(lo_r, 0), h - 1), min(max(hi_r, 0), h - 1)
+            for col in range(col0, col1):
+                lo_c, hi_c = math.floor(col - radius) - x0, math.floor(col + 1 + radius) - x0
+                c0, c1 = min(max(lo_c, 0), w - 1), min(max(hi_c, 0), w - 1)
+                clear = rows_empty or lo_c > w - 1 or hi_c < 0 or _window_count(seen, r0, r1, c0, c1) == 0
+                behind[row, col] |= first[row, col] >= 0
+                if undecided[row, col] and not clear:
+                    first[row, col] = k
+                    opaque[row, col] = (rows_inside and lo_c >= 0 and hi_c < w
+                                        and _window_count(holed, r0, r1, c0, c1) == 0)
+                undecided[row, col] &= clear
+    sole = np.empty((height, width), np.int64)
+    for row in range(height):
+        for col in range(width):
+            k = first[row, col]
+            sole[row, col] = -1 if k < 0 else (k if opaque[row, col] or not behind[row, col] else -2)
+    return sole
 
 
 def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarray, height: int,
@@ -213,38 +289,44 @@ def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarra
     alpha 0 on all of its ``T``, and layer k has alpha 1 on all of ``T_k``
     (inside its grid) or no layer behind it reaches the pixel: then every ray
     composites to layer k's texel alone, and the pixel is that layer's
-    integral (``exact``). Summed-area tables make each test O(1) per pixel.
+    integral (``exact``). Summed-area tables of each layer's alpha make each
+    test O(1) per pixel (compiled: one pass per layer over its reach).
     """
-    undecided = np.ones((height, width), bool)      # every reaching layer so far is clear
-    first = np.full((height, width), -1, np.int64)  # the first layer not clear, if any
-    opaque = np.zeros((height, width), bool)        # ... and it is opaque on its T
-    behind = np.zeros((height, width), bool)        # a layer behind ``first`` reaches the pixel
-    for k in range(layers.count):
-        col0, row0, col1, row1 = (int(v) for v in reach[k])
-        if col0 >= col1:
-            continue
-        window = (slice(row0, row1), slice(col0, col1))
-        behind[window] |= first[window] >= 0
-        x0, y0, w, h = (int(v) for v in layers.grid[k])
-        alpha = layers.texels[layers.start[k]:layers.start[k] + w * h, 3].reshape(h, w)
-        radius = radii[k]
-        cols, rows = np.arange(col0, col1), np.arange(row0, row1)
-        lo_c, hi_c = np.floor(cols - radius).astype(np.int64) - x0, np.floor(cols + 1 + radius).astype(np.int64) - x0
-        lo_r, hi_r = np.floor(rows - radius).astype(np.int64) - y0, np.floor(rows + 1 + radius).astype(np.int64) - y0
-        inside = ((lo_r >= 0) & (hi_r < h))[:, None] & ((lo_c >= 0) & (hi_c < w))[None, :]
-        clip_c0, clip_c1 = np.clip(lo_c, 0, w - 1), np.clip(hi_c, 0, w - 1)
-        clip_r0, clip_r1 = np.clip(lo_r, 0, h - 1), np.clip(hi_r, 0, h - 1)
-        empty = ((lo_r > h - 1) | (hi_r < 0))[:, None] | ((lo_c > w - 1) | (hi_c < 0))[None, :]
-        sums = [np.pad(np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1), ((1, 0), (1, 0)))
-                for mask in (alpha != 0.0, alpha != 1.0)]
-        r0, r1, c0, c1 = clip_r0[:, None], clip_r1[:, None], clip_c0[None, :], clip_c1[None, :]
-        clear = empty | (_window_counts(sums[0], r0, r1, c0, c1) == 0)
-        solid = inside & (_window_counts(sums[1], r0, r1, c0, c1) == 0)
-        newly = undecided[window] & ~clear
-        first[window] = np.where(newly, k, first[window])
-        opaque[window] = np.where(newly, solid, opaque[window])
-        undecided[window] &= clear
-    return np.where(first < 0, -1, np.where(opaque | ~behind, first, -2))
+    return _sole_visible(layers.texels, layers.start, layers.grid, reach, radii, int(height), int(width))
+
+
+@numba.njit(cache=True)
+def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact):
+    """The blurred pixels (reach radius > 0) whose sole visible layer is fronto-parallel with |S| <=
+    EXACT_MAX_BLUR (exact: S) or tilted with |S| <= CONTROL_MAX_BLUR at the pixel centre (control variate:
+    that S rounded to CONTROL_STEP), row-major: (rows, cols, S0, layer). Sets ``control`` to S0 there and
+    ``exact`` at the first kind."""
+    height, width = sole_layer.shape
+    rows = np.empty(height * width, np.int64)
+    cols = np.empty(height * width, np.int64)
+    values = np.empty(height * width, np.float64)
+    layer_of = np.empty(height * width, np.int64)
+    size = 0
+    for row in range(height):
+        for col in range(width):
+            k = sole_layer[row, col]
+            if k < 0 or not reach_radius[row, col] > 0.0:
+                continue
+            a, b, c = plane[k, 0], plane[k, 1], plane[k, 2]
+            if a == 0.0 and b == 0.0:
+                value = K * (c - focus)
+                if abs(value) > EXACT_MAX_BLUR:
+                    continue
+                exact[row, col] = True
+            else:
+                centre = K * (a * (col + 0.5) + b * (row + 0.5) + c - focus)
+                if not abs(centre) <= CONTROL_MAX_BLUR:
+                    continue
+                value = np.rint(centre / CONTROL_STEP) * CONTROL_STEP
+            control[row, col] = value
+            rows[size], cols[size], values[size], layer_of[size] = row, col, value, k
+            size += 1
+    return rows[:size], cols[:size], values[:size], layer_of[:size]
 
 
 def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, control, offset):
@@ -253,30 +335,10 @@ def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, contro
 
     Fills ``control`` and ``offset`` in place; returns (exact mask, control mask, tables integrated).
     """
-    height, width = sole_layer.shape
-    exact = np.zeros((height, width), bool)
-    tables = 0
-    blades = lens.aperture.blades
-    pixels = []
-    for k in np.unique(sole_layer[(sole_layer >= 0) & (reach_radius > 0.0)]):
-        rows, cols = np.nonzero((sole_layer == k) & (reach_radius > 0.0))
-        a, b, c = layers.plane[k]
-        if a == 0.0 and b == 0.0:
-            defocus = lens.K * (c - lens.focus_disparity)
-            if abs(defocus) > EXACT_MAX_BLUR:
-                continue
-            value = np.full(len(rows), defocus)
-            exact[rows, cols] = True
-        else:
-            centre = lens.K * (a * (cols + 0.5) + b * (rows + 0.5) + c - lens.focus_disparity)
-            near = np.abs(centre) <= CONTROL_MAX_BLUR
-            rows, cols = rows[near], cols[near]
-            value = np.round(centre[near] / CONTROL_STEP) * CONTROL_STEP
-        control[rows, cols] = value
-        pixels.append((rows, cols, value, np.full(len(rows), k)))
-    if pixels:
-        rows, cols, value, layer_of = (np.concatenate(part) for part in zip(*pixels))
-        tables = add_exact_values(rows, cols, value, layer_of, layers, blades, corners, offset)
+    exact = np.zeros(sole_layer.shape, bool)
+    rows, cols, value, layer_of = _sole_layer_values(sole_layer, reach_radius, layers.plane, float(lens.K),
+                                                     float(lens.focus_disparity), control, exact)
+    tables = add_exact_values(rows, cols, value, layer_of, layers, lens.aperture.blades, corners, offset)
     controlled = np.isfinite(control) & ~exact
     return exact, controlled, tables
 
