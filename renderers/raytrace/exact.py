@@ -34,6 +34,7 @@ Two uses (``planner`` decides which pixels):
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -48,6 +49,9 @@ EXACT_MAX_BLUR = 64.0
 CONTROL_MAX_BLUR = 4.0
 #: Defocus step (px) of the control variate's fronto-parallel layers.
 CONTROL_STEP = 1.0 / 32.0
+#: Weight tables of |S| <= CONTROL_MAX_BLUR kept across renders: every S0 of the control variate's grid
+#: (2 CONTROL_MAX_BLUR / CONTROL_STEP + 1 = 257 values) for four apertures, under 1.1 MB.
+CACHED_TABLES = 4 * (2 * round(CONTROL_MAX_BLUR / CONTROL_STEP) + 1)
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
@@ -108,10 +112,35 @@ def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: in
     return out
 
 
+@functools.lru_cache(maxsize=CACHED_TABLES)
+def _small_table(defocus: float, blades: int, corners: tuple) -> np.ndarray:
+    """``footprint_weights`` of |S| <= CONTROL_MAX_BLUR, kept across renders (read-only)."""
+    table = footprint_weights(defocus, blades, np.array(corners, np.float64).reshape(-1, 2))
+    table.flags.writeable = False
+    return table
+
+
+@numba.njit(cache=True)
+def _nonzero_spans(tables):
+    """(tables, side, 2) int64: per table and row, the first and last column of non-zero weight
+    (last < first where the row is all zero)."""
+    count, side = tables.shape[0], tables.shape[1]
+    spans = np.empty((count, side, 2), np.int64)
+    for table in range(count):
+        for row in range(side):
+            first, last = side, -1
+            for col in range(side):
+                if tables[table, row, col] != 0.0:
+                    first, last = min(first, col), col
+            spans[table, row, 0], spans[table, row, 1] = first, last
+    return spans
+
+
 @numba.njit(cache=True, parallel=True)
-def _weighted_sums(rows, cols, layer_of, table_index, tables, radii, texels, start, grid, out):
+def _weighted_sums(rows, cols, layer_of, table_index, tables, spans, radii, texels, start, grid, out):
     """out[rows[n], cols[n]] += sum_d tables[table_index[n]][d] * texel of layer ``layer_of[n]`` at
-    (col + dx, row + dy) (RGBA)."""
+    (col + dx, row + dy) (RGBA), in the order dy, then dx ascending, over the non-zero weights
+    (``spans``; a zero weight adds exactly 0)."""
     for n in numba.prange(len(rows)):
         row, col, table, layer = rows[n], cols[n], table_index[n], layer_of[n]
         x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
@@ -121,9 +150,12 @@ def _weighted_sums(rows, cols, layer_of, table_index, tables, radii, texels, sta
             ty = row + dy - y0
             if ty < 0 or ty >= height:
                 continue
-            for dx in range(max(-radius, x0 - col), min(radius, x0 + width - 1 - col) + 1):
-                weight = tables[table, dy + radius, dx + radius]
-                texel = start[layer] + ty * width + col + dx - x0
+            weights = tables[table, dy + radius]
+            base = start[layer] + ty * width + col - x0
+            for dx in range(max(spans[table, dy + radius, 0] - radius, x0 - col),
+                            min(spans[table, dy + radius, 1] - radius, x0 + width - 1 - col) + 1):
+                weight = weights[dx + radius]
+                texel = base + dx
                 red += weight * texels[texel, 0]
                 green += weight * texels[texel, 1]
                 blue += weight * texels[texel, 2]
@@ -138,9 +170,12 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
     """Add sum_d w_{S0}(d) t(d) of layer ``layer_of[n]`` at pixels (rows[n], cols[n]) to ``out`` (H, W, 4).
 
     ``defocus`` holds each pixel's S0; pixels sharing a value share one weight
-    table, whatever their layer. One parallel pass for every pixel (a pass per
+    table, whatever their layer; tables of |S0| <= CONTROL_MAX_BLUR come from
+    a cache kept across renders (the control variates' S0 lie on the
+    CONTROL_STEP grid, so a process rendering many variants of one aperture
+    integrates each once). One parallel pass for every pixel (a pass per
     layer would pay the thread pool's start-up per layer). Returns the number
-    of tables integrated.
+    of distinct tables the render used.
     """
     if len(rows) == 0:
         return 0
@@ -148,10 +183,13 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
     radii = np.array([math.ceil(abs(v)) + 1 for v in values], np.int64)
     side = 2 * int(radii.max()) + 1
     tables = np.zeros((len(values), side, side), np.float64)
+    key = tuple(np.asarray(corners, np.float64).ravel().tolist())
     for index, value in enumerate(values):
-        weights = footprint_weights(float(value), blades, corners)
+        value = float(value)
+        weights = (_small_table(value, int(blades), key) if abs(value) <= CONTROL_MAX_BLUR
+                   else footprint_weights(value, blades, corners))
         tables[index, :weights.shape[0], :weights.shape[1]] = weights
     _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), np.asarray(layer_of, np.int64),
-                   table_index.astype(np.int64).ravel(), tables, radii, layers.texels, layers.start,
-                   layers.grid, out)
+                   table_index.astype(np.int64).ravel(), tables, _nonzero_spans(tables), radii, layers.texels,
+                   layers.start, layers.grid, out)
     return len(values)
