@@ -87,10 +87,12 @@ def _pieces(sigma, variance, rays, low, high, exponent):
     """Per pixel, what the prediction and the rays are as a function of c, computed once per round:
     n_i' = lo_i for c <= c_lo_i = lo_i / sigma_i, hi_i for c >= c_hi_i = hi_i / sigma_i, c sigma_i
     between, so v_i (n_i / n_i')^a is v_i (n_i / lo_i)^a, v_i (n_i / hi_i)^a or c^-a v_i (n_i / sigma_i)^a
-    (no power inside the bisection)."""
+    (no power inside the bisection). Most pixels share n_i / lo_i = 1 and n_i / hi_i = 1 / PIXEL_GROWTH:
+    their power is taken once (the same value)."""
     size = sigma.size
     c_lo, c_hi = np.empty(size), np.empty(size)
     at_lo, at_hi, between = np.empty(size), np.empty(size), np.empty(size)
+    ratio_hi, power_hi = math.nan, math.nan  # the last n_i / hi_i and its power
     for i in range(size):
         low_i = min(low[i], high[i])
         if sigma[i] > 0.0:
@@ -98,8 +100,12 @@ def _pieces(sigma, variance, rays, low, high, exponent):
         else:  # n_i' = lo_i whatever c
             c_lo[i], c_hi[i] = math.inf, math.inf
         if variance[i] > 0.0:
-            at_lo[i] = variance[i] * (rays[i] / low_i) ** exponent
-            at_hi[i] = variance[i] * (rays[i] / high[i]) ** exponent
+            ratio = rays[i] / low_i
+            at_lo[i] = variance[i] * (1.0 if ratio == 1.0 else ratio ** exponent)  # 1^a = 1 exactly
+            ratio = rays[i] / high[i]
+            if ratio != ratio_hi:
+                ratio_hi, power_hi = ratio, ratio ** exponent
+            at_hi[i] = variance[i] * power_hi
             between[i] = variance[i] * (rays[i] / sigma[i]) ** exponent if sigma[i] > 0.0 else 0.0
         else:
             at_lo[i] = at_hi[i] = between[i] = 0.0
@@ -185,17 +191,49 @@ def _scale_for_budget(sigma, low, high, budget):
 
 
 @numba.njit(cache=True)
+def _pair_ids(first, second):
+    """Per entry the index of its (first, second) pair among the distinct pairs, and the distinct pairs
+    (order of first appearance), by open addressing on the integer counts."""
+    size = 1
+    while size < 2 * first.size:
+        size *= 2
+    slot_pair = np.full(size, -1, np.int64)
+    ids = np.empty(first.size, np.int64)
+    pairs = np.empty((first.size, 2))
+    count = 0
+    for i in range(first.size):
+        slot = (np.int64(first[i]) * 1000003 + np.int64(second[i])) & (size - 1)
+        while True:
+            pair = slot_pair[slot]
+            if pair < 0:
+                slot_pair[slot] = pair = count
+                pairs[count, 0], pairs[count, 1] = first[i], second[i]
+                count += 1
+                break
+            if pairs[pair, 0] == first[i] and pairs[pair, 1] == second[i]:
+                break
+            slot = (slot + 1) & (size - 1)
+        ids[i] = pair
+    return ids, pairs[:count]
+
+
+@numba.njit(cache=True)
 def _fit_exponent(before, rays_before, after, rays_after):
-    """The exponent a in [1, MAX_EXPONENT] with sum before_i (n_i / n_i') ** a = sum after_i (bisection)."""
+    """The exponent a in [1, MAX_EXPONENT] with sum before_i (n_i / n_i') ** a = sum after_i (bisection).
+    Pixels share few (n_i, n_i') pairs: each step takes one power per pair, then sums in pixel order."""
     measured = 0.0
     for i in range(before.size):
         measured += after[i]
+    ids, pairs = _pair_ids(rays_before, rays_after)
+    power = np.empty(len(pairs))
     lo, hi = 1.0, MAX_EXPONENT
     for _ in range(16):  # 1e-5 in the exponent
         middle = 0.5 * (lo + hi)
+        for pair in range(len(pairs)):
+            power[pair] = (pairs[pair, 0] / pairs[pair, 1]) ** middle
         predicted = 0.0
         for i in range(before.size):
-            predicted += before[i] * (rays_before[i] / rays_after[i]) ** middle
+            predicted += before[i] * power[ids[i]]
         if predicted > measured:
             lo = middle
         else:
