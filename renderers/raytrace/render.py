@@ -65,6 +65,12 @@ class _Round(NamedTuple):
     rays: np.ndarray
 
 
+def _rgb_mean(variance: np.ndarray) -> np.ndarray:
+    """(H, W) mean of an (H, W, 3) map over RGB, bit for bit ``variance.mean(axis=2)`` (which adds the
+    three in order and divides by 3) at a fraction of its cost (a reduction over a length-3 axis)."""
+    return (variance[..., 0] + variance[..., 1] + variance[..., 2]) / 3.0
+
+
 def _psnr(mse: float) -> float | None:
     """Display PSNR (dB, peak 1) of an MSE; None for 0 (the render is exact)."""
     return None if mse <= 0.0 else -10.0 * math.log10(mse)
@@ -141,15 +147,16 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             # the bound is left, each round is for a few pixels and must finish them, at their rate.
             settled = _goal_met(estimate, budget)
             bound_rate = None
+            variance = _rgb_mean(estimate.variance)
             if last is not None and not settled:
-                exponent = convergence_exponent(last.variance, last.rays, estimate.variance.mean(axis=2), rays)
+                exponent = convergence_exponent(last.variance, last.rays, variance, rays)
             elif last is not None and budget.pixel_error is not None:
                 bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error, slowest)
             total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
             if np.array_equal(total, rays):
                 stop = "cap"  # every pixel that wants more is at the cap
                 break
-            last = _Round(estimate.variance.mean(axis=2), estimate.bound, rays.copy())
+            last = _Round(variance, estimate.bound, rays.copy())
             estimate = trace(total)
         stop = "met" if _met(estimate, budget) else stop
     else:
