@@ -156,7 +156,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             if np.array_equal(total, rays):
                 stop = "cap"  # every pixel that wants more is at the cap
                 break
-            last = _Round(variance, estimate.bound, rays.copy())
+            last = _Round(variance, estimate.bound.copy(), rays.copy())
             estimate = trace(total)
         stop = "met" if _met(estimate, budget) else stop
     else:
