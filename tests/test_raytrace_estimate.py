@@ -75,6 +75,10 @@ def test_incremental_update_equals_the_whole_image_arithmetic_bit_for_bit():
             assert estimate.mse == totals[0] / size and estimate.jackknife_mse == totals[2] / size
             assert estimate.mse_error == math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
             assert estimate.floored == int(totals[3]) > 0
+            # The bound holds a floor only within 1 px of blur; its pooling spreads it over the 5x5 window.
+            own = (agreed.any(axis=2) & (blur > 0) & (blur <= 1)).astype(np.uint8)
+            assert own.any() and not own.all()
+            np.testing.assert_array_equal(estimate.bound_floored, cv2.dilate(own, np.ones((5, 5), np.uint8)) > 0)
             # The calibrated jackknife where the splits disagree or a control variate's do (beyond 1 px
             # of blur); the floor only raises the other agreeing channels.
             plain = ~agreed

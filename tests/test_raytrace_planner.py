@@ -131,9 +131,9 @@ def test_the_bound_rate_compares_this_round_with_the_previous_one(monkeypatch):
     scene, lens = _matted_scene(size=32)
     calls = []
 
-    def spy(bound, rays, bound_before, rays_before, pixel_error, slowest):
+    def spy(bound, rays, bound_before, rays_before, pixel_error, floored, gamma):
         calls.append((bound.copy(), bound_before.copy(), rays.copy(), rays_before.copy()))
-        return original(bound, rays, bound_before, rays_before, pixel_error, slowest)
+        return original(bound, rays, bound_before, rays_before, pixel_error, floored, gamma)
 
     original = render_module.bound_rates
     monkeypatch.setattr(render_module, "bound_rates", spy)

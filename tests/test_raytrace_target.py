@@ -11,6 +11,7 @@ from datagen.metrics import display_clipped, psnr_display
 from datagen.bench.raytrace import NEAR_FOCUS_REFERENCE_QUALITY, calibration_scenes, near_focus_plane
 from renderers.aperture import aperture_corners
 from renderers.raytrace import RayBudget, render
+from renderers.raytrace.estimate import calibration
 from renderers.raytrace.exact import footprint_weights, quadrature_size
 from renderers.scene import Aperture, Layer, Lens, Scene
 
@@ -94,7 +95,10 @@ def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
     plain = render(scene, lens, RayBudget(seed=3, pixel_error=None))
     # 0.008: below the largest pixel error the plain render ends with (0.011), so that the bound binds.
     bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.008))
-    assert bounded.stats["target"]["met"] and bounded.error_estimate.max() <= 0.008 + 1e-7
+    # The bound is checked on the pooled, uncalibrated jackknife (``estimate.bound``); the error map is
+    # the pixel's own calibrated estimate: at most calibration(gamma) x the bound's variance.
+    assert bounded.stats["target"]["met"]
+    assert bounded.error_estimate.max() <= 0.008 * math.sqrt(calibration(lens.gamma)) + 1e-7
     assert bounded.stats["target"]["stop"] == "met" and bounded.stats["target"]["pixels_over_bound"] == 0
     assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]
 
@@ -168,15 +172,29 @@ def test_the_bound_raises_only_pixels_over_it_and_at_the_rate_their_bound_showed
     estimate = SimpleNamespace(variance=variance, pooled=variance.mean(axis=2), bound=bound)
     before, rays_before = bound.copy(), rays.copy()
     before[7, 8], rays_before[7, 8] = 1.5e-4 * 2 ** 0.5, 200
-    rate = bound_rates(bound, rays, before, rays_before, 0.01, slowest=0.4)
+    floored = np.ones((10, 12), np.bool_)  # every bound may hold a floor: the shown rate, down to 2/gamma
+    rate = bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=5.0)
     assert rate[7, 8] == pytest.approx(0.5) and rate[2, 3] == 1.0 and (rate == 1.0).sum() == rate.size - 1
     total = target_samples(estimate, rays, 1e-4, 0.01, 1 << 16, bound_rate=rate)
     changed = total != rays
     assert changed.sum() == 2 and changed[2, 3] and changed[7, 8]
     assert total[2, 3] == 4 * math.ceil(400 * 2.0 / BOUND_AIM / 4)  # the 1/n law to BOUND_AIM x the bound
     assert total[7, 8] == 4 * math.ceil(400 * (1.5 / BOUND_AIM) ** 2 / 4)  # the rate its bound showed
-    # A bound that rose after its rays is taken to fall at the slowest rate, never faster than 1/n.
+    # A floored bound that rose after its rays is taken to fall at the slowest rate, never faster than 1/n.
     before[7, 8] = 1.2e-4
-    assert bound_rates(bound, rays, before, rays_before, 0.01, slowest=0.4)[7, 8] == 0.4
+    assert bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=5.0)[7, 8] == 0.4
     before[7, 8] = 1.5e-4 * 8
-    assert bound_rates(bound, rays, before, rays_before, 0.01, slowest=0.4)[7, 8] == 1.0
+    assert bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=5.0)[7, 8] == 1.0
+
+
+def test_a_jackknife_bound_is_taken_to_fall_as_one_over_n_whatever_its_last_round_showed():
+    from renderers.raytrace.refine import bound_rates
+    rays = np.full((6, 6), 800, np.int64)
+    rays_before = np.full((6, 6), 200, np.int64)
+    bound = np.full((6, 6), 1.5e-4)
+    before = np.full((6, 6), 2.0e-4)  # 4x the rays, 0.75x the bound: the noise of rare hits, rate 0.21
+    floored = np.zeros((6, 6), np.bool_)
+    floored[0, 0] = True
+    rate = bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=4.6)
+    # Only a floor falls slower than 1/n (at most down to 2/gamma); a jackknife's slow fall is not extrapolated.
+    assert rate[0, 0] == pytest.approx(2.0 / 4.6) and (rate[~floored] == 1.0).all()

@@ -111,11 +111,14 @@ class ErrorEstimate:
     channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
     high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
     standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
-    channel's splits agreed and took the floor."""
+    channel's splits agreed and took the floor; bound_floored: (H, W) bool, the pixels whose ``bound``
+    may come from a floor (some pixel of their pooling window took one into its bound), the only
+    ones whose bound can fall slower than the 1/n law of sampling noise."""
 
     variance: np.ndarray
     pooled: np.ndarray
     bound: np.ndarray
+    bound_floored: np.ndarray
     mse: float
     mse_error: float
     jackknife_mse: float
@@ -286,6 +289,7 @@ class ErrorEstimator:
         self._value = np.zeros((height, width, 3), np.float64)
         self._agreed = np.zeros((height, width, 3), np.bool_)
         self._bounded = np.zeros((height, width, 3), np.float64)
+        self._floor_in_bound = np.zeros((height, width), np.uint8)  # own bound holds a floor (1) or not (0)
         # Per-ray RGB-mean and largest-channel bounded variance (n v), their pooling, row sums.
         self._mean_per_ray = np.zeros((height, width), np.float32)
         self._max_per_ray = np.zeros((height, width), np.float32)
@@ -307,6 +311,7 @@ class ErrorEstimator:
         # A control variate's pixels keep the floor only there (the near-focus texture).
         keep = known | ~self._controlled[rows, cols]
         rows, cols, known = rows[keep], cols[keep], known[keep][:, None]
+        self._floor_in_bound.reshape(-1)[pixels] = 0
         if rows.size:
             agreed = self._agreed[rows, cols]
             n = rays[rows, cols].astype(np.float64)[:, None]
@@ -327,13 +332,17 @@ class ErrorEstimator:
             self._variance[rows, cols] = np.where(agreed, np.maximum(variance, floor), variance)
             self._bounded[rows, cols] = np.where(agreed & known, self._variance[rows, cols],
                                                  self._jackknife[rows, cols])
+            self._floor_in_bound[rows, cols] = (agreed & known).any(axis=1)
         totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
                           self._mean_per_ray, self._max_per_ray, self._across, self._pooled, self._bound,
                           self._row_sums)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
         mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
+        # The bound pools a 5x5 window (``_pool_row``): a floor anywhere in it may be what it reads.
+        bound_floored = cv2.dilate(self._floor_in_bound, np.ones((_POOL, _POOL), np.uint8)).astype(np.bool_)
         return ErrorEstimate(variance=self._variance, pooled=self._pooled, bound=self._bound,
+                             bound_floored=bound_floored,
                              mse=totals[0] / size, mse_error=mse_error, jackknife_mse=totals[2] / size,
                              floored=int(totals[3]))
 

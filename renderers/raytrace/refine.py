@@ -30,11 +30,15 @@ Per-pixel bound b on the RMS error (max over RGB, checked on
 ``estimate.bound``): a pixel over it (``bound_i > b^2``, only those) has
 ``lo_i`` raised to the rays that bring it to ``BOUND_AIM x b^2`` if its bound
 falls as n^-r_i, ``n_i (bound_i / (BOUND_AIM b^2))^(1/r_i)``: r_i = 1 (the
-1/n law) while the goal is ahead or the pixel is newly over; once only the
-bound is left, a pixel that was over, got rays and still is takes the rate
-its bound showed, in [2/gamma, 1] (``bound_rates``; a floored pixel near
-black falls as n^-(2/gamma)), so that it is done in a round or two rather
-than a ray or so per pixel for each of many rounds.
+1/n law) while the goal is ahead, where the pixel is newly over, and wherever
+its bound is a jackknife (a slower apparent fall there is the noise of rare
+hits: extrapolated, it sent ~2,000 rays to pixels of a gamma-4.6 variant
+that ended 28x under the bound); once only the bound is left, a pixel whose
+bound may hold a floor (``estimate.ErrorEstimate.bound_floored``) that was
+over, got rays and still is takes the rate its bound showed, in
+[2/gamma, 1] (``bound_rates``; a floor near black falls as n^-(2/gamma)),
+so that it is done in a round or two rather than a ray or so per pixel for
+each of many rounds.
 
 Fixed mode (``RayBudget(quality=q)``): one pass adds ``REFINE_FACTOR x pilot``
 rays, shared in proportion to sigma_i (the allocation that minimises the
@@ -253,17 +257,19 @@ def convergence_exponent(before: np.ndarray, rays_before: np.ndarray, after: np.
 
 
 def bound_rates(bound: np.ndarray, rays: np.ndarray, bound_before: np.ndarray, rays_before: np.ndarray,
-                pixel_error: float, slowest: float) -> np.ndarray:
+                pixel_error: float, floored: np.ndarray, gamma: float) -> np.ndarray:
     """The rate a (bound ~ n^-a) at which each pixel's pooled bound is taken to fall in the next round,
-    (H, W) float64: 1 (the 1/n law of sampling noise) for a pixel newly over the bound ``pixel_error^2``;
-    for one that was over it, got rays and still is, the rate the last round showed, in
-    [slowest, 1] (a floored pixel's bound falls as n^-(2/gamma) near black, ``estimate``)."""
+    (H, W) float64: 1 (the 1/n law of sampling noise) for a pixel newly over the bound ``pixel_error^2``
+    and for every pixel whose bound is a jackknife (an apparent slower fall there is the noise of rare
+    hits, and extrapolating it sends thousands of rays to a pixel); for one whose bound may hold a floor
+    (``floored``, ``estimate.ErrorEstimate.bound_floored``) that was over it, got rays and still is,
+    the rate the last round showed, in [min(1, 2/gamma), 1] (a floor near black falls as n^-(2/gamma))."""
     limit = pixel_error ** 2
-    stubborn = (bound > limit) & (bound_before > limit) & (rays > rays_before) & (rays_before >= SPLITS)
+    stubborn = floored & (bound > limit) & (bound_before > limit) & (rays > rays_before) & (rays_before >= SPLITS)
     rate = np.ones(rays.shape)
     if stubborn.any():
         shown = np.log(bound_before[stubborn] / bound[stubborn]) / np.log(rays[stubborn] / rays_before[stubborn])
-        rate[stubborn] = np.clip(shown, slowest, 1.0)
+        rate[stubborn] = np.clip(shown, min(1.0, 2.0 / gamma), 1.0)
     return rate
 
 

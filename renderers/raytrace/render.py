@@ -138,8 +138,6 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     cap = budget.max_rays_per_pixel
     if budget.targeted:
         exponent, stop, last = PILOT_EXPONENT, "rounds", None
-        # The slowest a pixel's bound falls: a floor near black, n^-(2/gamma) (``estimate``).
-        slowest = min(1.0, 2.0 / lens.gamma)
         for _ in range(MAX_ROUNDS):
             if _met(estimate, budget):
                 break
@@ -151,7 +149,8 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             if last is not None and not settled:
                 exponent = convergence_exponent(last.variance, last.rays, variance, rays)
             elif last is not None and budget.pixel_error is not None:
-                bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error, slowest)
+                bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error,
+                                         estimate.bound_floored, lens.gamma)
             total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
             if np.array_equal(total, rays):
                 stop = "cap"  # every pixel that wants more is at the cap
