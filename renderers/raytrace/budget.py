@@ -49,8 +49,11 @@ DEFAULT_TARGET_DB = 45.0
 #: pixel 2.5 standard deviations out is then 0.05 off (the near-focus plane of
 #: datagen bench raytrace then has no pixel above 0.05).
 DEFAULT_PIXEL_ERROR = 0.02
-#: The pilot's sample density in target mode (refinement decides the total).
-DEFAULT_QUALITY = 0.125
+#: The pilot's sample density in target mode (refinement decides the total; a blurred pixel keeps
+#: at least SPLITS x MIN_RAYS_PER_SPLIT = 16 rays, so 0.03 thins only pilots of blur over ~6 px).
+#: 0.03 rather than 0.125: on the 12 variants of default-recipe scenes 0-2 at 512 px, 1464 -> 1403
+#: rays/px summed, every variant still >= 45 dB against the 8x independent reference.
+DEFAULT_QUALITY = 0.03
 #: No estimate of display error means anything beyond 80 dB (RMS 1e-4, below the
 #: HALF precision of the dataset's files).
 MAX_TARGET_DB = 80.0
