@@ -99,12 +99,16 @@ def sample_aperture(u1, u2, blades, corners):
         b = 2.0 * u2 - 1.0
         if a == 0.0 and b == 0.0:
             return 0.0, 0.0
-        if a * a > b * b:
-            s, c = _sin_cos_quarter((math.pi / 4.0) * (b / a))
-            return a * c, a * s
-        # phi = pi/2 - (pi/4)(a/b): cos phi = sin(pi/4 a/b), sin phi = cos(pi/4 a/b).
-        s, c = _sin_cos_quarter((math.pi / 4.0) * (a / b))
-        return b * s, b * c
+        # Radius a at phi = (pi/4)(b/a) where |a| > |b|, else radius b at phi = pi/2 - (pi/4)(a/b),
+        # whose cos and sin are sin and cos of (pi/4)(a/b). The two cases differ only in which
+        # coordinate is the radius and which way the pair comes out, so they are picked by selects:
+        # which case a sample takes is a coin flip that a branch would mispredict half the time,
+        # and in the tracer (which maps each ray's point one ray ahead) a mispredict here throws
+        # away the previous ray's work in flight.
+        wide = a * a > b * b
+        radius = a if wide else b
+        s, c = _sin_cos_quarter((math.pi / 4.0) * ((b if wide else a) / radius))
+        return radius * (c if wide else s), radius * (s if wide else c)
     t = u1 * blades
     sector = min(int(t), blades - 1)
     s = math.sqrt(t - sector)
