@@ -298,6 +298,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         pixel_layers = np.empty(max(last - first, 1), np.int64)
         state = np.zeros(4, np.uint64)
         origin = np.zeros(4, np.uint64)
+        ahead = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
         row0 = (tile // tiles_x) * tile_size
         col0 = (tile % tiles_x) * tile_size
@@ -340,17 +341,26 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                     state[:] = origin
                     red = green = blue = cover = 0.0
                     acc[:] = 0.0
+                    # Aperture on dimensions 0-1, the pair with the best 2D stratification. Each ray's
+                    # aperture point is mapped one ray ahead (``ahead`` holds point n + 1 while ray n
+                    # reads its film offset from ``state``): its chain (scramble, division, polynomial)
+                    # then runs before ray n's data-dependent branches, so a mispredict there does not
+                    # discard it. The same operations on the same values: bit-identical sums.
+                    next_ux, next_uy = sample_aperture(coordinate(state, seeds, 0), coordinate(state, seeds, 1),
+                                                       blades, corners)
                     for n in range(begin, end):
-                        if n > begin:
-                            advance(n, state)
-                        # Aperture on dimensions 0-1, the pair with the best 2D stratification.
-                        ux, uy = sample_aperture(coordinate(state, seeds, 0), coordinate(state, seeds, 1),
-                                                 blades, corners)
+                        ux, uy = next_ux, next_uy
+                        if n + 1 < end:
+                            ahead[:] = state
+                            advance(n + 1, ahead)
+                            next_ux, next_uy = sample_aperture(coordinate(ahead, seeds, 0),
+                                                               coordinate(ahead, seeds, 1), blades, corners)
                         if single:
                             _sample_single(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3),
                                            ux, uy, pixel_layers[0], texels, start, grid, plane, K, focus,
                                            offset, acc)
                             seen += 1
+                            state[:] = ahead
                             continue
                         if film_integral:
                             r, g, b, c, more = _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers,
@@ -366,6 +376,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                         blue += b
                         cover += c
                         seen += more
+                        state[:] = ahead
                     sums[row, col, split, 0] += red + acc[0]
                     sums[row, col, split, 1] += green + acc[1]
                     sums[row, col, split, 2] += blue + acc[2]
