@@ -33,6 +33,8 @@ SECTION = "build"
 
 #: 1000 scenes per hour on 2 cores.
 GOAL_CPU_SECONDS_PER_SCENE = 7.2
+#: The warm-up scene's size (px): small, with the same recipe, so it compiles what the build will run.
+WARM_UP_SIZE = 64
 
 
 def add_arguments(parser) -> None:
@@ -103,7 +105,8 @@ class BuildResult:
         lines = [
             f"## {self.section}", "",
             f"`{self.command}`: {self.recipe_line}",
-            " Wall time includes starting the worker processes (numba loads its cache there).", "",
+            " Wall time includes starting the worker processes (numba loads its cache there, filled first by"
+            f" a {WARM_UP_SIZE} px scene outside the clock).", "",
             markdown_table(["stage", "wall s per scene (one worker)", "CPU s per scene", "CPU share %"], rows), "",
             f"- **{total_cpu:.2f} CPU s per {self.scenes and 'scene'}** ({3600.0 * cores / total_cpu:.0f} scenes "
             f"per hour on {cores} idle cores); the goal, {GOAL_CPU_SECONDS_PER_SCENE:g} CPU s per scene "
@@ -181,6 +184,12 @@ def measure(args, progress=lambda line: None) -> BuildResult:
     recipe = load_recipe(args.recipe, args.overrides, size=args.size)
     target = recipe.render.target_db or None
     checks, check_cpu = [], 0.0
+    # numba compiles on first use and caches to disk; after a code change the timed workers would
+    # compile instead (~45 CPU s each, inside the first scene's raytrace stage). One small scene first
+    # refreshes the cache, so the stages time rendering only.
+    with tempfile.TemporaryDirectory(prefix="bench-build-warm-") as warm:
+        build_local(BuildJob(out=warm, recipe=load_recipe(args.recipe, args.overrides, size=WARM_UP_SIZE),
+                             seed=args.seed), 1, workers=1, progress=False)
     with tempfile.TemporaryDirectory(prefix="bench-build-") as out:
         job = BuildJob(out=out, recipe=recipe, seed=args.seed)
         load_before = os.getloadavg()[0]
