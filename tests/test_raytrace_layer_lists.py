@@ -1,8 +1,6 @@
 """The kernel's per-pixel layer lists (``kernel._visible_layers``): dropping fronto-parallel layers
 that are clear under a pixel's whole footprint and stopping at one that is opaque there must give
 the sums of the full lists bit for bit, with fewer layer visits."""
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -31,7 +29,8 @@ def _scene(size: int = 64, seed: int = 3) -> Scene:
                               Layer(back, (-20, -20), (0.002, -0.0015, 0.3))))
 
 
-def _trace(scene, lens, layers, exact, rays=24, tile_size=8):
+def _trace(scene, lens, layers, exact, coverage, rays=24, tile_size=8):
+    """Plan with the layers' own tables (the planner reads them too), trace with ``coverage``."""
     budget = RayBudget(quality=1.0, seed=11, exact=exact)
     _, work = plan_work(scene.width, scene.height, layers, lens, budget, tile_size)
     done = np.zeros((scene.height, scene.width), np.int64)
@@ -41,7 +40,7 @@ def _trace(scene, lens, layers, exact, rays=24, tile_size=8):
     trace_tiles(scene.width, scene.height, tile_size, done, total, work.reach, work.tile_start, work.tile_layers,
                 layers.texels, layers.start, layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity),
                 int(lens.aperture.blades), work.corners, int(budget.seed), work.control, work.sole, exact,
-                layers.blocks, layers.block_start, layers.coverage, sums, visited)
+                layers.blocks, layers.block_start, coverage, sums, visited)
     return sums, int(visited.sum())
 
 
@@ -55,10 +54,9 @@ def test_narrowed_layer_lists_give_the_full_lists_sums_bit_for_bit(aperture, exa
     # under a footprint, so every pixel keeps its full list.
     translucent = layers.texels.copy()
     translucent[:-1, 3] = 0.5
-    full = dataclasses.replace(layers, coverage=coverage_tables(translucent, layers.start, layers.grid,
-                                                                layers.block_start, len(layers.blocks)))
-    narrowed, narrowed_visits = _trace(scene, lens, layers, exact)
-    reference, reference_visits = _trace(scene, lens, full, exact)
+    full = coverage_tables(translucent, layers.start, layers.grid, layers.block_start, len(layers.blocks))
+    narrowed, narrowed_visits = _trace(scene, lens, layers, exact, layers.coverage)
+    reference, reference_visits = _trace(scene, lens, layers, exact, full)
     assert np.array_equal(narrowed, reference)
     assert narrowed_visits < reference_visits
 

@@ -52,7 +52,7 @@ import numba
 import numpy as np
 
 from renderers.aperture import sample_aperture
-from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, hit_point, texel_at
+from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, coverage_count, hit_point, texel_at
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
@@ -241,13 +241,9 @@ def _footprint_counts(row, col, layer, grid, plane, K, focus, coverage, block_st
     lo_r, hi_r = max(lo_r, 0), min(hi_r, height - 1)
     if lo_c > hi_c or lo_r > hi_r:
         return 0, 1, False
-    base, stride = block_start[layer], width + 1
-    top, bottom = base + lo_r * stride, base + (hi_r + 1) * stride
-    counts = (coverage[bottom + hi_c + 1, 0] - coverage[top + hi_c + 1, 0] - coverage[bottom + lo_c, 0]
-              + coverage[top + lo_c, 0],
-              coverage[bottom + hi_c + 1, 1] - coverage[top + hi_c + 1, 1] - coverage[bottom + lo_c, 1]
-              + coverage[top + lo_c, 1])
-    return counts[0], counts[1], inside
+    base = block_start[layer]
+    return (coverage_count(coverage, base, width, 0, lo_r, hi_r, lo_c, hi_c),
+            coverage_count(coverage, base, width, 1, lo_r, hi_r, lo_c, hi_c), inside)
 
 
 @numba.njit(cache=True, inline="always")

@@ -105,15 +105,26 @@ def coverage_tables(texels, start, grid, block_start, size):
         width, height = grid[layer, 2], grid[layer, 3]
         base = block_start[layer]
         for row in range(height):
-            clear = opaque = 0  # this row's running counts of alpha != 0 and alpha != 1
+            covered = translucent = 0  # this row's running counts of alpha != 0 and alpha != 1
             above, here = base + row * (width + 1), base + (row + 1) * (width + 1)
             for col in range(width):
                 alpha = texels[start[layer] + row * width + col, 3]
-                clear += alpha != 0.0
-                opaque += alpha != 1.0
-                tables[here + col + 1, 0] = tables[above + col + 1, 0] + clear
-                tables[here + col + 1, 1] = tables[above + col + 1, 1] + opaque
+                covered += alpha != 0.0
+                translucent += alpha != 1.0
+                tables[here + col + 1, 0] = tables[above + col + 1, 0] + covered
+                tables[here + col + 1, 1] = tables[above + col + 1, 1] + translucent
     return tables
+
+
+@numba.njit(cache=True, inline="always")
+def coverage_count(coverage, base, width, which, row0, row1, col0, col1):
+    """How many texels of the inclusive rectangle [row0, row1] x [col0, col1] of a layer of ``width``
+    columns, whose tables start at ``base`` (``block_start``), have alpha != 0 (``which`` 0) or
+    alpha != 1 (``which`` 1), from ``coverage_tables``: four reads."""
+    stride = width + 1
+    top, bottom = base + row0 * stride, base + (row1 + 1) * stride
+    return (coverage[bottom + col1 + 1, which] - coverage[top + col1 + 1, which]
+            - coverage[bottom + col0, which] + coverage[top + col0, which])
 
 
 def pack_layers(scene: Scene) -> PackedLayers:

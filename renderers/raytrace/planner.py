@@ -44,7 +44,7 @@ from renderers.aperture import aperture_corners
 from renderers.raytrace.budget import RayBudget, samples_for_radius
 from renderers.raytrace.exact import CONTROL_MAX_BLUR, CONTROL_STEP, EXACT_MAX_BLUR, add_exact_values
 from renderers.raytrace.kernel import centre_rays
-from renderers.raytrace.layers import PackedLayers
+from renderers.raytrace.layers import PackedLayers, coverage_count
 from renderers.scene import Lens
 
 #: Tile edge in pixels: small enough that culling follows the foregrounds'
@@ -229,32 +229,18 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
     return plan, work
 
 
-@numba.njit(cache=True, inline="always")
-def _window_count(table, row0, row1, col0, col1):
-    """Count in the inclusive texel rectangle [row0, row1] x [col0, col1] from a summed-area table."""
-    return table[row1 + 1, col1 + 1] - table[row0, col1 + 1] - table[row1 + 1, col0] + table[row0, col0]
-
-
 @numba.njit(cache=True)
-def _sole_visible(texels, start, grid, reach, radii, height, width):
+def _sole_visible(coverage, block_start, grid, reach, radii, height, width):
     undecided = np.ones((height, width), np.bool_)  # every reaching layer so far is clear
     first = np.full((height, width), -1, np.int64)  # the first layer not clear, if any
     opaque = np.zeros((height, width), np.bool_)    # ... and it is opaque on its T
     behind = np.zeros((height, width), np.bool_)    # a layer behind ``first`` reaches the pixel
-    for k in range(len(start)):
+    for k in range(grid.shape[0]):
         col0, row0, col1, row1 = reach[k, 0], reach[k, 1], reach[k, 2], reach[k, 3]
         if col0 >= col1:
             continue
         x0, y0, w, h = grid[k, 0], grid[k, 1], grid[k, 2], grid[k, 3]
-        # Summed-area tables of the texels with alpha != 0 and with alpha != 1.
-        seen = np.zeros((h + 1, w + 1), np.int64)
-        holed = np.zeros((h + 1, w + 1), np.int64)
-        for r in range(h):
-            for c in range(w):
-                alpha = texels[start[k] + r * w + c, 3]
-                seen[r + 1, c + 1] = seen[r, c + 1] + seen[r + 1, c] - seen[r, c] + (alpha != 0.0)
-                holed[r + 1, c + 1] = holed[r, c + 1] + holed[r + 1, c] - holed[r, c] + (alpha != 1.0)
-        radius = radii[k]
+        base, radius = block_start[k], radii[k]
         for row in range(row0, row1):
             lo_r, hi_r = math.floor(row - radius) - y0, math.floor(row + 1 + radius) - y0
             rows_inside = lo_r >= 0 and hi_r < h
@@ -263,12 +249,13 @@ def _sole_visible(texels, start, grid, reach, radii, height, width):
             for col in range(col0, col1):
                 lo_c, hi_c = math.floor(col - radius) - x0, math.floor(col + 1 + radius) - x0
                 c0, c1 = min(max(lo_c, 0), w - 1), min(max(hi_c, 0), w - 1)
-                clear = rows_empty or lo_c > w - 1 or hi_c < 0 or _window_count(seen, r0, r1, c0, c1) == 0
+                clear = (rows_empty or lo_c > w - 1 or hi_c < 0
+                         or coverage_count(coverage, base, w, 0, r0, r1, c0, c1) == 0)
                 behind[row, col] |= first[row, col] >= 0
                 if undecided[row, col] and not clear:
                     first[row, col] = k
                     opaque[row, col] = (rows_inside and lo_c >= 0 and hi_c < w
-                                        and _window_count(holed, r0, r1, c0, c1) == 0)
+                                        and coverage_count(coverage, base, w, 1, r0, r1, c0, c1) == 0)
                 undecided[row, col] &= clear
     sole = np.empty((height, width), np.int64)
     for row in range(height):
@@ -289,10 +276,11 @@ def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarra
     alpha 0 on all of its ``T``, and layer k has alpha 1 on all of ``T_k``
     (inside its grid) or no layer behind it reaches the pixel: then every ray
     composites to layer k's texel alone, and the pixel is that layer's
-    integral (``exact``). Summed-area tables of each layer's alpha make each
-    test O(1) per pixel (compiled: one pass per layer over its reach).
+    integral (``exact``). The summed-area tables of each layer's alpha built at
+    packing (``layers.coverage``) make each test O(1) per pixel (compiled: one
+    pass per layer over its reach).
     """
-    return _sole_visible(layers.texels, layers.start, layers.grid, reach, radii, int(height), int(width))
+    return _sole_visible(layers.coverage, layers.block_start, layers.grid, reach, radii, int(height), int(width))
 
 
 @numba.njit(cache=True)
