@@ -144,7 +144,8 @@ def test_allocation_meets_the_predicted_target_within_the_round_budget():
     rays = np.full((20, 30), 16, np.int64)
     variance = np.full((20, 30, 3), 1e-4)
     variance[:, 15:] = 4e-4
-    estimate = SimpleNamespace(variance=variance, pooled=variance.mean(axis=2), bound=variance.max(axis=2))
+    estimate = SimpleNamespace(mean_variance=variance.mean(axis=2), pooled=variance.mean(axis=2),
+                               bound=variance.max(axis=2))
     goal = 1e-4  # 2.5x below the current mean: within one round's growth
     total = target_samples(estimate, rays, goal, None, 1 << 16)
     assert np.all(total >= rays) and np.all(total % 4 == 0)
@@ -169,7 +170,7 @@ def test_the_bound_raises_only_pixels_over_it_and_at_the_rate_their_bound_showed
     bound[2, 3] = 2.0e-4  # over a bound of 0.01^2, newly
     bound[5, 6] = 0.95e-4  # within it, though above BOUND_AIM x it: left alone
     bound[7, 8] = 1.5e-4  # over it again after a round that gave it rays: rate 0.5 shown
-    estimate = SimpleNamespace(variance=variance, pooled=variance.mean(axis=2), bound=bound)
+    estimate = SimpleNamespace(mean_variance=variance.mean(axis=2), pooled=variance.mean(axis=2), bound=bound)
     before, rays_before = bound.copy(), rays.copy()
     before[7, 8], rays_before[7, 8] = 1.5e-4 * 2 ** 0.5, 200
     floored = np.ones((10, 12), np.bool_)  # every bound may hold a floor: the shown rate, down to 2/gamma

@@ -106,8 +106,9 @@ _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 @dataclass(frozen=True, eq=False)
 class ErrorEstimate:
     """variance: (H, W, 3) float64 estimated display variance (jackknife, floored where the splits
-    agreed); pooled: (H, W) RGB-mean variance, each pixel at least its neighbourhood's per-ray
-    variance (``_pool_row``, for allocating rays); bound: (H, W) the same pooling of the largest
+    agreed); mean_variance: (H, W) float64 its mean over RGB, ``(v_r + v_g + v_b) / 3``; pooled: (H, W)
+    RGB-mean variance, each pixel at least its neighbourhood's per-ray variance (``_pool_row``, for
+    allocating rays); bound: (H, W) the same pooling of the largest
     channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
     high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
     standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
@@ -116,6 +117,7 @@ class ErrorEstimate:
     ones whose bound can fall slower than the 1/n law of sampling noise."""
 
     variance: np.ndarray
+    mean_variance: np.ndarray
     pooled: np.ndarray
     bound: np.ndarray
     bound_floored: np.ndarray
@@ -130,7 +132,7 @@ class ErrorEstimate:
 
     def pixel_rms(self) -> np.ndarray:
         """(H, W) float32 estimated RMS display error (root of the RGB mean variance)."""
-        return np.sqrt(self.variance.mean(axis=2)).astype(np.float32)
+        return np.sqrt(self.mean_variance).astype(np.float32)
 
 
 def to_display_signed(linear: np.ndarray, gamma: float) -> np.ndarray:
@@ -142,14 +144,23 @@ def to_display_signed(linear: np.ndarray, gamma: float) -> np.ndarray:
     return np.sign(linear) * np.minimum(np.abs(linear) ** (1.0 / gamma), 1.0)
 
 
-def rays_per_split(rays: np.ndarray) -> np.ndarray:
-    """Rays in each split (float64, >= 1): a one-ray pixel holds its exact ray in every split."""
-    return np.maximum(rays // SPLITS, 1).astype(np.float64)
-
-
+@numba.njit(cache=True)
 def resolve(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """(H, W, 4) float64 linear RGBA: exact part + mean of the split means."""
-    return offset + sums.sum(axis=2) / (SPLITS * rays_per_split(rays))[..., None]
+    """(H, W, 4) float64 linear RGBA: exact part + mean of the split means, ``c + (sum_s t_s) / (S n_s)``
+    with t_s a split's sum of ray values and n_s = max(n // S, 1) its rays (a one-ray pixel holds its
+    exact ray in every split); the split sums added in split order, as ``sums.sum(axis=2)`` does, in
+    one pass without temporaries."""
+    height, width = rays.shape
+    value = np.empty((height, width, 4))
+    for row in range(height):
+        for col in range(width):
+            rays_in_all = SPLITS * float(max(rays[row, col] // SPLITS, 1))
+            for channel in range(4):
+                total = sums[row, col, 0, channel]
+                for split in range(1, SPLITS):
+                    total += sums[row, col, split, channel]
+                value[row, col, channel] = offset[row, col, channel] + total / rays_in_all
+    return value
 
 
 class FootprintRange:
@@ -213,17 +224,19 @@ class FootprintRange:
 
 
 @numba.njit(cache=True, parallel=True)
-def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, value, agreed, variance, bounded):
+def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, value, agreed, variance, bounded,
+               any_agreed):
     """Per pixel of ``pixels`` (flat indices) and channel: the delete-one jackknife variance of D over the
     splits, the linear value (exact part + mean of the split means), whether every split agreed exactly,
     and the calibrated variance (``calibration`` x jackknife) and bounded variance (the jackknife) before
-    any floor."""
+    any floor; per pixel of ``pixels``, whether some channel agreed (``any_agreed``, in pixels' order)."""
     width = rays.shape[1]
     for index in numba.prange(len(pixels)):
         row, col = divmod(pixels[index], width)
         leave_one_out = np.empty(SPLITS)
         n = rays[row, col]
         per_split = max(n // SPLITS, 1)
+        any_agreed[index] = False
         for channel in range(3):
             same = n >= SPLITS
             total = 0.0
@@ -248,6 +261,7 @@ def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, val
                     spread += (leave_one_out[split] - mean) ** 2
                 jackknife[row, col, channel] = (SPLITS - 1) / SPLITS * spread
                 agreed[row, col, channel] = same
+                any_agreed[index] |= same
             variance[row, col, channel] = calibration * jackknife[row, col, channel]
             bounded[row, col, channel] = jackknife[row, col, channel]
 
@@ -286,6 +300,7 @@ class ErrorEstimator:
         self._controlled = np.any(offset != 0.0, axis=2)
         self._jackknife = np.zeros((height, width, 3), np.float64)
         self._variance = np.zeros((height, width, 3), np.float64)
+        self._mean_variance = np.zeros((height, width), np.float64)
         self._value = np.zeros((height, width, 3), np.float64)
         self._agreed = np.zeros((height, width, 3), np.bool_)
         self._bounded = np.zeros((height, width, 3), np.float64)
@@ -301,10 +316,11 @@ class ErrorEstimator:
     def update(self, sums: np.ndarray, rays: np.ndarray, changed: np.ndarray) -> ErrorEstimate:
         """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
         pixels = np.flatnonzero(changed)
+        any_agreed = np.empty(len(pixels), np.bool_)
         _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, self._calibration, self._jackknife,
-                   self._value, self._agreed, self._variance, self._bounded)
+                   self._value, self._agreed, self._variance, self._bounded, any_agreed)
         # All splits equal in a channel: every ray most likely returned the same value there.
-        redo = pixels[self._agreed.reshape(-1, 3)[pixels].any(axis=1)]
+        redo = pixels[any_agreed]
         rows, cols = np.divmod(redo, rays.shape[1])
         # Within 1 px of blur the window is inside the footprint: it does hold those values.
         known = self._range.known(rows, cols)
@@ -334,15 +350,15 @@ class ErrorEstimator:
                                                  self._jackknife[rows, cols])
             self._floor_in_bound[rows, cols] = (agreed & known).any(axis=1)
         totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
-                          self._mean_per_ray, self._max_per_ray, self._across, self._pooled, self._bound,
-                          self._row_sums)
+                          self._mean_variance, self._mean_per_ray, self._max_per_ray, self._across, self._pooled,
+                          self._bound, self._row_sums)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
         mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
         # The bound pools a 5x5 window (``_pool_row``): a floor anywhere in it may be what it reads.
         bound_floored = cv2.dilate(self._floor_in_bound, np.ones((_POOL, _POOL), np.uint8)).astype(np.bool_)
-        return ErrorEstimate(variance=self._variance, pooled=self._pooled, bound=self._bound,
-                             bound_floored=bound_floored,
+        return ErrorEstimate(variance=self._variance, mean_variance=self._mean_variance, pooled=self._pooled,
+                             bound=self._bound, bound_floored=bound_floored,
                              mse=totals[0] / size, mse_error=mse_error, jackknife_mse=totals[2] / size,
                              floored=int(totals[3]))
 
@@ -365,11 +381,12 @@ def _row_box_sums(row, rays, mean_per_ray, max_per_ray, across):
     width = rays.shape[1]
     half = _POOL // 2
     for col in range(width):
+        inside = half <= col < width - half  # the window needs no reflection
         count = 0.0
         mean = 0.0
         largest = 0.0
         for offset in range(-half, half + 1):
-            c = _reflect(col + offset, width)
+            c = col + offset if inside else _reflect(col + offset, width)
             if rays[row, c] >= SPLITS:
                 count += 1.0
                 mean += mean_per_ray[row, c]
@@ -393,12 +410,14 @@ def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_
     height, width = rays.shape
     half = _POOL // 2
     scale = 1.0 / (_POOL * _POOL)
+    window = np.empty(_POOL, np.int64)  # the rows of the window, reflected at the borders
+    for offset in range(-half, half + 1):
+        window[offset + half] = _reflect(row + offset, height)
     for col in range(width):
         count = 0.0
         mean = 0.0
         largest = 0.0
-        for offset in range(-half, half + 1):
-            r = _reflect(row + offset, height)
+        for r in window:
             count += across[r, col, 0]
             mean += across[r, col, 1]
             largest += across[r, col, 2]
@@ -414,18 +433,19 @@ def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_
         pooled_max[row, col] = max(own_max, np.float32(largest * scale) / weight) / n
 
 
-@numba.njit(cache=True, parallel=True)
-def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, max_per_ray, across,
-             pooled_mean, pooled_max, row_sums):
-    """After ``pixels`` (flat indices) changed: their per-ray RGB-mean and largest-channel bounded
-    variance (float32), the horizontal box sums of their rows, the pooling of every row within 2 of
-    them (``_pool_row``), the row sums (variance, squared unfloored variance, jackknife, floored
-    pixels) of their rows, each added over the row in order, and the totals over the rows in order;
-    per pixel and per row, so the result does not depend on which pixels a round changed or on the
-    thread count."""
+@numba.njit(cache=True)
+def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, mean_per_ray, max_per_ray,
+             across, pooled_mean, pooled_max, row_sums):
+    """After ``pixels`` (flat indices) changed: their RGB-mean variance (float64) and per-ray RGB-mean
+    and largest-channel bounded variance (float32), the horizontal box sums of their rows, the pooling
+    of every row within 2 of them (``_pool_row``), the row sums (variance, squared unfloored variance,
+    jackknife, floored pixels) of their rows, each added over the row in order, and the totals over
+    the rows in order; per pixel and per row, so the result does not depend on which pixels a round
+    changed. On one thread: a full frame takes ~8 ms, and parallel regions this short cost more CPU
+    (threads waiting at their barriers, 2-3x on a busy machine) than they save in wall time."""
     height, width = rays.shape
     touched = np.zeros(height, np.bool_)
-    for index in numba.prange(len(pixels)):
+    for index in range(len(pixels)):
         row, col = divmod(pixels[index], width)
         n = max(rays[row, col], 1)
         total = 0.0
@@ -433,6 +453,7 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, m
         for channel in range(3):
             total += variance[row, col, channel]
             largest = max(largest, bounded[row, col, channel])
+        mean_variance[row, col] = total / 3.0
         mean_per_ray[row, col] = total / 3.0 * n
         max_per_ray[row, col] = largest * n
         touched[row] = True
@@ -441,26 +462,26 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_per_ray, m
     for row in rows:
         near[max(row - _POOL // 2, 0):row + _POOL // 2 + 1] = True
     pooled_rows = np.flatnonzero(near)
-    for index in numba.prange(len(rows)):
-        _row_box_sums(rows[index], rays, mean_per_ray, max_per_ray, across)
-        row = rows[index]
-        partial = np.zeros(4)
+    for row in rows:
+        _row_box_sums(row, rays, mean_per_ray, max_per_ray, across)
+        variance_sum, unfloored_squares, jackknife_sum, floored_pixels = 0.0, 0.0, 0.0, 0.0
         for col in range(width):
             total = 0.0
             floored = False
             for channel in range(3):
                 v = variance[row, col, channel]
                 total += v
-                partial[2] += jackknife[row, col, channel]
+                jackknife_sum += jackknife[row, col, channel]
                 if agreed[row, col, channel]:
                     floored = True
                 else:
-                    partial[1] += v * v
-            partial[0] += total
-            partial[3] += floored
-        row_sums[row] = partial
-    for index in numba.prange(len(pooled_rows)):
-        _pool_row(pooled_rows[index], rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max)
+                    unfloored_squares += v * v
+            variance_sum += total
+            floored_pixels += floored
+        row_sums[row, 0], row_sums[row, 1] = variance_sum, unfloored_squares
+        row_sums[row, 2], row_sums[row, 3] = jackknife_sum, floored_pixels
+    for row in pooled_rows:
+        _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max)
     totals = np.zeros(4)
     for row in range(height):
         for k in range(4):

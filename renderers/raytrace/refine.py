@@ -122,12 +122,10 @@ def _predicted(scale, c_lo, c_hi, at_lo, at_hi, between, exponent):
     total = 0.0
     power = scale ** -exponent if scale > 0.0 else math.inf
     for i in range(c_lo.size):
-        if scale <= c_lo[i]:
-            total += at_lo[i]
-        elif scale >= c_hi[i]:
-            total += at_hi[i]
-        else:
-            total += between[i] * power
+        # Selects rather than branches (the pieces interleave in pixel order): the same sum, faster.
+        term = between[i] * power
+        term = at_hi[i] if scale >= c_hi[i] else term
+        total += at_lo[i] if scale <= c_lo[i] else term
     return total
 
 
@@ -259,11 +257,12 @@ def convergence_exponent(before: np.ndarray, rays_before: np.ndarray, after: np.
 def bound_rates(bound: np.ndarray, rays: np.ndarray, bound_before: np.ndarray, rays_before: np.ndarray,
                 pixel_error: float, floored: np.ndarray, gamma: float) -> np.ndarray:
     """The rate a (bound ~ n^-a) at which each pixel's pooled bound is taken to fall in the next round,
-    (H, W) float64: 1 (the 1/n law of sampling noise) for a pixel newly over the bound ``pixel_error^2``
+    float64: 1 (the 1/n law of sampling noise) for a pixel newly over the bound ``pixel_error^2``
     and for every pixel whose bound is a jackknife (an apparent slower fall there is the noise of rare
     hits, and extrapolating it sends thousands of rays to a pixel); for one whose bound may hold a floor
     (``floored``, ``estimate.ErrorEstimate.bound_floored``) that was over it, got rays and still is,
-    the rate the last round showed, in [min(1, 2/gamma), 1] (a floor near black falls as n^-(2/gamma))."""
+    the rate the last round showed, in [min(1, 2/gamma), 1] (a floor near black falls as n^-(2/gamma)).
+    Any shape (the whole image or the pixels a round gave rays), the same for every argument."""
     limit = pixel_error ** 2
     stubborn = floored & (bound > limit) & (bound_before > limit) & (rays > rays_before) & (rays_before >= SPLITS)
     rate = np.ones(rays.shape)
@@ -274,10 +273,11 @@ def bound_rates(bound: np.ndarray, rays: np.ndarray, bound_before: np.ndarray, r
 
 
 @numba.njit(cache=True)
-def _gather(pooled, variance, bound, rays, rate, limit, capped):
+def _gather(pooled, mean_variance, bound, rays, rate, limit, capped):
     """One pass over the image in pixel order: for the sampled pixels (>= SPLITS rays), their
     per-ray deviation sigma_i, RGB-mean variance v_i, count n_i and the round's limits lo_i <= hi_i
-    (``target_samples``); and the summed variance of the others (exact pixels, fixed error)."""
+    (``target_samples``; ``rate`` None: every bound falls as 1/n); and the summed variance of the
+    others (exact pixels, fixed error)."""
     height, width = rays.shape
     size = 0
     for row in range(height):
@@ -289,7 +289,7 @@ def _gather(pooled, variance, bound, rays, rate, limit, capped):
     i = 0
     for row in range(height):
         for col in range(width):
-            v = (variance[row, col, 0] + variance[row, col, 1] + variance[row, col, 2]) / 3.0
+            v = mean_variance[row, col]
             n = float(rays[row, col])
             if rays[row, col] < SPLITS:
                 fixed += v
@@ -299,7 +299,8 @@ def _gather(pooled, variance, bound, rays, rate, limit, capped):
             high[i] = min(PIXEL_GROWTH * n, capped)
             wanted = n
             if bound[row, col] > limit:
-                wanted = n * (bound[row, col] / (BOUND_AIM * limit)) ** (1.0 / rate[row, col])
+                exponent = 1.0 if rate is None else 1.0 / rate[row, col]
+                wanted = n * (bound[row, col] / (BOUND_AIM * limit)) ** exponent
             low[i] = min(wanted, high[i])
             i += 1
     return sigma, mean, count, low, high, fixed
@@ -331,9 +332,8 @@ def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: f
     # Only pixels over the bound, each to BOUND_AIM x it at its own rate: few pixels, and a round
     # that leaves one over costs a full round for it alone.
     limit = math.inf if pixel_error is None else float(pixel_error) ** 2
-    rate = np.ones(rays.shape) if bound_rate is None else bound_rate
-    sigma, variance, n, low, high, fixed = _gather(estimate.pooled, estimate.variance, estimate.bound, rays,
-                                                   rate, limit, float(capped))
+    sigma, variance, n, low, high, fixed = _gather(estimate.pooled, estimate.mean_variance, estimate.bound, rays,
+                                                   bound_rate, limit, float(capped))
     if sigma.size == 0:
         return rays
     goal = rays.size * AIM * target_mse - fixed

@@ -58,17 +58,22 @@ class RenderResult:
 
 
 class _Round(NamedTuple):
-    """What a round started from: RGB-mean variance and pooled bound (H, W) and the ray counts."""
+    """What a round started from at the pixels it gave rays (flat indices, row-major): their RGB-mean
+    variance, pooled bound and ray counts (the other pixels' counts did not change)."""
 
+    pixels: np.ndarray
     variance: np.ndarray
     bound: np.ndarray
     rays: np.ndarray
 
+    @classmethod
+    def start(cls, pixels: np.ndarray, estimate: ErrorEstimate, rays: np.ndarray) -> "_Round":
+        return cls(pixels, estimate.mean_variance.ravel()[pixels], estimate.bound.ravel()[pixels],
+                   rays.ravel()[pixels])
 
-def _rgb_mean(variance: np.ndarray) -> np.ndarray:
-    """(H, W) mean of an (H, W, 3) map over RGB, bit for bit ``variance.mean(axis=2)`` (which adds the
-    three in order and divides by 3) at a fraction of its cost (a reduction over a length-3 axis)."""
-    return (variance[..., 0] + variance[..., 1] + variance[..., 2]) / 3.0
+    def now(self, image: np.ndarray) -> np.ndarray:
+        """An (H, W) map's values at the round's pixels, in their order."""
+        return image.ravel()[self.pixels]
 
 
 def _psnr(mse: float) -> float | None:
@@ -114,8 +119,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     rays = np.zeros((height, width), np.int64)
     estimator = ErrorEstimator(work.offset, lens.gamma, work.composite[..., :3], work.visible_blur)
 
-    def trace(total, changed=None):
-        changed = total != rays if changed is None else changed
+    def trace(total, changed):
         clock = time.perf_counter()
         # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
         with numba.parallel_chunksize(1):
@@ -145,21 +149,27 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
             # the bound is left, each round is for a few pixels and must finish them, at their rate.
             settled = _goal_met(estimate, budget)
             bound_rate = None
-            variance = _rgb_mean(estimate.variance)
             if last is not None and not settled:
-                exponent = convergence_exponent(last.variance, last.rays, variance, rays)
+                exponent = convergence_exponent(last.variance, last.rays, last.now(estimate.mean_variance),
+                                                last.now(rays))
             elif last is not None and budget.pixel_error is not None:
-                bound_rate = bound_rates(estimate.bound, rays, last.bound, last.rays, budget.pixel_error,
-                                         estimate.bound_floored, lens.gamma)
+                rate = bound_rates(last.now(estimate.bound), last.now(rays), last.bound, last.rays,
+                                   budget.pixel_error, last.now(estimate.bound_floored), lens.gamma)
+                if np.any(rate != 1.0):  # else every bound falls as 1/n, target_samples' default
+                    bound_rate = np.ones(rays.shape)
+                    bound_rate.flat[last.pixels] = rate
             total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
-            if np.array_equal(total, rays):
+            changed = total != rays
+            pixels = np.flatnonzero(changed)
+            if pixels.size == 0:
                 stop = "cap"  # every pixel that wants more is at the cap
                 break
-            last = _Round(variance, estimate.bound.copy(), rays.copy())
-            estimate = trace(total)
+            last = _Round.start(pixels, estimate, rays)
+            estimate = trace(total, changed)
         stop = "met" if _met(estimate, budget) else stop
     else:
-        estimate, stop = trace(refined_samples(estimate.pooled, rays, cap)), None
+        total = refined_samples(estimate.pooled, rays, cap)
+        estimate, stop = trace(total, total != rays), None
     plan = replace(plan, refinement={
         "pixels_refined_fraction": float((rays > work.samples).mean()),
         "samples_per_pixel": summarise_samples(rays)})
