@@ -6,7 +6,7 @@ import cv2
 import numba
 import numpy as np
 
-from renderers.raytrace.estimate import ErrorEstimator, calibration
+from renderers.raytrace.estimate import ErrorEstimator, calibration, resolve
 from renderers.raytrace.kernel import SPLITS
 
 
@@ -70,6 +70,7 @@ def test_incremental_update_equals_the_whole_image_arithmetic_bit_for_bit():
             np.testing.assert_array_equal(estimate.pooled, _whole_image_pooling(mean_per_ray, rays))
             np.testing.assert_array_equal(estimate.bound, _whole_image_pooling(max_per_ray, rays))
             variance, jackknife, agreed = estimate.variance, estimator._jackknife, estimator._agreed
+            np.testing.assert_array_equal(estimate.mean_variance, variance.mean(axis=2))
             totals = _whole_image_totals(variance, jackknife, agreed)
             size = variance.size
             assert estimate.mse == totals[0] / size and estimate.jackknife_mse == totals[2] / size
@@ -155,3 +156,10 @@ def test_footprint_range_sees_what_a_blurred_neighbour_brings_past_a_sharp_centr
     assert np.allclose(spread.at(rows, cols, own=True), 0.0)
     # Away from the blurred layer the window stays the pixel's own.
     assert np.allclose(spread.at(np.array([5]), np.array([1])), 0.0)
+
+
+def test_resolve_is_the_mean_of_the_split_means_bit_for_bit():
+    sums, rays, offset, _, _ = _scene(np.random.default_rng(5))
+    per_split = np.maximum(rays // SPLITS, 1).astype(np.float64)
+    expected = offset + sums.sum(axis=2) / (SPLITS * per_split)[..., None]
+    np.testing.assert_array_equal(resolve(sums, offset, rays), expected)

@@ -71,7 +71,7 @@ per gamma), up to 88 % on a variant of K = 4.7.
 
 Rounds (``render``) re-estimate only the pixels whose rays changed
 (``ErrorEstimator.update``): their jackknife and floor, the horizontal box
-sums and row sums of their rows and the pooling of the rows within 2 px,
+sums and the pooling within 2 px of them, the row sums of their rows,
 with the arithmetic of a whole-image pass bit for bit; the footprint spreads
 are computed once per window size and kept.
 """
@@ -300,7 +300,9 @@ class ErrorEstimator:
         # A control variate's pixels (an exact part and rays): the footprint is integrated exactly but
         # for the tilt's correction, so agreeing splits there take no floor beyond 1 px of blur (see
         # the module docstring).
-        self._controlled = np.any(offset != 0.0, axis=2)
+        self._controlled = offset[..., 0] != 0.0  # any channel non-zero (a reduction over 4 is slow)
+        for channel in range(1, offset.shape[2]):
+            self._controlled |= offset[..., channel] != 0.0
         self._jackknife = np.zeros((height, width, 3), np.float64)
         self._variance = np.zeros((height, width, 3), np.float64)
         self._mean_variance = np.zeros((height, width), np.float64)
@@ -378,12 +380,13 @@ def _reflect(index, size):
 
 
 @numba.njit(cache=True)
-def _row_box_sums(row, rays, mean_per_ray, max_per_ray, across):
-    """Per pixel of ``row``: the sums over its 5 horizontal neighbours (borders reflected) of the sampled
-    pixels' (>= SPLITS rays) count and per-ray variances, into ``across[row]`` (W, 3) float64."""
+def _row_box_sums(row, first, last, rays, mean_per_ray, max_per_ray, across):
+    """Per pixel of ``row`` in columns [first, last]: the sums over its 5 horizontal neighbours (borders
+    reflected) of the sampled pixels' (>= SPLITS rays) count and per-ray variances, into
+    ``across[row]`` (W, 3) float64."""
     width = rays.shape[1]
     half = _POOL // 2
-    for col in range(width):
+    for col in range(first, last + 1):
         inside = half <= col < width - half  # the window needs no reflection
         count = 0.0
         mean = 0.0
@@ -400,8 +403,9 @@ def _row_box_sums(row, rays, mean_per_ray, max_per_ray, across):
 
 
 @numba.njit(cache=True)
-def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max):
-    """The pooled variances of the pixels of ``row`` from the horizontal sums of its 5 vertical
+def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max):
+    """The pooled variances of the pixels of ``row`` in columns [first, last] from the horizontal sums of
+    its 5 vertical
     neighbours (``_row_box_sums``): max(own, the window's mean over sampled pixels) / n, float32.
 
     A highlight that a pixel's rays all missed, or a rare control-variate difference, shows in the
@@ -416,7 +420,7 @@ def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_
     window = np.empty(_POOL, np.int64)  # the rows of the window, reflected at the borders
     for offset in range(-half, half + 1):
         window[offset + half] = _reflect(row + offset, height)
-    for col in range(width):
+    for col in range(first, last + 1):
         count = 0.0
         mean = 0.0
         largest = 0.0
@@ -440,14 +444,19 @@ def _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_
 def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, mean_per_ray, max_per_ray,
              across, pooled_mean, pooled_max, row_sums):
     """After ``pixels`` (flat indices) changed: their RGB-mean variance (float64) and per-ray RGB-mean
-    and largest-channel bounded variance (float32), the horizontal box sums of their rows, the pooling
-    of every row within 2 of them (``_pool_row``), the row sums (variance, squared unfloored variance,
-    jackknife, floored pixels) of their rows, each added over the row in order, and the totals over
-    the rows in order; per pixel and per row, so the result does not depend on which pixels a round
-    changed. On one thread: a full frame takes ~8 ms, and parallel regions this short cost more CPU
+    and largest-channel bounded variance (float32), the horizontal box sums within 2 columns of them,
+    the pooling within 2 rows and columns of them (``_pool_row``; per row, between the first and the
+    last such column), the row sums (variance, squared unfloored variance, jackknife, floored pixels)
+    of their rows, each added over the row in order, and the totals over the rows in order; per pixel
+    and per row, so the result does not depend on which pixels a round changed. On one thread: a full frame takes ~8 ms, and parallel regions this short cost more CPU
     (threads waiting at their barriers, 2-3x on a busy machine) than they save in wall time."""
     height, width = rays.shape
-    touched = np.zeros(height, np.bool_)
+    half = _POOL // 2
+    # Per row, the first and last changed column (none: first > last). A pixel's box sum and pooling
+    # read the pixels within ``half`` of it, reflected at the borders, which stay within ``half``: so
+    # what a change can move lies within ``half`` of it in both directions.
+    first = np.full(height, width, np.int64)
+    last = np.full(height, -1, np.int64)
     for index in range(len(pixels)):
         row, col = divmod(pixels[index], width)
         n = max(rays[row, col], 1)
@@ -459,14 +468,19 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, 
         mean_variance[row, col] = total / 3.0
         mean_per_ray[row, col] = total / 3.0 * n
         max_per_ray[row, col] = largest * n
-        touched[row] = True
-    rows = np.flatnonzero(touched)
-    near = np.zeros(height, np.bool_)
+        first[row] = min(first[row], col)
+        last[row] = max(last[row], col)
+    rows = np.flatnonzero(last >= 0)
+    pool_first = np.full(height, width, np.int64)
+    pool_last = np.full(height, -1, np.int64)
     for row in rows:
-        near[max(row - _POOL // 2, 0):row + _POOL // 2 + 1] = True
-    pooled_rows = np.flatnonzero(near)
+        first[row] = max(first[row] - half, 0)
+        last[row] = min(last[row] + half, width - 1)
+        for near in range(max(row - half, 0), min(row + half, height - 1) + 1):
+            pool_first[near] = min(pool_first[near], first[row])
+            pool_last[near] = max(pool_last[near], last[row])
     for row in rows:
-        _row_box_sums(row, rays, mean_per_ray, max_per_ray, across)
+        _row_box_sums(row, first[row], last[row], rays, mean_per_ray, max_per_ray, across)
         variance_sum, unfloored_squares, jackknife_sum, floored_pixels = 0.0, 0.0, 0.0, 0.0
         for col in range(width):
             total = 0.0
@@ -483,8 +497,9 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, 
             floored_pixels += floored
         row_sums[row, 0], row_sums[row, 1] = variance_sum, unfloored_squares
         row_sums[row, 2], row_sums[row, 3] = jackknife_sum, floored_pixels
-    for row in pooled_rows:
-        _pool_row(row, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max)
+    for row in np.flatnonzero(pool_last >= 0):
+        _pool_row(row, pool_first[row], pool_last[row], rays, mean_per_ray, max_per_ray, across, pooled_mean,
+                  pooled_max)
     totals = np.zeros(4)
     for row in range(height):
         for k in range(4):
