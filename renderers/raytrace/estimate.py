@@ -77,6 +77,7 @@ are computed once per window size and kept.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -166,24 +167,35 @@ def resolve(sums: np.ndarray, offset: np.ndarray, rays: np.ndarray) -> np.ndarra
 class FootprintRange:
     """max - min of the (linear) composite over the texels within ceil(radius) px of each pixel, (H, W, 3).
 
-    Computed on demand per window size (``_RANGE_LEVELS``) and kept: rounds ask for few pixels at a time.
+    Computed on demand per window size (``_RANGE_LEVELS``) and kept: rounds ask for few pixels at a time
+    (and a render whose splits never agree asks for none).
     The window is that of the largest blur visible within the pixel's own (``_window``).
     """
 
     def __init__(self, composite: np.ndarray, radius: np.ndarray):
-        self._image = composite.astype(np.float32)
-        self._radius = radius.astype(np.float32)
+        self._composite = composite
+        self._blur = radius
         self._levels = np.asarray(_RANGE_LEVELS, np.float64)
-        self._own = np.searchsorted(self._levels, np.ceil(radius))  # index into _RANGE_LEVELS; len = the whole image
         self._seen: dict[int, np.ndarray] = {}
         self._spread: dict[int, np.ndarray] = {}
-        self._blurred = radius > 0.0
+
+    @functools.cached_property
+    def _image(self) -> np.ndarray:
+        return self._composite.astype(np.float32)
+
+    @functools.cached_property
+    def _radius(self) -> np.ndarray:
+        return self._blur.astype(np.float32)
+
+    def _own(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """The pixels' own window: index into _RANGE_LEVELS of ceil(radius); len = the whole image."""
+        return np.searchsorted(self._levels, np.ceil(self._blur[rows, cols]))
 
     def _window(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """The window (index into _RANGE_LEVELS) of the largest blur visible within the pixels' own window:
         rays that pass a layer's edge there meet what the neighbours' centres see, at its blur (a highlight
         behind the edge of a sharper layer reaches the pixel but not its centre)."""
-        own = self._own[rows, cols]
+        own = self._own(rows, cols)
         seen = np.zeros(len(rows), np.float64)
         for index in np.unique(own):
             chosen = own == index
@@ -210,13 +222,13 @@ class FootprintRange:
     def known(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Whether every texel of the pixels' own window (``at(..., own=True)``) lies in their footprint:
         0 < blur <= 1 px (the pixel square dilated by any r > 0 meets its 8 neighbours)."""
-        return (self._own[rows, cols] == 1) & self._blurred[rows, cols]
+        return (self._own(rows, cols) == 1) & (self._blur[rows, cols] > 0.0)
 
     def at(self, rows: np.ndarray, cols: np.ndarray, own: bool = False) -> np.ndarray:
         """(len(rows), 3) float64 ranges at the given pixels: over the window of the largest blur visible
         within the pixel's own window, or (``own``) over its own window."""
         out = np.zeros((len(rows), 3), np.float64)
-        levels = self._own[rows, cols] if own else self._window(rows, cols)
+        levels = self._own(rows, cols) if own else self._window(rows, cols)
         for index in np.unique(levels):
             chosen = levels == index
             out[chosen] = self._at_level(int(index))[rows[chosen], cols[chosen]]

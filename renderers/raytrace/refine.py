@@ -122,10 +122,12 @@ def _predicted(scale, c_lo, c_hi, at_lo, at_hi, between, exponent):
     total = 0.0
     power = scale ** -exponent if scale > 0.0 else math.inf
     for i in range(c_lo.size):
-        # Selects rather than branches (the pieces interleave in pixel order): the same sum, faster.
-        term = between[i] * power
-        term = at_hi[i] if scale >= c_hi[i] else term
-        total += at_lo[i] if scale <= c_lo[i] else term
+        if scale <= c_lo[i]:
+            total += at_lo[i]
+        elif scale >= c_hi[i]:
+            total += at_hi[i]
+        else:
+            total += between[i] * power
     return total
 
 
