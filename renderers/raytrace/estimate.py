@@ -260,14 +260,11 @@ def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, val
             if n >= SPLITS:
                 first = sums[row, col, 0, channel]
                 mean = 0.0
-                previous, shown = math.nan, 0.0
                 for split in range(SPLITS):
                     own = sums[row, col, split, channel]
                     same = same and own == first
                     v = offset[row, col, channel] + (total - own) / ((SPLITS - 1) * per_split)
-                    if v != previous:  # equal means (splits that agree, ~9 % of them) share one power
-                        shown = min(abs(v) ** exponent, 1.0)
-                        previous = v
+                    shown = min(abs(v) ** exponent, 1.0)
                     leave_one_out[split] = shown if v >= 0.0 else -shown
                     mean += leave_one_out[split]
                 mean /= SPLITS
