@@ -68,6 +68,7 @@ class _Round(NamedTuple):
 
     @classmethod
     def start(cls, pixels: np.ndarray, estimate: ErrorEstimate, rays: np.ndarray) -> "_Round":
+        """The round about to give rays to ``pixels``: their values before it."""
         return cls(pixels, estimate.mean_variance.ravel()[pixels], estimate.bound.ravel()[pixels],
                    rays.ravel()[pixels])
 
