@@ -79,6 +79,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from renderers.aperture import polygon_radius_factor
 from renderers.color import to_display, to_linear
@@ -226,10 +229,47 @@ def _soft_step(t, table):
     return below + fraction * (table[np.uint64(index + 1)] - below)
 
 
+@intrinsic
+def _add_scaled_light(typingctx, sums, index, scale, light):
+    """``sums[index + c] += scale * light[c]`` for c = 0..3 (weight, R, G, B) as one 4-wide
+    multiply and one 4-wide add.
+
+    Each lane is the same IEEE double multiply and add, in the same order, as
+    the four scalar statements (no fast-math flags, so no contraction into an
+    FMA): the sums are bit for bit those of scalar code. LLVM's loop
+    vectorizer can only vectorize a band run across pixels (it shuffles the
+    interleaved channels, and runs are ~9 pixels); this vectorizes each pixel
+    across its four channels, what numba's disabled SLP vectorizer would do.
+    ``sums`` and ``light`` are contiguous float64 arrays (a row of sums, one
+    source's ``_emitted_light``).
+    """
+    for array in (sums, light):
+        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
+                and array.dtype == types.float64):
+            raise numba.errors.TypingError(f"_add_scaled_light takes contiguous 1-D float64 arrays, got {array}")
+    signature = types.void(sums, types.intp, types.float64, light)
+
+    def codegen(context, builder, sig, args):
+        sums_value, index_value, scale_value, light_value = args
+        sums_array = context.make_array(sig.args[0])(context, builder, sums_value)
+        light_array = context.make_array(sig.args[3])(context, builder, light_value)
+        quad = ir.VectorType(ir.DoubleType(), 4)
+        target = builder.bitcast(builder.gep(sums_array.data, [index_value]), quad.as_pointer())
+        source = builder.bitcast(light_array.data, quad.as_pointer())
+        lane = ir.Constant(ir.IntType(32), 0)
+        splat = builder.shuffle_vector(builder.insert_element(ir.Constant(quad, ir.Undefined), scale_value, lane),
+                                       ir.Constant(quad, ir.Undefined),
+                                       ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
+        product = builder.fmul(splat, builder.load(source, align=8))
+        builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
-    for channel in range(4):
-        sums[4 * x + channel] += step * emitted[channel]
+    _add_scaled_light(sums, 4 * x, step, emitted)
     band_lit[x] += 1
     if covered and source_defocus > dilated[x]:
         dilated[x] = source_defocus
@@ -239,14 +279,8 @@ def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, d
 def _add_band_run(sums, first, steps, light):
     """``sums[4 (first + j) + c] += steps[j] * light[c]``: a run of band pixels of a row whose
     weight and RGB light are interleaved."""
-    run = sums[4 * first:4 * (first + steps.shape[0])]
-    weight, red, green, blue = light[0], light[1], light[2], light[3]
     for offset in range(steps.shape[0]):
-        step = steps[offset]
-        run[4 * offset] += step * weight
-        run[4 * offset + 1] += step * red
-        run[4 * offset + 2] += step * green
-        run[4 * offset + 3] += step * blue
+        _add_scaled_light(sums, 4 * (first + offset), steps[offset], light)
 
 
 @numba.njit(cache=True)
@@ -415,8 +449,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                     if r == 0.0:
                         # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                         if dy == 0:
-                            for channel in range(4):
-                                sums[below, 4 * source_x + channel] += 0.5 * source[channel]
+                            _add_scaled_light(sums[below], 4 * source_x, 0.5, source)
                         continue
                     outer = r + TAIL_MARGIN
                     if dy * dy > outer * outer:
