@@ -67,7 +67,9 @@ per pixel pair. A circle's spans and band steps are even in dx and in dy:
 one evaluation serves both sides of the source on both rows. A run of equal
 radii along a source row (a fronto-parallel layer) reuses one band
 pattern. A source row is swept only for the offsets |dy| its largest
-radius (plus the tail) reaches.
+radius (plus the tail) reaches. A band pixel's four sums (weight, RGB) are
+updated by one 4-wide vector multiply and add (``_add_scaled_light``), the
+same IEEE operations per channel as scalar code.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
@@ -283,11 +285,19 @@ def _add_band_run(sums, first, steps, light):
         _add_scaled_light(sums, 4 * (first + offset), steps[offset], light)
 
 
+@numba.njit(cache=True, inline="always")
+def _add_band_run_leftward(sums, last, steps, light):
+    """``_add_band_run`` from pixel ``last`` leftwards: ``steps[j]`` lights pixel ``last - j``
+    (a circle's band left of its core, read from the right side's pattern)."""
+    for offset in range(steps.shape[0]):
+        _add_scaled_light(sums, 4 * (last - offset), steps[offset], light)
+
+
 @numba.njit(cache=True)
-def _circle_band(r, dy, start, outer_last, distance, step_table, steps, steps_reversed):
+def _circle_band(r, dy, start, outer_last, distance, step_table, steps):
     """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...
-    while ``l < r + TAIL_MARGIN``, into ``steps`` and, right to left, ``steps_reversed``;
-    returns the length (the band is even in dx and in dy)."""
+    while ``l < r + TAIL_MARGIN``, into ``steps``; returns the length. The band is even in dx
+    and in dy: the runs left of the core read the same steps leftwards."""
     row = distance[dy]
     # l grows with dx, so the cut tail is a suffix of [start, outer_last]: trim it from the end.
     length = max(outer_last - start + 1, 0)
@@ -295,9 +305,7 @@ def _circle_band(r, dy, start, outer_last, distance, step_table, steps, steps_re
         length -= 1
     band = row[start:start + length]
     for offset in range(length):
-        step = _soft_step(r - band[offset], step_table)
-        steps[offset] = step
-        steps_reversed[length - 1 - offset] = step
+        steps[offset] = _soft_step(r - band[offset], step_table)
     return length
 
 
@@ -472,7 +480,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                         if r != pattern_radius[0]:
                             pattern_radius[0] = r
                             pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
-                                                          pattern_step[0], pattern_step[1])
+                                                          pattern_step[0])
                         # The band's runs left and right of the core: |dx| = start + offset.
                         left = min(pattern_length, source_x - start + 1)
                         right_first = max(1 - start, 0)
@@ -499,8 +507,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                                 core_lit[row, lit_lo] += 1
                                 core_lit[row, lit_hi + 1] -= 1
                             if left > 0:
-                                _add_band_run(sums[row], source_x - start - left + 1,
-                                              pattern_step[1, pattern_length - left:pattern_length], source)
+                                _add_band_run_leftward(sums[row], source_x - start, pattern_step[0, :left], source)
                             if right_first < right_last:
                                 _add_band_run(sums[row], source_x + start + right_first,
                                               pattern_step[0, right_first:right_last], source)
