@@ -172,6 +172,28 @@ def test_blocks_of_output_rows_do_not_change_the_result(aperture, monkeypatch):
     assert np.array_equal(whole[0], blocks[0]) and np.array_equal(whole[1], blocks[1])
 
 
+@numba.njit
+def _add_each_scaled(sums, indices, scales, lights):
+    for term in range(indices.shape[0]):
+        scatter._add_scaled_light(sums, indices[term], scales[term], lights[term])
+
+
+def test_vector_light_update_equals_the_scalar_statements():
+    # Alg. 2's sums are float64 C += step * light per channel; the 4-wide update must round
+    # exactly as that (no FMA contraction), including a negative scale and overlapping quads.
+    rng = np.random.default_rng(12)
+    sums = rng.normal(size=40) * 10.0 ** rng.integers(-8, 8, 40)
+    indices = rng.integers(0, 37, 500)
+    scales = rng.normal(size=500) * 10.0 ** rng.integers(-6, 6, 500)
+    lights = rng.normal(size=(500, 4)) * 10.0 ** rng.integers(-6, 6, (500, 4))
+    expected = sums.copy()
+    for index, scale, light in zip(indices, scales, lights):
+        for channel in range(4):
+            expected[index + channel] = expected[index + channel] + scale * light[channel]
+    _add_each_scaled(sums, indices, scales, lights)
+    assert np.array_equal(sums, expected)
+
+
 @pytest.mark.parametrize("image, defocus, gamma, message", [
     (np.zeros((4, 4, 3)), np.zeros((4, 5)), 2.2, "shape"),
     (np.zeros((4, 4)), np.zeros((4, 4)), 2.2, "(H, W, 3)"),
