@@ -38,6 +38,13 @@ def _relative(path):
     return str(path.relative_to(ROOT))
 
 
+def _is_ir_instruction(function) -> bool:
+    """``builder.load(pointer)`` in a numba intrinsic's codegen emits an LLVM load from memory
+    (llvmlite's IRBuilder, always named ``builder`` there), not a file read."""
+    return (isinstance(function, ast.Attribute) and function.attr == "load"
+            and isinstance(function.value, ast.Name) and function.value.id == "builder")
+
+
 def purity_violations(source: str) -> list[str]:
     """What in ``source`` breaks the renderers' contract, one line per finding."""
     tree = ast.parse(source)
@@ -48,7 +55,7 @@ def purity_violations(source: str) -> list[str]:
             found.append(f"line {node.lineno}: reads the environment")
         if isinstance(node, ast.Call):
             name = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
-            if name in FORBIDDEN_CALLS:
+            if name in FORBIDDEN_CALLS and not _is_ir_instruction(node.func):
                 found.append(f"line {node.lineno}: calls {name}()")
     return sorted(found)
 
@@ -62,6 +69,8 @@ def test_the_purity_check_sees_each_kind_of_violation():
     source = "import os\nfrom datagen.io import exr\nx = os.environ['A']\nopen('f')\nnp.save('x', a)\n"
     assert purity_violations(source) == ["imports datagen.io", "imports os", "line 3: reads the environment",
                                          "line 4: calls open()", "line 5: calls save()"]
+    # An LLVM load in an intrinsic's codegen is memory, not a file; numpy's load still counts.
+    assert purity_violations("v = builder.load(pointer)\nnp.load('x')\n") == ["line 2: calls load()"]
 
 
 @pytest.mark.parametrize("path", READ_SIDE, ids=_relative)
