@@ -67,7 +67,9 @@ per pixel pair. A circle's spans and band steps are even in dx and in dy:
 one evaluation serves both sides of the source on both rows. A run of equal
 radii along a source row (a fronto-parallel layer) reuses one band
 pattern. A source row is swept only for the offsets |dy| its largest
-radius (plus the tail) reaches.
+radius (plus the tail) reaches. A band pixel's four sums (weight, RGB) are
+updated by one 4-wide vector multiply and add (``_add_scaled_light``), the
+same IEEE operations per channel as scalar code.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
@@ -79,6 +81,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from renderers.aperture import polygon_radius_factor
 from renderers.color import to_display, to_linear
@@ -226,10 +231,47 @@ def _soft_step(t, table):
     return below + fraction * (table[np.uint64(index + 1)] - below)
 
 
+@intrinsic
+def _add_scaled_light(typingctx, sums, index, scale, light):
+    """``sums[index + c] += scale * light[c]`` for c = 0..3 (weight, R, G, B) as one 4-wide
+    multiply and one 4-wide add.
+
+    Each lane is the same IEEE double multiply and add, in the same order, as
+    the four scalar statements (no fast-math flags, so no contraction into an
+    FMA): the sums are bit for bit those of scalar code. LLVM's loop
+    vectorizer can only vectorize a band run across pixels (it shuffles the
+    interleaved channels, and runs are ~9 pixels); this vectorizes each pixel
+    across its four channels, what numba's disabled SLP vectorizer would do.
+    ``sums`` and ``light`` are contiguous float64 arrays (a row of sums, one
+    source's ``_emitted_light``).
+    """
+    for array in (sums, light):
+        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
+                and array.dtype == types.float64):
+            raise numba.errors.TypingError(f"_add_scaled_light takes contiguous 1-D float64 arrays, got {array}")
+    signature = types.void(sums, types.intp, types.float64, light)
+
+    def codegen(context, builder, sig, args):
+        sums_value, index_value, scale_value, light_value = args
+        sums_array = context.make_array(sig.args[0])(context, builder, sums_value)
+        light_array = context.make_array(sig.args[3])(context, builder, light_value)
+        quad = ir.VectorType(ir.DoubleType(), 4)
+        target = builder.bitcast(builder.gep(sums_array.data, [index_value]), quad.as_pointer())
+        source = builder.bitcast(light_array.data, quad.as_pointer())
+        lane = ir.Constant(ir.IntType(32), 0)
+        splat = builder.shuffle_vector(builder.insert_element(ir.Constant(quad, ir.Undefined), scale_value, lane),
+                                       ir.Constant(quad, ir.Undefined),
+                                       ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
+        product = builder.fmul(splat, builder.load(source, align=8))
+        builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
-    for channel in range(4):
-        sums[4 * x + channel] += step * emitted[channel]
+    _add_scaled_light(sums, 4 * x, step, emitted)
     band_lit[x] += 1
     if covered and source_defocus > dilated[x]:
         dilated[x] = source_defocus
@@ -239,21 +281,23 @@ def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, d
 def _add_band_run(sums, first, steps, light):
     """``sums[4 (first + j) + c] += steps[j] * light[c]``: a run of band pixels of a row whose
     weight and RGB light are interleaved."""
-    run = sums[4 * first:4 * (first + steps.shape[0])]
-    weight, red, green, blue = light[0], light[1], light[2], light[3]
     for offset in range(steps.shape[0]):
-        step = steps[offset]
-        run[4 * offset] += step * weight
-        run[4 * offset + 1] += step * red
-        run[4 * offset + 2] += step * green
-        run[4 * offset + 3] += step * blue
+        _add_scaled_light(sums, 4 * (first + offset), steps[offset], light)
+
+
+@numba.njit(cache=True, inline="always")
+def _add_band_run_leftward(sums, last, steps, light):
+    """``_add_band_run`` from pixel ``last`` leftwards: ``steps[j]`` lights pixel ``last - j``
+    (a circle's band left of its core, read from the right side's pattern)."""
+    for offset in range(steps.shape[0]):
+        _add_scaled_light(sums, 4 * (last - offset), steps[offset], light)
 
 
 @numba.njit(cache=True)
-def _circle_band(r, dy, start, outer_last, distance, step_table, steps, steps_reversed):
+def _circle_band(r, dy, start, outer_last, distance, step_table, steps):
     """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...
-    while ``l < r + TAIL_MARGIN``, into ``steps`` and, right to left, ``steps_reversed``;
-    returns the length (the band is even in dx and in dy)."""
+    while ``l < r + TAIL_MARGIN``, into ``steps``; returns the length. The band is even in dx
+    and in dy: the runs left of the core read the same steps leftwards."""
     row = distance[dy]
     # l grows with dx, so the cut tail is a suffix of [start, outer_last]: trim it from the end.
     length = max(outer_last - start + 1, 0)
@@ -261,9 +305,7 @@ def _circle_band(r, dy, start, outer_last, distance, step_table, steps, steps_re
         length -= 1
     band = row[start:start + length]
     for offset in range(length):
-        step = _soft_step(r - band[offset], step_table)
-        steps[offset] = step
-        steps_reversed[length - 1 - offset] = step
+        steps[offset] = _soft_step(r - band[offset], step_table)
     return length
 
 
@@ -415,8 +457,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                     if r == 0.0:
                         # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                         if dy == 0:
-                            for channel in range(4):
-                                sums[below, 4 * source_x + channel] += 0.5 * source[channel]
+                            _add_scaled_light(sums[below], 4 * source_x, 0.5, source)
                         continue
                     outer = r + TAIL_MARGIN
                     if dy * dy > outer * outer:
@@ -439,7 +480,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                         if r != pattern_radius[0]:
                             pattern_radius[0] = r
                             pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
-                                                          pattern_step[0], pattern_step[1])
+                                                          pattern_step[0])
                         # The band's runs left and right of the core: |dx| = start + offset.
                         left = min(pattern_length, source_x - start + 1)
                         right_first = max(1 - start, 0)
@@ -466,8 +507,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                                 core_lit[row, lit_lo] += 1
                                 core_lit[row, lit_hi + 1] -= 1
                             if left > 0:
-                                _add_band_run(sums[row], source_x - start - left + 1,
-                                              pattern_step[1, pattern_length - left:pattern_length], source)
+                                _add_band_run_leftward(sums[row], source_x - start, pattern_step[0, :left], source)
                             if right_first < right_last:
                                 _add_band_run(sums[row], source_x + start + right_first,
                                               pattern_step[0, right_first:right_last], source)
