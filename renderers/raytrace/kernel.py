@@ -50,6 +50,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from renderers.aperture import sample_aperture
 from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, coverage_count, hit_point, texel_at
@@ -96,32 +99,70 @@ def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, pl
     return red, green, blue, 1.0 - transmittance, visited
 
 
+@intrinsic
+def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
+    """The bilinear mean of premultiplied RGB over texels ``top``, ``top + 1`` (weights 1 - wx, wx)
+    and ``bottom``, ``bottom + 1``, rows 1 - wy and wy, of C-contiguous (N, 4) float32 ``texels``.
+
+    The sum ``w00 t00 + w01 t01 + w10 t10 + w11 t11`` in float64, left to right, with
+    w00 = (1 - wx)(1 - wy), w01 = wx (1 - wy), w10 = (1 - wx) wy, w11 = wx wy: on all four
+    channels at once (one 16-byte load and one widening per texel, 4-wide float64 products
+    and sums; the alpha lane is dropped), the same operations on the same values per channel
+    as the scalar expression, so bit-identical to it (no fused multiply-add: LLVM only fuses
+    when told it may).
+    """
+    if not (isinstance(texels, types.Array) and texels.dtype == types.float32 and texels.ndim == 2
+            and texels.layout == "C"):
+        return None
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, value=args[0]).data
+        top_index, bottom_index, x, y = args[1:]
+        single, double = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
+        lane = ir.IntType(32)
+        one, four, next_texel = ir.Constant(ir.DoubleType(), 1.0), ir.Constant(ir.IntType(64), 4), ir.Constant(ir.IntType(64), 1)
+
+        def texel(index):  # the texel's RGBA widened to float64 (an (N, 4) row is 4 contiguous floats)
+            pointer = builder.bitcast(builder.gep(data, [builder.mul(index, four)]), single.as_pointer())
+            return builder.fpext(builder.load(pointer, align=4), double)
+
+        def splat(weight):
+            vector = builder.insert_element(ir.Constant(double, ir.Undefined), weight, ir.Constant(lane, 0))
+            return builder.shuffle_vector(vector, ir.Constant(double, ir.Undefined),
+                                          ir.Constant(ir.VectorType(lane, 4), [0, 0, 0, 0]))
+
+        x_left, y_top = builder.fsub(one, x), builder.fsub(one, y)
+        total = builder.fmul(splat(builder.fmul(x_left, y_top)), texel(top_index))
+        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y_top)), texel(builder.add(top_index, next_texel))))
+        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x_left, y)), texel(bottom_index)))
+        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y)), texel(builder.add(bottom_index, next_texel))))
+        return context.make_tuple(builder, signature.return_type,
+                                  [builder.extract_element(total, ir.Constant(lane, k)) for k in range(3)])
+    return types.UniTuple(types.float64, 3)(texels, top, bottom, wx, wy), codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _footprint_block(px, py, layer, texels, start, grid, blocks, block_start):
     """The 2x2 box texels that the unit square centred at (px, py) overlaps, in one verdict.
 
-    Returns (verdict, r, g, b): ``BLOCK_CLEAR`` if every texel there has alpha 0
-    (or lies outside the grid), ``BLOCK_OPAQUE`` if all four have alpha 1, with
-    the overlap-weighted (bilinear) mean of their premultiplied RGB, else
+    Returns (verdict, r, g, b, top-left texel): ``BLOCK_CLEAR`` if every texel there
+    has alpha 0 (or lies outside the grid), ``BLOCK_OPAQUE`` if all four have alpha 1
+    (so all four lie inside the grid), with the overlap-weighted (bilinear) mean of
+    their premultiplied RGB and the flat index of the block's top-left texel, else
     ``BLOCK_MIXED`` (``layers.block_verdicts``).
     """
     fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
     col, row = int(fx) - grid[layer, 0], int(fy) - grid[layer, 1]
     width, height = grid[layer, 2], grid[layer, 3]
     if col < -1 or row < -1 or col >= width or row >= height:
-        return BLOCK_CLEAR, 0.0, 0.0, 0.0
+        return BLOCK_CLEAR, 0.0, 0.0, 0.0, -1
     verdict = blocks[block_start[layer] + (row + 1) * (width + 1) + col + 1]
     if verdict != BLOCK_OPAQUE:
-        return verdict, 0.0, 0.0, 0.0
+        return verdict, 0.0, 0.0, 0.0, -1
     t00 = start[layer] + row * width + col
     t10 = t00 + width
-    wx, wy = px - 0.5 - fx, py - 0.5 - fy
-    w00, w01 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy)
-    w10, w11 = (1.0 - wx) * wy, wx * wy
-    return (BLOCK_OPAQUE,
-            w00 * texels[t00, 0] + w01 * texels[t00 + 1, 0] + w10 * texels[t10, 0] + w11 * texels[t10 + 1, 0],
-            w00 * texels[t00, 1] + w01 * texels[t00 + 1, 1] + w10 * texels[t10, 1] + w11 * texels[t10 + 1, 1],
-            w00 * texels[t00, 2] + w01 * texels[t00 + 1, 2] + w10 * texels[t10, 2] + w11 * texels[t10 + 1, 2])
+    red, green, blue = _bilinear_rgb(texels, t00, t10, px - 0.5 - fx, py - 0.5 - fy)
+    return BLOCK_OPAQUE, red, green, blue, t00
 
 
 @numba.njit(cache=True, inline="always")
@@ -143,7 +184,7 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, te
         a, b = plane[layer, 0], plane[layer, 1]
         tilted = tilted or a != 0.0 or b != 0.0
         cx, cy = hit_point(xc, yc, ux, uy, K, focus, a, b, plane[layer, 2])
-        verdict, red, green, blue = _footprint_block(cx, cy, layer, texels, start, grid, blocks, block_start)
+        verdict, red, green, blue, corner = _footprint_block(cx, cy, layer, texels, start, grid, blocks, block_start)
         if verdict == BLOCK_CLEAR:
             if not tilted:
                 passed = slot + 1
@@ -154,13 +195,14 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, te
             return red, green, blue, 1.0, visited
         # Control variate g: the layer's texel at x shifted by the centre's hit offset (the
         # layers in front are clear there), whose mean over x is the bilinear value above.
-        # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding.
+        # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding: one of
+        # the block's four texels, indexed from its top-left one (``corner``).
         x, y = col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3)
         sx, sy = x + (cx - xc), y + (cy - yc)
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(sx), left), left + 1)
         ty = min(max(math.floor(sy), top), top + 1)
-        texel = texel_at(tx + 0.5, ty + 0.5, layer, start, grid)
+        texel = corner + int(tx - left) + int(ty - top) * grid[layer, 2]
         if passed == slot:
             # Every layer in front is passed by every film point, and the solve is affine in x: the
             # ray's own hit is p(x) = s + u K g.(x - xc) / den with s = x + (c - xc). Where that lean
