@@ -90,3 +90,27 @@ def test_pixels_that_see_one_opaque_layer_are_exact_and_match_plain_rays():
     # The exact pixels agree with the independent plain render within its own noise.
     noise = reference.error_estimate[exact]
     assert np.sqrt(np.mean(error[exact] ** 2)) < 2.0 * np.sqrt(np.mean(noise ** 2))
+
+
+def test_bilinear_footprint_value_is_the_scalar_weighted_sum_bit_for_bit():
+    """The 4-lane bilinear (``kernel._bilinear_rgb``) gives per channel exactly the float64 sum
+    w00 t00 + w01 t01 + w10 t10 + w11 t11, left to right, that the scalar expression gives."""
+    import numba
+
+    from renderers.raytrace.kernel import _bilinear_rgb
+
+    @numba.njit
+    def vector(texels, top, bottom, wx, wy):
+        return _bilinear_rgb(texels, top, bottom, wx, wy)
+
+    rng = np.random.default_rng(3)
+    width = 7
+    texels = (rng.random((width * 5, 4)) * rng.choice([1e-3, 1.0, 40.0], (width * 5, 1))).astype(np.float32)
+    for _ in range(200):
+        top = int(rng.integers(0, width * 4 - 1))
+        wx, wy = rng.random(2)
+        w00, w01, w10, w11 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy
+        t = texels.astype(np.float64)
+        expected = [w00 * t[top, c] + w01 * t[top + 1, c] + w10 * t[top + width, c] + w11 * t[top + width + 1, c]
+                    for c in range(3)]
+        assert vector(texels, top, top + width, wx, wy) == tuple(expected)
