@@ -414,8 +414,7 @@ def _row_box_sums(row, first, last, rays, mean_per_ray, max_per_ray, across):
 @numba.njit(cache=True)
 def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max):
     """The pooled variances of the pixels of ``row`` in columns [first, last] from the horizontal sums of
-    its 5 vertical
-    neighbours (``_row_box_sums``): max(own, the window's mean over sampled pixels) / n, float32.
+    its 5 vertical neighbours (``_row_box_sums``): max(own, the window's mean over sampled pixels) / n, float32.
 
     A highlight that a pixel's rays all missed, or a rare control-variate difference, shows in the
     neighbours whose rays met it: the error is spatially coherent, the per-pixel jackknife has 3
@@ -457,8 +456,9 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, 
     the pooling within 2 rows and columns of them (``_pool_row``; per row, between the first and the
     last such column), the row sums (variance, squared unfloored variance, jackknife, floored pixels)
     of their rows, each added over the row in order, and the totals over the rows in order; per pixel
-    and per row, so the result does not depend on which pixels a round changed. On one thread: a full frame takes ~8 ms, and parallel regions this short cost more CPU
-    (threads waiting at their barriers, 2-3x on a busy machine) than they save in wall time."""
+    and per row, so the result does not depend on which pixels a round changed. On one thread: a full
+    frame takes ~8 ms, and parallel regions this short cost more CPU (threads waiting at their
+    barriers, 2-3x on a busy machine) than they save in wall time."""
     height, width = rays.shape
     half = _POOL // 2
     # Per row, the first and last changed column (none: first > last). A pixel's box sum and pooling

@@ -120,7 +120,8 @@ def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
         top_index, bottom_index, x, y = args[1:]
         single, double = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
         lane = ir.IntType(32)
-        one, four, next_texel = ir.Constant(ir.DoubleType(), 1.0), ir.Constant(ir.IntType(64), 4), ir.Constant(ir.IntType(64), 1)
+        one = ir.Constant(ir.DoubleType(), 1.0)
+        four, next_texel = ir.Constant(ir.IntType(64), 4), ir.Constant(ir.IntType(64), 1)
 
         def texel(index):  # the texel's RGBA widened to float64 (an (N, 4) row is 4 contiguous floats)
             pointer = builder.bitcast(builder.gep(data, [builder.mul(index, four)]), single.as_pointer())
@@ -133,9 +134,10 @@ def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
 
         x_left, y_top = builder.fsub(one, x), builder.fsub(one, y)
         total = builder.fmul(splat(builder.fmul(x_left, y_top)), texel(top_index))
-        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y_top)), texel(builder.add(top_index, next_texel))))
+        top_right, bottom_right = builder.add(top_index, next_texel), builder.add(bottom_index, next_texel)
+        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y_top)), texel(top_right)))
         total = builder.fadd(total, builder.fmul(splat(builder.fmul(x_left, y)), texel(bottom_index)))
-        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y)), texel(builder.add(bottom_index, next_texel))))
+        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y)), texel(bottom_right)))
         return context.make_tuple(builder, signature.return_type,
                                   [builder.extract_element(total, ir.Constant(lane, k)) for k in range(3)])
     return types.UniTuple(types.float64, 3)(texels, top, bottom, wx, wy), codegen
