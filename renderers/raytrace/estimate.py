@@ -235,42 +235,94 @@ class FootprintRange:
         return out
 
 
+#: ``_jackknife`` expands D about the full mean to x^_SERIES_TERMS where every delete-one mean lies within
+#: _SERIES_REACH of it (relative): there the jackknife is within 4e-8 (relative) of the direct formula's.
+_SERIES_TERMS = 8
+_SERIES_REACH = 0.125
+
+
+@numba.njit(cache=True)
+def _binomial_series(exponent):
+    """binom(exponent, k) for k = 1.._SERIES_TERMS: the coefficients of (1 + x)^exponent - 1 in x^k."""
+    coefficients = np.empty(_SERIES_TERMS)
+    term = 1.0
+    for k in range(_SERIES_TERMS):
+        term *= (exponent - k) / (k + 1)
+        coefficients[k] = term
+    return coefficients
+
+
 @numba.njit(cache=True, parallel=True)
 def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, value, agreed, variance, bounded,
                any_agreed):
     """Per pixel of ``pixels`` (flat indices) and channel: the delete-one jackknife variance of D over the
     splits, the linear value (exact part + mean of the split means), whether every split agreed exactly,
     and the calibrated variance (``calibration`` x jackknife) and bounded variance (the jackknife) before
-    any floor; per pixel of ``pixels``, whether some channel agreed (``any_agreed``, in pixels' order)."""
+    any floor; per pixel of ``pixels``, whether some channel agreed (``any_agreed``, in pixels' order).
+
+    With m the full mean and t_s the split sums of n_s rays each, the delete-one means are
+    m_(s) = m (1 + x_s), x_s = (sum_t t_t - S t_s) / (S (S - 1) n_s m) (the exact part cancels), so
+    D(m_(s)) = D(m) (1 + x_s)^e, e = 1/gamma. Where 0 < m_(s) < 1 for every s (D is v^e there, no clamp)
+    and X = max_s |x_s| <= _SERIES_REACH (~90 % of a default-recipe render's channels) the jackknife is
+    (S - 1) / S D(m)^2 sum_s (f(x_s) - mean_t f(x_t))^2 with f(x) = (1 + x)^e - 1 to x^K, K = _SERIES_TERMS,
+    by Horner: one power per channel instead of S (the powers are most of the cost). For 0 < e <= 1
+    (gamma >= 1) the binomial coefficients fall in magnitude, |binom(e, K + 1)| <= e / (K + 1), so the
+    tail is at most |binom(e, K + 1)| X^(K + 1) / (1 - X) per split, against a spread of at least
+    e X (1 - X / (1 - X)) D(m): the jackknife's relative error is at most 2 d + d^2,
+    d = 2 X^K / ((K + 1) (1 - 2 X)), i.e. < 4e-8 at X = 1/8, less than the rounding error of the direct
+    differences D(m_(s)) - mean D once X < ~1e-8 (the series takes the differences without cancellation).
+    Elsewhere (larger spread, a clamp, zero or negative values) the direct formula, with D extended to
+    negative values as in ``to_display_signed``."""
     width = rays.shape[1]
+    series = _binomial_series(exponent)
     for index in numba.prange(len(pixels)):
         row, col = divmod(pixels[index], width)
-        leave_one_out = np.empty(SPLITS)
+        shown = np.empty(SPLITS)  # per split: D(m_(s)), or on the series f(x_s)
         n = rays[row, col]
         per_split = max(n // SPLITS, 1)
         any_agreed[index] = False
         for channel in range(3):
-            same = n >= SPLITS
             total = 0.0
             for split in range(SPLITS):
                 total += sums[row, col, split, channel]
-            value[row, col, channel] = offset[row, col, channel] + total / (SPLITS * per_split)
+            full = offset[row, col, channel] + total / (SPLITS * per_split)
+            value[row, col, channel] = full
             jackknife[row, col, channel] = 0.0
             agreed[row, col, channel] = False
             if n >= SPLITS:
                 first = sums[row, col, 0, channel]
-                mean = 0.0
+                same = True
+                farthest = 0.0  # max_s |m_(s) - m|
                 for split in range(SPLITS):
                     own = sums[row, col, split, channel]
                     same = same and own == first
-                    v = offset[row, col, channel] + (total - own) / ((SPLITS - 1) * per_split)
-                    shown = min(abs(v) ** exponent, 1.0)
-                    leave_one_out[split] = shown if v >= 0.0 else -shown
-                    mean += leave_one_out[split]
+                    shown[split] = (total - SPLITS * own) / (SPLITS * (SPLITS - 1) * per_split)  # m_(s) - m
+                    farthest = max(farthest, abs(shown[split]))
+                on_series = exponent <= 1.0 and full > 0.0 and farthest <= _SERIES_REACH * full \
+                    and full + farthest < 1.0
+                if on_series:
+                    inverse = 1.0 / full
+                    for split in range(SPLITS):
+                        x = shown[split] * inverse
+                        f = series[_SERIES_TERMS - 1]
+                        for k in range(_SERIES_TERMS - 2, -1, -1):
+                            f = series[k] + x * f
+                        shown[split] = x * f
+                else:
+                    for split in range(SPLITS):
+                        v = offset[row, col, channel] + (total - sums[row, col, split, channel]) \
+                            / ((SPLITS - 1) * per_split)
+                        magnitude = min(abs(v) ** exponent, 1.0)
+                        shown[split] = magnitude if v >= 0.0 else -magnitude
+                mean = 0.0
+                for split in range(SPLITS):
+                    mean += shown[split]
                 mean /= SPLITS
                 spread = 0.0
                 for split in range(SPLITS):
-                    spread += (leave_one_out[split] - mean) ** 2
+                    spread += (shown[split] - mean) ** 2
+                if on_series:
+                    spread *= math.exp(2.0 * exponent * math.log(full))  # D(m)^2 (exp and log: faster than a power)
                 jackknife[row, col, channel] = (SPLITS - 1) / SPLITS * spread
                 agreed[row, col, channel] = same
                 any_agreed[index] |= same
