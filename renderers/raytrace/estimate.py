@@ -13,7 +13,9 @@ D at means of 3/4 of the rays rather than at a single split's:
     m_(s) = c + (sum_t m_t - m_s) / (S - 1),
     Var[D(m)] ~ (S - 1) / S  sum_s (D(m_(s)) - mean_t D(m_(t)))^2,
 
-per channel, with D extended to negative split means (``to_display_signed``).
+per channel, with D extended to negative split means (``to_display_signed``);
+where the delete-one means lie within 1/8 of m, ``_jackknife`` sums D's
+binomial series about m instead (one power instead of S, within 4e-8 relative).
 The image estimate is the mean over pixels and channels (the expected
 squared display error, i.e. the PSNR the render reaches), with the standard
 error of that mean from the jackknife's own spread (a jackknife variance
@@ -236,7 +238,7 @@ class FootprintRange:
 
 
 #: ``_jackknife`` expands D about the full mean to x^_SERIES_TERMS where every delete-one mean lies within
-#: _SERIES_REACH of it (relative): there the jackknife is within 4e-8 (relative) of the direct formula's.
+#: _SERIES_REACH of it (relative): there the jackknife is within 4e-8 (relative) of the exact formula's.
 _SERIES_TERMS = 8
 _SERIES_REACH = 0.125
 
@@ -263,15 +265,17 @@ def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, val
     With m the full mean and t_s the split sums of n_s rays each, the delete-one means are
     m_(s) = m (1 + x_s), x_s = (sum_t t_t - S t_s) / (S (S - 1) n_s m) (the exact part cancels), so
     D(m_(s)) = D(m) (1 + x_s)^e, e = 1/gamma. Where 0 < m_(s) < 1 for every s (D is v^e there, no clamp)
-    and X = max_s |x_s| <= _SERIES_REACH (~90 % of a default-recipe render's channels) the jackknife is
-    (S - 1) / S D(m)^2 sum_s (f(x_s) - mean_t f(x_t))^2 with f(x) = (1 + x)^e - 1 to x^K, K = _SERIES_TERMS,
-    by Horner: one power per channel instead of S (the powers are most of the cost). For 0 < e <= 1
-    (gamma >= 1) the binomial coefficients fall in magnitude, |binom(e, K + 1)| <= e / (K + 1), so the
-    tail is at most |binom(e, K + 1)| X^(K + 1) / (1 - X) per split, against a spread of at least
-    e X (1 - X / (1 - X)) D(m): the jackknife's relative error is at most 2 d + d^2,
-    d = 2 X^K / ((K + 1) (1 - 2 X)), i.e. < 4e-8 at X = 1/8, less than the rounding error of the direct
-    differences D(m_(s)) - mean D once X < ~1e-8 (the series takes the differences without cancellation).
-    Elsewhere (larger spread, a clamp, zero or negative values) the direct formula, with D extended to
+    and X = max_s |x_s| <= _SERIES_REACH (92 % of the channels that the renders of a default-recipe scene
+    estimate, scene 3 at 512 px) the jackknife is (S - 1) / S D(m)^2 sum_s (f(x_s) - mean_t f(x_t))^2 with
+    f(x) = (1 + x)^e - 1 to x^K, K = _SERIES_TERMS, by Horner: one power per channel instead of S (the
+    powers were 2/3 of the direct formula's time). Error bound, for 0 < e <= 1 (gamma >= 1): the binomial
+    coefficients fall in magnitude, |binom(e, K + 1)| <= e / (K + 1), so the truncated tail is at most
+    |binom(e, K + 1)| X^(K + 1) / (1 - X) per split, while the root of the sum of squared deviations of
+    f(x_s) is at least e X (1 - X / (1 - X)); hence the jackknife's relative error is at most 2 d + d^2,
+    d = 2 X^K / ((K + 1) (1 - 2 X)): < 4e-8 at X = 1/8, X^8 smaller below. At small spreads the series is
+    the more accurate of the two: the direct differences D(m_(s)) - mean_t D(m_(t)) lose digits to
+    cancellation (relative error ~1e-16 / (e X)), the series takes them without.
+    Elsewhere (a larger spread, a clamp, zero or negative values) the direct formula, with D extended to
     negative values as in ``to_display_signed``."""
     width = rays.shape[1]
     series = _binomial_series(exponent)
