@@ -281,7 +281,7 @@ def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, val
     series = _binomial_series(exponent)
     for index in numba.prange(len(pixels)):
         row, col = divmod(pixels[index], width)
-        shown = np.empty(SPLITS)  # per split: D(m_(s)), or on the series f(x_s)
+        shown = np.empty(SPLITS)  # per split: m_(s) - m, then f(x_s) on the series or D(m_(s)) off it
         n = rays[row, col]
         per_split = max(n // SPLITS, 1)
         any_agreed[index] = False
