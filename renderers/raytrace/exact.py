@@ -39,6 +39,10 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from renderers.aperture import sample_aperture
 
@@ -52,6 +56,9 @@ CONTROL_STEP = 1.0 / 32.0
 #: Weight tables of |S| <= CONTROL_MAX_BLUR kept across renders: every S0 of the control variate's grid
 #: (2 CONTROL_MAX_BLUR / CONTROL_STEP + 1 = 257 values) for four apertures, under 1.1 MB.
 CACHED_TABLES = 4 * (2 * round(CONTROL_MAX_BLUR / CONTROL_STEP) + 1)
+#: Pixels of one row, weight table and layer summed together (``_weighted_sums``): four
+#: independent 4-lane sums hide the latency of a float64 add.
+RUN = 4
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
@@ -136,34 +143,123 @@ def _nonzero_spans(tables):
     return spans
 
 
+def _row_products(lanes: int):
+    """An intrinsic ``f(texels, first, weights, offset, count, sums)`` that adds, for each lane
+    p < ``lanes`` and i = 0 .. count - 1 in that order,
+    ``sums[p, c] += weights[offset + i] * texels[first + p + i, c]`` (c = RGBA, float64).
+
+    ``texels`` is C-contiguous (N, 4) float32, ``weights`` 1-D and ``sums`` C-contiguous
+    (>= lanes, 4) float64. Each lane is one 4-wide float64 vector (one 16-byte load and one
+    widening per texel), kept in a register over the loop: per lane and channel the same
+    products and sums in the same order as the scalar ``sum += weight * texel``, so bit-identical
+    to it (no fused multiply-add: LLVM only fuses when told it may). Lanes share the weight.
+    """
+    @intrinsic
+    def row_products(typingctx, texels, first, weights, offset, count, sums):
+        if not (isinstance(texels, types.Array) and texels.dtype == types.float32 and texels.ndim == 2
+                and texels.layout == "C" and isinstance(weights, types.Array) and weights.ndim == 1
+                and weights.dtype == types.float64 and isinstance(sums, types.Array)
+                and sums.dtype == types.float64 and sums.ndim == 2 and sums.layout == "C"):
+            return None
+
+        def codegen(context, builder, signature, args):
+            texel_data, weight_array, sum_data = (
+                context.make_array(signature.args[k])(context, builder, value=args[k]) for k in (0, 2, 5))
+            texel_data, sum_data = texel_data.data, sum_data.data
+            first_texel, first_weight, size = args[1], args[3], args[4]
+            single, double = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
+            index_type, lane = ir.IntType(64), ir.IntType(32)
+            stride = cgutils.unpack_tuple(builder, weight_array.strides, 1)[0]
+
+            def vector_at(data, vector, index):  # (N, 4) row ``index`` as one 4-lane vector
+                item = builder.gep(data, [builder.mul(index, ir.Constant(index_type, 4))])
+                return builder.bitcast(item, vector.as_pointer())
+
+            lanes_sum = [cgutils.alloca_once(builder, double) for _ in range(lanes)]
+            for p, total in enumerate(lanes_sum):
+                builder.store(builder.load(vector_at(sum_data, double, ir.Constant(index_type, p)), align=8), total)
+            with cgutils.for_range(builder, size) as loop:
+                byte = builder.mul(builder.add(first_weight, loop.index), stride)
+                pointer = builder.gep(builder.bitcast(weight_array.data, ir.IntType(8).as_pointer()), [byte])
+                weight = builder.load(builder.bitcast(pointer, ir.DoubleType().as_pointer()))
+                splat = builder.shuffle_vector(
+                    builder.insert_element(ir.Constant(double, ir.Undefined), weight, ir.Constant(lane, 0)),
+                    ir.Constant(double, ir.Undefined), ir.Constant(ir.VectorType(lane, 4), [0, 0, 0, 0]))
+                texel_index = builder.add(first_texel, loop.index)
+                for p, total in enumerate(lanes_sum):
+                    at = vector_at(texel_data, single, builder.add(texel_index, ir.Constant(index_type, p)))
+                    texel = builder.fpext(builder.load(at, align=4), double)
+                    builder.store(builder.fadd(builder.load(total), builder.fmul(splat, texel)), total)
+            for p, total in enumerate(lanes_sum):
+                builder.store(builder.load(total), vector_at(sum_data, double, ir.Constant(index_type, p)), align=8)
+            return context.get_dummy_value()
+        return types.void(texels, types.int64, weights, types.int64, types.int64, sums), codegen
+    return row_products
+
+
+_add_run_row = _row_products(RUN)
+_add_pixel_row = _row_products(1)
+
+
+@numba.njit(cache=True)
+def _runs(rows, cols, layer_of, table_index):
+    """CSR offsets of the runs of up to RUN consecutive entries on one row at consecutive columns
+    with one table and one layer."""
+    offsets = np.empty(len(rows) + 1, np.int64)
+    count, n = 0, 0
+    while n < len(rows):
+        offsets[count] = n
+        count += 1
+        m = n + 1
+        while (m < len(rows) and m - n < RUN and rows[m] == rows[n] and cols[m] == cols[n] + (m - n)
+               and table_index[m] == table_index[n] and layer_of[m] == layer_of[n]):
+            m += 1
+        n = m
+    offsets[count] = len(rows)
+    return offsets[:count + 1]
+
+
 @numba.njit(cache=True, parallel=True)
 def _weighted_sums(rows, cols, layer_of, table_index, tables, spans, radii, texels, start, grid, out):
     """out[rows[n], cols[n]] += sum_d tables[table_index[n]][d] * texel of layer ``layer_of[n]`` at
     (col + dx, row + dy) (RGBA), in the order dy, then dx ascending, over the non-zero weights
-    (``spans``; a zero weight adds exactly 0)."""
-    for n in numba.prange(len(rows)):
+    (``spans``; a zero weight adds exactly 0) inside the layer's grid.
+
+    A full run of RUN neighbours (``_runs``) reads one weight per texel for all of them: per
+    table row, each pixel first adds its own terms left of the columns all of them cover,
+    then the shared columns go four pixels at a time, then each pixel's terms right of
+    them, so every pixel's sum keeps its order (and its bits)."""
+    runs = _runs(rows, cols, layer_of, table_index)
+    for r in numba.prange(len(runs) - 1):
+        n, size = runs[r], runs[r + 1] - runs[r]
         row, col, table, layer = rows[n], cols[n], table_index[n], layer_of[n]
         x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
         radius = radii[table]
-        red = green = blue = alpha = 0.0
+        sums = np.zeros((RUN, 4), np.float64)
         for dy in range(-radius, radius + 1):
             ty = row + dy - y0
             if ty < 0 or ty >= height:
                 continue
             weights = tables[table, dy + radius]
-            base = start[layer] + ty * width + col - x0
-            for dx in range(max(spans[table, dy + radius, 0] - radius, x0 - col),
-                            min(spans[table, dy + radius, 1] - radius, x0 + width - 1 - col) + 1):
-                weight = weights[dx + radius]
-                texel = base + dx
-                red += weight * texels[texel, 0]
-                green += weight * texels[texel, 1]
-                blue += weight * texels[texel, 2]
-                alpha += weight * texels[texel, 3]
-        out[row, col, 0] += red
-        out[row, col, 1] += green
-        out[row, col, 2] += blue
-        out[row, col, 3] += alpha
+            base = start[layer] + ty * width + col - x0  # texel of pixel col at dx = 0
+            first, last = spans[table, dy + radius, 0] - radius, spans[table, dy + radius, 1] - radius
+            # Pixel col + p adds dx in [max(first, x0 - col - p), min(last, x0 + width - 1 - col - p)].
+            lo, hi = max(first, x0 - col), min(last, x0 + width - size - col)
+            shared = size == RUN and lo <= hi
+            for p in range(size):
+                lo_p, hi_p = max(first, x0 - col - p), min(last, x0 + width - 1 - col - p)
+                end = lo - 1 if shared else hi_p
+                if end >= lo_p:
+                    _add_pixel_row(texels, base + p + lo_p, weights, lo_p + radius, end - lo_p + 1, sums[p:p + 1])
+            if shared:
+                _add_run_row(texels, base + lo, weights, lo + radius, hi - lo + 1, sums)
+                for p in range(size):
+                    hi_p = min(last, x0 + width - 1 - col - p)
+                    if hi_p > hi:
+                        _add_pixel_row(texels, base + p + hi + 1, weights, hi + 1 + radius, hi_p - hi, sums[p:p + 1])
+        for p in range(size):
+            for channel in range(4):
+                out[row, col + p, channel] += sums[p, channel]
 
 
 def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out) -> int:

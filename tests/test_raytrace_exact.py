@@ -1,0 +1,83 @@
+"""``exact.add_exact_values`` bit for bit against its definition restated as a plain Python loop:
+per pixel, sum_d w(d) t(d) over the table's texels inside the layer's grid, dy then dx ascending,
+in float64, then added to ``out``. The compiled pass sums runs of neighbours four at a time in
+4-lane vectors; any change of order or of an operation changes bits of these sums."""
+import numpy as np
+import pytest
+
+from renderers.aperture import aperture_corners
+from renderers.raytrace.exact import CONTROL_MAX_BLUR, RUN, add_exact_values, footprint_weights
+from renderers.raytrace.layers import pack_layers
+from renderers.scene import Layer, Scene
+
+SIZE = 30
+
+
+def _texture(rng, height, width):
+    """Premultiplied RGBA of alpha in (0.2, 1] and colours over five decades (so that rounding
+    depends on the order of the sum)."""
+    rgba = np.empty((height, width, 4), np.float32)
+    rgba[..., 3] = rng.uniform(0.2, 1.0, (height, width))
+    scale = 10.0 ** rng.integers(-2, 3, (height, width, 3))
+    rgba[..., :3] = rng.random((height, width, 3)) * scale * rgba[..., 3:]
+    return rgba
+
+
+def _scene(rng):
+    """A strip narrower than a run, a square and a background past the frame's edges."""
+    return Scene(SIZE, SIZE, (Layer(_texture(rng, 9, 3), (13, 4)), Layer(_texture(rng, 10, 11), (4, 16)),
+                              Layer(_texture(rng, SIZE + 8, SIZE + 8), (-4, -4))))
+
+
+def _entries(rng):
+    """Row-major pixels, as the planner lists them: per pixel the layer under it (the strip, then
+    the square, else the background) and one of four S per layer, with gaps, so that runs of
+    every length up to and past RUN meet grid edges and change table or layer mid-row."""
+    values = (0.4, -1.7, 3.2, CONTROL_MAX_BLUR + 1.3)
+    rows, cols, layer_of, defocus = [], [], [], []
+    for row in range(SIZE):
+        for col in range(SIZE):
+            if rng.random() < 0.08:
+                continue
+            layer = 0 if 13 <= col < 16 and 4 <= row < 13 else 1 if 4 <= col < 15 and 16 <= row < 26 else 2
+            rows.append(row)
+            cols.append(col)
+            layer_of.append(layer)
+            defocus.append(values[(row // 3 + col // 7 + layer) % len(values)])
+    return np.array(rows), np.array(cols), np.array(layer_of), np.array(defocus)
+
+
+def _by_definition(rows, cols, layer_of, defocus, layers, blades, corners, out):
+    for row, col, layer, value in zip(rows, cols, layer_of, defocus):
+        table = footprint_weights(float(value), blades, corners)
+        radius = (table.shape[0] - 1) // 2
+        x0, y0, width, height = (int(v) for v in layers.grid[layer])
+        texels = layers.texels[layers.start[layer]:layers.start[layer] + width * height].reshape(height, width, 4)
+        total = [0.0] * 4
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                ty, tx = row + dy - y0, col + dx - x0
+                if 0 <= ty < height and 0 <= tx < width:
+                    weight = float(table[dy + radius, dx + radius])
+                    for channel in range(4):
+                        total[channel] += weight * float(texels[ty, tx, channel])
+        for channel in range(4):
+            out[row, col, channel] += total[channel]
+
+
+@pytest.mark.parametrize("blades", [0, 6])
+def test_exact_values_are_the_plain_ordered_sums_bit_for_bit(blades):
+    rng = np.random.default_rng(11)
+    layers = pack_layers(_scene(rng))
+    corners = aperture_corners(blades, 0.2)
+    rows, cols, layer_of, defocus = _entries(rng)
+    start = rng.random((SIZE, SIZE, 4))
+    out, expected = start.copy(), start.copy()
+    tables = add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out)
+    _by_definition(rows, cols, layer_of, defocus, layers, blades, corners, expected)
+    assert tables == 4
+    np.testing.assert_array_equal(out.view(np.uint64), expected.view(np.uint64))
+    # The runs the fast path takes are there: RUN neighbours of one table and layer on a row.
+    same = ((rows[1:] == rows[:-1]) & (cols[1:] == cols[:-1] + 1) & (layer_of[1:] == layer_of[:-1])
+            & (defocus[1:] == defocus[:-1]))
+    assert np.convolve(same, np.ones(RUN - 1), "valid").max() == RUN - 1
