@@ -1,12 +1,21 @@
-"""``exact.add_exact_values`` bit for bit against its definition restated as a plain Python loop:
-per pixel, sum_d w(d) t(d) over the table's texels inside the layer's grid, dy then dx ascending,
-in float64, then added to ``out``. The compiled pass sums runs of neighbours four at a time in
-4-lane vectors; any change of order or of an operation changes bits of these sums."""
+"""``exact``'s compiled passes bit for bit against their definitions restated as plain Python loops.
+
+* ``add_exact_values``: per pixel, sum_d w(d) t(d) over the table's texels inside the layer's
+  grid, dy then dx ascending, in float64, then added to ``out``. The compiled pass sums runs of
+  neighbours four at a time in 4-lane vectors.
+* ``_distinct`` (the tables' index): ``np.unique(values, return_inverse=True)``.
+* ``footprint_weights``: each midpoint of the aperture's grid adds its four bilinear weights
+  into the table in grid order (the circle's quadrant then folded). The compiled pass keeps
+  the cells of the last point in registers.
+
+Any change of order or of an operation changes bits of these sums."""
+import math
+
 import numpy as np
 import pytest
 
-from renderers.aperture import aperture_corners
-from renderers.raytrace.exact import CONTROL_MAX_BLUR, RUN, add_exact_values, footprint_weights
+from renderers.aperture import aperture_corners, sample_aperture
+from renderers.raytrace.exact import CONTROL_MAX_BLUR, RUN, _distinct, add_exact_values, footprint_weights
 from renderers.raytrace.layers import pack_layers
 from renderers.scene import Layer, Scene
 
@@ -81,3 +90,53 @@ def test_exact_values_are_the_plain_ordered_sums_bit_for_bit(blades):
     same = ((rows[1:] == rows[:-1]) & (cols[1:] == cols[:-1] + 1) & (layer_of[1:] == layer_of[:-1])
             & (defocus[1:] == defocus[:-1]))
     assert np.convolve(same, np.ones(RUN - 1), "valid").max() == RUN - 1
+
+
+def _weights_by_definition(defocus, blades, corners, size):
+    radius = math.ceil(abs(defocus)) + 1
+    out = np.zeros((2 * radius + 1, 2 * radius + 1))
+
+    def add(ux, uy, weight):
+        qx, qy = defocus * ux, defocus * uy
+        fx, fy = math.floor(qx), math.floor(qy)
+        wx, wy = qx - fx, qy - fy
+        col, row = fx + radius, fy + radius
+        out[row, col] += weight * (1.0 - wx) * (1.0 - wy)
+        out[row, col + 1] += weight * wx * (1.0 - wy)
+        out[row + 1, col] += weight * (1.0 - wx) * wy
+        out[row + 1, col + 1] += weight * wx * wy
+
+    step = 1.0 / size
+    if blades == 0:
+        for i in range(size // 2, size):
+            for k in range(size // 2, size):
+                add(*sample_aperture((i + 0.5) * step, (k + 0.5) * step, 0, corners), step * step)
+        return out + out[::-1, :] + out[:, ::-1] + out[::-1, ::-1]
+    for sector in range(blades):
+        for i in range(size):
+            radial = (i + 0.5) * step
+            for k in range(size):
+                t = (k + 0.5) * step
+                add(radial * ((1.0 - t) * corners[sector, 0] + t * corners[sector + 1, 0]),
+                    radial * ((1.0 - t) * corners[sector, 1] + t * corners[sector + 1, 1]),
+                    2.0 * radial * step * step / blades)
+    return out
+
+
+@pytest.mark.parametrize("blades, size", [(0, 96), (5, 40)])
+@pytest.mark.parametrize("defocus", [0.37, -2.6, 7.9])
+def test_footprint_weights_are_the_plain_ordered_sums_bit_for_bit(blades, size, defocus):
+    corners = aperture_corners(blades, 0.4)
+    table = footprint_weights(defocus, blades, corners, size)
+    expected = _weights_by_definition(defocus, blades, corners, size)
+    np.testing.assert_array_equal(table.view(np.uint64), expected.view(np.uint64))
+
+
+def test_distinct_values_and_their_index_are_numpys_unique():
+    rng = np.random.default_rng(4)
+    values = np.repeat(rng.choice([0.0, -0.0, 1.5, -3.25, 7.1e-3, 40.0], 300), rng.integers(1, 9, 300))
+    for case in (values, values[:1], rng.permutation(values)):
+        distinct, index = _distinct(case)
+        expected, inverse = np.unique(case, return_inverse=True)
+        np.testing.assert_array_equal(distinct, expected)
+        np.testing.assert_array_equal(index, inverse.ravel())

@@ -69,15 +69,34 @@ def quadrature_size(defocus: float, blades: int) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def _add_bilinear(qx, qy, weight, radius, out):
-    """Add the four bilinear weights L(dx - qx) L(dy - qy) of offset q, times ``weight``."""
+def _held_cells(out, row, col):
+    """(row, col) and the four weights of the 2x2 cells out[row:row + 2, col:col + 2], row-major."""
+    return row, col, out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _store_held(out, held):
+    row, col, w00, w01, w10, w11 = held
+    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
+
+
+@numba.njit(cache=True, inline="always")
+def _add_bilinear(qx, qy, weight, radius, out, held):
+    """Add the four bilinear weights L(dx - qx) L(dy - qy) of offset q, times ``weight``.
+
+    ``held`` (``_held_cells``) keeps the 2x2 cells of the last point in registers, since
+    consecutive points of the grid mostly fall in the same cells; they go back to ``out``
+    before other cells are read, so each cell takes the same sums in the same order as
+    adding into ``out`` directly. Returns the new ``held``.
+    """
     fx, fy = math.floor(qx), math.floor(qy)
     wx, wy = qx - fx, qy - fy
     col, row = int(fx) + radius, int(fy) + radius
-    out[row, col] += weight * (1.0 - wx) * (1.0 - wy)
-    out[row, col + 1] += weight * wx * (1.0 - wy)
-    out[row + 1, col] += weight * (1.0 - wx) * wy
-    out[row + 1, col + 1] += weight * wx * wy
+    if row != held[0] or col != held[1]:
+        _store_held(out, held)
+        held = _held_cells(out, row, col)
+    return (row, col, held[2] + weight * (1.0 - wx) * (1.0 - wy), held[3] + weight * wx * (1.0 - wy),
+            held[4] + weight * (1.0 - wx) * wy, held[5] + weight * wx * wy)
 
 
 @numba.njit(cache=True)
@@ -88,15 +107,18 @@ def _accumulate_weights(defocus, blades, corners, size, radius, out):
         # uy -> -uy, and an even grid is symmetric under both, so one quadrant of points and the
         # mirrored tables give the same sum in a quarter of the time.
         half = size // 2
+        held = _held_cells(out, 0, 0)
         for i in range(half, size):
             for k in range(half, size):
                 ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
-                _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out)
+                held = _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out, held)
+        _store_held(out, held)
         out[:, :] = out + out[::-1, :] + out[:, ::-1] + out[::-1, ::-1]
         return
     # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
     # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
     # root that ``sample_aperture``'s map puts at the centre.
+    held = _held_cells(out, 0, 0)
     for sector in range(blades):
         for i in range(size):
             radial = (i + 0.5) * step
@@ -105,7 +127,8 @@ def _accumulate_weights(defocus, blades, corners, size, radius, out):
                 t = (k + 0.5) * step
                 ux = radial * ((1.0 - t) * corners[sector, 0] + t * corners[sector + 1, 0])
                 uy = radial * ((1.0 - t) * corners[sector, 1] + t * corners[sector + 1, 1])
-                _add_bilinear(defocus * ux, defocus * uy, weight, radius, out)
+                held = _add_bilinear(defocus * ux, defocus * uy, weight, radius, out, held)
+    _store_held(out, held)
 
 
 def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: int | None = None) -> np.ndarray:
@@ -262,6 +285,23 @@ def _weighted_sums(rows, cols, layer_of, table_index, tables, spans, radii, texe
                 out[row, col + p, channel] += sums[p, channel]
 
 
+@numba.njit(cache=True)
+def _distinct(values):
+    """``np.unique(values, return_inverse=True)`` for values in long runs of a few distinct ones
+    (the planner's row-major S0): only the first value of each run is sorted and looked up."""
+    heads = np.empty(len(values), np.float64)
+    count = 0
+    for n in range(len(values)):
+        if n == 0 or values[n] != values[n - 1]:
+            heads[count] = values[n]
+            count += 1
+    distinct = np.unique(heads[:count])
+    index = np.empty(len(values), np.int64)
+    for n in range(len(values)):
+        index[n] = index[n - 1] if n > 0 and values[n] == values[n - 1] else np.searchsorted(distinct, values[n])
+    return distinct, index
+
+
 def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out) -> int:
     """Add sum_d w_{S0}(d) t(d) of layer ``layer_of[n]`` at pixels (rows[n], cols[n]) to ``out`` (H, W, 4).
 
@@ -275,7 +315,7 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
     """
     if len(rows) == 0:
         return 0
-    values, table_index = np.unique(defocus, return_inverse=True)
+    values, table_index = _distinct(np.asarray(defocus, np.float64))
     radii = np.array([math.ceil(abs(v)) + 1 for v in values], np.int64)
     side = 2 * int(radii.max()) + 1
     tables = np.zeros((len(values), side, side), np.float64)
@@ -286,6 +326,6 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
                    else footprint_weights(value, blades, corners))
         tables[index, :weights.shape[0], :weights.shape[1]] = weights
     _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), np.asarray(layer_of, np.int64),
-                   table_index.astype(np.int64).ravel(), tables, _nonzero_spans(tables), radii, layers.texels,
+                   table_index, tables, _nonzero_spans(tables), radii, layers.texels,
                    layers.start, layers.grid, out)
     return len(values)

@@ -231,8 +231,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
 
 @numba.njit(cache=True)
 def _sole_visible(coverage, block_start, grid, reach, radii, height, width):
-    undecided = np.ones((height, width), np.bool_)  # every reaching layer so far is clear
-    first = np.full((height, width), -1, np.int64)  # the first layer not clear, if any
+    first = np.full((height, width), -1, np.int64)  # the first reaching layer not clear, if any
     opaque = np.zeros((height, width), np.bool_)    # ... and it is opaque on its T
     behind = np.zeros((height, width), np.bool_)    # a layer behind ``first`` reaches the pixel
     for k in range(grid.shape[0]):
@@ -247,16 +246,17 @@ def _sole_visible(coverage, block_start, grid, reach, radii, height, width):
             rows_empty = lo_r > h - 1 or hi_r < 0
             r0, r1 = min(max(lo_r, 0), h - 1), min(max(hi_r, 0), h - 1)
             for col in range(col0, col1):
+                if first[row, col] >= 0:  # decided by a layer in front: only "behind" can change
+                    behind[row, col] = True
+                    continue
                 lo_c, hi_c = math.floor(col - radius) - x0, math.floor(col + 1 + radius) - x0
                 c0, c1 = min(max(lo_c, 0), w - 1), min(max(hi_c, 0), w - 1)
                 clear = (rows_empty or lo_c > w - 1 or hi_c < 0
                          or coverage_count(coverage, base, w, 0, r0, r1, c0, c1) == 0)
-                behind[row, col] |= first[row, col] >= 0
-                if undecided[row, col] and not clear:
+                if not clear:
                     first[row, col] = k
                     opaque[row, col] = (rows_inside and lo_c >= 0 and hi_c < w
                                         and coverage_count(coverage, base, w, 1, r0, r1, c0, c1) == 0)
-                undecided[row, col] &= clear
     sole = np.empty((height, width), np.int64)
     for row in range(height):
         for col in range(width):
