@@ -195,12 +195,12 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
                 visible_blur)
     control = np.full((height, width), np.nan)
     offset = np.zeros((height, width, 4), np.float64)
-    sole = np.full((height, width), -2, np.int64)
     if budget.exact:
         sole = sole_visible_layer(layers, reach, radii, height, width)
         exact, controlled, tables = _single_layer_pixels(lens, layers, sole, reach_radius, corners,
                                                          control, offset)
     else:
+        sole = np.full((height, width), -2, np.int64)
         exact, controlled, tables = np.zeros((height, width), bool), np.zeros((height, width), bool), 0
     if budget.targeted:
         samples = samples_for_radius(visible_blur, layer_count > 0, budget.pilot_quality,
@@ -209,6 +209,8 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         samples = samples_for_radius(reach_radius, layer_count > 0, budget.pilot_quality,
                                      budget.max_rays_per_pixel)
     samples[exact] = 0
+    summary = summarise_samples(samples)
+    exact_fraction = float(exact.mean())
 
     work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers,
                       corners=corners, control=control, sole=sole, offset=offset, composite=composite,
@@ -217,14 +219,14 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         width=width, height=height, tile_size=tile_size, tiles=len(lengths),
         tiles_empty=int((lengths == 0).sum()), layers=count,
         layers_per_tile={"mean": float(lengths.mean()), "max": int(lengths.max())},
-        samples_per_pixel=summarise_samples(samples),
+        samples_per_pixel=summary,
         max_blur_radius=float(reach_radius.max(initial=0.0)),
         aperture=("circle (concentric disc map)" if lens.aperture.is_circle else
                   f"{lens.aperture.blades}-blade polygon (Eq. 33), rotation {lens.aperture.rotation:.6g} rad"),
         pixels_composited_fraction=float((layer_count > 1).mean()),
-        exact_fraction=float(exact.mean()), control_variate_fraction=float(controlled.mean()),
+        exact_fraction=exact_fraction, control_variate_fraction=float(controlled.mean()),
         weight_tables=tables,
-        skipped=_skipped(lens, samples, layer_count, lengths, layers, exact),
+        skipped=_skipped(lens, summary["one_ray_fraction"], exact_fraction, layer_count, lengths, layers),
         budget=budget.to_dict())
     return plan, work
 
@@ -284,11 +286,11 @@ def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarra
 
 
 @numba.njit(cache=True)
-def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact):
+def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact, controlled):
     """The blurred pixels (reach radius > 0) whose sole visible layer is fronto-parallel with |S| <=
     EXACT_MAX_BLUR (exact: S) or tilted with |S| <= CONTROL_MAX_BLUR at the pixel centre (control variate:
-    that S rounded to CONTROL_STEP), row-major: (rows, cols, S0, layer). Sets ``control`` to S0 there and
-    ``exact`` at the first kind."""
+    that S rounded to CONTROL_STEP), row-major: (rows, cols, S0, layer). Sets ``control`` to S0 there,
+    ``exact`` at the first kind and ``controlled`` at the second."""
     height, width = sole_layer.shape
     rows = np.empty(height * width, np.int64)
     cols = np.empty(height * width, np.int64)
@@ -311,6 +313,7 @@ def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact
                 if not abs(centre) <= CONTROL_MAX_BLUR:
                     continue
                 value = np.rint(centre / CONTROL_STEP) * CONTROL_STEP
+                controlled[row, col] = True
             control[row, col] = value
             rows[size], cols[size], values[size], layer_of[size] = row, col, value, k
             size += 1
@@ -323,23 +326,35 @@ def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, contro
 
     Fills ``control`` and ``offset`` in place; returns (exact mask, control mask, tables integrated).
     """
-    exact = np.zeros(sole_layer.shape, bool)
+    exact, controlled = np.zeros(sole_layer.shape, bool), np.zeros(sole_layer.shape, bool)
     rows, cols, value, layer_of = _sole_layer_values(sole_layer, reach_radius, layers.plane, float(lens.K),
-                                                     float(lens.focus_disparity), control, exact)
+                                                     float(lens.focus_disparity), control, exact, controlled)
     tables = add_exact_values(rows, cols, value, layer_of, layers, lens.aperture.blades, corners, offset)
-    controlled = np.isfinite(control) & ~exact
     return exact, controlled, tables
 
 
+@numba.njit(cache=True)
+def _sample_counts(samples):
+    """(min, max, total, pixels with 1, pixels with 0) of an integer array, in one pass."""
+    flat = samples.ravel()
+    low = high = flat[0]
+    total = ones = zeros = 0
+    for value in flat:
+        low, high = min(low, value), max(high, value)
+        total += value
+        ones += value == 1
+        zeros += value == 0
+    return low, high, total, ones, zeros
+
+
 def summarise_samples(samples: np.ndarray) -> dict:
-    return {"min": int(samples.min()), "mean": float(samples.mean()), "max": int(samples.max()),
-            "total": int(samples.sum(dtype=np.int64)),
-            "one_ray_fraction": float((samples == 1).mean()),
-            "no_ray_fraction": float((samples == 0).mean())}
+    low, high, total, ones, zeros = _sample_counts(samples)
+    return {"min": int(low), "mean": float(total) / samples.size, "max": int(high), "total": int(total),
+            "one_ray_fraction": ones / samples.size, "no_ray_fraction": zeros / samples.size}
 
 
-def _skipped(lens, samples, layer_count, tile_lengths, layers, exact) -> list:
-    """The work not done, each with its reason."""
+def _skipped(lens, one_ray, exact, layer_count, tile_lengths, layers) -> list:
+    """The work not done, each with its reason (``one_ray``, ``exact``: fractions of pixels)."""
     skipped = []
     count = layers.count
     empty = int((layers.grid[:, 2] == 0).sum())
@@ -349,12 +364,11 @@ def _skipped(lens, samples, layer_count, tile_lengths, layers, exact) -> list:
         skipped.append("polygon aperture code: the aperture is a circle")
     skipped.append(f"display transfer: the render is linear; gamma {lens.gamma:g} is applied only "
                    "for display" + (" and is the identity" if lens.gamma == 1.0 else ""))
-    one_ray = float((samples == 1).mean())
     if one_ray:
         skipped.append(f"aperture/footprint integration on {one_ray:.1%} of pixels: only in-focus "
                        "content reaches them, one ray is exact with box texels")
-    if exact.any():
-        skipped.append(f"rays on {exact.mean():.1%} of pixels: their rays can only see one fronto-parallel "
+    if exact:
+        skipped.append(f"rays on {exact:.1%} of pixels: their rays can only see one fronto-parallel "
                        "layer, whose value is a fixed weighted sum of its texels (computed exactly)")
     single = float((layer_count == 1).mean())
     if single:
