@@ -210,7 +210,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
                                      budget.max_rays_per_pixel)
     samples[exact] = 0
     summary = summarise_samples(samples)
-    exact_fraction = float(exact.mean())
+    exact_fraction = np.count_nonzero(exact) / exact.size
 
     work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers,
                       corners=corners, control=control, sole=sole, offset=offset, composite=composite,
@@ -224,7 +224,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         aperture=("circle (concentric disc map)" if lens.aperture.is_circle else
                   f"{lens.aperture.blades}-blade polygon (Eq. 33), rotation {lens.aperture.rotation:.6g} rad"),
         pixels_composited_fraction=float((layer_count > 1).mean()),
-        exact_fraction=exact_fraction, control_variate_fraction=float(controlled.mean()),
+        exact_fraction=exact_fraction, control_variate_fraction=np.count_nonzero(controlled) / controlled.size,
         weight_tables=tables,
         skipped=_skipped(lens, summary["one_ray_fraction"], exact_fraction, layer_count, lengths, layers),
         budget=budget.to_dict())
@@ -236,12 +236,20 @@ def _sole_visible(coverage, block_start, grid, reach, radii, height, width):
     first = np.full((height, width), -1, np.int64)  # the first reaching layer not clear, if any
     opaque = np.zeros((height, width), np.bool_)    # ... and it is opaque on its T
     behind = np.zeros((height, width), np.bool_)    # a layer behind ``first`` reaches the pixel
+    last = -1  # the last layer that reaches the frame: nothing lies behind it
     for k in range(grid.shape[0]):
+        if reach[k, 0] < reach[k, 2]:
+            last = k
+    for k in range(last + 1):
         col0, row0, col1, row1 = reach[k, 0], reach[k, 1], reach[k, 2], reach[k, 3]
         if col0 >= col1:
             continue
         x0, y0, w, h = grid[k, 0], grid[k, 1], grid[k, 2], grid[k, 3]
         base, radius = block_start[k], radii[k]
+        # T's columns per pixel column: they do not depend on the row.
+        lo_c, hi_c = np.empty(col1 - col0, np.int64), np.empty(col1 - col0, np.int64)
+        for col in range(col0, col1):
+            lo_c[col - col0], hi_c[col - col0] = math.floor(col - radius) - x0, math.floor(col + 1 + radius) - x0
         for row in range(row0, row1):
             lo_r, hi_r = math.floor(row - radius) - y0, math.floor(row + 1 + radius) - y0
             rows_inside = lo_r >= 0 and hi_r < h
@@ -251,13 +259,13 @@ def _sole_visible(coverage, block_start, grid, reach, radii, height, width):
                 if first[row, col] >= 0:  # decided by a layer in front: only "behind" can change
                     behind[row, col] = True
                     continue
-                lo_c, hi_c = math.floor(col - radius) - x0, math.floor(col + 1 + radius) - x0
-                c0, c1 = min(max(lo_c, 0), w - 1), min(max(hi_c, 0), w - 1)
-                clear = (rows_empty or lo_c > w - 1 or hi_c < 0
-                         or coverage_count(coverage, base, w, 0, r0, r1, c0, c1) == 0)
+                lo, hi = lo_c[col - col0], hi_c[col - col0]
+                c0, c1 = min(max(lo, 0), w - 1), min(max(hi, 0), w - 1)
+                clear = rows_empty or lo > w - 1 or hi < 0 or coverage_count(coverage, base, w, 0, r0, r1, c0, c1) == 0
                 if not clear:
                     first[row, col] = k
-                    opaque[row, col] = (rows_inside and lo_c >= 0 and hi_c < w
+                    # The last layer is the sole one opaque or not: its opacity is not tested.
+                    opaque[row, col] = (k < last and rows_inside and lo >= 0 and hi < w
                                         and coverage_count(coverage, base, w, 1, r0, r1, c0, c1) == 0)
     sole = np.empty((height, width), np.int64)
     for row in range(height):
