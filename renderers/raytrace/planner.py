@@ -150,33 +150,24 @@ def _reach(grid, plane, K, focus, width, height):
 
 
 @numba.njit(cache=True)
-def _tile_meets(reach, k, tile, tiles_x, tile_size, width, height):
-    """Whether layer k's reach meets the tile (tiles row-major)."""
-    c0, r0 = (tile % tiles_x) * tile_size, (tile // tiles_x) * tile_size
-    c1, r1 = min(width, c0 + tile_size), min(height, r0 + tile_size)
-    return reach[k, 0] < c1 and reach[k, 2] > c0 and reach[k, 1] < r1 and reach[k, 3] > r0
-
-
-@numba.njit(cache=True)
 def _tile_lists(reach, width, height, tile_size):
     """CSR lists (tile_start, tile_layers) of the layers whose reach meets each tile, tiles row-major,
     layers nearest first."""
-    tiles_x = -(-width // tile_size)
-    tiles = tiles_x * -(-height // tile_size)
+    tiles = -(-width // tile_size) * -(-height // tile_size)
     tile_start = np.zeros(tiles + 1, np.int64)
-    for tile in range(tiles):
-        size = 0
-        for k in range(reach.shape[0]):
-            size += _tile_meets(reach, k, tile, tiles_x, tile_size, width, height)
-        tile_start[tile + 1] = tile_start[tile] + size
-    tile_layers = np.zeros(tile_start[tiles], np.int64)
-    for tile in range(tiles):
-        slot = tile_start[tile]
-        for k in range(reach.shape[0]):
-            if _tile_meets(reach, k, tile, tiles_x, tile_size, width, height):
-                tile_layers[slot] = k
-                slot += 1
-    return tile_start, tile_layers
+    tile_layers = np.empty(tiles * reach.shape[0], np.int64)
+    tile = slot = 0
+    for r0 in range(0, height, tile_size):
+        r1 = min(height, r0 + tile_size)
+        for c0 in range(0, width, tile_size):
+            c1 = min(width, c0 + tile_size)
+            for k in range(reach.shape[0]):
+                if reach[k, 0] < c1 and reach[k, 2] > c0 and reach[k, 1] < r1 and reach[k, 3] > r0:
+                    tile_layers[slot] = k
+                    slot += 1
+            tile += 1
+            tile_start[tile] = slot
+    return tile_start, tile_layers[:slot].copy()
 
 
 def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget: RayBudget,
