@@ -269,6 +269,9 @@ def _weighted_sums(rows, cols, layer_of, table_index, tables, spans, radii, texe
             # Pixel col + p adds dx in [max(first, x0 - col - p), min(last, x0 + width - 1 - col - p)].
             lo, hi = max(first, x0 - col), min(last, x0 + width - size - col)
             shared = size == RUN and lo <= hi
+            if shared and lo == first and hi == last:  # the whole row inside the grid for every pixel
+                _add_run_row(texels, base + lo, weights, lo + radius, hi - lo + 1, sums)
+                continue
             for p in range(size):
                 lo_p, hi_p = max(first, x0 - col - p), min(last, x0 + width - 1 - col - p)
                 end = lo - 1 if shared else hi_p
