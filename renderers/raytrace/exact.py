@@ -151,15 +151,18 @@ def _small_table(defocus: float, blades: int, corners: tuple) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _nonzero_spans(tables):
+def _nonzero_spans(tables, radii):
     """(tables, side, 2) int64: per table and row, the first and last column of non-zero weight
-    (last < first where the row is all zero)."""
+    (last < first where the row is all zero); table k's weights lie in its first 2 radii[k] + 1 rows
+    and columns, the rest of the padded array is not read."""
     count, side = tables.shape[0], tables.shape[1]
     spans = np.empty((count, side, 2), np.int64)
+    spans[:, :, 0], spans[:, :, 1] = side, -1
     for table in range(count):
-        for row in range(side):
+        extent = 2 * radii[table] + 1
+        for row in range(extent):
             first, last = side, -1
-            for col in range(side):
+            for col in range(extent):
                 if tables[table, row, col] != 0.0:
                     first, last = min(first, col), col
             spans[table, row, 0], spans[table, row, 1] = first, last
@@ -328,7 +331,7 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
         weights = (_small_table(value, int(blades), key) if abs(value) <= CONTROL_MAX_BLUR
                    else footprint_weights(value, blades, corners))
         tables[index, :weights.shape[0], :weights.shape[1]] = weights
-    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), np.asarray(layer_of, np.int64),
-                   table_index, tables, _nonzero_spans(tables), radii, layers.texels,
+    _weighted_sums(np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(layer_of, np.int64),
+                   table_index, tables, _nonzero_spans(tables, radii), radii, layers.texels,
                    layers.start, layers.grid, out)
     return len(values)
