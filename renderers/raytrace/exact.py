@@ -39,6 +39,10 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from renderers.aperture import sample_aperture
 
@@ -52,6 +56,9 @@ CONTROL_STEP = 1.0 / 32.0
 #: Weight tables of |S| <= CONTROL_MAX_BLUR kept across renders: every S0 of the control variate's grid
 #: (2 CONTROL_MAX_BLUR / CONTROL_STEP + 1 = 257 values) for four apertures, under 1.1 MB.
 CACHED_TABLES = 4 * (2 * round(CONTROL_MAX_BLUR / CONTROL_STEP) + 1)
+#: Pixels of one row, weight table and layer summed together (``_weighted_sums``): four
+#: independent 4-lane sums hide the latency of a float64 add.
+RUN = 4
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
@@ -62,15 +69,34 @@ def quadrature_size(defocus: float, blades: int) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def _add_bilinear(qx, qy, weight, radius, out):
-    """Add the four bilinear weights L(dx - qx) L(dy - qy) of offset q, times ``weight``."""
+def _held_cells(out, row, col):
+    """(row, col) and the four weights of the 2x2 cells out[row:row + 2, col:col + 2], row-major."""
+    return row, col, out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _store_held(out, held):
+    row, col, w00, w01, w10, w11 = held
+    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
+
+
+@numba.njit(cache=True, inline="always")
+def _add_bilinear(qx, qy, weight, radius, out, held):
+    """Add the four bilinear weights L(dx - qx) L(dy - qy) of offset q, times ``weight``.
+
+    ``held`` (``_held_cells``) keeps the 2x2 cells of the last point in registers, since
+    consecutive points of the grid mostly fall in the same cells; they go back to ``out``
+    before other cells are read, so each cell takes the same sums in the same order as
+    adding into ``out`` directly. Returns the new ``held``.
+    """
     fx, fy = math.floor(qx), math.floor(qy)
     wx, wy = qx - fx, qy - fy
     col, row = int(fx) + radius, int(fy) + radius
-    out[row, col] += weight * (1.0 - wx) * (1.0 - wy)
-    out[row, col + 1] += weight * wx * (1.0 - wy)
-    out[row + 1, col] += weight * (1.0 - wx) * wy
-    out[row + 1, col + 1] += weight * wx * wy
+    if row != held[0] or col != held[1]:
+        _store_held(out, held)
+        held = _held_cells(out, row, col)
+    return (row, col, held[2] + weight * (1.0 - wx) * (1.0 - wy), held[3] + weight * wx * (1.0 - wy),
+            held[4] + weight * (1.0 - wx) * wy, held[5] + weight * wx * wy)
 
 
 @numba.njit(cache=True)
@@ -81,15 +107,18 @@ def _accumulate_weights(defocus, blades, corners, size, radius, out):
         # uy -> -uy, and an even grid is symmetric under both, so one quadrant of points and the
         # mirrored tables give the same sum in a quarter of the time.
         half = size // 2
+        held = _held_cells(out, 0, 0)
         for i in range(half, size):
             for k in range(half, size):
                 ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
-                _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out)
+                held = _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out, held)
+        _store_held(out, held)
         out[:, :] = out + out[::-1, :] + out[:, ::-1] + out[::-1, ::-1]
         return
     # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
     # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
     # root that ``sample_aperture``'s map puts at the centre.
+    held = _held_cells(out, 0, 0)
     for sector in range(blades):
         for i in range(size):
             radial = (i + 0.5) * step
@@ -98,7 +127,8 @@ def _accumulate_weights(defocus, blades, corners, size, radius, out):
                 t = (k + 0.5) * step
                 ux = radial * ((1.0 - t) * corners[sector, 0] + t * corners[sector + 1, 0])
                 uy = radial * ((1.0 - t) * corners[sector, 1] + t * corners[sector + 1, 1])
-                _add_bilinear(defocus * ux, defocus * uy, weight, radius, out)
+                held = _add_bilinear(defocus * ux, defocus * uy, weight, radius, out, held)
+    _store_held(out, held)
 
 
 def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: int | None = None) -> np.ndarray:
@@ -121,49 +151,161 @@ def _small_table(defocus: float, blades: int, corners: tuple) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _nonzero_spans(tables):
+def _nonzero_spans(tables, radii):
     """(tables, side, 2) int64: per table and row, the first and last column of non-zero weight
-    (last < first where the row is all zero)."""
+    (last < first where the row is all zero); table k's weights lie in its first 2 radii[k] + 1 rows
+    and columns, the rest of the padded array is not read."""
     count, side = tables.shape[0], tables.shape[1]
     spans = np.empty((count, side, 2), np.int64)
+    spans[:, :, 0], spans[:, :, 1] = side, -1
     for table in range(count):
-        for row in range(side):
+        extent = 2 * radii[table] + 1
+        for row in range(extent):
             first, last = side, -1
-            for col in range(side):
+            for col in range(extent):
                 if tables[table, row, col] != 0.0:
                     first, last = min(first, col), col
             spans[table, row, 0], spans[table, row, 1] = first, last
     return spans
 
 
+def _row_products(lanes: int):
+    """An intrinsic ``f(texels, first, weights, offset, count, sums)`` that adds, for each lane
+    p < ``lanes`` and i = 0 .. count - 1 in that order,
+    ``sums[p, c] += weights[offset + i] * texels[first + p + i, c]`` (c = RGBA, float64).
+
+    ``texels`` is C-contiguous (N, 4) float32, ``weights`` 1-D and ``sums`` C-contiguous
+    (>= lanes, 4) float64. Each lane is one 4-wide float64 vector (one 16-byte load and one
+    widening per texel), kept in a register over the loop: per lane and channel the same
+    products and sums in the same order as the scalar ``sum += weight * texel``, so bit-identical
+    to it (no fused multiply-add: LLVM only fuses when told it may). Lanes share the weight.
+    """
+    @intrinsic
+    def row_products(typingctx, texels, first, weights, offset, count, sums):
+        if not (isinstance(texels, types.Array) and texels.dtype == types.float32 and texels.ndim == 2
+                and texels.layout == "C" and isinstance(weights, types.Array) and weights.ndim == 1
+                and weights.dtype == types.float64 and isinstance(sums, types.Array)
+                and sums.dtype == types.float64 and sums.ndim == 2 and sums.layout == "C"):
+            return None
+
+        def codegen(context, builder, signature, args):
+            texel_data, weight_array, sum_data = (
+                context.make_array(signature.args[k])(context, builder, value=args[k]) for k in (0, 2, 5))
+            texel_data, sum_data = texel_data.data, sum_data.data
+            first_texel, first_weight, size = args[1], args[3], args[4]
+            single, double = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
+            index_type, lane = ir.IntType(64), ir.IntType(32)
+            stride = cgutils.unpack_tuple(builder, weight_array.strides, 1)[0]
+
+            def vector_at(data, vector, index):  # (N, 4) row ``index`` as one 4-lane vector
+                item = builder.gep(data, [builder.mul(index, ir.Constant(index_type, 4))])
+                return builder.bitcast(item, vector.as_pointer())
+
+            lanes_sum = [cgutils.alloca_once(builder, double) for _ in range(lanes)]
+            for p, total in enumerate(lanes_sum):
+                builder.store(builder.load(vector_at(sum_data, double, ir.Constant(index_type, p)), align=8), total)
+            with cgutils.for_range(builder, size) as loop:
+                byte = builder.mul(builder.add(first_weight, loop.index), stride)
+                pointer = builder.gep(builder.bitcast(weight_array.data, ir.IntType(8).as_pointer()), [byte])
+                weight = builder.load(builder.bitcast(pointer, ir.DoubleType().as_pointer()))
+                splat = builder.shuffle_vector(
+                    builder.insert_element(ir.Constant(double, ir.Undefined), weight, ir.Constant(lane, 0)),
+                    ir.Constant(double, ir.Undefined), ir.Constant(ir.VectorType(lane, 4), [0, 0, 0, 0]))
+                texel_index = builder.add(first_texel, loop.index)
+                for p, total in enumerate(lanes_sum):
+                    at = vector_at(texel_data, single, builder.add(texel_index, ir.Constant(index_type, p)))
+                    texel = builder.fpext(builder.load(at, align=4), double)
+                    builder.store(builder.fadd(builder.load(total), builder.fmul(splat, texel)), total)
+            for p, total in enumerate(lanes_sum):
+                builder.store(builder.load(total), vector_at(sum_data, double, ir.Constant(index_type, p)), align=8)
+            return context.get_dummy_value()
+        return types.void(texels, types.int64, weights, types.int64, types.int64, sums), codegen
+    return row_products
+
+
+_add_run_row = _row_products(RUN)
+_add_pixel_row = _row_products(1)
+
+
+@numba.njit(cache=True)
+def _runs(rows, cols, layer_of, table_index):
+    """CSR offsets of the runs of up to RUN consecutive entries on one row at consecutive columns
+    with one table and one layer."""
+    offsets = np.empty(len(rows) + 1, np.int64)
+    count, n = 0, 0
+    while n < len(rows):
+        offsets[count] = n
+        count += 1
+        m = n + 1
+        while (m < len(rows) and m - n < RUN and rows[m] == rows[n] and cols[m] == cols[n] + (m - n)
+               and table_index[m] == table_index[n] and layer_of[m] == layer_of[n]):
+            m += 1
+        n = m
+    offsets[count] = len(rows)
+    return offsets[:count + 1]
+
+
 @numba.njit(cache=True, parallel=True)
 def _weighted_sums(rows, cols, layer_of, table_index, tables, spans, radii, texels, start, grid, out):
     """out[rows[n], cols[n]] += sum_d tables[table_index[n]][d] * texel of layer ``layer_of[n]`` at
     (col + dx, row + dy) (RGBA), in the order dy, then dx ascending, over the non-zero weights
-    (``spans``; a zero weight adds exactly 0)."""
-    for n in numba.prange(len(rows)):
+    (``spans``; a zero weight adds exactly 0) inside the layer's grid.
+
+    A full run of RUN neighbours (``_runs``) reads one weight per texel for all of them: per
+    table row, each pixel first adds its own terms left of the columns all of them cover,
+    then the shared columns go four pixels at a time, then each pixel's terms right of
+    them, so every pixel's sum keeps its order (and its bits)."""
+    runs = _runs(rows, cols, layer_of, table_index)
+    for r in numba.prange(len(runs) - 1):
+        n, size = runs[r], runs[r + 1] - runs[r]
         row, col, table, layer = rows[n], cols[n], table_index[n], layer_of[n]
         x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
         radius = radii[table]
-        red = green = blue = alpha = 0.0
+        sums = np.zeros((RUN, 4), np.float64)
         for dy in range(-radius, radius + 1):
             ty = row + dy - y0
             if ty < 0 or ty >= height:
                 continue
             weights = tables[table, dy + radius]
-            base = start[layer] + ty * width + col - x0
-            for dx in range(max(spans[table, dy + radius, 0] - radius, x0 - col),
-                            min(spans[table, dy + radius, 1] - radius, x0 + width - 1 - col) + 1):
-                weight = weights[dx + radius]
-                texel = base + dx
-                red += weight * texels[texel, 0]
-                green += weight * texels[texel, 1]
-                blue += weight * texels[texel, 2]
-                alpha += weight * texels[texel, 3]
-        out[row, col, 0] += red
-        out[row, col, 1] += green
-        out[row, col, 2] += blue
-        out[row, col, 3] += alpha
+            base = start[layer] + ty * width + col - x0  # texel of pixel col at dx = 0
+            first, last = spans[table, dy + radius, 0] - radius, spans[table, dy + radius, 1] - radius
+            # Pixel col + p adds dx in [max(first, x0 - col - p), min(last, x0 + width - 1 - col - p)].
+            lo, hi = max(first, x0 - col), min(last, x0 + width - size - col)
+            shared = size == RUN and lo <= hi
+            if shared and lo == first and hi == last:  # the whole row inside the grid for every pixel
+                _add_run_row(texels, base + lo, weights, lo + radius, hi - lo + 1, sums)
+                continue
+            for p in range(size):
+                lo_p, hi_p = max(first, x0 - col - p), min(last, x0 + width - 1 - col - p)
+                end = lo - 1 if shared else hi_p
+                if end >= lo_p:
+                    _add_pixel_row(texels, base + p + lo_p, weights, lo_p + radius, end - lo_p + 1, sums[p:p + 1])
+            if shared:
+                _add_run_row(texels, base + lo, weights, lo + radius, hi - lo + 1, sums)
+                for p in range(size):
+                    hi_p = min(last, x0 + width - 1 - col - p)
+                    if hi_p > hi:
+                        _add_pixel_row(texels, base + p + hi + 1, weights, hi + 1 + radius, hi_p - hi, sums[p:p + 1])
+        for p in range(size):
+            for channel in range(4):
+                out[row, col + p, channel] += sums[p, channel]
+
+
+@numba.njit(cache=True)
+def _distinct(values):
+    """``np.unique(values, return_inverse=True)`` for values in long runs of a few distinct ones
+    (the planner's row-major S0): only the first value of each run is sorted and looked up."""
+    heads = np.empty(len(values), np.float64)
+    count = 0
+    for n in range(len(values)):
+        if n == 0 or values[n] != values[n - 1]:
+            heads[count] = values[n]
+            count += 1
+    distinct = np.unique(heads[:count])
+    index = np.empty(len(values), np.int64)
+    for n in range(len(values)):
+        index[n] = index[n - 1] if n > 0 and values[n] == values[n - 1] else np.searchsorted(distinct, values[n])
+    return distinct, index
 
 
 def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out) -> int:
@@ -179,7 +321,7 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
     """
     if len(rows) == 0:
         return 0
-    values, table_index = np.unique(defocus, return_inverse=True)
+    values, table_index = _distinct(np.asarray(defocus, np.float64))
     radii = np.array([math.ceil(abs(v)) + 1 for v in values], np.int64)
     side = 2 * int(radii.max()) + 1
     tables = np.zeros((len(values), side, side), np.float64)
@@ -189,7 +331,7 @@ def add_exact_values(rows, cols, defocus, layer_of, layers, blades, corners, out
         weights = (_small_table(value, int(blades), key) if abs(value) <= CONTROL_MAX_BLUR
                    else footprint_weights(value, blades, corners))
         tables[index, :weights.shape[0], :weights.shape[1]] = weights
-    _weighted_sums(rows.astype(np.int64), cols.astype(np.int64), np.asarray(layer_of, np.int64),
-                   table_index.astype(np.int64).ravel(), tables, _nonzero_spans(tables), radii, layers.texels,
+    _weighted_sums(np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(layer_of, np.int64),
+                   table_index, tables, _nonzero_spans(tables, radii), radii, layers.texels,
                    layers.start, layers.grid, out)
     return len(values)
