@@ -55,7 +55,7 @@ from numba import types
 from numba.extending import intrinsic
 
 from renderers.aperture import sample_aperture
-from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, coverage_count, hit_point, texel_at
+from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, coverage_count, plane_hit, texel_at
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
@@ -68,9 +68,24 @@ _HIT_ROUNDING = 1e-6
 
 
 @numba.njit(cache=True, inline="always")
-def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, plane, K, focus):
-    """Composite one ray front to back through layers ``first .. count - 1`` of ``pixel_layers``
-    (the caller knows the ray passes the ones before unchanged).
+def _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
+                            slot_plane, slot_block_start):
+    """Copy the rows of the pixel's ``count`` layers into ``slots`` (``_Slots``), in list order."""
+    for slot in range(count):
+        layer = pixel_layers[slot]
+        slot_start[slot] = start[layer]
+        slot_block_start[slot] = block_start[layer]
+        for k in range(4):
+            slot_grid[slot, k] = grid[layer, k]
+        slot_plane[slot, 0] = plane[layer, 0]
+        slot_plane[slot, 1] = plane[layer, 1]
+        slot_plane[slot, 2] = K * (plane[layer, 2] - focus)
+
+
+@numba.njit(cache=True, inline="always")
+def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane, K):
+    """Composite one ray front to back through the pixel's layers ``first .. count - 1`` (``slots``,
+    ``_Slots``; the caller knows the ray passes the ones before unchanged).
 
     Returns (r, g, b, coverage, layers visited).
     """
@@ -79,10 +94,9 @@ def _trace_ray(x, y, ux, uy, pixel_layers, first, count, texels, start, grid, pl
     visited = 0
     clear = texels.shape[0] - 1  # the transparent texel after the last layer (``layers.pack_layers``)
     for slot in range(first, count):
-        layer = pixel_layers[slot]
         visited += 1
-        px, py = hit_point(x, y, ux, uy, K, focus, plane[layer, 0], plane[layer, 1], plane[layer, 2])
-        texel = texel_at(px, py, layer, start, grid)
+        px, py = plane_hit(x, y, ux, uy, K, slot_plane[slot, 2], slot_plane[slot, 0], slot_plane[slot, 1])
+        texel = texel_at(px, py, slot, slot_start, slot_grid)
         # A miss reads the transparent texel and a clear texel adds 0 and keeps the transmittance
         # (colour is premultiplied: 0 where alpha is 0), bit for bit as skipping them would;
         # not branching on them spares the mispredictions of rays that straddle a matte edge.
@@ -144,7 +158,7 @@ def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
 
 
 @numba.njit(cache=True, inline="always")
-def _footprint_block(px, py, layer, texels, start, grid, blocks, block_start):
+def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_start, blocks):
     """The 2x2 box texels that the unit square centred at (px, py) overlaps, in one verdict.
 
     Returns (verdict, r, g, b, top-left texel): ``BLOCK_CLEAR`` if every texel there
@@ -154,22 +168,22 @@ def _footprint_block(px, py, layer, texels, start, grid, blocks, block_start):
     ``BLOCK_MIXED`` (``layers.block_verdicts``).
     """
     fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
-    col, row = int(fx) - grid[layer, 0], int(fy) - grid[layer, 1]
-    width, height = grid[layer, 2], grid[layer, 3]
+    col, row = int(fx) - slot_grid[slot, 0], int(fy) - slot_grid[slot, 1]
+    width, height = slot_grid[slot, 2], slot_grid[slot, 3]
     if col < -1 or row < -1 or col >= width or row >= height:
         return BLOCK_CLEAR, 0.0, 0.0, 0.0, -1
-    verdict = blocks[block_start[layer] + (row + 1) * (width + 1) + col + 1]
+    verdict = blocks[slot_block_start[slot] + (row + 1) * (width + 1) + col + 1]
     if verdict != BLOCK_OPAQUE:
         return verdict, 0.0, 0.0, 0.0, -1
-    t00 = start[layer] + row * width + col
+    t00 = slot_start[slot] + row * width + col
     t10 = t00 + width
     red, green, blue = _bilinear_rgb(texels, t00, t10, px - 0.5 - fx, py - 0.5 - fy)
     return BLOCK_OPAQUE, red, green, blue, t00
 
 
 @numba.njit(cache=True, inline="always")
-def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, texels, start, grid, plane, K, focus,
-                         blocks, block_start):
+def _film_integrated_ray(col, row, state, seeds, ux, uy, count, texels, slot_start, slot_grid, slot_plane,
+                         slot_block_start, K, blocks):
     """One aperture point u with the film offset integrated out where that is exact (see the module doc).
 
     The film offset (dimensions 2-3 of the sample ``state``, ``sampling``) is
@@ -181,12 +195,12 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, te
     verdict = BLOCK_CLEAR
     passed = 0  # leading fronto-parallel layers clear under the footprint: every ray passes them
     for slot in range(count):
-        layer = pixel_layers[slot]
         visited += 1
-        a, b = plane[layer, 0], plane[layer, 1]
+        a, b = slot_plane[slot, 0], slot_plane[slot, 1]
         tilted = tilted or a != 0.0 or b != 0.0
-        cx, cy = hit_point(xc, yc, ux, uy, K, focus, a, b, plane[layer, 2])
-        verdict, red, green, blue, corner = _footprint_block(cx, cy, layer, texels, start, grid, blocks, block_start)
+        cx, cy = plane_hit(xc, yc, ux, uy, K, slot_plane[slot, 2], a, b)
+        verdict, red, green, blue, corner = _footprint_block(cx, cy, slot, texels, slot_start, slot_grid,
+                                                             slot_block_start, blocks)
         if verdict == BLOCK_CLEAR:
             if not tilted:
                 passed = slot + 1
@@ -204,7 +218,7 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, te
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(sx), left), left + 1)
         ty = min(max(math.floor(sy), top), top + 1)
-        texel = corner + int(tx - left) + int(ty - top) * grid[layer, 2]
+        texel = corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2]
         if passed == slot:
             # Every layer in front is passed by every film point, and the solve is affine in x: the
             # ray's own hit is p(x) = s + u K g.(x - xc) / den with s = x + (c - xc). Where that lean
@@ -217,27 +231,26 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers, count, te
             if abs(ux) * lean < room_x * den and abs(uy) * lean < room_y * den:
                 r, g, bl = texels[texel, 0], texels[texel, 1], texels[texel, 2]
                 return red + r - r, green + g - g, blue + bl - bl, 1.0, visited
-        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, pixel_layers, passed, count, texels, start, grid,
-                                           plane, K, focus)
+        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid, slot_plane, K)
         return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
                 cover, visited + more)
     if not tilted and verdict == BLOCK_CLEAR:
         return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
     r, g, bl, cover, more = _trace_ray(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3), ux,
-                                       uy, pixel_layers, passed, count, texels, start, grid, plane, K, focus)
+                                       uy, passed, count, texels, slot_start, slot_grid, slot_plane, K)
     return r, g, bl, cover, visited + more
 
 
 @numba.njit(cache=True, inline="always")
-def _sample_single(x, y, ux, uy, layer, texels, start, grid, plane, K, focus, control, out):
-    """One ray against the only layer that reaches the pixel: a lookup, no compositing.
+def _sample_single(x, y, ux, uy, texels, slot_start, slot_grid, slot_plane, K, control, out):
+    """One ray against the only layer that reaches the pixel (slot 0): a lookup, no compositing.
 
     With a control defocus S0 (not NaN) it adds texel(hit) - texel(x + S0 u).
     """
-    px, py = hit_point(x, y, ux, uy, K, focus, plane[layer, 0], plane[layer, 1], plane[layer, 2])
-    texel = texel_at(px, py, layer, start, grid)
+    px, py = plane_hit(x, y, ux, uy, K, slot_plane[0, 2], slot_plane[0, 0], slot_plane[0, 1])
+    texel = texel_at(px, py, 0, slot_start, slot_grid)
     if control == control:  # not NaN
-        other = texel_at(x + control * ux, y + control * uy, layer, start, grid)
+        other = texel_at(x + control * ux, y + control * uy, 0, slot_start, slot_grid)
         if other == texel:
             return
         if other >= 0:
@@ -336,6 +349,9 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
     for tile in numba.prange(tiles):
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
+        slot_start, slot_block_start = np.empty(len(pixel_layers), np.int64), np.empty(len(pixel_layers), np.int64)
+        slot_grid = np.empty((len(pixel_layers), 4), np.int64)
+        slot_plane = np.empty((len(pixel_layers), 3), np.float64)
         state = np.zeros(4, np.uint64)
         origin = np.zeros(4, np.uint64)
         ahead = np.zeros(4, np.uint64)
@@ -357,9 +373,11 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                                             block_start)
                     if count == 0:
                         continue
+                _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
+                            slot_plane, slot_block_start)
                 if total[row, col] == 1:
-                    r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, pixel_layers, 0, count,
-                                                      texels, start, grid, plane, K, focus)
+                    r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, 0, count, texels, slot_start,
+                                                      slot_grid, slot_plane, K)
                     visited[row, col] += seen
                     for split in range(SPLITS):
                         sums[row, col, split, 0] += r
@@ -397,20 +415,18 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                                                                coordinate(ahead, seeds, 1), blades, corners)
                         if single:
                             _sample_single(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3),
-                                           ux, uy, pixel_layers[0], texels, start, grid, plane, K, focus,
-                                           offset, acc)
+                                           ux, uy, texels, slot_start, slot_grid, slot_plane, K, offset, acc)
                             seen += 1
                             state[:] = ahead
                             continue
                         if film_integral:
-                            r, g, b, c, more = _film_integrated_ray(col, row, state, seeds, ux, uy, pixel_layers,
-                                                                    count, texels, start, grid, plane, K, focus,
-                                                                    blocks, block_start)
+                            r, g, b, c, more = _film_integrated_ray(col, row, state, seeds, ux, uy, count, texels,
+                                                                    slot_start, slot_grid, slot_plane,
+                                                                    slot_block_start, K, blocks)
                         else:
                             r, g, b, c, more = _trace_ray(col + coordinate(state, seeds, 2),
-                                                          row + coordinate(state, seeds, 3), ux, uy,
-                                                          pixel_layers, 0, count, texels, start, grid, plane,
-                                                          K, focus)
+                                                          row + coordinate(state, seeds, 3), ux, uy, 0, count,
+                                                          texels, slot_start, slot_grid, slot_plane, K)
                         red += r
                         green += g
                         blue += b

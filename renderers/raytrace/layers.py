@@ -154,7 +154,13 @@ def pack_layers(scene: Scene) -> PackedLayers:
 @numba.njit(cache=True, inline="always")
 def hit_point(x, y, ux, uy, K, focus, a, b, c):
     """Where the ray (film point (x, y), aperture point (ux, uy)) meets the layer plane."""
-    defocus = K * (c - focus)
+    return plane_hit(x, y, ux, uy, K, K * (c - focus), a, b)
+
+
+@numba.njit(cache=True, inline="always")
+def plane_hit(x, y, ux, uy, K, defocus, a, b):
+    """``hit_point`` with the layer's ``defocus = K (c - d_f)`` given (a kernel computes it once per
+    pixel and layer): the same operations on the same values."""
     qx = x + defocus * ux
     qy = y + defocus * uy
     if a == 0.0 and b == 0.0:
