@@ -182,12 +182,12 @@ def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_sta
 
 
 @numba.njit(cache=True, inline="always")
-def _film_integrated_ray(col, row, state, seeds, ux, uy, count, texels, slot_start, slot_grid, slot_plane,
+def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot_grid, slot_plane,
                          slot_block_start, K, blocks):
     """One aperture point u with the film offset integrated out where that is exact (see the module doc).
 
-    The film offset (dimensions 2-3 of the sample ``state``, ``sampling``) is
-    drawn only where the ray needs it. Returns (r, g, b, coverage, layers visited).
+    (x, y): the ray's film point, read only where the ray needs it. Returns (r, g, b, coverage,
+    layers visited).
     """
     xc, yc = col + 0.5, row + 0.5
     tilted = False
@@ -213,7 +213,6 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, count, texels, slot_sta
         # layers in front are clear there), whose mean over x is the bilinear value above.
         # Clamped to the 2x2 block, which the shifted unit square lies in up to rounding: one of
         # the block's four texels, indexed from its top-left one (``corner``).
-        x, y = col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3)
         sx, sy = x + (cx - xc), y + (cy - yc)
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(sx), left), left + 1)
@@ -236,8 +235,7 @@ def _film_integrated_ray(col, row, state, seeds, ux, uy, count, texels, slot_sta
                 cover, visited + more)
     if not tilted and verdict == BLOCK_CLEAR:
         return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
-    r, g, bl, cover, more = _trace_ray(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3), ux,
-                                       uy, passed, count, texels, slot_start, slot_grid, slot_plane, K)
+    r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid, slot_plane, K)
     return r, g, bl, cover, visited + more
 
 
@@ -399,34 +397,35 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                     state[:] = origin
                     red = green = blue = cover = 0.0
                     acc[:] = 0.0
-                    # Aperture on dimensions 0-1, the pair with the best 2D stratification. Each ray's
-                    # aperture point is mapped one ray ahead (``ahead`` holds point n + 1 while ray n
-                    # reads its film offset from ``state``): its chain (scramble, division, polynomial)
-                    # then runs before ray n's data-dependent branches, so a mispredict there does not
-                    # discard it. The same operations on the same values: bit-identical sums.
+                    # Aperture on dimensions 0-1, the pair with the best 2D stratification, film point on
+                    # 2-3. Each ray's sample is drawn one ray ahead (``ahead`` holds point n + 1 while ray
+                    # n runs): its chains (scrambles, division, polynomial) then run before ray n's
+                    # data-dependent branches, so a mispredict there does not discard them, and a ray that
+                    # needs its film point (most do) does not wait for it. The same operations on the
+                    # same values: bit-identical sums.
                     next_ux, next_uy = sample_aperture(coordinate(state, seeds, 0), coordinate(state, seeds, 1),
                                                        blades, corners)
+                    next_x, next_y = col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3)
                     for n in range(begin, end):
-                        ux, uy = next_ux, next_uy
+                        ux, uy, x, y = next_ux, next_uy, next_x, next_y
                         if n + 1 < end:
                             ahead[:] = state
                             advance(n + 1, ahead)
                             next_ux, next_uy = sample_aperture(coordinate(ahead, seeds, 0),
                                                                coordinate(ahead, seeds, 1), blades, corners)
+                            next_x, next_y = col + coordinate(ahead, seeds, 2), row + coordinate(ahead, seeds, 3)
                         if single:
-                            _sample_single(col + coordinate(state, seeds, 2), row + coordinate(state, seeds, 3),
-                                           ux, uy, texels, slot_start, slot_grid, slot_plane, K, offset, acc)
+                            _sample_single(x, y, ux, uy, texels, slot_start, slot_grid, slot_plane, K, offset, acc)
                             seen += 1
                             state[:] = ahead
                             continue
                         if film_integral:
-                            r, g, b, c, more = _film_integrated_ray(col, row, state, seeds, ux, uy, count, texels,
+                            r, g, b, c, more = _film_integrated_ray(col, row, x, y, ux, uy, count, texels,
                                                                     slot_start, slot_grid, slot_plane,
                                                                     slot_block_start, K, blocks)
                         else:
-                            r, g, b, c, more = _trace_ray(col + coordinate(state, seeds, 2),
-                                                          row + coordinate(state, seeds, 3), ux, uy, 0, count,
-                                                          texels, slot_start, slot_grid, slot_plane, K)
+                            r, g, b, c, more = _trace_ray(x, y, ux, uy, 0, count, texels, slot_start, slot_grid,
+                                                          slot_plane, K)
                         red += r
                         green += g
                         blue += b
