@@ -45,6 +45,18 @@ only see one layer (``sole``, ``planner.sole_visible_layer``) visits only
 that layer; the circle never enters the polygon sampler.
 Tiles run in parallel (``prange``) and each pixel depends only on its own
 integers, so the sums are bit-identical for any thread count and tiling.
+
+Latency, not arithmetic, sets a ray's cost: which layer stops a ray, and
+whether its block is clear, opaque or mixed, are coin flips that the branch
+predictor misses, and each miss restarts the ray's chain from its sample.
+So the chain is kept short, with the same IEEE operations on the same
+values in the same order (no fast-math, no fused multiply-adds that the
+plain expressions do not ask for), which keeps every sum bit for bit what
+the straightforward order gives: each ray's sample (aperture and film
+point) is drawn one ray ahead, and each pixel's layers are copied once into
+slot tables (``_fill_slots``: texel start, grid, block start and plane with
+its defocus K (c - d_f) already multiplied out) that a ray indexes by slot,
+not through the layer list.
 """
 import math
 
@@ -68,9 +80,14 @@ _HIT_ROUNDING = 1e-6
 
 
 @numba.njit(cache=True, inline="always")
-def _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
-                            slot_plane, slot_block_start):
-    """Copy the rows of the pixel's ``count`` layers into ``slots`` (``_Slots``), in list order."""
+def _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid, slot_plane,
+                slot_block_start):
+    """Copy the rows of the pixel's ``count`` layers (``pixel_layers``, nearest first) into its slot tables.
+
+    Slot s holds the s-th listed layer's ``start``, ``grid`` and ``block_start`` rows of
+    ``layers.PackedLayers``, laid out like them, and ``slot_plane[s]`` = (a, b, K (c - d_f)), so
+    that ``texel_at`` and ``plane_hit`` read them by slot (see the module doc).
+    """
     for slot in range(count):
         layer = pixel_layers[slot]
         slot_start[slot] = start[layer]
@@ -84,8 +101,8 @@ def _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, 
 
 @numba.njit(cache=True, inline="always")
 def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane, K):
-    """Composite one ray front to back through the pixel's layers ``first .. count - 1`` (``slots``,
-    ``_Slots``; the caller knows the ray passes the ones before unchanged).
+    """Composite one ray front to back through the pixel's layers ``first .. count - 1`` (slots of
+    ``_fill_slots``; the caller knows the ray passes the ones before unchanged).
 
     Returns (r, g, b, coverage, layers visited).
     """
@@ -159,7 +176,7 @@ def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
 
 @numba.njit(cache=True, inline="always")
 def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_start, blocks):
-    """The 2x2 box texels that the unit square centred at (px, py) overlaps, in one verdict.
+    """The 2x2 box texels of the layer in ``slot`` that the unit square centred at (px, py) overlaps, in one verdict.
 
     Returns (verdict, r, g, b, top-left texel): ``BLOCK_CLEAR`` if every texel there
     has alpha 0 (or lies outside the grid), ``BLOCK_OPAQUE`` if all four have alpha 1
