@@ -13,23 +13,8 @@ from renderers.raytrace.kernel import SPLITS, trace_tiles
 from renderers.raytrace.layers import hit_point, pack_layers, texel_at
 from renderers.raytrace.planner import plan_work
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
-from renderers.scene import Aperture, Layer, Lens, Scene
-
-
-def _scene(size: int = 48, seed: int = 7) -> Scene:
-    """A half-transparent ring, an opaque textured disc and a tilted textured background."""
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[:30, :30]
-    disc = np.zeros((30, 30, 4), np.float32)
-    disc[..., 3] = np.hypot(yy - 14.5, xx - 14.5) <= 14.0
-    disc[..., :3] = rng.random((30, 30, 3)) * disc[..., 3:]
-    ring = np.zeros((24, 24, 4), np.float32)
-    ring[..., 3] = np.where(np.abs(np.hypot(*np.mgrid[:24, :24] - 11.5) - 9.0) < 2.0, 0.5, 0.0)
-    ring[..., 0] = ring[..., 3] * 2.0
-    back = np.ones((size + 40, size + 40, 4), np.float32)
-    back[..., :3] = rng.random((size + 40, size + 40, 3)) ** 2 * 3.0
-    return Scene(size, size, (Layer(ring, (20, 4), (0.0, 0.0, 0.9)), Layer(disc, (6, 12), (0.0, 0.0, 0.7)),
-                              Layer(back, (-20, -20), (0.002, -0.0015, 0.3))))
+from renderers.scene import Aperture, Lens
+from test_raytrace_layer_lists import _scene  # a ring, a disc and a tilted background
 
 
 @numba.njit
