@@ -81,7 +81,6 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
@@ -89,6 +88,7 @@ from renderers.aperture import polygon_radius_factor
 from renderers.color import to_display, to_linear
 from renderers.errors import InvalidInput
 from renderers.scene import Aperture
+from renderers.vector_ir import DOUBLE4, splat
 
 #: Pixels past ``r`` where the soft step is cut (step value 1.3e-14 there).
 TAIL_MARGIN = 4.0
@@ -255,14 +255,9 @@ def _add_scaled_light(typingctx, sums, index, scale, light):
         sums_value, index_value, scale_value, light_value = args
         sums_array = context.make_array(sig.args[0])(context, builder, sums_value)
         light_array = context.make_array(sig.args[3])(context, builder, light_value)
-        quad = ir.VectorType(ir.DoubleType(), 4)
-        target = builder.bitcast(builder.gep(sums_array.data, [index_value]), quad.as_pointer())
-        source = builder.bitcast(light_array.data, quad.as_pointer())
-        lane = ir.Constant(ir.IntType(32), 0)
-        splat = builder.shuffle_vector(builder.insert_element(ir.Constant(quad, ir.Undefined), scale_value, lane),
-                                       ir.Constant(quad, ir.Undefined),
-                                       ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
-        product = builder.fmul(splat, builder.load(source, align=8))
+        target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
+        source = builder.bitcast(light_array.data, DOUBLE4.as_pointer())
+        product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
         builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
         return context.get_dummy_value()
 

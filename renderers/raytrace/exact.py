@@ -45,6 +45,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from renderers.aperture import sample_aperture
+from renderers.vector_ir import DOUBLE4, row_pointer, splat, widened_texel
 
 #: Largest |S| (px) computed exactly on a fronto-parallel layer; beyond, the
 #: weight table (2 |S| + 5)^2 grows and such pixels are rare, so they are traced.
@@ -193,31 +194,25 @@ def _row_products(lanes: int):
                 context.make_array(signature.args[k])(context, builder, value=args[k]) for k in (0, 2, 5))
             texel_data, sum_data = texel_data.data, sum_data.data
             first_texel, first_weight, size = args[1], args[3], args[4]
-            single, double = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
-            index_type, lane = ir.IntType(64), ir.IntType(32)
+            index_type = ir.IntType(64)
             stride = cgutils.unpack_tuple(builder, weight_array.strides, 1)[0]
 
-            def vector_at(data, vector, index):  # (N, 4) row ``index`` as one 4-lane vector
-                item = builder.gep(data, [builder.mul(index, ir.Constant(index_type, 4))])
-                return builder.bitcast(item, vector.as_pointer())
+            def lane_sum(p):  # row p of ``sums``, one DOUBLE4
+                return row_pointer(builder, sum_data, ir.Constant(index_type, p), DOUBLE4)
 
-            lanes_sum = [cgutils.alloca_once(builder, double) for _ in range(lanes)]
+            lanes_sum = [cgutils.alloca_once(builder, DOUBLE4) for _ in range(lanes)]
             for p, total in enumerate(lanes_sum):
-                builder.store(builder.load(vector_at(sum_data, double, ir.Constant(index_type, p)), align=8), total)
+                builder.store(builder.load(lane_sum(p), align=8), total)
             with cgutils.for_range(builder, size) as loop:
                 byte = builder.mul(builder.add(first_weight, loop.index), stride)
                 pointer = builder.gep(builder.bitcast(weight_array.data, ir.IntType(8).as_pointer()), [byte])
-                weight = builder.load(builder.bitcast(pointer, ir.DoubleType().as_pointer()))
-                splat = builder.shuffle_vector(
-                    builder.insert_element(ir.Constant(double, ir.Undefined), weight, ir.Constant(lane, 0)),
-                    ir.Constant(double, ir.Undefined), ir.Constant(ir.VectorType(lane, 4), [0, 0, 0, 0]))
+                weight = splat(builder, builder.load(builder.bitcast(pointer, ir.DoubleType().as_pointer())))
                 texel_index = builder.add(first_texel, loop.index)
                 for p, total in enumerate(lanes_sum):
-                    at = vector_at(texel_data, single, builder.add(texel_index, ir.Constant(index_type, p)))
-                    texel = builder.fpext(builder.load(at, align=4), double)
-                    builder.store(builder.fadd(builder.load(total), builder.fmul(splat, texel)), total)
+                    texel = widened_texel(builder, texel_data, builder.add(texel_index, ir.Constant(index_type, p)))
+                    builder.store(builder.fadd(builder.load(total), builder.fmul(weight, texel)), total)
             for p, total in enumerate(lanes_sum):
-                builder.store(builder.load(total), vector_at(sum_data, double, ir.Constant(index_type, p)), align=8)
+                builder.store(builder.load(total), lane_sum(p), align=8)
             return context.get_dummy_value()
         return types.void(texels, types.int64, weights, types.int64, types.int64, sums), codegen
     return row_products

@@ -69,6 +69,7 @@ from numba.extending import intrinsic
 from renderers.aperture import sample_aperture
 from renderers.raytrace.layers import BLOCK_CLEAR, BLOCK_MIXED, BLOCK_OPAQUE, coverage_count, plane_hit, texel_at
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
+from renderers.vector_ir import splat, widened_texel
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
 SPLITS = 4
@@ -149,28 +150,20 @@ def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
     def codegen(context, builder, signature, args):
         data = context.make_array(signature.args[0])(context, builder, value=args[0]).data
         top_index, bottom_index, x, y = args[1:]
-        single, double = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
-        lane = ir.IntType(32)
         one = ir.Constant(ir.DoubleType(), 1.0)
-        four, next_texel = ir.Constant(ir.IntType(64), 4), ir.Constant(ir.IntType(64), 1)
+        next_texel = ir.Constant(ir.IntType(64), 1)
 
-        def texel(index):  # the texel's RGBA widened to float64 (an (N, 4) row is 4 contiguous floats)
-            pointer = builder.bitcast(builder.gep(data, [builder.mul(index, four)]), single.as_pointer())
-            return builder.fpext(builder.load(pointer, align=4), double)
-
-        def splat(weight):
-            vector = builder.insert_element(ir.Constant(double, ir.Undefined), weight, ir.Constant(lane, 0))
-            return builder.shuffle_vector(vector, ir.Constant(double, ir.Undefined),
-                                          ir.Constant(ir.VectorType(lane, 4), [0, 0, 0, 0]))
+        def term(weight, index):  # the weight times the texel's RGBA, widened to float64
+            return builder.fmul(splat(builder, weight), widened_texel(builder, data, index))
 
         x_left, y_top = builder.fsub(one, x), builder.fsub(one, y)
-        total = builder.fmul(splat(builder.fmul(x_left, y_top)), texel(top_index))
+        total = term(builder.fmul(x_left, y_top), top_index)
         top_right, bottom_right = builder.add(top_index, next_texel), builder.add(bottom_index, next_texel)
-        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y_top)), texel(top_right)))
-        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x_left, y)), texel(bottom_index)))
-        total = builder.fadd(total, builder.fmul(splat(builder.fmul(x, y)), texel(bottom_right)))
+        total = builder.fadd(total, term(builder.fmul(x, y_top), top_right))
+        total = builder.fadd(total, term(builder.fmul(x_left, y), bottom_index))
+        total = builder.fadd(total, term(builder.fmul(x, y), bottom_right))
         return context.make_tuple(builder, signature.return_type,
-                                  [builder.extract_element(total, ir.Constant(lane, k)) for k in range(3)])
+                                  [builder.extract_element(total, ir.Constant(ir.IntType(32), k)) for k in range(3)])
     return types.UniTuple(types.float64, 3)(texels, top, bottom, wx, wy), codegen
 
 
