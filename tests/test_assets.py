@@ -13,7 +13,7 @@ from datagen.assets import load_library
 from datagen.assets.backgrounds import add_highlights
 from datagen.assets.library import bundled_specs_dir
 from datagen.assets.noise import fbm_noise
-from datagen.assets.patterns import CANVAS_SHIFT, square_wave_coverage, supersampled
+from datagen.assets.patterns import CANVAS_SHIFT, canvas_polygons, square_wave_coverage, supersampled
 from datagen.assets.catalog import generators
 from datagen.assets.spec import load_spec, load_specs
 from datagen.errors import UserError
@@ -110,6 +110,22 @@ def test_supersampled_coverage_matches_area_up_to_the_documented_dilation():
         canvas, *map(tuple, to_canvas([[5, 4], [35, 4]]).tolist()), 1.0, 1, shift=CANVAS_SHIFT))
     assert line.sum() == pytest.approx(30 * 0.25, rel=0.05)
     assert line.max() <= 0.5
+
+
+def test_canvas_polygons_equal_converting_each_polygon_alone():
+    # Foliage, fur and hair convert all their outlines in one call; the plain way is one call each.
+    rng = np.random.default_rng(5)
+    # Points on the rounding boundaries of the 1/16 canvas grid as well as random ones.
+    polygons = np.concatenate([rng.uniform(-3.0, 40.0, (50, 18, 2)),
+                               np.round(rng.uniform(0, 40, (50, 18, 2)) * 64) / 64 + 1 / 128])
+    converted = []
+
+    def draw(canvas, to_canvas, factor):
+        converted.append((canvas_polygons(polygons, to_canvas), [to_canvas(p) for p in polygons]))
+    supersampled(8, 8, draw)
+    at_once, one_by_one = converted[0]
+    assert at_once.dtype == np.int32 and at_once.shape == polygons.shape
+    np.testing.assert_array_equal(at_once, np.stack(one_by_one))
 
 
 def test_fbm_is_standardised_and_persistence_adds_fine_detail():

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from datagen.assets.foregrounds import FILL_PARAMS, unit_coordinates, premultiplied, star_outline
-from datagen.assets.patterns import CANVAS_SHIFT, edge_coverage, supersampled
+from datagen.assets.patterns import CANVAS_SHIFT, canvas_polygons, edge_coverage, supersampled
 from datagen.assets.registry import Param, register
 
 
@@ -70,7 +70,7 @@ def fur(rng, width, height, params):
     core = edge_coverage((outline - np.hypot(x, y)) * px_per_unit, 0.5)
 
     def draw(canvas, to_canvas, factor):
-        canvas_points = to_canvas(points.reshape(-1, 2)).reshape(points.shape)
+        canvas_points = canvas_polygons(points, to_canvas)
         for part, width_px in ((slice(0, steps // 2 + 1), params["strand_width"]),
                                (slice(steps // 2, steps + 1), params["strand_width"] / 2)):
             thickness, value = _line_style(width_px, factor)
@@ -162,7 +162,8 @@ def foliage(rng, width, height, params):
         position = where[chosen] * (len(path) - 1)
         bases[chosen] = np.stack([np.interp(position, np.arange(len(path)), path[:, axis]) for axis in (0, 1)],
                                  axis=-1)
-    leaves = list(bases[:, None, :] + turned)
+    leaf_outlines = bases[:, None, :] + turned  # (count, 18, 2), px
+    leaves = list(leaf_outlines)
     # Everything is fitted into the box (keeping px sizes), like branches.
     everything = np.concatenate(stem_paths + leaves)
     low, span = everything.min(axis=0), np.maximum(np.ptp(everything, axis=0), 1e-6)
@@ -179,15 +180,15 @@ def foliage(rng, width, height, params):
         thickness, value = _line_style(stem_style, factor)
         cv2.polylines(canvas, [to_canvas(place(path)) for path in stem_paths], False, value, thickness,
                       shift=CANVAS_SHIFT)
-        for leaf in leaves:
-            cv2.fillPoly(canvas, [to_canvas(place(leaf))], 1.0, shift=CANVAS_SHIFT)
+        for leaf in canvas_polygons(place(leaf_outlines), to_canvas):
+            cv2.fillPoly(canvas, [leaf], 1.0, shift=CANVAS_SHIFT)
 
     def draw_shade(canvas, to_canvas, factor):
         thickness, value = _line_style(stem_style, factor)
         cv2.polylines(canvas, [to_canvas(place(path)) for path in stem_paths], False, 0.6 * value, thickness,
                       shift=CANVAS_SHIFT)
-        for leaf, shade in zip(leaves, shades):
-            cv2.fillPoly(canvas, [to_canvas(place(leaf))], float(shade), shift=CANVAS_SHIFT)
+        for leaf, shade in zip(canvas_polygons(place(leaf_outlines), to_canvas), shades):
+            cv2.fillPoly(canvas, [leaf], float(shade), shift=CANVAS_SHIFT)
 
     alpha = supersampled(height, width, draw_cover)
     # Mean brightness of what covers each pixel: the shade canvas holds shade x coverage.

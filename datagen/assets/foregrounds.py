@@ -20,8 +20,8 @@ from datagen.assets.dead_leaves import dead_leaves_texture
 from datagen.assets.noise import fbm_noise
 from datagen.assets.palette import linearise, random_colors
 from datagen.assets.photos import photo_crop
-from datagen.assets.patterns import (CANVAS_SHIFT, edge_coverage, pixel_grid, square_wave_coverage,
-                                     supersampled)
+from datagen.assets.patterns import (CANVAS_SHIFT, canvas_polygons, edge_coverage, pixel_grid,
+                                     square_wave_coverage, supersampled)
 from datagen.assets.registry import Param, register
 
 FILL_PARAMS = {
@@ -212,7 +212,7 @@ def hair(rng, width, height, params):
     core = edge_coverage((params["core"] / reach - np.hypot(x, y)) * px_per_unit, 2.0)
 
     def draw(canvas, to_canvas, factor):
-        polylines = list(to_canvas(points.reshape(-1, 2)).reshape(points.shape))
+        polylines = list(canvas_polygons(points, to_canvas))
         cv2.polylines(canvas, polylines, False, 1.0, max(int(round(params["strand_width"] * factor)), 1),
                       shift=CANVAS_SHIFT)
     strands = supersampled(height, width, draw)

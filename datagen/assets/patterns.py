@@ -73,6 +73,17 @@ def supersampled(height: int, width: int, draw) -> np.ndarray:
 CANVAS_SHIFT = 4
 
 
+def canvas_polygons(polygons: np.ndarray, to_canvas) -> np.ndarray:
+    """``to_canvas`` of every point of ``polygons`` (..., points, 2) in one call, in the same shape.
+
+    The mapping is elementwise, so this is exactly ``[to_canvas(p) for p in
+    polygons]`` stacked, without a NumPy round trip per polygon (foliage
+    draws hundreds of leaves on each of its two canvases).
+    """
+    polygons = np.asarray(polygons)
+    return to_canvas(polygons.reshape(-1, 2)).reshape(polygons.shape)
+
+
 def _to_canvas(points, factor) -> np.ndarray:
     # OpenCV puts pixel k's centre at k (ours: k + 0.5) and fills pixels whose
     # centre is inside the shape, so shift by half a canvas pixel.
