@@ -280,7 +280,7 @@ def augment_colour(rgba: np.ndarray, exposure: float, saturation: float, channel
     """
     matrix = colour_matrix(0.0, saturation, exposure * np.asarray(channel_gain, np.float64))
     out = np.empty_like(rgba)
-    out[..., :3] = np.maximum(rgba[..., :3] @ matrix, 0.0)
+    np.maximum(rgba[..., :3] @ matrix, 0.0, out=out[..., :3])
     out[..., 3] = rgba[..., 3]
     return out
 

@@ -415,3 +415,33 @@ def test_fbm_standardisation_is_numpys_mean_and_std_bit_for_bit(shape):
     expected = expected / np.where(std > 0, std, 1.0)
     got = _standardise(values.reshape(-1, 3).copy()).reshape(values.shape)
     assert got.dtype == np.float32 and got.tobytes() == expected.tobytes()
+
+
+def test_linearise_equals_to_linear_of_the_clipped_values_bit_for_bit():
+    # linearise skips to_linear's clamp at 0 (the clip did it) and powers in place.
+    from datagen.assets.palette import ASSET_GAMMA, linearise
+    from renderers.color import to_linear
+
+    rng = np.random.default_rng(21)
+    edges = np.array([-0.0, 0.0, -1e-30, 1e-45, 1e-8, 0.04045, 0.5, 1.0 - 2 ** -24, 1.0, 1.0 + 1e-7, 7.0, -3.0])
+    for display in (rng.normal(0.5, 0.6, (37, 53, 3)), rng.normal(0.5, 0.6, (37, 53, 3)).astype(np.float32),
+                    np.broadcast_to(edges.astype(np.float32), (5, 12)), edges):
+        plain = to_linear(np.clip(display, 0.0, 1.0, dtype=np.float32), ASSET_GAMMA)
+        fast = linearise(display)
+        assert fast.dtype == plain.dtype == np.float32
+        np.testing.assert_array_equal(fast.view(np.uint32), plain.view(np.uint32))
+
+
+def test_flat_fill_is_the_linearised_colour_times_alpha_bit_for_bit():
+    # premultiplied multiplies into the layer's RGB; the plain way multiplies, then copies.
+    from datagen.assets.foregrounds import premultiplied
+    from datagen.assets.palette import linearise, random_colors
+
+    alpha = np.random.default_rng(6).uniform(0, 1, (23, 31)).astype(np.float32)
+    params = {"texture": 0.0, "saturation": 0.7, "value": 0.8, "dead_leaves": 0.0, "photo": 0.0}
+    rgba, source = premultiplied(np.random.default_rng(7), alpha, params)
+    colour = random_colors(np.random.default_rng(7), 1, (0.7, 0.7), (0.8, 0.8))[0]
+    plain = linearise(np.broadcast_to(colour, (23, 31, 3))) * alpha[..., None]
+    assert source is None
+    np.testing.assert_array_equal(rgba[..., :3].view(np.uint32), plain.view(np.uint32))
+    np.testing.assert_array_equal(rgba[..., 3], alpha)

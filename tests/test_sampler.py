@@ -256,3 +256,17 @@ def test_composite_equals_the_array_form_of_the_over_operator():
                 "alpha": np.clip(1.0 - transmittance, 0.0, 1.0).astype(np.float32)}
     for name, array in expected.items():
         assert getattr(got, name).dtype == array.dtype and getattr(got, name).tobytes() == array.tobytes(), name
+
+
+def test_colour_augmentation_is_the_clipped_matrix_product_bit_for_bit():
+    # augment_colour clips into its output array; the plain way clips a temporary and copies it.
+    from datagen.assets.palette import colour_matrix
+
+    rng = np.random.default_rng(4)
+    rgba = rng.uniform(0, 3, (41, 29, 4)).astype(np.float32)
+    rgba[..., 3] = rng.uniform(0, 1, (41, 29))
+    params = {"exposure": 1.3, "saturation": 1.4, "channel_gain": [0.9, 1.05, 1.1]}
+    matrix = colour_matrix(0.0, params["saturation"], params["exposure"] * np.asarray(params["channel_gain"]))
+    plain = rgba.copy()
+    plain[..., :3] = np.maximum(rgba[..., :3] @ matrix, 0.0)
+    np.testing.assert_array_equal(augment_colour(rgba, **params).view(np.uint32), plain.view(np.uint32))

@@ -63,7 +63,7 @@ def premultiplied(rng, alpha: np.ndarray, params, shade: np.ndarray | None = Non
     if shade is not None:
         linear = linear * shade[..., None]
     rgba = np.empty((height, width, 4), np.float32)
-    rgba[..., :3] = linear * alpha[..., None]
+    np.multiply(linear, alpha[..., None], out=rgba[..., :3])
     rgba[..., 3] = alpha
     return rgba, source
 

@@ -15,7 +15,6 @@ import math
 import numba
 import numpy as np
 
-from renderers.color import to_linear
 
 #: Rec. 709 luminance weights of linear RGB (the pivot of saturation changes).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)
@@ -66,8 +65,15 @@ def hsv_to_rgb(hue, saturation, value):
 
 
 def linearise(display: np.ndarray) -> np.ndarray:
-    """Display values in [0, 1] (clipped) to linear light with ``ASSET_GAMMA``."""
-    return to_linear(np.clip(display, 0.0, 1.0, dtype=np.float32), ASSET_GAMMA)
+    """Display values in [0, 1] (clipped) to linear light with ``ASSET_GAMMA``, float32.
+
+    ``to_linear(clip(display, 0, 1), ASSET_GAMMA)``: the clip already does
+    ``to_linear``'s clamp at 0 (an identity on clipped values, and 0 ** gamma
+    is +0 for either zero), so the power runs on the clipped copy in place:
+    the same values without two more passes over the image.
+    """
+    clipped = np.clip(display, 0.0, 1.0, dtype=np.float32)
+    return np.power(clipped, ASSET_GAMMA, out=clipped)
 
 
 def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
