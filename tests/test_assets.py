@@ -432,6 +432,40 @@ def test_linearise_equals_to_linear_of_the_clipped_values_bit_for_bit():
         np.testing.assert_array_equal(fast.view(np.uint32), plain.view(np.uint32))
 
 
+def test_bundled_photographs_decode_as_the_srgb_curve_per_pixel():
+    # load_photograph decodes each code once and looks pixels up; the plain way decodes every pixel.
+    from importlib import resources
+
+    from datagen.assets.palette import srgb_to_linear
+    from datagen.assets.photos import PHOTOGRAPHS, load_photograph
+
+    for name in PHOTOGRAPHS:
+        image = cv2.imread(str(resources.files("skimage.data") / name), cv2.IMREAD_UNCHANGED)
+        rgb = np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., 2::-1]
+        plain = srgb_to_linear(rgb.astype(np.float32) / np.iinfo(image.dtype).max)
+        decoded = load_photograph(name)
+        assert decoded.dtype == np.float32 and not decoded.flags.writeable
+        np.testing.assert_array_equal(decoded.view(np.uint32), plain.view(np.uint32), err_msg=name)
+
+
+@pytest.mark.parametrize("interpolation", [cv2.INTER_AREA, cv2.INTER_LINEAR])
+def test_mirrored_photographs_resize_like_the_mirrored_view(interpolation):
+    # photo_crop resizes a kept mirror image; the plain way hands OpenCV the mirrored view.
+    from datagen.assets.photos import PHOTOGRAPHS, load_photograph, mirrored_photograph
+
+    rng = np.random.default_rng(22)
+    for name in PHOTOGRAPHS:
+        image = load_photograph(name)
+        mirrored = mirrored_photograph(name)
+        assert mirrored.flags.c_contiguous and not mirrored.flags.writeable
+        for _ in range(2):
+            scale = rng.uniform(0.05, 0.95) if interpolation == cv2.INTER_AREA else rng.uniform(1.0, 3.0)
+            size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
+            np.testing.assert_array_equal(cv2.resize(mirrored, size, interpolation=interpolation),
+                                          cv2.resize(image[:, ::-1], size, interpolation=interpolation),
+                                          err_msg=f"{name} {size}")
+
+
 def test_flat_fill_is_the_linearised_colour_times_alpha_bit_for_bit():
     # premultiplied multiplies into the layer's RGB; the plain way multiplies, then copies.
     from datagen.assets.foregrounds import premultiplied

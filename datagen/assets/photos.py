@@ -8,7 +8,8 @@ scenes (brick, camera, coins, grass, gravel, moon). They are read straight
 from the installed package folder with OpenCV, never through ``skimage.data``'s
 fetchers, so nothing is ever downloaded; a missing file is a ``UserError``
 naming it. Each is decoded with the sRGB curve (``srgb_to_linear``) once per
-process and kept in memory (41 MB for all twelve).
+process and kept in memory (41 MB for all twelve), and so is its mirror image
+once a crop has mirrored it (as much again at most).
 
 ``photo_crop`` is the augmentation: a random photograph, mirrored or not,
 rescaled by a random zoom over the scale that just covers the asked box, and
@@ -50,10 +51,25 @@ def load_photograph(name: str) -> np.ndarray:
     if image is None:
         raise UserError(f"bundled photograph skimage/data/{name} is missing from the installed "
                         "scikit-image; reinstall scikit-image 0.26 (its wheel ships the file)")
-    rgb = np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., 2::-1]
-    linear = srgb_to_linear(rgb.astype(np.float32) / np.iinfo(image.dtype).max)
+    codes = np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., 2::-1]
+    levels = np.iinfo(image.dtype).max
+    # Decode each of the file's codes once and look the pixels up: the same float32 values as
+    # srgb_to_linear(codes / levels) per pixel, for a fifth of the CPU.
+    linear = srgb_to_linear(np.arange(levels + 1, dtype=np.float32) / levels)[codes]
     linear.setflags(write=False)
     return linear
+
+
+@functools.lru_cache(maxsize=None)
+def mirrored_photograph(name: str) -> np.ndarray:
+    """``load_photograph(name)`` mirrored left-right, contiguous and read-only.
+
+    OpenCV copies a mirrored view into a contiguous image on every resize;
+    keeping the copy spares that per crop, with the same pixels resized.
+    """
+    mirrored = np.ascontiguousarray(load_photograph(name)[:, ::-1])
+    mirrored.setflags(write=False)
+    return mirrored
 
 
 @functools.lru_cache(maxsize=None)
@@ -80,7 +96,7 @@ def photo_crop(rng: np.random.Generator, width: int, height: int, zoom: float,
     x0 = int(rng.integers(scaled_width - width, endpoint=True))
     y0 = int(rng.integers(scaled_height - height, endpoint=True))
     interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-    scaled = cv2.resize(image[:, ::-1] if flip else image, (scaled_width, scaled_height),
+    scaled = cv2.resize(mirrored_photograph(name) if flip else image, (scaled_width, scaled_height),
                         interpolation=interpolation)
     crop = np.array(scaled[y0:y0 + height, x0:x0 + width], dtype=np.float32)
     return crop, {"photo": f"skimage/data/{name}", "scale": scale, "crop": [x0, y0], "flip": bool(flip)}
