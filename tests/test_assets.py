@@ -479,3 +479,32 @@ def test_flat_fill_is_the_linearised_colour_times_alpha_bit_for_bit():
     assert source is None
     np.testing.assert_array_equal(rgba[..., :3].view(np.uint32), plain.view(np.uint32))
     np.testing.assert_array_equal(rgba[..., 3], alpha)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_fbm_noise_equals_the_plain_sum_of_octaves_bit_for_bit(channels):
+    # fbm_noise scales each octave in place; the plain way adds amplitude * layer and divides a copy.
+    from datagen.assets.noise import _standardise
+
+    height, width, scale, octaves, persistence = 45, 67, 20.0, 5, 0.6
+    rng = np.random.default_rng(8)
+    total = np.zeros((height, width, channels), np.float32)
+    amplitude = 1.0
+    for octave in range(octaves):
+        cell = scale / 2.0 ** octave
+        if cell < 1.5:
+            break
+        grid = rng.standard_normal((int(np.ceil(height / cell)) + 1, int(np.ceil(width / cell)) + 1,
+                                    channels)).astype(np.float32)
+        layer = cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC)
+        total += amplitude * layer.reshape(height, width, channels)
+        amplitude *= persistence
+    if channels == 3:
+        plain = _standardise(total.reshape(-1, 3)).reshape(height, width, 3)
+    else:
+        total -= total.mean(axis=(0, 1))
+        std = total.std(axis=(0, 1))
+        plain = total / np.where(std > 0, std, 1.0)
+    fast = fbm_noise(np.random.default_rng(8), height, width, channels, scale, octaves, persistence)
+    assert fast.dtype == plain.dtype == np.float32
+    np.testing.assert_array_equal(fast.view(np.uint32), plain.view(np.uint32))

@@ -32,15 +32,17 @@ def fbm_noise(rng: np.random.Generator, height: int, width: int, channels: int,
             break
         grid = rng.standard_normal((int(np.ceil(height / cell)) + 1, int(np.ceil(width / cell)) + 1,
                                     channels)).astype(np.float32)
-        layer = cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC)
-        total += amplitude * layer.reshape(height, width, channels)
+        layer = cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC).reshape(height, width, channels)
+        # In place: the float32 products ``amplitude * layer`` without a temporary image per octave.
+        total += np.multiply(layer, amplitude, out=layer)
         amplitude *= persistence
     if channels == 3:
         return _standardise(total.reshape(-1, channels)).reshape(height, width, channels)
     # One channel reduces along the innermost axis, where NumPy sums pairwise.
     total -= total.mean(axis=(0, 1))
     std = total.std(axis=(0, 1))
-    return total / np.where(std > 0, std, 1.0)
+    total /= np.where(std > 0, std, 1.0)
+    return total
 
 
 @numba.njit(cache=True)
