@@ -154,7 +154,10 @@ class Layer:
                 f"{label}: alpha outside [0, 1] (min {alpha.min():.4g}, max {alpha.max():.4g})")
         if rgba[..., :3].min() < 0.0:
             raise InvalidInput(f"{label}: negative colour; layers hold linear light >= 0")
-        if (np.any((alpha == 0.0) & np.any(rgba[..., :3] > 0.0, axis=-1))):
+        # Channel by channel: the same verdict as np.any(rgba[..., :3] > 0, axis=-1), whose
+        # length-3 inner loops cost four times as much.
+        lit = (rgba[..., 0] > 0.0) | (rgba[..., 1] > 0.0) | (rgba[..., 2] > 0.0)
+        if np.any((alpha == 0.0) & lit):
             raise InvalidInput(
                 f"{label}: colour where alpha = 0; colours must be premultiplied by alpha")
         x0, y0 = self.offset
