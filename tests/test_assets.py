@@ -13,7 +13,7 @@ from datagen.assets import load_library
 from datagen.assets.backgrounds import add_highlights
 from datagen.assets.library import bundled_specs_dir
 from datagen.assets.noise import fbm_noise
-from datagen.assets.patterns import CANVAS_SHIFT, square_wave_coverage, supersampled
+from datagen.assets.patterns import CANVAS_SHIFT, canvas_polygons, square_wave_coverage, supersampled
 from datagen.assets.catalog import generators
 from datagen.assets.spec import load_spec, load_specs
 from datagen.errors import UserError
@@ -110,6 +110,22 @@ def test_supersampled_coverage_matches_area_up_to_the_documented_dilation():
         canvas, *map(tuple, to_canvas([[5, 4], [35, 4]]).tolist()), 1.0, 1, shift=CANVAS_SHIFT))
     assert line.sum() == pytest.approx(30 * 0.25, rel=0.05)
     assert line.max() <= 0.5
+
+
+def test_canvas_polygons_equal_converting_each_polygon_alone():
+    # Foliage, fur and hair convert all their outlines in one call; the plain way is one call each.
+    rng = np.random.default_rng(5)
+    # Points on the rounding boundaries of the 1/16 canvas grid as well as random ones.
+    polygons = np.concatenate([rng.uniform(-3.0, 40.0, (50, 18, 2)),
+                               np.round(rng.uniform(0, 40, (50, 18, 2)) * 64) / 64 + 1 / 128])
+    converted = []
+
+    def draw(canvas, to_canvas, factor):
+        converted.append((canvas_polygons(polygons, to_canvas), [to_canvas(p) for p in polygons]))
+    supersampled(8, 8, draw)
+    at_once, one_by_one = converted[0]
+    assert at_once.dtype == np.int32 and at_once.shape == polygons.shape
+    np.testing.assert_array_equal(at_once, np.stack(one_by_one))
 
 
 def test_fbm_is_standardised_and_persistence_adds_fine_detail():
@@ -399,3 +415,96 @@ def test_fbm_standardisation_is_numpys_mean_and_std_bit_for_bit(shape):
     expected = expected / np.where(std > 0, std, 1.0)
     got = _standardise(values.reshape(-1, 3).copy()).reshape(values.shape)
     assert got.dtype == np.float32 and got.tobytes() == expected.tobytes()
+
+
+def test_linearise_equals_to_linear_of_the_clipped_values_bit_for_bit():
+    # linearise skips to_linear's clamp at 0 (the clip did it) and powers in place.
+    from datagen.assets.palette import ASSET_GAMMA, linearise
+    from renderers.color import to_linear
+
+    rng = np.random.default_rng(21)
+    edges = np.array([-0.0, 0.0, -1e-30, 1e-45, 1e-8, 0.04045, 0.5, 1.0 - 2 ** -24, 1.0, 1.0 + 1e-7, 7.0, -3.0])
+    for display in (rng.normal(0.5, 0.6, (37, 53, 3)), rng.normal(0.5, 0.6, (37, 53, 3)).astype(np.float32),
+                    np.broadcast_to(edges.astype(np.float32), (5, 12)), edges):
+        plain = to_linear(np.clip(display, 0.0, 1.0, dtype=np.float32), ASSET_GAMMA)
+        fast = linearise(display)
+        assert fast.dtype == plain.dtype == np.float32
+        np.testing.assert_array_equal(fast.view(np.uint32), plain.view(np.uint32))
+
+
+def test_bundled_photographs_decode_as_the_srgb_curve_per_pixel():
+    # load_photograph decodes each code once and looks pixels up; the plain way decodes every pixel.
+    from importlib import resources
+
+    from datagen.assets.palette import srgb_to_linear
+    from datagen.assets.photos import PHOTOGRAPHS, load_photograph
+
+    for name in PHOTOGRAPHS:
+        image = cv2.imread(str(resources.files("skimage.data") / name), cv2.IMREAD_UNCHANGED)
+        rgb = np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., 2::-1]
+        plain = srgb_to_linear(rgb.astype(np.float32) / np.iinfo(image.dtype).max)
+        decoded = load_photograph(name)
+        assert decoded.dtype == np.float32 and not decoded.flags.writeable
+        np.testing.assert_array_equal(decoded.view(np.uint32), plain.view(np.uint32), err_msg=name)
+
+
+@pytest.mark.parametrize("interpolation", [cv2.INTER_AREA, cv2.INTER_LINEAR])
+def test_mirrored_photographs_resize_like_the_mirrored_view(interpolation):
+    # photo_crop resizes a kept mirror image; the plain way hands OpenCV the mirrored view.
+    from datagen.assets.photos import PHOTOGRAPHS, load_photograph, mirrored_photograph
+
+    rng = np.random.default_rng(22)
+    for name in PHOTOGRAPHS:
+        image = load_photograph(name)
+        mirrored = mirrored_photograph(name)
+        assert mirrored.flags.c_contiguous and not mirrored.flags.writeable
+        for _ in range(2):
+            scale = rng.uniform(0.05, 0.95) if interpolation == cv2.INTER_AREA else rng.uniform(1.0, 3.0)
+            size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
+            np.testing.assert_array_equal(cv2.resize(mirrored, size, interpolation=interpolation),
+                                          cv2.resize(image[:, ::-1], size, interpolation=interpolation),
+                                          err_msg=f"{name} {size}")
+
+
+def test_flat_fill_is_the_linearised_colour_times_alpha_bit_for_bit():
+    # premultiplied multiplies into the layer's RGB; the plain way multiplies, then copies.
+    from datagen.assets.foregrounds import premultiplied
+    from datagen.assets.palette import linearise, random_colors
+
+    alpha = np.random.default_rng(6).uniform(0, 1, (23, 31)).astype(np.float32)
+    params = {"texture": 0.0, "saturation": 0.7, "value": 0.8, "dead_leaves": 0.0, "photo": 0.0}
+    rgba, source = premultiplied(np.random.default_rng(7), alpha, params)
+    colour = random_colors(np.random.default_rng(7), 1, (0.7, 0.7), (0.8, 0.8))[0]
+    plain = linearise(np.broadcast_to(colour, (23, 31, 3))) * alpha[..., None]
+    assert source is None
+    np.testing.assert_array_equal(rgba[..., :3].view(np.uint32), plain.view(np.uint32))
+    np.testing.assert_array_equal(rgba[..., 3], alpha)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_fbm_noise_equals_the_plain_sum_of_octaves_bit_for_bit(channels):
+    # fbm_noise scales each octave in place; the plain way adds amplitude * layer and divides a copy.
+    from datagen.assets.noise import _standardise
+
+    height, width, scale, octaves, persistence = 45, 67, 20.0, 5, 0.6
+    rng = np.random.default_rng(8)
+    total = np.zeros((height, width, channels), np.float32)
+    amplitude = 1.0
+    for octave in range(octaves):
+        cell = scale / 2.0 ** octave
+        if cell < 1.5:
+            break
+        grid = rng.standard_normal((int(np.ceil(height / cell)) + 1, int(np.ceil(width / cell)) + 1,
+                                    channels)).astype(np.float32)
+        layer = cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC)
+        total += amplitude * layer.reshape(height, width, channels)
+        amplitude *= persistence
+    if channels == 3:
+        plain = _standardise(total.reshape(-1, 3)).reshape(height, width, 3)
+    else:
+        total -= total.mean(axis=(0, 1))
+        std = total.std(axis=(0, 1))
+        plain = total / np.where(std > 0, std, 1.0)
+    fast = fbm_noise(np.random.default_rng(8), height, width, channels, scale, octaves, persistence)
+    assert fast.dtype == plain.dtype == np.float32
+    np.testing.assert_array_equal(fast.view(np.uint32), plain.view(np.uint32))
