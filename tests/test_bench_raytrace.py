@@ -11,9 +11,9 @@ def test_bench_raytrace_writes_its_section_where_told(tmp_path, monkeypatch):
     for heading in ("Rays to a target", "Calibration of the error estimate", "Near-focus textured plane"):
         assert heading in text
     assert "fewer rays than fixed quality 0.25" in text
-    # The held-out default-recipe calibration: its table, its groups and a verdict on the goal.
-    assert "Held out: every variant of default-recipe scenes 0-0 (master seed 2" in text
-    assert "| all | 4 |" in text and "On these held-out variants the estimate meets the goal" in text
+    # The default-recipe calibration: its table, its groups and a verdict on the goal.
+    assert "Default-recipe variants: every variant of scenes 0-0 (master seed 2" in text
+    assert "| all | 4 |" in text and "On these variants the estimate meets the goal" in text
 
 
 def test_bench_raytrace_rejects_a_negative_variant_count(tmp_path, monkeypatch, capsys):

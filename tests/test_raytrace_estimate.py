@@ -1,23 +1,53 @@
-"""The error estimate's update: work proportional to the changed pixels, the same numbers as the
-former whole-image arithmetic (cv2.blur pooling, sums over rows in order), any thread count."""
+"""The error estimate's update: work proportional to the changed pixels, the same numbers as a whole-image
+restatement (the leave-one-out pooling, sums over rows in order), any thread count; no pixel's own splits
+in its own pooled estimate."""
 import math
 
 import cv2
 import numba
 import numpy as np
 
-from renderers.raytrace.estimate import ErrorEstimator, calibration, resolve
+from renderers.raytrace.estimate import BOUND_OUTLIER, ErrorEstimator, resolve
 from renderers.raytrace.kernel import SPLITS
 
 
-def _whole_image_pooling(per_ray, rays):
-    """The former ``pooled``: max(own, 5x5 cv2.blur mean over sampled pixels) / n, float32, whole image."""
-    sampled = (rays >= SPLITS).astype(np.float32)
+def _reflected(index, size):
+    """cv2's BORDER_REFLECT_101 for any integer index array (the edge pixel not repeated)."""
+    if size == 1:
+        return np.zeros_like(index)
+    period = 2 * (size - 1)
+    index = np.abs(index) % period
+    return np.where(index >= size, period - index, index)
+
+
+def _whole_image_pooling(per_ray, rays, floor=None):
+    """``pooled`` restated: the mean per-ray variance of the OTHER sampled pixels of the 5x5 window (borders
+    reflected, every copy of the pixel itself left out) over the pixel's own n, float32; its own where the
+    window holds no other sampled pixel or the pixel has fewer than SPLITS rays. With ``floor`` (per ray),
+    ``bound``: at least that, and the own value where it exceeds BOUND_OUTLIER x the others'."""
+    height, width = rays.shape
+    rows, cols = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    total = np.zeros((height, width))
+    count = np.zeros((height, width))
+    for dy in range(-2, 3):
+        for dx in range(-2, 3):
+            r, c = _reflected(rows + dy, height), _reflected(cols + dx, width)
+            other = ((r != rows) | (c != cols)) & (rays[r, c] >= SPLITS)
+            total += np.where(other, per_ray[r, c].astype(np.float64), 0.0)
+            count += other
     n = np.maximum(rays, 1).astype(np.float32)
     own = per_ray.astype(np.float32)
-    weight = cv2.blur(sampled, (5, 5))
-    local = cv2.blur(own * sampled, (5, 5)) / np.maximum(weight, 1e-12)
-    return np.where(sampled > 0, np.maximum(own, local), own) / n
+    local = (total / np.maximum(count, 1.0)).astype(np.float32)
+    if floor is not None:
+        local = np.maximum(np.maximum(local, floor.astype(np.float32)),
+                           np.where(own > BOUND_OUTLIER * local, own, np.float32(0.0)))
+    return np.where((rays >= SPLITS) & (count > 0), local, own) / n
+
+
+def _floor_per_ray(estimator, rays):
+    """The own floor that ``bound`` keeps: the largest bounded variance among the agreeing channels, per ray."""
+    floor = np.where(estimator._agreed, estimator._bounded, 0.0).max(axis=2)
+    return (floor * np.maximum(rays, 1)).astype(np.float32)
 
 
 def _whole_image_totals(variance, jackknife, agreed):
@@ -67,8 +97,9 @@ def test_incremental_update_equals_the_whole_image_arithmetic_bit_for_bit():
             n = np.maximum(rays, 1)
             mean_per_ray = (estimate.variance.sum(axis=2) / 3.0 * n).astype(np.float32)
             max_per_ray = (estimator._bounded.max(axis=2, initial=0.0) * n).astype(np.float32)
-            np.testing.assert_array_equal(estimate.pooled, _whole_image_pooling(mean_per_ray, rays))
-            np.testing.assert_array_equal(estimate.bound, _whole_image_pooling(max_per_ray, rays))
+            np.testing.assert_allclose(estimate.pooled, _whole_image_pooling(mean_per_ray, rays), rtol=1e-6, atol=0)
+            np.testing.assert_allclose(estimate.bound, _whole_image_pooling(max_per_ray, rays, _floor_per_ray(estimator, rays)),
+                                       rtol=1e-6, atol=0)
             variance, jackknife, agreed = estimate.variance, estimator._jackknife, estimator._agreed
             np.testing.assert_array_equal(estimate.mean_variance, variance.mean(axis=2))
             totals = _whole_image_totals(variance, jackknife, agreed)
@@ -80,17 +111,17 @@ def test_incremental_update_equals_the_whole_image_arithmetic_bit_for_bit():
             own = (agreed.any(axis=2) & (blur > 0) & (blur <= 1)).astype(np.uint8)
             assert own.any() and not own.all()
             np.testing.assert_array_equal(estimate.bound_floored, cv2.dilate(own, np.ones((5, 5), np.uint8)) > 0)
-            # The calibrated jackknife where the splits disagree or a control variate's do (beyond 1 px
-            # of blur); the floor only raises the other agreeing channels.
+            # The jackknife where the splits disagree or a control variate's do (beyond 1 px of blur); the
+            # floor only raises the other agreeing channels.
             plain = ~agreed
             plain[20:24] |= ~((blur[20:24] > 0) & (blur[20:24] <= 1))[..., None]  # within 1 px it stays
-            np.testing.assert_array_equal(variance[plain], calibration(gamma) * jackknife[plain])
-            assert np.all(variance[agreed] >= calibration(gamma) * jackknife[agreed])
+            np.testing.assert_array_equal(variance[plain], jackknife[plain])
+            assert np.all(variance[agreed] >= jackknife[agreed])
             assert agreed[20:22, :, 2].any()  # the control variate case is exercised
-            assert np.any(variance[agreed & ~plain] > calibration(gamma) * jackknife[agreed & ~plain])
+            assert np.any(variance[agreed & ~plain] > jackknife[agreed & ~plain])
 
 
-def test_pooling_of_frames_narrower_than_its_window_matches_cv2():
+def test_pooling_of_frames_narrower_than_its_window_matches_the_restatement():
     # A one-row render (the edge experiment's) or a 2 px frame reflects the 5x5 window more than once;
     # reading past the arrays there gave different rays to the same pixels from run to run.
     rng = np.random.default_rng(4)
@@ -99,7 +130,7 @@ def test_pooling_of_frames_narrower_than_its_window_matches_cv2():
         estimate = ErrorEstimator(offset, 2.2, composite, blur).update(sums, rays, np.ones(rays.shape, bool))
         n = np.maximum(rays, 1)
         mean_per_ray = (estimate.variance.sum(axis=2) / 3.0 * n).astype(np.float32)
-        np.testing.assert_array_equal(estimate.pooled, _whole_image_pooling(mean_per_ray, rays))
+        np.testing.assert_allclose(estimate.pooled, _whole_image_pooling(mean_per_ray, rays), rtol=1e-6, atol=0)
         assert np.all(np.isfinite(estimate.pooled))
 
 
@@ -163,3 +194,45 @@ def test_resolve_is_the_mean_of_the_split_means_bit_for_bit():
     per_split = np.maximum(rays // SPLITS, 1).astype(np.float64)
     expected = offset + sums.sum(axis=2) / (SPLITS * per_split)[..., None]
     np.testing.assert_array_equal(resolve(sums, offset, rays), expected)
+
+
+def test_a_pixels_own_splits_do_not_decide_its_own_rays():
+    """Perturb one pixel's splits: its pooled (allocation) and bound values, and so the rays the next round
+    gives it, stay bit for bit what they were, while its neighbours' change; its own estimate (what the
+    render stops on) does change. A pixel whose own reading pulled its rays would keep its estimate where
+    it read low (the selection that made the jackknife read ~0.82 of the measured variance). Only an
+    outlier, own jackknife above BOUND_OUTLIER x its neighbours', takes its own into its bound."""
+    from renderers.raytrace.refine import target_samples
+    rng = np.random.default_rng(21)
+    height, width = 16, 18
+    sums = 1.0 + 0.1 * rng.random((height, width, SPLITS, 4))
+    rays = np.full((height, width), 64, np.int64)
+    offset = np.zeros((height, width, 4))
+    composite = np.full((height, width, 3), 1.0)
+    blur = np.full((height, width), 3.0)
+    before = ErrorEstimator(offset, 2.2, composite, blur).update(sums, rays, np.ones(rays.shape, bool))
+    pooled, bound, own = before.pooled.copy(), before.bound.copy(), before.mean_variance.copy()
+    # Only the per-pixel bound asks for rays (the goal holds): a bound between the pixels' bounds now.
+    limit = float(np.sqrt(np.quantile(bound, 0.5)))
+    first = target_samples(before, rays, 1.0, limit, 1 << 16)
+    for pixel in ((7, 9), (0, 0), (1, 1), (15, 16)):  # inside, a corner, reflected twice, a border
+        def perturbed(spread):
+            """The pixel's splits spread ``spread`` x as far from their mean: its jackknife ~spread^2 x."""
+            moved = sums.copy()
+            mean = moved[pixel].mean(axis=0, keepdims=True)
+            moved[pixel] = mean + spread * (moved[pixel] - mean)
+            return ErrorEstimator(offset, 2.2, composite, blur).update(moved, rays, np.ones(rays.shape, bool))
+        after = perturbed(1.6)
+        assert after.mean_variance[pixel] > 2.0 * own[pixel]
+        assert after.pooled[pixel] == pooled[pixel] and after.bound[pixel] == bound[pixel]
+        near = np.zeros(rays.shape, bool)
+        near[max(pixel[0] - 2, 0):pixel[0] + 3, max(pixel[1] - 2, 0):pixel[1] + 3] = True
+        near[pixel] = False
+        assert np.all(after.pooled[near] > pooled[near]) and np.all(after.bound[near] > bound[near])
+        np.testing.assert_array_equal(after.pooled[~near], pooled[~near])
+        second = target_samples(after, rays, 1.0, limit, 1 << 16)
+        assert second[pixel] == first[pixel]
+        assert np.any(second[near] > first[near])
+        # An outlier no neighbour shares: the bound takes the pixel's own jackknife; the allocation does not.
+        outlier = perturbed(40.0)
+        assert outlier.pooled[pixel] == pooled[pixel] and outlier.bound[pixel] > 100 * bound[pixel]

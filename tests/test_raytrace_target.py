@@ -11,7 +11,6 @@ from datagen.metrics import display_clipped, psnr_display
 from datagen.bench.raytrace import NEAR_FOCUS_REFERENCE_QUALITY, calibration_scenes, near_focus_plane
 from renderers.aperture import aperture_corners
 from renderers.raytrace import RayBudget, render
-from renderers.raytrace.estimate import calibration
 from renderers.raytrace.exact import footprint_weights, quadrature_size
 from renderers.scene import Aperture, Layer, Lens, Scene
 
@@ -36,14 +35,12 @@ def test_jackknife_variance_matches_the_spread_of_independent_renders(name, scen
 
     def ratio(key):
         return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
-    # The plain jackknife errs low (the render stops when its estimate is low; 0.86-0.98 here, 0.66-0.91
-    # on default-recipe variants); the estimate it stops on is the jackknife x estimate.calibration(gamma)
-    # (1.21 at gamma 2.2, 1.31 at gamma 5, measured on default-recipe variants) with the floor: 1.02-1.28
-    # per pair of renders on these scenes, which err high.
-    assert 0.8 <= ratio("jackknife_db") <= 1.15
-    assert max(0.9, ratio("jackknife_db")) <= ratio("estimated_db") <= 1.3
-    # The pooled estimate that allocates the rays errs high, never low.
-    assert ratio("pooled_db") >= ratio("estimated_db")
+    # No pixel's own splits decide its own rays (the allocation and the bound pool its neighbours only),
+    # so the jackknife is what the render stops on, uncorrected: 1.00-1.07 per pair of renders on these
+    # scenes, 1.04 (0.98-1.30 per variant) on held-out default-recipe variants (``datagen bench raytrace``).
+    assert 0.9 <= ratio("jackknife_db") <= 1.15
+    # The never-zero floor only adds (nil on these scenes: their rays seldom all agree).
+    assert ratio("jackknife_db") <= ratio("estimated_db") <= 1.15
 
 
 def test_near_focus_textured_plane_reaches_45_db_with_no_outlier_pixel():
@@ -95,10 +92,10 @@ def test_a_per_pixel_bound_is_honoured_by_the_estimate_and_costs_rays():
     plain = render(scene, lens, RayBudget(seed=3, pixel_error=None))
     # 0.008: below the largest pixel error the plain render ends with (0.011), so that the bound binds.
     bounded = render(scene, lens, RayBudget(seed=3, pixel_error=0.008))
-    # The bound is checked on the pooled, uncalibrated jackknife (``estimate.bound``); the error map is
-    # the pixel's own calibrated estimate: at most calibration(gamma) x the bound's variance.
+    # The bound is checked on the neighbours' pooled jackknife (``estimate.bound``), not the pixel's own
+    # 3-degree-of-freedom one (the error map): the map's RMS over pixels stays within it.
     assert bounded.stats["target"]["met"]
-    assert bounded.error_estimate.max() <= 0.008 * math.sqrt(calibration(lens.gamma)) + 1e-7
+    assert math.sqrt(np.mean(np.square(bounded.error_estimate, dtype=np.float64))) <= 0.008
     assert bounded.stats["target"]["stop"] == "met" and bounded.stats["target"]["pixels_over_bound"] == 0
     assert bounded.stats["samples_per_pixel"]["total"] > plain.stats["samples_per_pixel"]["total"]
 
@@ -199,3 +196,17 @@ def test_a_jackknife_bound_is_taken_to_fall_as_one_over_n_whatever_its_last_roun
     rate = bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=4.6)
     # Only a floor falls slower than 1/n (at most down to 2/gamma); a jackknife's slow fall is not extrapolated.
     assert rate[0, 0] == pytest.approx(2.0 / 4.6) and (rate[~floored] == 1.0).all()
+
+
+def test_a_round_aims_below_the_goal_by_the_stop_rules_margin_where_that_is_larger():
+    # The estimate is at 0.8 x the goal (within the 10 % margin of AIM) but its standard error is 0.15 x
+    # the goal: the stop rule (mse + 2 se <= goal) still waits, so the round must give rays, not none.
+    from types import SimpleNamespace
+
+    from renderers.raytrace.refine import target_samples
+    rays = np.full((10, 12), 64, np.int64)
+    variance = np.full((10, 12), 0.8e-4)
+    estimate = SimpleNamespace(mean_variance=variance, pooled=variance, bound=variance)
+    assert np.array_equal(target_samples(estimate, rays, 1e-4, None, 1 << 16), rays)
+    wider = target_samples(estimate, rays, 1e-4, None, 1 << 16, margin=0.3e-4)
+    assert np.all(wider > rays) and np.mean(variance * rays / wider) <= 0.7e-4

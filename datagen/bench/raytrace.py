@@ -19,12 +19,12 @@ highest target (a target 9.0 dB higher).
 * Calibration: on a colour, an HDR (highlights 5-50, the sampler's range) and
   a gamma-5 scene, two renders with different seeds; the estimated variance
   (the sum of both estimates) over the measured one, mean (D(A) - D(B))^2.
-  Reported for the plain jackknife, the estimate (its measured correction
-  and never-zero floor: what the renderer stops on) and pooled (what it
-  allocates rays with). The same on default-recipe variants the correction
-  was not measured on (``--variant-scenes`` scenes of 4 variants, default
+  Reported for the plain jackknife, the estimate (the jackknife with its
+  never-zero floor: what the renderer stops on) and pooled (what it
+  allocates rays with: each pixel's neighbours, not itself). The same on
+  default-recipe variants (``--variant-scenes`` scenes of 4 variants, default
   16, at ``--variant-size`` px, default 256, master seed ``--variant-seed``,
-  default 2; the correction's are seed 1): each variant at the recipe's
+  default 2; nothing in the estimate is fitted to them): each variant at the recipe's
   target twice, per gamma band and per kind (colour, HDR highlights, high
   gamma), the mean over variants of estimated / measured against the goal
   [0.9, 1.1].
@@ -47,8 +47,6 @@ TARGETS_DB = (40.0, 45.0, 50.0)
 FIXED_QUALITY = 0.25
 REFERENCE_FACTOR = 8.0
 NEAR_FOCUS_REFERENCE_QUALITY = 1024.0
-#: The master seed of the default-recipe variants ``estimate.calibration`` was measured on.
-FITTED_SEED = 1
 #: Goal for estimated / measured variance.
 CALIBRATION_GOAL = (0.9, 1.1)
 #: Gamma bands of the default recipe's uniform 1-5 draw; gamma >= 4 is the "high gamma" kind.
@@ -64,11 +62,11 @@ def add_arguments(parser):
     parser.add_argument("--calibration-size", type=int, default=40,
                         help="calibration scenes' width = height (default 40)")
     parser.add_argument("--variant-scenes", type=int, default=16,
-                        help="default-recipe scenes (4 variants each) for the held-out calibration (default 16; 0 = skip)")
+                        help="default-recipe scenes (4 variants each) for the calibration (default 16; 0 = skip)")
     parser.add_argument("--variant-size", type=int, default=256,
                         help="their width = height (default 256)")
     parser.add_argument("--variant-seed", type=int, default=2,
-                        help=f"their master seed (default 2; the correction was measured on seed {FITTED_SEED})")
+                        help="their master seed (default 2)")
     parser.add_argument("--memory", action="store_true",
                         help="also measure peak memory of a 1024 x 1024 render (a child process)")
 
@@ -163,7 +161,6 @@ class RaytraceResult:
             if fixed and target:
                 ratios.append(f"{aperture}: target 45 dB uses {fixed[2] / target[2]:.2f}x fewer rays than "
                               f"fixed quality {FIXED_QUALITY:g} ({target[6]:.1f} against {fixed[6]:.1f} dB measured)")
-        from renderers.raytrace.estimate import CALIBRATION_INTERCEPT, CALIBRATION_PER_GAMMA
         calibration = markdown_table(["scene", "budget", "jackknife / measured", "estimate / measured",
                                       "pooled / measured", "estimated dB", "measured dB (A vs B, each)"],
                                      self.calibration)
@@ -184,11 +181,10 @@ class RaytraceResult:
             "### Calibration of the error estimate", "",
             "Two renders A and B with different seeds; estimated variance (estimate of A + estimate of B) "
             "over the measured mean (D(A) - D(B))^2, D the clipped display transform at the scene's gamma. "
-            "The renderer stops on the estimate: the jackknife times its measured correction "
-            f"(x({CALIBRATION_INTERCEPT:g} + {CALIBRATION_PER_GAMMA:g} gamma)) with its never-zero floor (where every "
-            "ray of a pixel agreed in a channel, but for a control variate's pixels), "
-            "and allocates rays on the pooled one (each pixel at least its 5x5 neighbourhood's per-ray "
-            "variance), which is meant to err high; the goal for the estimate is [0.9, 1.1].", "",
+            "The renderer stops on the estimate: the jackknife, uncorrected, with its never-zero floor (where "
+            "every ray of a pixel agreed in a channel, but for a control variate's pixels), and allocates rays "
+            "on the pooled one (the mean per-ray variance of the other pixels of its 5x5 window: no pixel's "
+            "own splits decide its own rays); the goal for the estimate is [0.9, 1.1].", "",
             calibration, "",
             *self._variant_calibration_text(),
             "### Near-focus textured plane", "",
@@ -216,7 +212,7 @@ class RaytraceResult:
         missed = [row[0] for row in groups if row[-1] != "yes"]
         synthetic = [f"{row[0]} ({row[3]:.2f})" for row in self.calibration
                      if row[1] == "target 45 dB" and not low <= row[3] <= high]
-        verdict = (f"On these held-out variants the estimate meets the goal [{low:g}, {high:g}] "
+        verdict = (f"On these variants the estimate meets the goal [{low:g}, {high:g}] "
                    + ("in every group" if not missed else f"in {', '.join(met) or 'no group'}; not in {', '.join(missed)}")
                    + f" (all {overall[1]} variants: {overall[2]})")
         verdict += ("; the synthetic scenes above are outside it at the target: " + ", ".join(synthetic) + "."
@@ -224,8 +220,8 @@ class RaytraceResult:
         table = markdown_table(["variants", "count", "estimate / measured, mean (range)",
                                 "sum of estimates / sum of measured", "jackknife / measured, mean",
                                 f"mean within [{low:g}, {high:g}]"], summary)
-        return [f"Held out: every variant of default-recipe scenes 0-{scenes - 1} (master seed {seed}; the "
-                f"correction was measured on seed {FITTED_SEED}), {size} px, rendered at the recipe's target "
+        return [f"Default-recipe variants: every variant of scenes 0-{scenes - 1} (master seed {seed}; nothing in "
+                f"the estimate is fitted to them), {size} px, rendered at the recipe's target "
                 "twice (the build's render seed and another); per variant the sum of both estimates over the "
                 "measured mean (D(A) - D(B))^2 in its own display space, then the mean over the variants of "
                 f"a gamma band or kind (colour: no linear value above {HDR_LEVEL:g} and gamma < {HIGH_GAMMA:g}; "

@@ -37,7 +37,7 @@ variate (``exact``). The budget (``budget``) is a display-PSNR target by
 default: a pilot whose ray counts follow the blur of the layers visible at
 the pixel (``planner``), then rounds that put rays where the 4-split
 jackknife variance of the display image says they help (``refine``,
-``estimate``) until the calibrated estimate meets the target and the
+``estimate``) until the estimate meets the target and the
 per-pixel bound, or the ray cap stops it (reported). ``error_estimate`` is
 each pixel's estimated RMS display error.
 

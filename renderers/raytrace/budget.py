@@ -6,10 +6,11 @@ lens' own gamma, i.e. a target mean squared display error
 ``M = 10 ** (-target_db / 10)`` over pixels and channels; ``pixel_error``
 optionally bounds every pixel's estimated RMS display error (max over RGB)
 as well (default 0.02: no pixel estimated more than 0.05 / 2.5 off). The
-bound holds for the 5x5-pooled jackknife (``estimate``'s ``bound``); the
-error map a render returns is each pixel's own estimate with the image's
-measured calibration, so it can read up to sqrt(calibration(gamma)), about
-1.1x, the bound. The
+bound holds for the 5x5-pooled jackknife (``estimate``'s ``bound``: the
+pixel's neighbours, its own floor, its own jackknife where an outlier); the
+error map a render returns is each pixel's own estimate, which can read
+above the bound where the pixel's 3-degree-of-freedom jackknife reads high
+and its neighbours' does not. The
 renderer traces a pilot, then rounds of variance-driven
 refinement (``refine``) until the estimate (``estimate``) says the target is
 met or ``max_rays_per_pixel`` stops it; the result reports which.

@@ -21,16 +21,29 @@ squared display error, i.e. the PSNR the render reaches), with the standard
 error of that mean from the jackknife's own spread (a jackknife variance
 from S splits has relative variance ~ 2 / (S - 1)); ``datagen bench
 raytrace`` measures its calibration against independent renders. What the
-render stops on is the jackknife times a measured correction that grows with
-gamma, ``calibration(gamma)``.
+render stops on is the jackknife itself (with the floor below), uncorrected.
 
-For allocating rays (``refine``) each pixel takes the larger of its own
-per-ray variance (RGB mean) and its 5x5 neighbourhood's mean (``_pool_row``):
-rare events (a blurred HDR highlight that a pixel's rays all missed) show
-in the neighbours that met them, and without pooling such pixels starve.
-The per-pixel bound is checked on the same pooling of the largest channel's
-jackknife variance (``bound``): a single pixel's 3-degree-of-freedom
-jackknife is too noisy to bound its own tail.
+That holds because no pixel's own splits decide its own rays. A pixel's
+jackknife is unbiased for the rays it has, but if its own reading chose
+those rays (more where it read high) the pixels left alone are those that
+read low: with the former pooling, max(own, 5x5 mean), the jackknife read
+0.81-0.83 of the measured variance after the target's rounds on
+default-recipe variants and needed a fitted correction that over-corrected
+where rounds barely select. So for allocating rays (``refine``) each pixel
+takes the mean per-ray variance (RGB mean) of the other sampled pixels of
+its 5x5 window (``_pool_row``): rare events (a blurred HDR highlight that a
+pixel's rays all missed) show in the neighbours that met them, and without
+pooling such pixels starve. The per-pixel bound is checked on the same
+pooling of the largest channel's jackknife variance (``bound``), at least
+the pixel's own floor where its footprint is known (a prior, not a reading)
+and its own jackknife where that exceeds ``BOUND_OUTLIER`` x its
+neighbours' (an isolated feature that only the pixel sees). Measured by
+``datagen bench raytrace`` (path by path, 16 default-recipe variants of
+master seed 2 at 256 px, jackknife over measured variance): 0.83 with the
+former pooling, 0.91 with the allocation from the neighbours only, 1.02
+with the bound from them as well, 0.97 with the own floor and outliers in
+the bound; the stop rule (on the image mean) and re-estimating only the
+traced pixels leave no measurable share.
 
 Never zero by accident: where all splits of a pixel agree exactly in a
 channel (every ray returned the same value there, typically 0) while the
@@ -89,16 +102,11 @@ import numpy as np
 
 from renderers.raytrace.kernel import SPLITS
 
-#: Measured correction of the jackknife, ``calibration(gamma) = a + b gamma``: for the target's
-#: rounds, not the jackknife (unbiased at a fixed allocation, 0.96-0.99 on default-recipe variants).
-#: Each round sends rays where a pixel's estimate reads high, so the pixels it leaves are those whose
-#: estimate read low, from the very rays that decided: after the rounds the ordinary sampled pixels'
-#: jackknife reads ~0.8 of their measured variance, the more so at high gamma.
-#: Measured over 48 default-recipe variants (master seed 1, 256 px, 12 each at gamma 1.2, 2.2, 3.4,
-#: 5.0), two independent renders each: the spread of the two over their jackknife plus floor
-#: estimates was 1.18, 1.18, 1.22, 1.31; the line runs through the ends, on or above the middle.
-CALIBRATION_INTERCEPT = 1.136
-CALIBRATION_PER_GAMMA = 0.034
+#: The per-pixel bound takes a pixel's own jackknife only where it exceeds this multiple of its neighbours'
+#: (``_pool_row``): an isolated feature no neighbour shares (the near-focus plane's tilt across a texel edge:
+#: without it 1-5 of its 27,648 values ended above 0.05). Lower multiples select on the own reading more
+#: often: at 4x the default-recipe variants' jackknife read 0.93 of the measured variance, at 8x 0.97.
+BOUND_OUTLIER = 8.0
 #: Pooling window (px) for allocation and the per-pixel bound.
 _POOL = 5
 #: Window half-sizes (px) at which the footprint range is evaluated; a pixel uses
@@ -110,10 +118,11 @@ _RANGE_LEVELS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 class ErrorEstimate:
     """variance: (H, W, 3) float64 estimated display variance (jackknife, floored where the splits
     agreed); mean_variance: (H, W) float64 its mean over RGB, ``(v_r + v_g + v_b) / 3``; pooled: (H, W)
-    RGB-mean variance, each pixel at least its neighbourhood's per-ray variance (``_pool_row``, for
-    allocating rays); bound: (H, W) the same pooling of the largest
-    channel's jackknife variance without the floor (for the per-pixel bound: a floor near black at
-    high gamma can demand more rays than any cap); mse: the mean of ``variance``; mse_error: the
+    RGB-mean variance from the other pixels of the 5x5 window, their mean per-ray variance over the
+    pixel's n (``_pool_row``, for allocating rays); bound: (H, W) the same pooling of the largest
+    channel's jackknife variance, without the floor but where the footprint is known (a floor near
+    black at high gamma can demand more rays than any cap), at least the pixel's own floor there and
+    its own jackknife where an outlier (``BOUND_OUTLIER``); mse: the mean of ``variance``; mse_error: the
     standard error of ``mse``; jackknife_mse: the mean before the floor; floored: pixels where some
     channel's splits agreed and took the floor; bound_floored: (H, W) bool, the pixels whose ``bound``
     may come from a floor (some pixel of their pooling window took one into its bound), the only
@@ -255,12 +264,10 @@ def _binomial_series(exponent):
 
 
 @numba.njit(cache=True, parallel=True)
-def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, value, agreed, variance, bounded,
-               any_agreed):
+def _jackknife(sums, offset, rays, pixels, exponent, jackknife, value, agreed, variance, bounded, any_agreed):
     """Per pixel of ``pixels`` (flat indices) and channel: the delete-one jackknife variance of D over the
     splits, the linear value (exact part + mean of the split means), whether every split agreed exactly,
-    and the calibrated variance (``calibration`` x jackknife) and bounded variance (the jackknife) before
-    any floor; per pixel of ``pixels``, whether some channel agreed (``any_agreed``, in pixels' order).
+    and the variance and bounded variance (both the jackknife) before any floor; per pixel of ``pixels``, whether some channel agreed (``any_agreed``, in pixels' order).
 
     With m the full mean and t_s the split sums of n_s rays each, the delete-one means are
     m_(s) = m (1 + x_s), x_s = (sum_t t_t - S t_s) / (S (S - 1) n_s m) (the exact part cancels), so
@@ -330,7 +337,7 @@ def _jackknife(sums, offset, rays, pixels, exponent, calibration, jackknife, val
                 jackknife[row, col, channel] = (SPLITS - 1) / SPLITS * spread
                 agreed[row, col, channel] = same
                 any_agreed[index] |= same
-            variance[row, col, channel] = calibration * jackknife[row, col, channel]
+            variance[row, col, channel] = jackknife[row, col, channel]
             bounded[row, col, channel] = jackknife[row, col, channel]
 
 
@@ -340,11 +347,6 @@ def _missed_odds(rays: np.ndarray) -> np.ndarray:
     counts, inverse = np.unique(rays, return_inverse=True)
     odds = np.array([math.exp(math.lgamma(c + 0.5) - math.lgamma(0.5) - math.lgamma(c + 1.0)) for c in counts])
     return odds[inverse].reshape(rays.shape)
-
-
-def calibration(gamma: float) -> float:
-    """The measured correction of the jackknife at display gamma ``gamma`` (see CALIBRATION_INTERCEPT)."""
-    return CALIBRATION_INTERCEPT + CALIBRATION_PER_GAMMA * float(gamma)
 
 
 class ErrorEstimator:
@@ -361,7 +363,6 @@ class ErrorEstimator:
         self._offset = offset
         self._gamma = float(gamma)
         self._range = FootprintRange(composite_linear, visible_blur)
-        self._calibration = calibration(gamma)
         # A control variate's pixels (an exact part and rays): the footprint is integrated exactly but
         # for the tilt's correction, so agreeing splits there take no floor beyond 1 px of blur (see
         # the module docstring).
@@ -378,6 +379,7 @@ class ErrorEstimator:
         # Per-ray RGB-mean and largest-channel bounded variance (n v), their pooling, row sums.
         self._mean_per_ray = np.zeros((height, width), np.float32)
         self._max_per_ray = np.zeros((height, width), np.float32)
+        self._floor_per_ray = np.zeros((height, width), np.float32)  # the own bound's floor (0: none)
         self._pooled = np.zeros((height, width), np.float32)
         self._bound = np.zeros((height, width), np.float32)
         self._across = np.zeros((height, width, 3), np.float64)  # horizontal box sums (``_row_box_sums``)
@@ -387,7 +389,7 @@ class ErrorEstimator:
         """The estimate after the pixels ``changed`` (H, W) got new rays (see the module docstring)."""
         pixels = np.flatnonzero(changed)
         any_agreed = np.empty(len(pixels), np.bool_)
-        _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, self._calibration, self._jackknife,
+        _jackknife(sums, self._offset, rays, pixels, 1.0 / self._gamma, self._jackknife,
                    self._value, self._agreed, self._variance, self._bounded, any_agreed)
         # All splits equal in a channel: every ray most likely returned the same value there.
         redo = pixels[any_agreed]
@@ -420,7 +422,7 @@ class ErrorEstimator:
                                                  self._jackknife[rows, cols])
             self._floor_in_bound[rows, cols] = (agreed & known).any(axis=1)
         totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
-                          self._mean_variance, self._mean_per_ray, self._max_per_ray, self._across, self._pooled,
+                          self._mean_variance, self._mean_per_ray, self._max_per_ray, self._floor_per_ray, self._across, self._pooled,
                           self._bound, self._row_sums)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
@@ -468,30 +470,30 @@ def _row_box_sums(row, first, last, rays, mean_per_ray, max_per_ray, across):
 
 
 @numba.njit(cache=True)
-def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, across, pooled_mean, pooled_max):
-    """The pooled variances of the pixels of ``row`` in columns [first, last] from the horizontal sums of
-    its 5 vertical neighbours (``_row_box_sums``): max(own, the window's mean over sampled pixels) / n, float32.
+def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, floor_per_ray, across, pooled_mean, pooled_max):
+    """The pooled variances of the pixels of ``row`` in columns [first, last], float32: for allocation the
+    mean per-ray variance (RGB mean) of the other sampled pixels (>= SPLITS rays) of the 5x5 window over the
+    pixel's own n; for the bound the same of the largest channel's, but at least the pixel's own floor
+    where its footprint is known (a prior, not a reading of its splits) and its own jackknife where that
+    exceeds BOUND_OUTLIER x the neighbours' (an isolated feature).
 
-    A highlight that a pixel's rays all missed, or a rare control-variate difference, shows in the
-    neighbours whose rays met it: the error is spatially coherent, the per-pixel jackknife has 3
-    degrees of freedom. The arithmetic of cv2.blur (box sums in float64, borders reflected without the
-    edge pixel, the means in float32), evaluated by rows so that a round re-pools only the rows near
-    the pixels it changed. Pixels with fewer than SPLITS rays (exact ones) keep their own.
+    The pixel itself is left out (every copy of it that the reflected border puts in its window), so
+    that its own splits do not decide its own rays: the rounds give rays where the pooled estimate reads
+    high, and a pixel whose own reading pulled its rays keeps its estimate where it read low (with the
+    former max(own, window mean) the jackknife read 0.81-0.83 of the measured variance after the rounds;
+    see the module docstring). The neighbours still carry what a pixel's rays may have missed (a blurred
+    highlight): the error is spatially coherent, the per-pixel jackknife has 3 degrees of freedom. Box sums in
+    float64 (borders reflected without the edge pixel, cv2's BORDER_REFLECT_101), the mean in float32;
+    the rows other than the pixel's own come from their horizontal sums (``_row_box_sums``), so that a
+    round re-pools only the rows near the pixels it changed. A pixel with no other sampled pixel in its
+    window keeps its own; pixels with fewer than SPLITS rays (exact ones) keep their own.
     """
     height, width = rays.shape
     half = _POOL // 2
-    scale = 1.0 / (_POOL * _POOL)
     window = np.empty(_POOL, np.int64)  # the rows of the window, reflected at the borders
     for offset in range(-half, half + 1):
         window[offset + half] = _reflect(row + offset, height)
     for col in range(first, last + 1):
-        count = 0.0
-        mean = 0.0
-        largest = 0.0
-        for r in window:
-            count += across[r, col, 0]
-            mean += across[r, col, 1]
-            largest += across[r, col, 2]
         n = np.float32(max(rays[row, col], 1))
         own_mean = mean_per_ray[row, col]
         own_max = max_per_ray[row, col]
@@ -499,13 +501,33 @@ def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, across, pooled_
             pooled_mean[row, col] = own_mean / n
             pooled_max[row, col] = own_max / n
             continue
-        weight = max(np.float32(count * scale), np.float32(1e-12))
-        pooled_mean[row, col] = max(own_mean, np.float32(mean * scale) / weight) / n
-        pooled_max[row, col] = max(own_max, np.float32(largest * scale) / weight) / n
+        count = 0.0
+        mean = 0.0
+        largest = 0.0
+        for r in window:
+            if r != row:
+                count += across[r, col, 0]
+                mean += across[r, col, 1]
+                largest += across[r, col, 2]
+                continue
+            for offset in range(-half, half + 1):  # the own row: the others of its 5 columns
+                c = _reflect(col + offset, width)
+                if c != col and rays[row, c] >= SPLITS:
+                    count += 1.0
+                    mean += mean_per_ray[row, c]
+                    largest += max_per_ray[row, c]
+        if count == 0.0:
+            pooled_mean[row, col] = own_mean / n
+            pooled_max[row, col] = own_max / n
+        else:
+            pooled_mean[row, col] = np.float32(mean / count) / n
+            others = np.float32(largest / count)
+            outlier = own_max if own_max > BOUND_OUTLIER * others else np.float32(0.0)
+            pooled_max[row, col] = max(floor_per_ray[row, col], others, outlier) / n
 
 
 @numba.njit(cache=True)
-def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, mean_per_ray, max_per_ray,
+def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, mean_per_ray, max_per_ray, floor_per_ray,
              across, pooled_mean, pooled_max, row_sums):
     """After ``pixels`` (flat indices) changed: their RGB-mean variance (float64) and per-ray RGB-mean
     and largest-channel bounded variance (float32), the horizontal box sums within 2 columns of them,
@@ -527,12 +549,16 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, 
         n = max(rays[row, col], 1)
         total = 0.0
         largest = 0.0
+        floor = 0.0
         for channel in range(3):
             total += variance[row, col, channel]
             largest = max(largest, bounded[row, col, channel])
+            if agreed[row, col, channel]:  # bounded there is the floor (known footprint) or 0
+                floor = max(floor, bounded[row, col, channel])
         mean_variance[row, col] = total / 3.0
         mean_per_ray[row, col] = total / 3.0 * n
         max_per_ray[row, col] = largest * n
+        floor_per_ray[row, col] = floor * n
         first[row] = min(first[row], col)
         last[row] = max(last[row], col)
     rows = np.flatnonzero(last >= 0)
@@ -563,7 +589,7 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, 
         row_sums[row, 0], row_sums[row, 1] = variance_sum, unfloored_squares
         row_sums[row, 2], row_sums[row, 3] = jackknife_sum, floored_pixels
     for row in np.flatnonzero(pool_last >= 0):
-        _pool_row(row, pool_first[row], pool_last[row], rays, mean_per_ray, max_per_ray, across, pooled_mean,
+        _pool_row(row, pool_first[row], pool_last[row], rays, mean_per_ray, max_per_ray, floor_per_ray, across, pooled_mean,
                   pooled_max)
     totals = np.zeros(4)
     for row in range(height):

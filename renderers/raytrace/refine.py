@@ -1,10 +1,11 @@
 """Variance-driven refinement: where the next rays go, from the jackknife estimate.
 
 Per pixel i with n_i rays, ``estimate`` gives the display variance ``v_i``
-(RGB mean, the calibrated estimate the target is checked on) and the pooled
-variance ``p_i >= v_i`` (at least its neighbourhood's per-ray variance,
-``estimate.pooled``), so its per-ray display standard deviation is
-``sigma_i = sqrt(n_i p_i)``.
+(RGB mean, the estimate the target is checked on) and the pooled variance
+``p_i`` (the mean per-ray variance of the other pixels of its 5x5 window over
+n_i, ``estimate.pooled``), so its per-ray display standard deviation is
+``sigma_i = sqrt(n_i p_i)``: a pixel's own splits do not decide its own rays,
+so its estimate is not selected low (see ``estimate``).
 
 Target mode. With n_i' rays the pixel's variance becomes
 ``v_i (n_i / n_i')^a``, a = 1 the 1/n law, larger where scrambled Sobol
@@ -15,7 +16,8 @@ for the per-ray deviations, ``n_i' = c sigma_i``, clipped,
 
     n_i' = clip(c sigma_i, lo_i, cap),   lo_i = n_i (counts only grow),
 
-with the smallest c whose prediction reaches ``AIM x M`` (M the target MSE;
+with the smallest c whose prediction reaches ``AIM x M`` (M the target MSE,
+or less by the stop rule's margin of 2 standard errors where that is larger;
 bisection in log c, ``_scale_for_goal``, over per-pixel pieces computed once
 a round so that no power is taken inside it); a round then takes its share
 of that, at most ``PIXEL_GROWTH`` n_i per pixel and ``MAX_GROWTH`` x the
@@ -23,8 +25,7 @@ rays in all (a smaller c if that binds, ``_scale_for_budget``), and
 re-measures. Once the estimate meets the goal no bisection runs: only the
 bound's pixels get rays. The shape follows the pooled deviation (a pixel
 whose rays all missed a highlight its neighbours met is not starved); the
-scale follows the calibrated estimate, so the round lands at the target
-instead of at the pooled estimate's 1.4-1.6x pessimism.
+scale follows the estimate, so the round lands at the target.
 
 Per-pixel bound b on the RMS error (max over RGB, checked on
 ``estimate.bound``): a pixel over it (``bound_i > b^2``, only those) has
@@ -326,7 +327,8 @@ def _scatter(rays, scale, sigma, low, high, capped):
 
 
 def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: float | None,
-                   cap: int, exponent: float = 1.0, bound_rate: np.ndarray | None = None) -> np.ndarray:
+                   cap: int, exponent: float = 1.0, bound_rate: np.ndarray | None = None,
+                   margin: float = 0.0) -> np.ndarray:
     """Next ray totals (int64) for the target MSE from an ``estimate.ErrorEstimate``, with variance
     falling as n^-exponent (``convergence_exponent``) and each pixel's bound as n^-bound_rate
     (``bound_rates``; None: 1); see the module docstring."""
@@ -338,7 +340,10 @@ def target_samples(estimate, rays: np.ndarray, target_mse: float, pixel_error: f
                                                    bound_rate, limit, float(capped))
     if sigma.size == 0:
         return rays
-    goal = rays.size * AIM * target_mse - fixed
+    # Below the target by the larger of (1 - AIM) x it and the stop rule's own margin (``margin``, its
+    # 2 standard errors): where the image estimate is noisy (rare HDR hits) 10 % is not enough, and a
+    # round that thinks the goal holds gives no rays while the stop rule still waits.
+    goal = rays.size * min(AIM * target_mse, target_mse - margin) - fixed
     # This round's share of the allocation that reaches the goal with no limit but the cap: at most
     # PIXEL_GROWTH x per pixel and MAX_GROWTH x in all (a pixel that needs more than a round may
     # give does not inflate the others).

@@ -159,7 +159,8 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                 if np.any(rate != 1.0):  # else every bound falls as 1/n, target_samples' default
                     bound_rate = np.ones(rays.shape)
                     bound_rate.flat[last.pixels] = rate
-            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate)
+            total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate,
+                                   2.0 * estimate.mse_error)
             changed = total != rays
             pixels = np.flatnonzero(changed)
             if pixels.size == 0:
