@@ -232,9 +232,9 @@ def _soft_step(t, table):
 
 
 @intrinsic
-def _add_scaled_light(typingctx, sums, index, scale, light):
-    """``sums[index + c] += scale * light[c]`` for c = 0..3 (weight, R, G, B) as one 4-wide
-    multiply and one 4-wide add.
+def _add_scaled_light(typingctx, sums, index, scale, light, light_index):
+    """``sums[index + c] += scale * light[light_index + c]`` for c = 0..3 (weight, R, G, B) as
+    one 4-wide multiply and one 4-wide add.
 
     Each lane is the same IEEE double multiply and add, in the same order, as
     the four scalar statements (no fast-math flags, so no contraction into an
@@ -242,21 +242,23 @@ def _add_scaled_light(typingctx, sums, index, scale, light):
     vectorizer can only vectorize a band run across pixels (it shuffles the
     interleaved channels, and runs are ~9 pixels); this vectorizes each pixel
     across its four channels, what numba's disabled SLP vectorizer would do.
-    ``sums`` and ``light`` are contiguous float64 arrays (a row of sums, one
-    source's ``_emitted_light``).
+    ``sums`` and ``light`` are contiguous 1-D float64 arrays (a block's sums, every
+    source's ``_emitted_light``) addressed by flat indices: a view of one row or
+    one source in the sweep would cost an atomic reference-count increment and
+    decrement per source, more than the band's arithmetic.
     """
     for array in (sums, light):
         if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
                 and array.dtype == types.float64):
             raise numba.errors.TypingError(f"_add_scaled_light takes contiguous 1-D float64 arrays, got {array}")
-    signature = types.void(sums, types.intp, types.float64, light)
+    signature = types.void(sums, types.intp, types.float64, light, types.intp)
 
     def codegen(context, builder, sig, args):
-        sums_value, index_value, scale_value, light_value = args
+        sums_value, index_value, scale_value, light_value, light_index_value = args
         sums_array = context.make_array(sig.args[0])(context, builder, sums_value)
         light_array = context.make_array(sig.args[3])(context, builder, light_value)
         target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
-        source = builder.bitcast(light_array.data, DOUBLE4.as_pointer())
+        source = builder.bitcast(builder.gep(light_array.data, [light_index_value]), DOUBLE4.as_pointer())
         product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
         builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
         return context.get_dummy_value()
@@ -265,27 +267,28 @@ def _add_scaled_light(typingctx, sums, index, scale, light):
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
-    _add_scaled_light(sums, 4 * x, step, emitted)
-    band_lit[x] += 1
-    if covered and source_defocus > dilated[x]:
-        dilated[x] = source_defocus
+def _add_band_pixel(sums, row, x, step, emitted, light, covered, source_defocus, band_lit, dilated):
+    """A polygon's band pixel x of block row ``row``: its light, its count, Alg. 3's max."""
+    _add_scaled_light(sums, 4 * (row * band_lit.shape[1] + x), step, emitted, light)
+    band_lit[row, x] += 1
+    if covered and source_defocus > dilated[row, x]:
+        dilated[row, x] = source_defocus
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_run(sums, first, steps, light):
-    """``sums[4 (first + j) + c] += steps[j] * light[c]``: a run of band pixels of a row whose
-    weight and RGB light are interleaved."""
-    for offset in range(steps.shape[0]):
-        _add_scaled_light(sums, 4 * (first + offset), steps[offset], light)
+def _add_band_run(sums, first, steps, first_step, count, emitted, light):
+    """``sums[first + 4 j + c] += steps[first_step + j] * emitted[light + c]`` for j < count: a
+    run of band pixels of a row whose weight and RGB light are interleaved."""
+    for offset in range(count):
+        _add_scaled_light(sums, first + 4 * offset, steps[first_step + offset], emitted, light)
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_run_leftward(sums, last, steps, light):
-    """``_add_band_run`` from pixel ``last`` leftwards: ``steps[j]`` lights pixel ``last - j``
-    (a circle's band left of its core, read from the right side's pattern)."""
-    for offset in range(steps.shape[0]):
-        _add_scaled_light(sums, 4 * (last - offset), steps[offset], light)
+def _add_band_run_leftward(sums, last, steps, count, emitted, light):
+    """``_add_band_run`` from the pixel at ``last`` leftwards: ``steps[j]`` lights the pixel j
+    left of it (a circle's band left of its core, read from the right side's pattern)."""
+    for offset in range(count):
+        _add_scaled_light(sums, last - 4 * offset, steps[offset], emitted, light)
 
 
 @numba.njit(cache=True)
@@ -293,41 +296,41 @@ def _circle_band(r, dy, start, outer_last, distance, step_table, steps):
     """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...
     while ``l < r + TAIL_MARGIN``, into ``steps``; returns the length. The band is even in dx
     and in dy: the runs left of the core read the same steps leftwards."""
-    row = distance[dy]
     # l grows with dx, so the cut tail is a suffix of [start, outer_last]: trim it from the end.
     length = max(outer_last - start + 1, 0)
-    while length > 0 and r - row[start + length - 1] <= -TAIL_MARGIN:
+    while length > 0 and r - distance[dy, start + length - 1] <= -TAIL_MARGIN:
         length -= 1
-    band = row[start:start + length]
     for offset in range(length):
-        steps[offset] = _soft_step(r - band[offset], step_table)
+        steps[offset] = _soft_step(r - distance[dy, start + offset], step_table)
     return length
 
 
 @numba.njit(cache=True)
 def _polygon_band(r, dy, core_first, core_last, outer_first, outer_last, factor, half_y, half_x,
-                  distance, step_table, steps, covered):
+                  distance, step_table, steps, covered, side):
     """Soft steps and Alg. 3 coverage of a polygon's band on the row dy away, at dx =
-    outer_first ... outer_last, with the core and the cut tail marked by -1; returns the length."""
+    outer_first ... outer_last, into ``steps[side]`` and ``covered[side]``, with the core and
+    the cut tail marked by -1; returns the length."""
     for dx in range(outer_first, outer_last + 1):
         offset = dx - outer_first
-        steps[offset] = -1.0
+        steps[side, offset] = -1.0
         if core_first <= dx <= core_last or abs(dx) > half_x:
             continue
         reach = r * factor[dy + half_y, dx + half_x]
         if reach - distance[abs(dy), abs(dx)] > -TAIL_MARGIN:
-            steps[offset] = _soft_step(reach - distance[abs(dy), abs(dx)], step_table)
-            covered[offset] = distance[abs(dy), abs(dx)] < reach
+            steps[side, offset] = _soft_step(reach - distance[abs(dy), abs(dx)], step_table)
+            covered[side, offset] = distance[abs(dy), abs(dx)] < reach
     return outer_last - outer_first + 1
 
 
 @numba.njit(cache=True, inline="always")
-def _range_max(best, floor_log2, lo, hi, value):
-    """Alg. 3's max of ``value`` over pixels [lo, hi]: two O(1) writes to the sparse table ``best``."""
+def _range_max(best, row, floor_log2, lo, hi, value):
+    """Alg. 3's max of ``value`` over pixels [lo, hi] of block row ``row``: two O(1) writes to
+    the sparse table ``best[row]``."""
     level = floor_log2[hi - lo + 1]
-    best[level, lo] = max(best[level, lo], value)
+    best[row, level, lo] = max(best[row, level, lo], value)
     other = hi - (1 << level) + 1
-    best[level, other] = max(best[level, other], value)
+    best[row, level, other] = max(best[row, level, other], value)
 
 
 @numba.njit(cache=True, inline="always")
@@ -413,7 +416,8 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
     for length in range(2, width + 1):
         floor_log2[length] = floor_log2[length // 2] + 1
     levels = floor_log2[width] + 1
-    emitted = _emitted_light(linear, radius)
+    # Flat (source y, x, channel): the sweep addresses a source's light by index, never by view.
+    emitted = _emitted_light(linear, radius).reshape(-1)
     largest_reach = source_reach.max()
     blocks = block_starts.shape[0] - 1
     for block in numba.prange(blocks):
@@ -423,7 +427,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
         # sums, core spans to differences), how many blurred sources light each
         # pixel (in-focus ones light only themselves), and best[row, k, x], the
         # largest S of a core span covering [x, x + 2^k) (Alg. 3).
-        sums = np.zeros((rows, 4 * width))
+        sums = np.zeros(rows * 4 * width)   # row-major (row, x, channel), flat like emitted
         core_differences = np.zeros((rows, width + 1, 4))
         band_lit = np.zeros((rows, width), np.int64)
         core_lit = np.zeros((rows, width + 1), np.int64)
@@ -431,6 +435,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
         dilated = np.empty((rows, width))
         dilated[:] = defocus[first_row:first_row + rows]
         # Band patterns: the circle's serves both rows; a polygon's, one per row (index: side).
+        circle_step = np.empty(2 * width + 3)
         pattern_step = np.empty((2, 2 * width + 3))
         pattern_covered = np.empty((2, 2 * width + 3), np.bool_)
         pattern_radius = np.empty(2)
@@ -448,11 +453,11 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                 pattern_length = 0
                 for source_x in range(width):
                     r = radius[source_y, source_x]
-                    source = emitted[source_y, source_x]
+                    source = 4 * (source_y * width + source_x)   # its light: emitted[source + channel]
                     if r == 0.0:
                         # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                         if dy == 0:
-                            _add_scaled_light(sums[below], 4 * source_x, 0.5, source)
+                            _add_scaled_light(sums, 4 * (below * width + source_x), 0.5, emitted, source)
                         continue
                     outer = r + TAIL_MARGIN
                     if dy * dy > outer * outer:
@@ -475,7 +480,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                         if r != pattern_radius[0]:
                             pattern_radius[0] = r
                             pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
-                                                          pattern_step[0])
+                                                          circle_step)
                         # The band's runs left and right of the core: |dx| = start + offset.
                         left = min(pattern_length, source_x - start + 1)
                         right_first = max(1 - start, 0)
@@ -493,19 +498,21 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                             row = below if side == 0 else above
                             if core_first <= core_last and core_lo <= core_hi:
                                 for channel in range(4):
-                                    core_differences[row, core_lo, channel] += source[channel]
-                                    core_differences[row, core_hi + 1, channel] -= source[channel]
+                                    core_differences[row, core_lo, channel] += emitted[source + channel]
+                                    core_differences[row, core_hi + 1, channel] -= emitted[source + channel]
                             # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
                             if covered >= 0 and covered_lo <= covered_hi:
-                                _range_max(best[row], floor_log2, covered_lo, covered_hi, source_defocus)
+                                _range_max(best, row, floor_log2, covered_lo, covered_hi, source_defocus)
                             if lit_lo <= lit_hi:
                                 core_lit[row, lit_lo] += 1
                                 core_lit[row, lit_hi + 1] -= 1
+                            row_sums = 4 * row * width
                             if left > 0:
-                                _add_band_run_leftward(sums[row], source_x - start, pattern_step[0, :left], source)
+                                _add_band_run_leftward(sums, row_sums + 4 * (source_x - start), circle_step, left,
+                                                       emitted, source)
                             if right_first < right_last:
-                                _add_band_run(sums[row], source_x + start + right_first,
-                                              pattern_step[0, right_first:right_last], source)
+                                _add_band_run(sums, row_sums + 4 * (source_x + start + right_first), circle_step,
+                                              right_first, right_last - right_first, emitted, source)
                         continue
                     for side in range(2):
                         if side == 0 and not has_below or side == 1 and not has_above:
@@ -525,28 +532,27 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                         core_hi = min(source_x + core_last, width - 1)
                         if core_first <= core_last and core_lo <= core_hi:
                             for channel in range(4):
-                                core_differences[row, core_lo, channel] += source[channel]
-                                core_differences[row, core_hi + 1, channel] -= source[channel]
+                                core_differences[row, core_lo, channel] += emitted[source + channel]
+                                core_differences[row, core_hi + 1, channel] -= emitted[source + channel]
                             core_lit[row, core_lo] += 1
                             core_lit[row, core_hi + 1] -= 1
-                            _range_max(best[row], floor_log2, core_lo, core_hi, source_defocus)
+                            _range_max(best, row, floor_log2, core_lo, core_hi, source_defocus)
                         if r != pattern_radius[side]:
                             pattern_radius[side] = r
                             _polygon_band(r, signed_dy, core_first, core_last, outer_first, outer_last, factor,
-                                          half_y, half_x, distance, step_table, pattern_step[side],
-                                          pattern_covered[side])
-                        steps = pattern_step[side]
+                                          half_y, half_x, distance, step_table, pattern_step, pattern_covered, side)
                         # Left of the core, then right of it (the whole span if there is none).
                         split = core_lo if core_first <= core_last and core_lo <= core_hi else hi + 1
                         resume = core_hi + 1 if split <= hi else hi + 1
                         for index in range(lo, hi + 1 - (resume - split)):
                             x = index + (resume - split if index >= split else 0)
                             offset = x - source_x - outer_first
-                            if steps[offset] >= 0.0:
-                                _add_band_pixel(x, steps[offset], source, pattern_covered[side, offset],
-                                                source_defocus, sums[row], band_lit[row], dilated[row])
+                            if pattern_step[side, offset] >= 0.0:
+                                _add_band_pixel(sums, row, x, pattern_step[side, offset], emitted, source,
+                                                pattern_covered[side, offset], source_defocus, band_lit, dilated)
         for row in range(rows):
-            _resolve_row(first_row + row, linear, radius, sums[row], core_differences[row], band_lit[row],
+            _resolve_row(first_row + row, linear, radius, sums[4 * row * width:4 * (row + 1) * width],
+                         core_differences[row], band_lit[row],
                          core_lit[row], best[row], dilated[row], levels, out_linear, out_dilated, out_alone)
 
 

@@ -175,7 +175,7 @@ def test_blocks_of_output_rows_do_not_change_the_result(aperture, monkeypatch):
 @numba.njit
 def _add_each_scaled(sums, indices, scales, lights):
     for term in range(indices.shape[0]):
-        scatter._add_scaled_light(sums, indices[term], scales[term], lights[term])
+        scatter._add_scaled_light(sums, indices[term], scales[term], lights, 4 * term)
 
 
 def test_vector_light_update_equals_the_scalar_statements():
@@ -190,7 +190,7 @@ def test_vector_light_update_equals_the_scalar_statements():
     for index, scale, light in zip(indices, scales, lights):
         for channel in range(4):
             expected[index + channel] = expected[index + channel] + scale * light[channel]
-    _add_each_scaled(sums, indices, scales, lights)
+    _add_each_scaled(sums, indices, scales, lights.reshape(-1))
     assert np.array_equal(sums, expected)
 
 
