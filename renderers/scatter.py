@@ -451,6 +451,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                     continue
                 pattern_radius[:] = -1.0
                 pattern_length = 0
+                core_first, core_last, covered, start = 1, 0, -1, 0
                 for source_x in range(width):
                     r = radius[source_y, source_x]
                     source = 4 * (source_y * width + source_x)   # its light: emitted[source + channel]
@@ -466,19 +467,19 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                     if blades == 0:
                         # The row's span of the source, of its core and of its
                         # covered run (l < r), as dx ranges, and its band's
-                        # steps: even in dy, so both rows share them. A run of
-                        # equal radii along the source row (a fronto-parallel
-                        # layer) evaluates the steps once.
-                        outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
-                        core = r - CORE_MARGIN
-                        core_first, core_last = 1, 0
-                        if core > 0.0 and dy * dy <= core * core:
-                            core_last = int(min(math.sqrt(core * core - dy * dy), width))
-                            core_first = -core_last
-                        covered = _circle_covered_half_width(r, dy, width, distance)
-                        start = _circle_band_start(core_first, core_last)
+                        # steps: even in dy, so both rows share them. All are
+                        # functions of (r, dy): a run of equal radii along the
+                        # source row (a fronto-parallel layer) evaluates them once.
                         if r != pattern_radius[0]:
                             pattern_radius[0] = r
+                            outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
+                            core = r - CORE_MARGIN
+                            core_first, core_last = 1, 0
+                            if core > 0.0 and dy * dy <= core * core:
+                                core_last = int(min(math.sqrt(core * core - dy * dy), width))
+                                core_first = -core_last
+                            covered = _circle_covered_half_width(r, dy, width, distance)
+                            start = _circle_band_start(core_first, core_last)
                             pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
                                                           circle_step)
                         # The band's runs left and right of the core: |dx| = start + offset.
