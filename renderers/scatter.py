@@ -51,6 +51,10 @@ adding each to the rows dy below and above: every
 output pixel still receives its terms in raster order of the sources, one
 term per source, so the sums are those of a per-pixel gather bit for bit
 whatever the blocks (the result does not depend on the thread count).
+A block's rows live in a ring of ``2 R + 1`` rows (R: the largest row
+offset any source reaches): a row is resolved as soon as the sweep has
+passed every source row that reaches it, and its storage serves the row
+``2 R + 1`` further down, so the accumulators stay in cache.
 A source crosses an output row in one span (of the circle ``r + TAIL_MARGIN``,
 or of the polygon with its edges moved out by TAIL_MARGIN, which contains
 its tail); the middle of that span, inside the core, adds constant weight
@@ -66,7 +70,7 @@ from a table of the window's offsets, so neither sqrt, tanh nor atan2 runs
 per pixel pair. A circle's spans and band steps are even in dx and in dy:
 one evaluation serves both sides of the source on both rows. A run of equal
 radii along a source row (a fronto-parallel layer) reuses one band
-pattern. A source row is swept only for the offsets |dy| its largest
+pattern and one set of spans. A source row is swept only for the offsets |dy| its largest
 radius (plus the tail) reaches. A band pixel's four sums (weight, RGB) are
 updated by one 4-wide vector multiply and add (``_add_scaled_light``), the
 same IEEE operations per channel as scalar code.
@@ -425,30 +429,37 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
         rows = block_starts[block + 1] - first_row
         # Per output row of the block: weight and RGB light (band pixels add to
         # sums, core spans to differences), how many blurred sources light each
-        # pixel (in-focus ones light only themselves), and best[row, k, x], the
-        # largest S of a core span covering [x, x + 2^k) (Alg. 3).
-        sums = np.zeros(rows * 4 * width)   # row-major (row, x, channel), flat like emitted
-        core_differences = np.zeros((rows, width + 1, 4))
-        band_lit = np.zeros((rows, width), np.int64)
-        core_lit = np.zeros((rows, width + 1), np.int64)
-        best = np.full((rows, levels, width), -np.inf, np.float32)
-        dilated = np.empty((rows, width))
-        dilated[:] = defocus[first_row:first_row + rows]
+        # pixel (in-focus ones light only themselves), and best[slot, k, x], the
+        # largest S of a core span covering [x, x + 2^k) (Alg. 3). Rows live in a
+        # ring of slots: block row i in slot i % slots. Row i is complete once the
+        # sweep has passed source row first_row + i + largest_reach; its slot is
+        # then resolved and reset for row i + slots, which no source row swept so
+        # far reaches (slots > 2 largest_reach). A few MB that stay in cache
+        # instead of fresh pages for the whole block.
+        slots = min(rows, 2 * largest_reach + 1)
+        sums = np.zeros(slots * 4 * width)   # slot-major (slot, x, channel), flat like emitted
+        core_differences = np.zeros((slots, width + 1, 4))
+        band_lit = np.zeros((slots, width), np.int64)
+        core_lit = np.zeros((slots, width + 1), np.int64)
+        best = np.full((slots, levels, width), -np.inf, np.float32)
+        dilated = np.empty((slots, width))
+        dilated[:] = defocus[first_row:first_row + slots]
         # Band patterns: the circle's serves both rows; a polygon's, one per row (index: side).
         circle_step = np.empty(2 * width + 3)
         pattern_step = np.empty((2, 2 * width + 3))
         pattern_covered = np.empty((2, 2 * width + 3), np.bool_)
         pattern_radius = np.empty(2)
-        for source_y in range(max(first_row - largest_reach, 0), min(first_row + rows + largest_reach, height)):
+        end_source = min(first_row + rows + largest_reach, height)
+        for source_y in range(max(first_row - largest_reach, 0), end_source):
             reach = source_reach[source_y]
             for dy in range(reach + 1):
-                # The rows dy below (side 0) and above (side 1) the source row, if in the block.
-                below = source_y + dy - first_row
-                above = source_y - dy - first_row
-                has_below = 0 <= below < rows
-                has_above = dy > 0 and 0 <= above < rows
+                # The rows dy below (side 0) and above (side 1) the source row, if in the block, by slot.
+                has_below = 0 <= source_y + dy - first_row < rows
+                has_above = dy > 0 and 0 <= source_y - dy - first_row < rows
                 if not (has_below or has_above):
                     continue
+                below = (source_y + dy - first_row) % slots
+                above = (source_y - dy - first_row) % slots
                 pattern_radius[:] = -1.0
                 pattern_length = 0
                 core_first, core_last, covered, start = 1, 0, -1, 0
@@ -551,10 +562,32 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                             if pattern_step[side, offset] >= 0.0:
                                 _add_band_pixel(sums, row, x, pattern_step[side, offset], emitted, source,
                                                 pattern_covered[side, offset], source_defocus, band_lit, dilated)
-        for row in range(rows):
-            _resolve_row(first_row + row, linear, radius, sums[4 * row * width:4 * (row + 1) * width],
-                         core_differences[row], band_lit[row],
-                         core_lit[row], best[row], dilated[row], levels, out_linear, out_dilated, out_alone)
+            done = source_y - largest_reach - first_row
+            if 0 <= done < rows:
+                _finish_row(first_row, rows, done, slots, linear, defocus, radius, sums, core_differences, band_lit,
+                            core_lit, best, dilated, levels, out_linear, out_dilated, out_alone)
+        for done in range(max(end_source - largest_reach - first_row, 0), rows):
+            _finish_row(first_row, rows, done, slots, linear, defocus, radius, sums, core_differences, band_lit,
+                        core_lit, best, dilated, levels, out_linear, out_dilated, out_alone)
+
+
+@numba.njit(cache=True)
+def _finish_row(first_row, rows, row, slots, linear, defocus, radius, sums, core_differences, band_lit, core_lit,
+                best, dilated, levels, out_linear, out_dilated, out_alone):
+    """Resolve block row ``row`` (``_resolve_row``) and reset its slot for block row ``row + slots``
+    if the block (``rows`` rows from ``first_row``) has it."""
+    slot = row % slots
+    width = band_lit.shape[1]
+    _resolve_row(first_row + row, linear, radius, sums[4 * slot * width:4 * (slot + 1) * width],
+                 core_differences[slot], band_lit[slot], core_lit[slot], best[slot], dilated[slot], levels,
+                 out_linear, out_dilated, out_alone)
+    if row + slots < rows:
+        sums[4 * slot * width:4 * (slot + 1) * width] = 0.0
+        core_differences[slot] = 0.0
+        band_lit[slot] = 0
+        core_lit[slot] = 0
+        best[slot] = -np.inf
+        dilated[slot] = defocus[first_row + row + slots]
 
 
 @numba.njit(cache=True)
