@@ -140,6 +140,18 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     aperture: ``renderers.scene.Aperture``; polygons by Eq. 33.
     """
     image, defocus = validate_scatter_inputs(image_display, signed_defocus, gamma, aperture)
+    bokeh_linear, dilated, lit_by_itself = scatter_linear(image, defocus, gamma, aperture, np.float32)
+    # A pixel that only its own light reaches is its input: skipping the
+    # gamma round trip keeps it bit-exact (in focus returns the input).
+    bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
+    return bokeh_display, dilated
+
+
+def scatter_linear(image, defocus, gamma, aperture, dtype):
+    """Alg. 2's blend ``C / W`` in linear light as ``dtype`` (H, W, 3), Alg. 3's S^d (float32),
+    and whether each pixel is lit by its own light alone, for validated inputs
+    (``validate_scatter_inputs``). ``scatter_render`` takes float32; float64 shows the sums'
+    rounding (tests/test_scatter_sweep.py)."""
     height, width = defocus.shape
     linear = to_linear(image, float(gamma))
     radius = np.abs(defocus).astype(np.float64)
@@ -155,16 +167,13 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
         factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
                                        aperture.blades, float(aperture.rotation))
     block_starts = _block_starts(radius, numba.get_num_threads())
-    bokeh_linear = np.empty(image.shape, np.float32)
+    bokeh_linear = np.empty(image.shape, dtype)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
     _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distance, factor,
                     aperture.blades, float(aperture.rotation), _STEP_TABLE,
                     bokeh_linear, dilated, lit_by_itself)
-    # A pixel that only its own light reaches is its input: skipping the
-    # gamma round trip keeps it bit-exact (in focus returns the input).
-    bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
-    return bokeh_display, dilated
+    return bokeh_linear, dilated, lit_by_itself
 
 
 def block_bytes_per_pixel(width):
@@ -235,6 +244,30 @@ def _soft_step(t, table):
     return below + fraction * (table[np.uint64(index + 1)] - below)
 
 
+def _check_light_arrays(name, sums, light):
+    for array in (sums, light):
+        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
+                and array.dtype == types.float64):
+            raise numba.errors.TypingError(f"{name} takes contiguous 1-D float64 arrays, got {array}")
+
+
+def _scaled_light_codegen(targets):
+    """Codegen of ``sums[index_t + c] += scale * light[light_index + c]`` for ``targets`` indices:
+    one 4-wide multiply, then one 4-wide add per target (args: sums, the indices, scale, light,
+    light_index)."""
+    def codegen(context, builder, sig, args):
+        sums_array = context.make_array(sig.args[0])(context, builder, args[0])
+        scale_value, light_value, light_index_value = args[1 + targets:]
+        light_array = context.make_array(sig.args[2 + targets])(context, builder, light_value)
+        source = builder.bitcast(builder.gep(light_array.data, [light_index_value]), DOUBLE4.as_pointer())
+        product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
+        for index_value in args[1:1 + targets]:
+            target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
+            builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
+        return context.get_dummy_value()
+    return codegen
+
+
 @intrinsic
 def _add_scaled_light(typingctx, sums, index, scale, light, light_index):
     """``sums[index + c] += scale * light[light_index + c]`` for c = 0..3 (weight, R, G, B) as
@@ -251,23 +284,26 @@ def _add_scaled_light(typingctx, sums, index, scale, light, light_index):
     one source in the sweep would cost an atomic reference-count increment and
     decrement per source, more than the band's arithmetic.
     """
-    for array in (sums, light):
-        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
-                and array.dtype == types.float64):
-            raise numba.errors.TypingError(f"_add_scaled_light takes contiguous 1-D float64 arrays, got {array}")
-    signature = types.void(sums, types.intp, types.float64, light, types.intp)
+    _check_light_arrays("_add_scaled_light", sums, light)
+    return types.void(sums, types.intp, types.float64, light, types.intp), _scaled_light_codegen(1)
 
-    def codegen(context, builder, sig, args):
-        sums_value, index_value, scale_value, light_value, light_index_value = args
-        sums_array = context.make_array(sig.args[0])(context, builder, sums_value)
-        light_array = context.make_array(sig.args[3])(context, builder, light_value)
-        target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
-        source = builder.bitcast(builder.gep(light_array.data, [light_index_value]), DOUBLE4.as_pointer())
-        product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
-        builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
-        return context.get_dummy_value()
 
-    return signature, codegen
+@intrinsic
+def _add_scaled_light_twice(typingctx, sums, first, second, scale, light, light_index):
+    """``_add_scaled_light`` at two indices with one product ``scale * light``: the same multiply,
+    so each sum is bit for bit what two calls give (a circle's band pixel on both sides)."""
+    _check_light_arrays("_add_scaled_light_twice", sums, light)
+    return (types.void(sums, types.intp, types.intp, types.float64, light, types.intp),
+            _scaled_light_codegen(2))
+
+
+@intrinsic
+def _add_scaled_light_four(typingctx, sums, first, second, third, fourth, scale, light, light_index):
+    """``_add_scaled_light`` at four indices with one product (a circle's band pixel on both
+    sides of the source, on the rows dy below and above it)."""
+    _check_light_arrays("_add_scaled_light_four", sums, light)
+    return (types.void(sums, types.intp, types.intp, types.intp, types.intp, types.float64, light, types.intp),
+            _scaled_light_codegen(4))
 
 
 @numba.njit(cache=True, inline="always")
@@ -280,19 +316,38 @@ def _add_band_pixel(sums, row, x, step, emitted, light, covered, source_defocus,
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_run(sums, first, steps, first_step, count, emitted, light):
-    """``sums[first + 4 j + c] += steps[first_step + j] * emitted[light + c]`` for j < count: a
-    run of band pixels of a row whose weight and RGB light are interleaved."""
-    for offset in range(count):
-        _add_scaled_light(sums, first + 4 * offset, steps[first_step + offset], emitted, light)
+def _add_circle_band(sums, row_a, row_b, source_x, start, left, right_first, right_last, steps, emitted, light):
+    """A circle's band on one row (sums offset ``row_a``) or on two (also ``row_b``; -1: none):
+    ``steps[j]`` lights the pixels ``|dx| = start + j`` left of the source for j < ``left``
+    and right of it for ``right_first <= j < right_last``.
 
-
-@numba.njit(cache=True, inline="always")
-def _add_band_run_leftward(sums, last, steps, count, emitted, light):
-    """``_add_band_run`` from the pixel at ``last`` leftwards: ``steps[j]`` lights the pixel j
-    left of it (a circle's band left of its core, read from the right side's pattern)."""
-    for offset in range(count):
-        _add_scaled_light(sums, last - 4 * offset, steps[offset], emitted, light)
+    The band is even in dx and in dy, so each step's product with the light is
+    computed once and added to every pixel it lights (up to four): each pixel
+    receives the same single term as from separate runs.
+    """
+    left_pixel = row_a + 4 * (source_x - start)     # pixel j left: left_pixel - 4 j
+    right_pixel = row_a + 4 * (source_x + start)    # pixel j right: right_pixel + 4 j
+    other = row_b - row_a                           # offset of the second row
+    both = max(min(left, right_last), right_first)  # j < both: both sides (from right_first)
+    if row_b < 0:
+        for j in range(min(right_first, left)):
+            _add_scaled_light(sums, left_pixel - 4 * j, steps[j], emitted, light)
+        for j in range(right_first, both):
+            _add_scaled_light_twice(sums, left_pixel - 4 * j, right_pixel + 4 * j, steps[j], emitted, light)
+        for j in range(both, left):
+            _add_scaled_light(sums, left_pixel - 4 * j, steps[j], emitted, light)
+        for j in range(both, right_last):
+            _add_scaled_light(sums, right_pixel + 4 * j, steps[j], emitted, light)
+        return
+    for j in range(min(right_first, left)):
+        _add_scaled_light_twice(sums, left_pixel - 4 * j, left_pixel + other - 4 * j, steps[j], emitted, light)
+    for j in range(right_first, both):
+        _add_scaled_light_four(sums, left_pixel - 4 * j, right_pixel + 4 * j, left_pixel + other - 4 * j,
+                               right_pixel + other + 4 * j, steps[j], emitted, light)
+    for j in range(both, left):
+        _add_scaled_light_twice(sums, left_pixel - 4 * j, left_pixel + other - 4 * j, steps[j], emitted, light)
+    for j in range(both, right_last):
+        _add_scaled_light_twice(sums, right_pixel + 4 * j, right_pixel + other + 4 * j, steps[j], emitted, light)
 
 
 @numba.njit(cache=True)
@@ -518,13 +573,9 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                             if lit_lo <= lit_hi:
                                 core_lit[row, lit_lo] += 1
                                 core_lit[row, lit_hi + 1] -= 1
-                            row_sums = 4 * row * width
-                            if left > 0:
-                                _add_band_run_leftward(sums, row_sums + 4 * (source_x - start), circle_step, left,
-                                                       emitted, source)
-                            if right_first < right_last:
-                                _add_band_run(sums, row_sums + 4 * (source_x + start + right_first), circle_step,
-                                              right_first, right_last - right_first, emitted, source)
+                        _add_circle_band(sums, 4 * (below if has_below else above) * width,
+                                         4 * above * width if has_below and has_above else -1, source_x, start,
+                                         left, right_first, right_last, circle_step, emitted, source)
                         continue
                     for side in range(2):
                         if side == 0 and not has_below or side == 1 and not has_above:

@@ -194,6 +194,33 @@ def test_vector_light_update_equals_the_scalar_statements():
     assert np.array_equal(sums, expected)
 
 
+@numba.njit
+def _add_each_scaled_twice_and_four(sums, indices, scales, lights):
+    for term in range(indices.shape[0]):
+        first, second, third, fourth = indices[term]
+        if term % 2:
+            scatter._add_scaled_light_twice(sums, first, second, scales[term], lights, 4 * term)
+        else:
+            scatter._add_scaled_light_four(sums, first, second, third, fourth, scales[term], lights, 4 * term)
+
+
+def test_shared_product_light_updates_equal_the_scalar_statements():
+    # A circle's band adds one product step * light to two or four pixels: each sum must be
+    # what the scalar statements give, one multiply per term and the product added unchanged.
+    rng = np.random.default_rng(13)
+    sums = rng.normal(size=80) * 10.0 ** rng.integers(-8, 8, 80)
+    indices = np.stack([rng.choice(19, 4, replace=False) * 4 for _ in range(300)])
+    scales = rng.normal(size=300) * 10.0 ** rng.integers(-6, 6, 300)
+    lights = rng.normal(size=(300, 4)) * 10.0 ** rng.integers(-6, 6, (300, 4))
+    expected = sums.copy()
+    for term, (targets, scale, light) in enumerate(zip(indices, scales, lights)):
+        for index in targets[:2] if term % 2 else targets:
+            for channel in range(4):
+                expected[index + channel] = expected[index + channel] + scale * light[channel]
+    _add_each_scaled_twice_and_four(sums, indices, scales, lights.reshape(-1))
+    assert np.array_equal(sums, expected)
+
+
 @pytest.mark.parametrize("image, defocus, gamma, message", [
     (np.zeros((4, 4, 3)), np.zeros((4, 5)), 2.2, "shape"),
     (np.zeros((4, 4)), np.zeros((4, 4)), 2.2, "(H, W, 3)"),
