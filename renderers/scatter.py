@@ -306,6 +306,26 @@ def _add_scaled_light_four(typingctx, sums, first, second, third, fourth, scale,
             _scaled_light_codegen(4))
 
 
+@intrinsic
+def _add_core_span(typingctx, differences, first, end, light, light_index):
+    """A core span's light in a difference array: ``differences[first + c] += light[light_index + c]``
+    and ``differences[end + c] -= light[light_index + c]`` for c = 0..3, as one 4-wide add and
+    one 4-wide subtract (per lane the scalar statements' IEEE operations)."""
+    _check_light_arrays("_add_core_span", differences, light)
+
+    def codegen(context, builder, sig, args):
+        differences_array = context.make_array(sig.args[0])(context, builder, args[0])
+        light_array = context.make_array(sig.args[3])(context, builder, args[3])
+        source = builder.bitcast(builder.gep(light_array.data, [args[4]]), DOUBLE4.as_pointer())
+        value = builder.load(source, align=8)
+        for index_value, operation in ((args[1], builder.fadd), (args[2], builder.fsub)):
+            target = builder.bitcast(builder.gep(differences_array.data, [index_value]), DOUBLE4.as_pointer())
+            builder.store(operation(builder.load(target, align=8), value), target, align=8)
+        return context.get_dummy_value()
+
+    return types.void(differences, types.intp, types.intp, light, types.intp), codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _add_band_pixel(sums, row, x, step, emitted, light, covered, source_defocus, band_lit, dilated):
     """A polygon's band pixel x of block row ``row``: its light, its count, Alg. 3's max."""
@@ -494,6 +514,7 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
         slots = min(rows, 2 * largest_reach + 1)
         sums = np.zeros(slots * 4 * width)   # slot-major (slot, x, channel), flat like emitted
         core_differences = np.zeros((slots, width + 1, 4))
+        core_flat = core_differences.reshape(-1)   # the sweep's index: 4 (slot (width + 1) + x) + channel
         band_lit = np.zeros((slots, width), np.int64)
         core_lit = np.zeros((slots, width + 1), np.int64)
         best = np.full((slots, levels, width), -np.inf, np.float32)
@@ -564,9 +585,8 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                                 continue
                             row = below if side == 0 else above
                             if core_first <= core_last and core_lo <= core_hi:
-                                for channel in range(4):
-                                    core_differences[row, core_lo, channel] += emitted[source + channel]
-                                    core_differences[row, core_hi + 1, channel] -= emitted[source + channel]
+                                _add_core_span(core_flat, 4 * (row * (width + 1) + core_lo),
+                                               4 * (row * (width + 1) + core_hi + 1), emitted, source)
                             # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
                             if covered >= 0 and covered_lo <= covered_hi:
                                 _range_max(best, row, floor_log2, covered_lo, covered_hi, source_defocus)
@@ -594,9 +614,8 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                         core_lo = max(source_x + core_first, 0)
                         core_hi = min(source_x + core_last, width - 1)
                         if core_first <= core_last and core_lo <= core_hi:
-                            for channel in range(4):
-                                core_differences[row, core_lo, channel] += emitted[source + channel]
-                                core_differences[row, core_hi + 1, channel] -= emitted[source + channel]
+                            _add_core_span(core_flat, 4 * (row * (width + 1) + core_lo),
+                                           4 * (row * (width + 1) + core_hi + 1), emitted, source)
                             core_lit[row, core_lo] += 1
                             core_lit[row, core_hi + 1] -= 1
                             _range_max(best, row, floor_log2, core_lo, core_hi, source_defocus)

@@ -231,3 +231,25 @@ def test_shared_product_light_updates_equal_the_scalar_statements():
 def test_bad_input_is_one_clear_error(image, defocus, gamma, message):
     with pytest.raises(InvalidInput, match=message.replace("(", r"\(").replace(")", r"\)")):
         scatter_render(image, defocus, gamma, Aperture())
+
+
+@numba.njit
+def _add_each_core_span(differences, firsts, ends, lights):
+    for term in range(firsts.shape[0]):
+        scatter._add_core_span(differences, firsts[term], ends[term], lights, 4 * term)
+
+
+def test_core_span_update_equals_the_scalar_statements():
+    # A core span adds its light at its first pixel and subtracts it past its last, per channel.
+    rng = np.random.default_rng(14)
+    differences = rng.normal(size=64) * 10.0 ** rng.integers(-8, 8, 64)
+    firsts = rng.integers(0, 8, 300) * 4
+    ends = firsts + rng.integers(1, 8, 300) * 4
+    lights = rng.normal(size=(300, 4)) * 10.0 ** rng.integers(-6, 6, (300, 4))
+    expected = differences.copy()
+    for first, end, light in zip(firsts, ends, lights):
+        for channel in range(4):
+            expected[first + channel] = expected[first + channel] + light[channel]
+            expected[end + channel] = expected[end + channel] - light[channel]
+    _add_each_core_span(differences, firsts, ends, lights.reshape(-1))
+    assert np.array_equal(differences, expected)
