@@ -73,7 +73,11 @@ radii along a source row (a fronto-parallel layer) reuses one band
 pattern and one set of spans. A source row is swept only for the offsets |dy| its largest
 radius (plus the tail) reaches. A band pixel's four sums (weight, RGB) are
 updated by one 4-wide vector multiply and add (``_add_scaled_light``), the
-same IEEE operations per channel as scalar code.
+same IEEE operations per channel as scalar code; a circle's product of step
+and light is formed once for the (up to four) pixels it lights, and a core
+span's light enters its difference array as one 4-wide add and subtract
+(``_add_core_span``). Everything is addressed by flat index: an array view
+per source would cost an atomic reference-count pair each.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
