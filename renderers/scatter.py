@@ -51,6 +51,10 @@ adding each to the rows dy below and above: every
 output pixel still receives its terms in raster order of the sources, one
 term per source, so the sums are those of a per-pixel gather bit for bit
 whatever the blocks (the result does not depend on the thread count).
+A block's rows live in a ring of ``2 R + 1`` rows (R: the largest row
+offset any source reaches): a row is resolved as soon as the sweep has
+passed every source row that reaches it, and its storage serves the row
+``2 R + 1`` further down, so the accumulators stay in cache.
 A source crosses an output row in one span (of the circle ``r + TAIL_MARGIN``,
 or of the polygon with its edges moved out by TAIL_MARGIN, which contains
 its tail); the middle of that span, inside the core, adds constant weight
@@ -66,10 +70,14 @@ from a table of the window's offsets, so neither sqrt, tanh nor atan2 runs
 per pixel pair. A circle's spans and band steps are even in dx and in dy:
 one evaluation serves both sides of the source on both rows. A run of equal
 radii along a source row (a fronto-parallel layer) reuses one band
-pattern. A source row is swept only for the offsets |dy| its largest
+pattern and one set of spans. A source row is swept only for the offsets |dy| its largest
 radius (plus the tail) reaches. A band pixel's four sums (weight, RGB) are
 updated by one 4-wide vector multiply and add (``_add_scaled_light``), the
-same IEEE operations per channel as scalar code.
+same IEEE operations per channel as scalar code; a circle's product of step
+and light is formed once for the (up to four) pixels it lights, and a core
+span's light enters its difference array as one 4-wide add and subtract
+(``_add_core_span``). Everything is addressed by flat index: an array view
+per source would cost an atomic reference-count pair each.
 
 Units and conventions: image in display space (>= 0, HDR allowed), signed
 defocus in pixels of blur radius, positive in front of the focal plane; the
@@ -136,6 +144,18 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
     aperture: ``renderers.scene.Aperture``; polygons by Eq. 33.
     """
     image, defocus = validate_scatter_inputs(image_display, signed_defocus, gamma, aperture)
+    bokeh_linear, dilated, lit_by_itself = scatter_linear(image, defocus, gamma, aperture, np.float32)
+    # A pixel that only its own light reaches is its input: skipping the
+    # gamma round trip keeps it bit-exact (in focus returns the input).
+    bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
+    return bokeh_display, dilated
+
+
+def scatter_linear(image, defocus, gamma, aperture, dtype):
+    """Alg. 2's blend ``C / W`` in linear light as ``dtype`` (H, W, 3), Alg. 3's S^d (float32),
+    and whether each pixel is lit by its own light alone, for validated inputs
+    (``validate_scatter_inputs``). ``scatter_render`` takes float32; float64 shows the sums'
+    rounding (tests/test_scatter_sweep.py)."""
     height, width = defocus.shape
     linear = to_linear(image, float(gamma))
     radius = np.abs(defocus).astype(np.float64)
@@ -151,16 +171,13 @@ def scatter_render(image_display, signed_defocus, gamma, aperture=Aperture()):
         factor = _polygon_factor_table(min(half, height - 1), min(half, width - 1),
                                        aperture.blades, float(aperture.rotation))
     block_starts = _block_starts(radius, numba.get_num_threads())
-    bokeh_linear = np.empty(image.shape, np.float32)
+    bokeh_linear = np.empty(image.shape, dtype)
     dilated = np.empty(defocus.shape, np.float32)
     lit_by_itself = np.empty(defocus.shape, np.bool_)
     _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distance, factor,
                     aperture.blades, float(aperture.rotation), _STEP_TABLE,
                     bokeh_linear, dilated, lit_by_itself)
-    # A pixel that only its own light reaches is its input: skipping the
-    # gamma round trip keeps it bit-exact (in focus returns the input).
-    bokeh_display = np.where(lit_by_itself[..., None], image, to_display(bokeh_linear, float(gamma)))
-    return bokeh_display, dilated
+    return bokeh_linear, dilated, lit_by_itself
 
 
 def block_bytes_per_pixel(width):
@@ -231,10 +248,34 @@ def _soft_step(t, table):
     return below + fraction * (table[np.uint64(index + 1)] - below)
 
 
+def _check_light_arrays(name, sums, light):
+    for array in (sums, light):
+        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
+                and array.dtype == types.float64):
+            raise numba.errors.TypingError(f"{name} takes contiguous 1-D float64 arrays, got {array}")
+
+
+def _scaled_light_codegen(targets):
+    """Codegen of ``sums[index_t + c] += scale * light[light_index + c]`` for ``targets`` indices:
+    one 4-wide multiply, then one 4-wide add per target (args: sums, the indices, scale, light,
+    light_index)."""
+    def codegen(context, builder, sig, args):
+        sums_array = context.make_array(sig.args[0])(context, builder, args[0])
+        scale_value, light_value, light_index_value = args[1 + targets:]
+        light_array = context.make_array(sig.args[2 + targets])(context, builder, light_value)
+        source = builder.bitcast(builder.gep(light_array.data, [light_index_value]), DOUBLE4.as_pointer())
+        product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
+        for index_value in args[1:1 + targets]:
+            target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
+            builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
+        return context.get_dummy_value()
+    return codegen
+
+
 @intrinsic
-def _add_scaled_light(typingctx, sums, index, scale, light):
-    """``sums[index + c] += scale * light[c]`` for c = 0..3 (weight, R, G, B) as one 4-wide
-    multiply and one 4-wide add.
+def _add_scaled_light(typingctx, sums, index, scale, light, light_index):
+    """``sums[index + c] += scale * light[light_index + c]`` for c = 0..3 (weight, R, G, B) as
+    one 4-wide multiply and one 4-wide add.
 
     Each lane is the same IEEE double multiply and add, in the same order, as
     the four scalar statements (no fast-math flags, so no contraction into an
@@ -242,50 +283,95 @@ def _add_scaled_light(typingctx, sums, index, scale, light):
     vectorizer can only vectorize a band run across pixels (it shuffles the
     interleaved channels, and runs are ~9 pixels); this vectorizes each pixel
     across its four channels, what numba's disabled SLP vectorizer would do.
-    ``sums`` and ``light`` are contiguous float64 arrays (a row of sums, one
-    source's ``_emitted_light``).
+    ``sums`` and ``light`` are contiguous 1-D float64 arrays (a block's sums, every
+    source's ``_emitted_light``) addressed by flat indices: a view of one row or
+    one source in the sweep would cost an atomic reference-count increment and
+    decrement per source, more than the band's arithmetic.
     """
-    for array in (sums, light):
-        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
-                and array.dtype == types.float64):
-            raise numba.errors.TypingError(f"_add_scaled_light takes contiguous 1-D float64 arrays, got {array}")
-    signature = types.void(sums, types.intp, types.float64, light)
+    _check_light_arrays("_add_scaled_light", sums, light)
+    return types.void(sums, types.intp, types.float64, light, types.intp), _scaled_light_codegen(1)
+
+
+@intrinsic
+def _add_scaled_light_twice(typingctx, sums, first, second, scale, light, light_index):
+    """``_add_scaled_light`` at two indices with one product ``scale * light``: the same multiply,
+    so each sum is bit for bit what two calls give (a circle's band pixel on both sides)."""
+    _check_light_arrays("_add_scaled_light_twice", sums, light)
+    return (types.void(sums, types.intp, types.intp, types.float64, light, types.intp),
+            _scaled_light_codegen(2))
+
+
+@intrinsic
+def _add_scaled_light_four(typingctx, sums, first, second, third, fourth, scale, light, light_index):
+    """``_add_scaled_light`` at four indices with one product (a circle's band pixel on both
+    sides of the source, on the rows dy below and above it)."""
+    _check_light_arrays("_add_scaled_light_four", sums, light)
+    return (types.void(sums, types.intp, types.intp, types.intp, types.intp, types.float64, light, types.intp),
+            _scaled_light_codegen(4))
+
+
+@intrinsic
+def _add_core_span(typingctx, differences, first, end, light, light_index):
+    """A core span's light in a difference array: ``differences[first + c] += light[light_index + c]``
+    and ``differences[end + c] -= light[light_index + c]`` for c = 0..3, as one 4-wide add and
+    one 4-wide subtract (per lane the scalar statements' IEEE operations)."""
+    _check_light_arrays("_add_core_span", differences, light)
 
     def codegen(context, builder, sig, args):
-        sums_value, index_value, scale_value, light_value = args
-        sums_array = context.make_array(sig.args[0])(context, builder, sums_value)
-        light_array = context.make_array(sig.args[3])(context, builder, light_value)
-        target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
-        source = builder.bitcast(light_array.data, DOUBLE4.as_pointer())
-        product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
-        builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
+        differences_array = context.make_array(sig.args[0])(context, builder, args[0])
+        light_array = context.make_array(sig.args[3])(context, builder, args[3])
+        source = builder.bitcast(builder.gep(light_array.data, [args[4]]), DOUBLE4.as_pointer())
+        value = builder.load(source, align=8)
+        for index_value, operation in ((args[1], builder.fadd), (args[2], builder.fsub)):
+            target = builder.bitcast(builder.gep(differences_array.data, [index_value]), DOUBLE4.as_pointer())
+            builder.store(operation(builder.load(target, align=8), value), target, align=8)
         return context.get_dummy_value()
 
-    return signature, codegen
+    return types.void(differences, types.intp, types.intp, light, types.intp), codegen
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_pixel(x, step, emitted, covered, source_defocus, sums, band_lit, dilated):
-    _add_scaled_light(sums, 4 * x, step, emitted)
-    band_lit[x] += 1
-    if covered and source_defocus > dilated[x]:
-        dilated[x] = source_defocus
+def _add_band_pixel(sums, row, x, step, emitted, light, covered, source_defocus, band_lit, dilated):
+    """A polygon's band pixel x of block row ``row``: its light, its count, Alg. 3's max."""
+    _add_scaled_light(sums, 4 * (row * band_lit.shape[1] + x), step, emitted, light)
+    band_lit[row, x] += 1
+    if covered and source_defocus > dilated[row, x]:
+        dilated[row, x] = source_defocus
 
 
 @numba.njit(cache=True, inline="always")
-def _add_band_run(sums, first, steps, light):
-    """``sums[4 (first + j) + c] += steps[j] * light[c]``: a run of band pixels of a row whose
-    weight and RGB light are interleaved."""
-    for offset in range(steps.shape[0]):
-        _add_scaled_light(sums, 4 * (first + offset), steps[offset], light)
+def _add_circle_band(sums, row_a, row_b, source_x, start, left, right_first, right_last, steps, emitted, light):
+    """A circle's band on one row (sums offset ``row_a``) or on two (also ``row_b``; -1: none):
+    ``steps[j]`` lights the pixels ``|dx| = start + j`` left of the source for j < ``left``
+    and right of it for ``right_first <= j < right_last``.
 
-
-@numba.njit(cache=True, inline="always")
-def _add_band_run_leftward(sums, last, steps, light):
-    """``_add_band_run`` from pixel ``last`` leftwards: ``steps[j]`` lights pixel ``last - j``
-    (a circle's band left of its core, read from the right side's pattern)."""
-    for offset in range(steps.shape[0]):
-        _add_scaled_light(sums, 4 * (last - offset), steps[offset], light)
+    The band is even in dx and in dy, so each step's product with the light is
+    computed once and added to every pixel it lights (up to four): each pixel
+    receives the same single term as from separate runs.
+    """
+    left_pixel = row_a + 4 * (source_x - start)     # pixel j left: left_pixel - 4 j
+    right_pixel = row_a + 4 * (source_x + start)    # pixel j right: right_pixel + 4 j
+    other = row_b - row_a                           # offset of the second row
+    both = max(min(left, right_last), right_first)  # j < both: both sides (from right_first)
+    if row_b < 0:
+        for j in range(min(right_first, left)):
+            _add_scaled_light(sums, left_pixel - 4 * j, steps[j], emitted, light)
+        for j in range(right_first, both):
+            _add_scaled_light_twice(sums, left_pixel - 4 * j, right_pixel + 4 * j, steps[j], emitted, light)
+        for j in range(both, left):
+            _add_scaled_light(sums, left_pixel - 4 * j, steps[j], emitted, light)
+        for j in range(both, right_last):
+            _add_scaled_light(sums, right_pixel + 4 * j, steps[j], emitted, light)
+        return
+    for j in range(min(right_first, left)):
+        _add_scaled_light_twice(sums, left_pixel - 4 * j, left_pixel + other - 4 * j, steps[j], emitted, light)
+    for j in range(right_first, both):
+        _add_scaled_light_four(sums, left_pixel - 4 * j, right_pixel + 4 * j, left_pixel + other - 4 * j,
+                               right_pixel + other + 4 * j, steps[j], emitted, light)
+    for j in range(both, left):
+        _add_scaled_light_twice(sums, left_pixel - 4 * j, left_pixel + other - 4 * j, steps[j], emitted, light)
+    for j in range(both, right_last):
+        _add_scaled_light_twice(sums, right_pixel + 4 * j, right_pixel + other + 4 * j, steps[j], emitted, light)
 
 
 @numba.njit(cache=True)
@@ -293,41 +379,41 @@ def _circle_band(r, dy, start, outer_last, distance, step_table, steps):
     """Soft steps of a circle's band on the rows |dy| away, at |dx| = start, start + 1, ...
     while ``l < r + TAIL_MARGIN``, into ``steps``; returns the length. The band is even in dx
     and in dy: the runs left of the core read the same steps leftwards."""
-    row = distance[dy]
     # l grows with dx, so the cut tail is a suffix of [start, outer_last]: trim it from the end.
     length = max(outer_last - start + 1, 0)
-    while length > 0 and r - row[start + length - 1] <= -TAIL_MARGIN:
+    while length > 0 and r - distance[dy, start + length - 1] <= -TAIL_MARGIN:
         length -= 1
-    band = row[start:start + length]
     for offset in range(length):
-        steps[offset] = _soft_step(r - band[offset], step_table)
+        steps[offset] = _soft_step(r - distance[dy, start + offset], step_table)
     return length
 
 
 @numba.njit(cache=True)
 def _polygon_band(r, dy, core_first, core_last, outer_first, outer_last, factor, half_y, half_x,
-                  distance, step_table, steps, covered):
+                  distance, step_table, steps, covered, side):
     """Soft steps and Alg. 3 coverage of a polygon's band on the row dy away, at dx =
-    outer_first ... outer_last, with the core and the cut tail marked by -1; returns the length."""
+    outer_first ... outer_last, into ``steps[side]`` and ``covered[side]``, with the core and
+    the cut tail marked by -1; returns the length."""
     for dx in range(outer_first, outer_last + 1):
         offset = dx - outer_first
-        steps[offset] = -1.0
+        steps[side, offset] = -1.0
         if core_first <= dx <= core_last or abs(dx) > half_x:
             continue
         reach = r * factor[dy + half_y, dx + half_x]
         if reach - distance[abs(dy), abs(dx)] > -TAIL_MARGIN:
-            steps[offset] = _soft_step(reach - distance[abs(dy), abs(dx)], step_table)
-            covered[offset] = distance[abs(dy), abs(dx)] < reach
+            steps[side, offset] = _soft_step(reach - distance[abs(dy), abs(dx)], step_table)
+            covered[side, offset] = distance[abs(dy), abs(dx)] < reach
     return outer_last - outer_first + 1
 
 
 @numba.njit(cache=True, inline="always")
-def _range_max(best, floor_log2, lo, hi, value):
-    """Alg. 3's max of ``value`` over pixels [lo, hi]: two O(1) writes to the sparse table ``best``."""
+def _range_max(best, row, floor_log2, lo, hi, value):
+    """Alg. 3's max of ``value`` over pixels [lo, hi] of block row ``row``: two O(1) writes to
+    the sparse table ``best[row]``."""
     level = floor_log2[hi - lo + 1]
-    best[level, lo] = max(best[level, lo], value)
+    best[row, level, lo] = max(best[row, level, lo], value)
     other = hi - (1 << level) + 1
-    best[level, other] = max(best[level, other], value)
+    best[row, level, other] = max(best[row, level, other], value)
 
 
 @numba.njit(cache=True, inline="always")
@@ -413,7 +499,8 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
     for length in range(2, width + 1):
         floor_log2[length] = floor_log2[length // 2] + 1
     levels = floor_log2[width] + 1
-    emitted = _emitted_light(linear, radius)
+    # Flat (source y, x, channel): the sweep addresses a source's light by index, never by view.
+    emitted = _emitted_light(linear, radius).reshape(-1)
     largest_reach = source_reach.max()
     blocks = block_starts.shape[0] - 1
     for block in numba.prange(blocks):
@@ -421,38 +508,48 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
         rows = block_starts[block + 1] - first_row
         # Per output row of the block: weight and RGB light (band pixels add to
         # sums, core spans to differences), how many blurred sources light each
-        # pixel (in-focus ones light only themselves), and best[row, k, x], the
-        # largest S of a core span covering [x, x + 2^k) (Alg. 3).
-        sums = np.zeros((rows, 4 * width))
-        core_differences = np.zeros((rows, width + 1, 4))
-        band_lit = np.zeros((rows, width), np.int64)
-        core_lit = np.zeros((rows, width + 1), np.int64)
-        best = np.full((rows, levels, width), -np.inf, np.float32)
-        dilated = np.empty((rows, width))
-        dilated[:] = defocus[first_row:first_row + rows]
+        # pixel (in-focus ones light only themselves), and best[slot, k, x], the
+        # largest S of a core span covering [x, x + 2^k) (Alg. 3). Rows live in a
+        # ring of slots: block row i in slot i % slots. Row i is complete once the
+        # sweep has passed source row first_row + i + largest_reach; its slot is
+        # then resolved and reset for row i + slots, which no source row swept so
+        # far reaches (slots > 2 largest_reach). A few MB that stay in cache
+        # instead of fresh pages for the whole block.
+        slots = min(rows, 2 * largest_reach + 1)
+        sums = np.zeros(slots * 4 * width)   # slot-major (slot, x, channel), flat like emitted
+        core_differences = np.zeros((slots, width + 1, 4))
+        core_flat = core_differences.reshape(-1)   # the sweep's index: 4 (slot (width + 1) + x) + channel
+        band_lit = np.zeros((slots, width), np.int64)
+        core_lit = np.zeros((slots, width + 1), np.int64)
+        best = np.full((slots, levels, width), -np.inf, np.float32)
+        dilated = np.empty((slots, width))
+        dilated[:] = defocus[first_row:first_row + slots]
         # Band patterns: the circle's serves both rows; a polygon's, one per row (index: side).
+        circle_step = np.empty(2 * width + 3)
         pattern_step = np.empty((2, 2 * width + 3))
         pattern_covered = np.empty((2, 2 * width + 3), np.bool_)
         pattern_radius = np.empty(2)
-        for source_y in range(max(first_row - largest_reach, 0), min(first_row + rows + largest_reach, height)):
+        end_source = min(first_row + rows + largest_reach, height)
+        for source_y in range(max(first_row - largest_reach, 0), end_source):
             reach = source_reach[source_y]
             for dy in range(reach + 1):
-                # The rows dy below (side 0) and above (side 1) the source row, if in the block.
-                below = source_y + dy - first_row
-                above = source_y - dy - first_row
-                has_below = 0 <= below < rows
-                has_above = dy > 0 and 0 <= above < rows
+                # The rows dy below (side 0) and above (side 1) the source row, if in the block, by slot.
+                has_below = 0 <= source_y + dy - first_row < rows
+                has_above = dy > 0 and 0 <= source_y - dy - first_row < rows
                 if not (has_below or has_above):
                     continue
+                below = (source_y + dy - first_row) % slots
+                above = (source_y - dy - first_row) % slots
                 pattern_radius[:] = -1.0
                 pattern_length = 0
+                core_first, core_last, covered, start = 1, 0, -1, 0
                 for source_x in range(width):
                     r = radius[source_y, source_x]
-                    source = emitted[source_y, source_x]
+                    source = 4 * (source_y * width + source_x)   # its light: emitted[source + channel]
                     if r == 0.0:
                         # In exact focus: a point that lights its own pixel only, at the step's l = 0 value.
                         if dy == 0:
-                            _add_scaled_light(sums[below], 4 * source_x, 0.5, source)
+                            _add_scaled_light(sums, 4 * (below * width + source_x), 0.5, emitted, source)
                         continue
                     outer = r + TAIL_MARGIN
                     if dy * dy > outer * outer:
@@ -461,21 +558,21 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                     if blades == 0:
                         # The row's span of the source, of its core and of its
                         # covered run (l < r), as dx ranges, and its band's
-                        # steps: even in dy, so both rows share them. A run of
-                        # equal radii along the source row (a fronto-parallel
-                        # layer) evaluates the steps once.
-                        outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
-                        core = r - CORE_MARGIN
-                        core_first, core_last = 1, 0
-                        if core > 0.0 and dy * dy <= core * core:
-                            core_last = int(min(math.sqrt(core * core - dy * dy), width))
-                            core_first = -core_last
-                        covered = _circle_covered_half_width(r, dy, width, distance)
-                        start = _circle_band_start(core_first, core_last)
+                        # steps: even in dy, so both rows share them. All are
+                        # functions of (r, dy): a run of equal radii along the
+                        # source row (a fronto-parallel layer) evaluates them once.
                         if r != pattern_radius[0]:
                             pattern_radius[0] = r
+                            outer_last = int(min(math.sqrt(outer * outer - dy * dy), width))
+                            core = r - CORE_MARGIN
+                            core_first, core_last = 1, 0
+                            if core > 0.0 and dy * dy <= core * core:
+                                core_last = int(min(math.sqrt(core * core - dy * dy), width))
+                                core_first = -core_last
+                            covered = _circle_covered_half_width(r, dy, width, distance)
+                            start = _circle_band_start(core_first, core_last)
                             pattern_length = _circle_band(r, dy, start, outer_last, distance, step_table,
-                                                          pattern_step[0])
+                                                          circle_step)
                         # The band's runs left and right of the core: |dx| = start + offset.
                         left = min(pattern_length, source_x - start + 1)
                         right_first = max(1 - start, 0)
@@ -492,20 +589,17 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                                 continue
                             row = below if side == 0 else above
                             if core_first <= core_last and core_lo <= core_hi:
-                                for channel in range(4):
-                                    core_differences[row, core_lo, channel] += source[channel]
-                                    core_differences[row, core_hi + 1, channel] -= source[channel]
+                                _add_core_span(core_flat, 4 * (row * (width + 1) + core_lo),
+                                               4 * (row * (width + 1) + core_hi + 1), emitted, source)
                             # A circle covers (l < r) the run |dx| <= covered of the row: one range max.
                             if covered >= 0 and covered_lo <= covered_hi:
-                                _range_max(best[row], floor_log2, covered_lo, covered_hi, source_defocus)
+                                _range_max(best, row, floor_log2, covered_lo, covered_hi, source_defocus)
                             if lit_lo <= lit_hi:
                                 core_lit[row, lit_lo] += 1
                                 core_lit[row, lit_hi + 1] -= 1
-                            if left > 0:
-                                _add_band_run_leftward(sums[row], source_x - start, pattern_step[0, :left], source)
-                            if right_first < right_last:
-                                _add_band_run(sums[row], source_x + start + right_first,
-                                              pattern_step[0, right_first:right_last], source)
+                        _add_circle_band(sums, 4 * (below if has_below else above) * width,
+                                         4 * above * width if has_below and has_above else -1, source_x, start,
+                                         left, right_first, right_last, circle_step, emitted, source)
                         continue
                     for side in range(2):
                         if side == 0 and not has_below or side == 1 and not has_above:
@@ -524,30 +618,50 @@ def _scatter_blocks(linear, defocus, radius, source_reach, block_starts, distanc
                         core_lo = max(source_x + core_first, 0)
                         core_hi = min(source_x + core_last, width - 1)
                         if core_first <= core_last and core_lo <= core_hi:
-                            for channel in range(4):
-                                core_differences[row, core_lo, channel] += source[channel]
-                                core_differences[row, core_hi + 1, channel] -= source[channel]
+                            _add_core_span(core_flat, 4 * (row * (width + 1) + core_lo),
+                                           4 * (row * (width + 1) + core_hi + 1), emitted, source)
                             core_lit[row, core_lo] += 1
                             core_lit[row, core_hi + 1] -= 1
-                            _range_max(best[row], floor_log2, core_lo, core_hi, source_defocus)
+                            _range_max(best, row, floor_log2, core_lo, core_hi, source_defocus)
                         if r != pattern_radius[side]:
                             pattern_radius[side] = r
                             _polygon_band(r, signed_dy, core_first, core_last, outer_first, outer_last, factor,
-                                          half_y, half_x, distance, step_table, pattern_step[side],
-                                          pattern_covered[side])
-                        steps = pattern_step[side]
+                                          half_y, half_x, distance, step_table, pattern_step, pattern_covered, side)
                         # Left of the core, then right of it (the whole span if there is none).
                         split = core_lo if core_first <= core_last and core_lo <= core_hi else hi + 1
                         resume = core_hi + 1 if split <= hi else hi + 1
                         for index in range(lo, hi + 1 - (resume - split)):
                             x = index + (resume - split if index >= split else 0)
                             offset = x - source_x - outer_first
-                            if steps[offset] >= 0.0:
-                                _add_band_pixel(x, steps[offset], source, pattern_covered[side, offset],
-                                                source_defocus, sums[row], band_lit[row], dilated[row])
-        for row in range(rows):
-            _resolve_row(first_row + row, linear, radius, sums[row], core_differences[row], band_lit[row],
-                         core_lit[row], best[row], dilated[row], levels, out_linear, out_dilated, out_alone)
+                            if pattern_step[side, offset] >= 0.0:
+                                _add_band_pixel(sums, row, x, pattern_step[side, offset], emitted, source,
+                                                pattern_covered[side, offset], source_defocus, band_lit, dilated)
+            done = source_y - largest_reach - first_row
+            if 0 <= done < rows:
+                _finish_row(first_row, rows, done, slots, linear, defocus, radius, sums, core_differences, band_lit,
+                            core_lit, best, dilated, levels, out_linear, out_dilated, out_alone)
+        for done in range(max(end_source - largest_reach - first_row, 0), rows):
+            _finish_row(first_row, rows, done, slots, linear, defocus, radius, sums, core_differences, band_lit,
+                        core_lit, best, dilated, levels, out_linear, out_dilated, out_alone)
+
+
+@numba.njit(cache=True)
+def _finish_row(first_row, rows, row, slots, linear, defocus, radius, sums, core_differences, band_lit, core_lit,
+                best, dilated, levels, out_linear, out_dilated, out_alone):
+    """Resolve block row ``row`` (``_resolve_row``) and reset its slot for block row ``row + slots``
+    if the block (``rows`` rows from ``first_row``) has it."""
+    slot = row % slots
+    width = band_lit.shape[1]
+    _resolve_row(first_row + row, linear, radius, sums[4 * slot * width:4 * (slot + 1) * width],
+                 core_differences[slot], band_lit[slot], core_lit[slot], best[slot], dilated[slot], levels,
+                 out_linear, out_dilated, out_alone)
+    if row + slots < rows:
+        sums[4 * slot * width:4 * (slot + 1) * width] = 0.0
+        core_differences[slot] = 0.0
+        band_lit[slot] = 0
+        core_lit[slot] = 0
+        best[slot] = -np.inf
+        dilated[slot] = defocus[first_row + row + slots]
 
 
 @numba.njit(cache=True)

@@ -175,7 +175,7 @@ def test_blocks_of_output_rows_do_not_change_the_result(aperture, monkeypatch):
 @numba.njit
 def _add_each_scaled(sums, indices, scales, lights):
     for term in range(indices.shape[0]):
-        scatter._add_scaled_light(sums, indices[term], scales[term], lights[term])
+        scatter._add_scaled_light(sums, indices[term], scales[term], lights, 4 * term)
 
 
 def test_vector_light_update_equals_the_scalar_statements():
@@ -190,7 +190,34 @@ def test_vector_light_update_equals_the_scalar_statements():
     for index, scale, light in zip(indices, scales, lights):
         for channel in range(4):
             expected[index + channel] = expected[index + channel] + scale * light[channel]
-    _add_each_scaled(sums, indices, scales, lights)
+    _add_each_scaled(sums, indices, scales, lights.reshape(-1))
+    assert np.array_equal(sums, expected)
+
+
+@numba.njit
+def _add_each_scaled_twice_and_four(sums, indices, scales, lights):
+    for term in range(indices.shape[0]):
+        first, second, third, fourth = indices[term]
+        if term % 2:
+            scatter._add_scaled_light_twice(sums, first, second, scales[term], lights, 4 * term)
+        else:
+            scatter._add_scaled_light_four(sums, first, second, third, fourth, scales[term], lights, 4 * term)
+
+
+def test_shared_product_light_updates_equal_the_scalar_statements():
+    # A circle's band adds one product step * light to two or four pixels: each sum must be
+    # what the scalar statements give, one multiply per term and the product added unchanged.
+    rng = np.random.default_rng(13)
+    sums = rng.normal(size=80) * 10.0 ** rng.integers(-8, 8, 80)
+    indices = np.stack([rng.choice(19, 4, replace=False) * 4 for _ in range(300)])
+    scales = rng.normal(size=300) * 10.0 ** rng.integers(-6, 6, 300)
+    lights = rng.normal(size=(300, 4)) * 10.0 ** rng.integers(-6, 6, (300, 4))
+    expected = sums.copy()
+    for term, (targets, scale, light) in enumerate(zip(indices, scales, lights)):
+        for index in targets[:2] if term % 2 else targets:
+            for channel in range(4):
+                expected[index + channel] = expected[index + channel] + scale * light[channel]
+    _add_each_scaled_twice_and_four(sums, indices, scales, lights.reshape(-1))
     assert np.array_equal(sums, expected)
 
 
@@ -204,3 +231,25 @@ def test_vector_light_update_equals_the_scalar_statements():
 def test_bad_input_is_one_clear_error(image, defocus, gamma, message):
     with pytest.raises(InvalidInput, match=message.replace("(", r"\(").replace(")", r"\)")):
         scatter_render(image, defocus, gamma, Aperture())
+
+
+@numba.njit
+def _add_each_core_span(differences, firsts, ends, lights):
+    for term in range(firsts.shape[0]):
+        scatter._add_core_span(differences, firsts[term], ends[term], lights, 4 * term)
+
+
+def test_core_span_update_equals_the_scalar_statements():
+    # A core span adds its light at its first pixel and subtracts it past its last, per channel.
+    rng = np.random.default_rng(14)
+    differences = rng.normal(size=64) * 10.0 ** rng.integers(-8, 8, 64)
+    firsts = rng.integers(0, 8, 300) * 4
+    ends = firsts + rng.integers(1, 8, 300) * 4
+    lights = rng.normal(size=(300, 4)) * 10.0 ** rng.integers(-6, 6, (300, 4))
+    expected = differences.copy()
+    for first, end, light in zip(firsts, ends, lights):
+        for channel in range(4):
+            expected[first + channel] = expected[first + channel] + light[channel]
+            expected[end + channel] = expected[end + channel] - light[channel]
+    _add_each_core_span(differences, firsts, ends, lights.reshape(-1))
+    assert np.array_equal(differences, expected)
