@@ -56,7 +56,10 @@ the straightforward order gives: each ray's sample (aperture and film
 point) is drawn one ray ahead, and each pixel's layers are copied once into
 slot tables (``_fill_slots``: texel start, grid, block start and plane with
 its defocus K (c - d_f) already multiplied out) that a ray indexes by slot,
-not through the layer list.
+not through the layer list. A texel or block index that is known to be >= 0
+is cast to uint64 before it indexes: numba wraps a signed index (adds the
+length where it is negative), a compare and a select on the ray's chain
+to every lookup.
 """
 import math
 
@@ -118,7 +121,7 @@ def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_p
         # A miss reads the transparent texel and a clear texel adds 0 and keeps the transmittance
         # (colour is premultiplied: 0 where alpha is 0), bit for bit as skipping them would;
         # not branching on them spares the mispredictions of rays that straddle a matte edge.
-        texel = texel if texel >= 0 else clear
+        texel = np.uint64(texel if texel >= 0 else clear)
         alpha = texels[texel, 3]
         red += transmittance * texels[texel, 0]
         green += transmittance * texels[texel, 1]
@@ -182,7 +185,7 @@ def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_sta
     width, height = slot_grid[slot, 2], slot_grid[slot, 3]
     if col < -1 or row < -1 or col >= width or row >= height:
         return BLOCK_CLEAR, 0.0, 0.0, 0.0, -1
-    verdict = blocks[slot_block_start[slot] + (row + 1) * (width + 1) + col + 1]
+    verdict = blocks[np.uint64(slot_block_start[slot] + (row + 1) * (width + 1) + col + 1)]
     if verdict != BLOCK_OPAQUE:
         return verdict, 0.0, 0.0, 0.0, -1
     t00 = slot_start[slot] + row * width + col
@@ -227,7 +230,7 @@ def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(sx), left), left + 1)
         ty = min(max(math.floor(sy), top), top + 1)
-        texel = corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2]
+        texel = np.uint64(corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2])
         if passed == slot:
             # Every layer in front is passed by every film point, and the solve is affine in x: the
             # ray's own hit is p(x) = s + u K g.(x - xc) / den with s = x + (c - xc). Where that lean
@@ -263,10 +266,10 @@ def _sample_single(x, y, ux, uy, texels, slot_start, slot_grid, slot_plane, K, c
             return
         if other >= 0:
             for channel in range(4):
-                out[channel] -= texels[other, channel]
+                out[channel] -= texels[np.uint64(other), channel]
     if texel >= 0:
         for channel in range(4):
-            out[channel] += texels[texel, channel]
+            out[channel] += texels[np.uint64(texel), channel]
 
 
 @numba.njit(cache=True, inline="always")

@@ -106,7 +106,7 @@ def _trailing_zeros(typingctx, value):
 def advance(index, state):
     """Move the state from point ``index - 1`` to point ``index`` (one XOR per dimension): Gray
     code flips the bit numbered by the trailing zeros of ``index`` (> 0)."""
-    bit = _trailing_zeros(index)
+    bit = np.uint64(_trailing_zeros(index))  # unsigned: no negative-index wrap on the table read
     for dim in range(4):
         state[dim] ^= SOBOL_REVERSED[dim, bit]
 
