@@ -1,10 +1,14 @@
 """The kernel's per-pixel layer lists (``kernel._visible_layers``): dropping fronto-parallel layers
 that are clear under a pixel's whole footprint and stopping at one that is opaque there must give
-the sums of the full lists bit for bit, with fewer layer visits."""
+the sums of the full lists bit for bit, with fewer layer visits; and the verdicts a tile takes once
+for all its pixels (``kernel._tile_verdicts``) must give every pixel the list its own tests give."""
+import math
+
+import numba
 import numpy as np
 import pytest
 
-from renderers.raytrace import RayBudget
+from renderers.raytrace import RayBudget, kernel
 from renderers.raytrace.kernel import SPLITS, trace_tiles
 from renderers.raytrace.layers import coverage_tables, pack_layers
 from renderers.raytrace.planner import plan_work
@@ -76,3 +80,86 @@ def test_coverage_tables_count_every_texel_rectangle():
             window = alpha[r0:r1, c0:c1]
             assert counts[0] == np.count_nonzero(window != 0.0)
             assert counts[1] == np.count_nonzero(window != 1.0)
+
+
+@numba.njit
+def _kernel_lists(width, height, tile_size, reach, tile_start, tile_layers, texels, grid, plane, K, focus, coverage,
+                  block_start, lists, counts, verdicts_seen):
+    """Every pixel's list as ``trace_tiles`` builds it: the tile's verdicts, then ``_visible_layers``."""
+    tiles_x = (width + tile_size - 1) // tile_size
+    spread, shrink = np.empty(len(plane)), np.empty(len(plane))
+    kernel._culling_slopes(K, plane, spread, shrink)
+    for tile in range(tiles_x * ((height + tile_size - 1) // tile_size)):
+        first, last = tile_start[tile], tile_start[tile + 1]
+        verdicts = np.empty(max(last - first, 1), np.int64)
+        pixel_layers = np.empty(max(last - first, 1), np.int64)
+        row0, col0 = (tile // tiles_x) * tile_size, (tile % tiles_x) * tile_size
+        row1, col1 = min(row0 + tile_size, height), min(col0 + tile_size, width)
+        kernel._tile_verdicts(row0, col0, row1 - 1, col1 - 1, first, last, tile_layers, grid, plane, spread, shrink,
+                              K, focus, coverage, block_start, verdicts)
+        for index in range(last - first):
+            verdicts_seen[verdicts[index]] += 1
+        for row in range(row0, row1):
+            for col in range(col0, col1):
+                count = kernel._visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, plane,
+                                               spread, shrink, K, focus, coverage, block_start, pixel_layers)
+                counts[row, col] = count
+                lists[row, col, :count] = pixel_layers[:count]
+
+
+@numba.njit
+def _restated_lists(width, height, tile_size, reach, tile_start, tile_layers, texels, start, grid, plane, K, focus,
+                    lists, counts):
+    """Every pixel's list by the rule alone: each layer of its tile whose reach holds it, tested on its
+    own texel rectangle (alphas counted texel by texel), dropped if fronto-parallel and clear there,
+    the last if opaque there and inside the grid."""
+    tiles_x = (width + tile_size - 1) // tile_size
+    for row in range(height):
+        for col in range(width):
+            tile = (row // tile_size) * tiles_x + col // tile_size
+            count = 0
+            for index in range(tile_start[tile], tile_start[tile + 1]):
+                layer = tile_layers[index]
+                if not (reach[layer, 0] <= col < reach[layer, 2] and reach[layer, 1] <= row < reach[layer, 3]):
+                    continue
+                a, b = plane[layer, 0], plane[layer, 1]
+                lean = K * math.sqrt(a * a + b * b)
+                centre = K * (a * (col + 0.5) + b * (row + 0.5) + plane[layer, 2] - focus)
+                radius = (abs(centre) + lean * math.sqrt(0.5)) / (1.0 - lean) * (1.0 + 1e-6) + 1e-6
+                x0, y0, w, h = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
+                c0, c1 = int(math.floor(col - radius)) - x0, int(math.floor(col + 1 + radius)) - x0
+                r0, r1 = int(math.floor(row - radius)) - y0, int(math.floor(row + 1 + radius)) - y0
+                covered = translucent = 0
+                for r in range(max(r0, 0), min(r1, h - 1) + 1):
+                    for c in range(max(c0, 0), min(c1, w - 1) + 1):
+                        alpha = texels[start[layer] + r * w + c, 3]
+                        covered += alpha != 0.0
+                        translucent += alpha != 1.0
+                if covered == 0 and a == 0.0 and b == 0.0:
+                    continue
+                lists[row, col, count] = layer
+                count += 1
+                if c0 >= 0 and r0 >= 0 and c1 < w and r1 < h and translucent == 0:
+                    break
+            counts[row, col] = count
+
+
+@pytest.mark.parametrize("K, tile_size", [(3.0, 4), (8.0, 8), (14.0, 6)])
+def test_tile_verdicts_give_every_pixel_the_list_of_its_own_tests(K, tile_size):
+    scene = _scene(96)
+    lens = Lens(K=K, focus_disparity=0.6, gamma=2.2)
+    layers = pack_layers(scene)
+    _, work = plan_work(scene.width, scene.height, layers, lens, RayBudget(quality=1.0, seed=5), tile_size)
+    shape = (scene.height, scene.width)
+    lists, counts = np.full(shape + (layers.count,), -1, np.int64), np.zeros(shape, np.int64)
+    restated, restated_counts = lists.copy(), counts.copy()
+    seen = np.zeros(3, np.int64)
+    args = (scene.width, scene.height, tile_size, work.reach, work.tile_start, work.tile_layers, layers.texels)
+    _kernel_lists(*args, layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity), layers.coverage,
+                  layers.block_start, lists, counts, seen)
+    _restated_lists(*args, layers.start, layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity),
+                    restated, restated_counts)
+    assert np.array_equal(counts, restated_counts)
+    assert np.array_equal(lists, restated)
+    # Every verdict occurs: tiles where the disc is decided clear or opaque once, and tiles tested per pixel.
+    assert seen[kernel._TILE_CLEAR] > 0 and seen[kernel._TILE_OPAQUE] > 0 and seen[kernel._PER_PIXEL] > 0

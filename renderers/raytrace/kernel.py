@@ -273,37 +273,65 @@ def _sample_single(x, y, ux, uy, texels, slot_start, slot_grid, slot_plane, K, c
 
 
 @numba.njit(cache=True, inline="always")
+def _reaches(row, col, layer, reach):
+    """Whether the layer's reach (``planner``) holds pixel (row, col)."""
+    return reach[layer, 0] <= col < reach[layer, 2] and reach[layer, 1] <= row < reach[layer, 3]
+
+
+@numba.njit(cache=True, inline="always")
 def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
     """Fill ``pixel_layers`` with the tile's layers whose reach holds the pixel; return their count."""
     count = 0
     for index in range(first, last):
         layer = tile_layers[index]
-        if reach[layer, 0] <= col < reach[layer, 2] and reach[layer, 1] <= row < reach[layer, 3]:
+        if _reaches(row, col, layer, reach):
             pixel_layers[count] = layer
             count += 1
     return count
 
 
+#: ``_tile_verdicts`` codes: a layer's culling is decided per pixel, or once for the whole tile.
+_PER_PIXEL, _TILE_CLEAR, _TILE_OPAQUE = 0, 1, 2
+
+
 @numba.njit(cache=True, inline="always")
-def _footprint_counts(row, col, layer, grid, plane, K, focus, coverage, block_start):
-    """How many texels with alpha != 0 and with alpha != 1 the pixel's rays can meet on ``layer``,
-    and whether all of that texel rectangle lies inside the layer's grid.
+def _culling_slopes(K, plane, spread, shrink):
+    """Per layer the constants of ``_texel_rect``'s radius: K|g| sqrt(1/2) and 1 - K|g| (computed once a call)."""
+    for layer in range(len(plane)):
+        a, b = plane[layer, 0], plane[layer, 1]
+        lean = K * math.sqrt(a * a + b * b)
+        spread[layer] = lean * math.sqrt(0.5)
+        shrink[layer] = 1.0 - lean
+
+
+@numba.njit(cache=True, inline="always")
+def _texel_rect(row, col, layer, grid, plane, spread, shrink, K, focus):
+    """The rectangle of texels (columns lo_c .. hi_c, rows lo_r .. hi_r, inclusive, relative to the
+    layer's grid, not clipped to it) that the rays of pixel (row, col) can meet on ``layer``.
 
     A ray from film point x in the pixel square meets the layer at p with
     |p - x| <= |S(p)| (|u| <= 1), S = K (g.p + c - d_f). With
     |S(p)| <= |S(xc)| + K|g| (|p - x| + |x - xc|) and |x - xc| <= sqrt(1/2),
     |p - x| <= r = (|S(xc)| + K|g| sqrt(1/2)) / (1 - K|g|) (K|g| <= 0.9,
-    ``Scene.validate_for``): p lies in the texel rectangle of columns
-    floor(col - r) .. floor(col + 1 + r), rows alike. r is widened by far
-    more than the float rounding of a hit (``_HIT_ROUNDING``).
+    ``Scene.validate_for``; ``spread`` and ``shrink`` from ``_culling_slopes``):
+    p lies in the texel rectangle of columns floor(col - r) .. floor(col + 1 + r),
+    rows alike. r is widened by far more than the float rounding of a hit
+    (``_HIT_ROUNDING``). On a fronto-parallel layer (g = 0) r is the same
+    float for every pixel, so the bounds only grow with col and row.
     """
     a, b = plane[layer, 0], plane[layer, 1]
-    lean = K * math.sqrt(a * a + b * b)
     centre = K * (a * (col + 0.5) + b * (row + 0.5) + plane[layer, 2] - focus)
-    radius = (abs(centre) + lean * math.sqrt(0.5)) / (1.0 - lean) * (1.0 + _HIT_ROUNDING) + _HIT_ROUNDING
-    x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
-    lo_c, hi_c = int(math.floor(col - radius)) - x0, int(math.floor(col + 1 + radius)) - x0
-    lo_r, hi_r = int(math.floor(row - radius)) - y0, int(math.floor(row + 1 + radius)) - y0
+    radius = (abs(centre) + spread[layer]) / shrink[layer] * (1.0 + _HIT_ROUNDING) + _HIT_ROUNDING
+    x0, y0 = grid[layer, 0], grid[layer, 1]
+    return (int(math.floor(col - radius)) - x0, int(math.floor(col + 1 + radius)) - x0,
+            int(math.floor(row - radius)) - y0, int(math.floor(row + 1 + radius)) - y0)
+
+
+@numba.njit(cache=True, inline="always")
+def _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start):
+    """How many texels with alpha != 0 and with alpha != 1 the texel rectangle of ``_texel_rect``
+    holds, and whether all of it lies inside the layer's grid."""
+    width, height = grid[layer, 2], grid[layer, 3]
     inside = lo_c >= 0 and lo_r >= 0 and hi_c < width and hi_r < height
     lo_c, hi_c = max(lo_c, 0), min(hi_c, width - 1)
     lo_r, hi_r = max(lo_r, 0), min(hi_r, height - 1)
@@ -315,28 +343,66 @@ def _footprint_counts(row, col, layer, grid, plane, K, focus, coverage, block_st
 
 
 @numba.njit(cache=True, inline="always")
-def _visible_layers(row, col, count, pixel_layers, grid, plane, K, focus, coverage, block_start):
-    """Narrow the pixel's ``count`` listed layers to those its rays can see; return the new count.
+def _tile_verdicts(row0, col0, row1, col1, first, last, tile_layers, grid, plane, spread, shrink, K, focus,
+                   coverage, block_start, verdicts):
+    """Culling decided once for the tile's pixels rows row0 .. row1, columns col0 .. col1 (inclusive),
+    per listed layer (``verdicts[index - first]``).
+
+    A fronto-parallel layer's texel rectangles (``_texel_rect``) all lie in the one spanned by the
+    tile's first pixel's lower bounds and its last pixel's upper bounds. Clear on all of it
+    (``_TILE_CLEAR``): every pixel would drop it. Inside the grid and opaque on all of it
+    (``_TILE_OPAQUE``): every pixel's list would end there. Else, and for a tilted layer,
+    ``_PER_PIXEL``. So ``_visible_layers`` gives every pixel the list its own tests give.
+    """
+    for index in range(first, last):
+        layer = tile_layers[index]
+        verdicts[index - first] = _PER_PIXEL
+        if plane[layer, 0] != 0.0 or plane[layer, 1] != 0.0:
+            continue
+        lo_c, _, lo_r, _ = _texel_rect(row0, col0, layer, grid, plane, spread, shrink, K, focus)
+        _, hi_c, _, hi_r = _texel_rect(row1, col1, layer, grid, plane, spread, shrink, K, focus)
+        covered, translucent, inside = _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start)
+        if covered == 0:
+            verdicts[index - first] = _TILE_CLEAR
+        elif inside and translucent == 0:
+            verdicts[index - first] = _TILE_OPAQUE
+
+
+@numba.njit(cache=True, inline="always")
+def _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, plane, spread, shrink, K, focus,
+                    coverage, block_start, pixel_layers):
+    """Fill ``pixel_layers`` with the tile's layers whose reach holds the pixel and that its rays can
+    see, nearest first; return their count.
 
     A fronto-parallel layer clear (alpha 0) on every texel the pixel's rays can
-    meet (``_footprint_counts``) is dropped: every ray passes it unchanged (it adds
+    meet (``_texel_rect``) is dropped: every ray passes it unchanged (it adds
     0 and keeps the transmittance, and the film integral counts it as passed). The
     list ends at a layer opaque (alpha 1) on all of them: every ray stops there.
-    Both leave the sums bit for bit as the full list gives them.
+    Both leave the sums bit for bit as the full list gives them. Where the tile
+    decided it (``_tile_verdicts``) the pixel takes that verdict; the tile's last
+    listed layer, if tilted, is kept untested (nothing follows it to cut).
     """
     kept = 0
-    for slot in range(count):
-        layer = pixel_layers[slot]
-        covered, translucent, inside = _footprint_counts(row, col, layer, grid, plane, K, focus, coverage,
-                                                         block_start)
-        # Only a fronto-parallel layer is dropped: the film integral treats a ray differently once
-        # a tilted layer is in front of it (``_film_integrated_ray``), even a clear one, and
-        # keeping those keeps every sum bit for bit what visiting the dropped layers gives.
-        if covered == 0 and plane[layer, 0] == 0.0 and plane[layer, 1] == 0.0:
+    for index in range(first, last):
+        layer = tile_layers[index]
+        if not _reaches(row, col, layer, reach):
             continue
+        verdict = verdicts[index - first]
+        if verdict == _TILE_CLEAR:
+            continue
+        fronto = plane[layer, 0] == 0.0 and plane[layer, 1] == 0.0
+        if verdict == _PER_PIXEL and (fronto or index < last - 1):
+            lo_c, hi_c, lo_r, hi_r = _texel_rect(row, col, layer, grid, plane, spread, shrink, K, focus)
+            covered, translucent, inside = _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start)
+            # Only a fronto-parallel layer is dropped: the film integral treats a ray differently once
+            # a tilted layer is in front of it (``_film_integrated_ray``), even a clear one, and
+            # keeping those keeps every sum bit for bit what visiting the dropped layers gives.
+            if covered == 0 and fronto:
+                continue
+            verdict = _TILE_OPAQUE if inside and translucent == 0 else _PER_PIXEL
         pixel_layers[kept] = layer
         kept += 1
-        if inside and translucent == 0:
+        if verdict == _TILE_OPAQUE:
             break
     return kept
 
@@ -357,9 +423,12 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
     """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
+    spread, shrink = np.empty(len(plane), np.float64), np.empty(len(plane), np.float64)
+    _culling_slopes(K, plane, spread, shrink)
     for tile in numba.prange(tiles):
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
+        verdicts = np.empty(len(pixel_layers), np.int64)
         slot_start, slot_block_start = np.empty(len(pixel_layers), np.int64), np.empty(len(pixel_layers), np.int64)
         slot_grid = np.empty((len(pixel_layers), 4), np.int64)
         slot_plane = np.empty((len(pixel_layers), 3), np.float64)
@@ -369,19 +438,21 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         acc = np.zeros(4, np.float64)
         row0 = (tile // tiles_x) * tile_size
         col0 = (tile % tiles_x) * tile_size
-        for row in range(row0, min(row0 + tile_size, height)):
-            for col in range(col0, min(col0 + tile_size, width)):
+        row1, col1 = min(row0 + tile_size, height), min(col0 + tile_size, width)
+        _tile_verdicts(row0, col0, row1 - 1, col1 - 1, first, last, tile_layers, grid, plane, spread, shrink, K,
+                       focus, coverage, block_start, verdicts)
+        for row in range(row0, row1):
+            for col in range(col0, col1):
                 if total[row, col] <= done[row, col]:
                     continue
-                count = _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers)
-                if count == 0:
-                    continue
                 if sole[row, col] >= 0:
+                    if _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers) == 0:
+                        continue
                     pixel_layers[0] = sole[row, col]
                     count = 1
                 else:
-                    count = _visible_layers(row, col, count, pixel_layers, grid, plane, K, focus, coverage,
-                                            block_start)
+                    count = _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, plane, spread,
+                                            shrink, K, focus, coverage, block_start, pixel_layers)
                     if count == 0:
                         continue
                 _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
