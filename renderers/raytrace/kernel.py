@@ -42,7 +42,10 @@ caller, so the estimate stays unbiased and only the difference is noisy.
 Work only where asked: a pixel with 1 ray (only in-focus content) traces
 the pixel centre through the aperture centre, once; a pixel whose rays can
 only see one layer (``sole``, ``planner.sole_visible_layer``) visits only
-that layer; the circle never enters the polygon sampler.
+that layer; the circle never enters the polygon sampler. Each other pixel
+visits only the layers its rays can see (``_visible_layers``), decided once
+for a whole tile where the tile's pixels must all agree (``_tile_verdicts``);
+a tile without rays this call is passed over before it allocates anything.
 Tiles run in parallel (``prange``) and each pixel depends only on its own
 integers, so the sums are bit-identical for any thread count and tiling.
 
@@ -407,6 +410,16 @@ def _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, p
     return kept
 
 
+@numba.njit(cache=True, inline="always")
+def _has_rays(row0, col0, row1, col1, done, total):
+    """Whether any pixel of rows row0 .. row1 - 1, columns col0 .. col1 - 1 is given rays."""
+    for row in range(row0, row1):
+        for col in range(col0, col1):
+            if total[row, col] > done[row, col]:
+                return True
+    return False
+
+
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
                 texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
@@ -426,6 +439,11 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
     spread, shrink = np.empty(len(plane), np.float64), np.empty(len(plane), np.float64)
     _culling_slopes(K, plane, spread, shrink)
     for tile in numba.prange(tiles):
+        row0 = (tile // tiles_x) * tile_size
+        col0 = (tile % tiles_x) * tile_size
+        row1, col1 = min(row0 + tile_size, height), min(col0 + tile_size, width)
+        if not _has_rays(row0, col0, row1, col1, done, total):
+            continue  # later rounds give rays to few tiles: the others cost only this scan
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
         verdicts = np.empty(len(pixel_layers), np.int64)
@@ -436,9 +454,6 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         origin = np.zeros(4, np.uint64)
         ahead = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
-        row0 = (tile // tiles_x) * tile_size
-        col0 = (tile % tiles_x) * tile_size
-        row1, col1 = min(row0 + tile_size, height), min(col0 + tile_size, width)
         _tile_verdicts(row0, col0, row1 - 1, col1 - 1, first, last, tile_layers, grid, plane, spread, shrink, K,
                        focus, coverage, block_start, verdicts)
         for row in range(row0, row1):
