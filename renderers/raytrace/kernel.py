@@ -394,6 +394,7 @@ def _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, p
         if verdict == _TILE_CLEAR:
             continue
         fronto = plane[layer, 0] == 0.0 and plane[layer, 1] == 0.0
+        last_stop = verdict == _TILE_OPAQUE  # every ray stops on this layer
         if verdict == _PER_PIXEL and (fronto or index < last - 1):
             lo_c, hi_c, lo_r, hi_r = _texel_rect(row, col, layer, grid, plane, spread, shrink, K, focus)
             covered, translucent, inside = _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start)
@@ -402,10 +403,10 @@ def _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, p
             # keeping those keeps every sum bit for bit what visiting the dropped layers gives.
             if covered == 0 and fronto:
                 continue
-            verdict = _TILE_OPAQUE if inside and translucent == 0 else _PER_PIXEL
+            last_stop = inside and translucent == 0
         pixel_layers[kept] = layer
         kept += 1
-        if verdict == _TILE_OPAQUE:
+        if last_stop:
             break
     return kept
 
