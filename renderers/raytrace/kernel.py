@@ -42,7 +42,10 @@ caller, so the estimate stays unbiased and only the difference is noisy.
 Work only where asked: a pixel with 1 ray (only in-focus content) traces
 the pixel centre through the aperture centre, once; a pixel whose rays can
 only see one layer (``sole``, ``planner.sole_visible_layer``) visits only
-that layer; the circle never enters the polygon sampler.
+that layer; the circle never enters the polygon sampler. Each other pixel
+visits only the layers its rays can see (``_visible_layers``), decided once
+for a whole tile where the tile's pixels must all agree (``_tile_verdicts``);
+a tile without rays this call is passed over before it allocates anything.
 Tiles run in parallel (``prange``) and each pixel depends only on its own
 integers, so the sums are bit-identical for any thread count and tiling.
 
@@ -56,7 +59,10 @@ the straightforward order gives: each ray's sample (aperture and film
 point) is drawn one ray ahead, and each pixel's layers are copied once into
 slot tables (``_fill_slots``: texel start, grid, block start and plane with
 its defocus K (c - d_f) already multiplied out) that a ray indexes by slot,
-not through the layer list.
+not through the layer list. A texel or block index that is known to be >= 0
+is cast to uint64 before it indexes: numba wraps a signed index (adds the
+length where it is negative), a compare and a select on the ray's chain
+to every lookup.
 """
 import math
 
@@ -118,7 +124,7 @@ def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_p
         # A miss reads the transparent texel and a clear texel adds 0 and keeps the transmittance
         # (colour is premultiplied: 0 where alpha is 0), bit for bit as skipping them would;
         # not branching on them spares the mispredictions of rays that straddle a matte edge.
-        texel = texel if texel >= 0 else clear
+        texel = np.uint64(texel if texel >= 0 else clear)
         alpha = texels[texel, 3]
         red += transmittance * texels[texel, 0]
         green += transmittance * texels[texel, 1]
@@ -182,7 +188,7 @@ def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_sta
     width, height = slot_grid[slot, 2], slot_grid[slot, 3]
     if col < -1 or row < -1 or col >= width or row >= height:
         return BLOCK_CLEAR, 0.0, 0.0, 0.0, -1
-    verdict = blocks[slot_block_start[slot] + (row + 1) * (width + 1) + col + 1]
+    verdict = blocks[np.uint64(slot_block_start[slot] + (row + 1) * (width + 1) + col + 1)]
     if verdict != BLOCK_OPAQUE:
         return verdict, 0.0, 0.0, 0.0, -1
     t00 = slot_start[slot] + row * width + col
@@ -227,7 +233,7 @@ def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(sx), left), left + 1)
         ty = min(max(math.floor(sy), top), top + 1)
-        texel = corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2]
+        texel = np.uint64(corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2])
         if passed == slot:
             # Every layer in front is passed by every film point, and the solve is affine in x: the
             # ray's own hit is p(x) = s + u K g.(x - xc) / den with s = x + (c - xc). Where that lean
@@ -263,10 +269,16 @@ def _sample_single(x, y, ux, uy, texels, slot_start, slot_grid, slot_plane, K, c
             return
         if other >= 0:
             for channel in range(4):
-                out[channel] -= texels[other, channel]
+                out[channel] -= texels[np.uint64(other), channel]
     if texel >= 0:
         for channel in range(4):
-            out[channel] += texels[texel, channel]
+            out[channel] += texels[np.uint64(texel), channel]
+
+
+@numba.njit(cache=True, inline="always")
+def _reaches(row, col, layer, reach):
+    """Whether the layer's reach (``planner``) holds pixel (row, col)."""
+    return reach[layer, 0] <= col < reach[layer, 2] and reach[layer, 1] <= row < reach[layer, 3]
 
 
 @numba.njit(cache=True, inline="always")
@@ -275,32 +287,54 @@ def _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers):
     count = 0
     for index in range(first, last):
         layer = tile_layers[index]
-        if reach[layer, 0] <= col < reach[layer, 2] and reach[layer, 1] <= row < reach[layer, 3]:
+        if _reaches(row, col, layer, reach):
             pixel_layers[count] = layer
             count += 1
     return count
 
 
+#: ``_tile_verdicts`` codes: a layer's culling is decided per pixel, or once for the whole tile.
+_PER_PIXEL, _TILE_CLEAR, _TILE_OPAQUE = 0, 1, 2
+
+
 @numba.njit(cache=True, inline="always")
-def _footprint_counts(row, col, layer, grid, plane, K, focus, coverage, block_start):
-    """How many texels with alpha != 0 and with alpha != 1 the pixel's rays can meet on ``layer``,
-    and whether all of that texel rectangle lies inside the layer's grid.
+def _culling_slopes(K, plane, spread, shrink):
+    """Per layer the constants of ``_texel_rect``'s radius: K|g| sqrt(1/2) and 1 - K|g| (computed once a call)."""
+    for layer in range(len(plane)):
+        a, b = plane[layer, 0], plane[layer, 1]
+        lean = K * math.sqrt(a * a + b * b)
+        spread[layer] = lean * math.sqrt(0.5)
+        shrink[layer] = 1.0 - lean
+
+
+@numba.njit(cache=True, inline="always")
+def _texel_rect(row, col, layer, grid, plane, spread, shrink, K, focus):
+    """The rectangle of texels (columns lo_c .. hi_c, rows lo_r .. hi_r, inclusive, relative to the
+    layer's grid, not clipped to it) that the rays of pixel (row, col) can meet on ``layer``.
 
     A ray from film point x in the pixel square meets the layer at p with
     |p - x| <= |S(p)| (|u| <= 1), S = K (g.p + c - d_f). With
     |S(p)| <= |S(xc)| + K|g| (|p - x| + |x - xc|) and |x - xc| <= sqrt(1/2),
     |p - x| <= r = (|S(xc)| + K|g| sqrt(1/2)) / (1 - K|g|) (K|g| <= 0.9,
-    ``Scene.validate_for``): p lies in the texel rectangle of columns
-    floor(col - r) .. floor(col + 1 + r), rows alike. r is widened by far
-    more than the float rounding of a hit (``_HIT_ROUNDING``).
+    ``Scene.validate_for``; ``spread`` and ``shrink`` from ``_culling_slopes``):
+    p lies in the texel rectangle of columns floor(col - r) .. floor(col + 1 + r),
+    rows alike. r is widened by far more than the float rounding of a hit
+    (``_HIT_ROUNDING``). On a fronto-parallel layer (g = 0) r is the same
+    float for every pixel, so the bounds only grow with col and row.
     """
     a, b = plane[layer, 0], plane[layer, 1]
-    lean = K * math.sqrt(a * a + b * b)
     centre = K * (a * (col + 0.5) + b * (row + 0.5) + plane[layer, 2] - focus)
-    radius = (abs(centre) + lean * math.sqrt(0.5)) / (1.0 - lean) * (1.0 + _HIT_ROUNDING) + _HIT_ROUNDING
-    x0, y0, width, height = grid[layer, 0], grid[layer, 1], grid[layer, 2], grid[layer, 3]
-    lo_c, hi_c = int(math.floor(col - radius)) - x0, int(math.floor(col + 1 + radius)) - x0
-    lo_r, hi_r = int(math.floor(row - radius)) - y0, int(math.floor(row + 1 + radius)) - y0
+    radius = (abs(centre) + spread[layer]) / shrink[layer] * (1.0 + _HIT_ROUNDING) + _HIT_ROUNDING
+    x0, y0 = grid[layer, 0], grid[layer, 1]
+    return (int(math.floor(col - radius)) - x0, int(math.floor(col + 1 + radius)) - x0,
+            int(math.floor(row - radius)) - y0, int(math.floor(row + 1 + radius)) - y0)
+
+
+@numba.njit(cache=True, inline="always")
+def _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start):
+    """How many texels with alpha != 0 and with alpha != 1 the texel rectangle of ``_texel_rect``
+    holds, and whether all of it lies inside the layer's grid."""
+    width, height = grid[layer, 2], grid[layer, 3]
     inside = lo_c >= 0 and lo_r >= 0 and hi_c < width and hi_r < height
     lo_c, hi_c = max(lo_c, 0), min(hi_c, width - 1)
     lo_r, hi_r = max(lo_r, 0), min(hi_r, height - 1)
@@ -312,30 +346,79 @@ def _footprint_counts(row, col, layer, grid, plane, K, focus, coverage, block_st
 
 
 @numba.njit(cache=True, inline="always")
-def _visible_layers(row, col, count, pixel_layers, grid, plane, K, focus, coverage, block_start):
-    """Narrow the pixel's ``count`` listed layers to those its rays can see; return the new count.
+def _tile_verdicts(row0, col0, row1, col1, first, last, tile_layers, grid, plane, spread, shrink, K, focus,
+                   coverage, block_start, verdicts):
+    """Culling decided once for the tile's pixels rows row0 .. row1, columns col0 .. col1 (inclusive),
+    per listed layer (``verdicts[index - first]``).
+
+    A fronto-parallel layer's texel rectangles (``_texel_rect``) all lie in the one spanned by the
+    tile's first pixel's lower bounds and its last pixel's upper bounds. Clear on all of it
+    (``_TILE_CLEAR``): every pixel would drop it. Inside the grid and opaque on all of it
+    (``_TILE_OPAQUE``): every pixel's list would end there. Else, and for a tilted layer,
+    ``_PER_PIXEL``. So ``_visible_layers`` gives every pixel the list its own tests give.
+    """
+    for index in range(first, last):
+        layer = tile_layers[index]
+        verdicts[index - first] = _PER_PIXEL
+        if plane[layer, 0] != 0.0 or plane[layer, 1] != 0.0:
+            continue
+        lo_c, _, lo_r, _ = _texel_rect(row0, col0, layer, grid, plane, spread, shrink, K, focus)
+        _, hi_c, _, hi_r = _texel_rect(row1, col1, layer, grid, plane, spread, shrink, K, focus)
+        covered, translucent, inside = _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start)
+        if covered == 0:
+            verdicts[index - first] = _TILE_CLEAR
+        elif inside and translucent == 0:
+            verdicts[index - first] = _TILE_OPAQUE
+
+
+@numba.njit(cache=True, inline="always")
+def _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, plane, spread, shrink, K, focus,
+                    coverage, block_start, pixel_layers):
+    """Fill ``pixel_layers`` with the tile's layers whose reach holds the pixel and that its rays can
+    see, nearest first; return their count.
 
     A fronto-parallel layer clear (alpha 0) on every texel the pixel's rays can
-    meet (``_footprint_counts``) is dropped: every ray passes it unchanged (it adds
+    meet (``_texel_rect``) is dropped: every ray passes it unchanged (it adds
     0 and keeps the transmittance, and the film integral counts it as passed). The
     list ends at a layer opaque (alpha 1) on all of them: every ray stops there.
-    Both leave the sums bit for bit as the full list gives them.
+    Both leave the sums bit for bit as the full list gives them. Where the tile
+    decided it (``_tile_verdicts``) the pixel takes that verdict; the tile's last
+    listed layer, if tilted, is kept untested (nothing follows it to cut).
     """
     kept = 0
-    for slot in range(count):
-        layer = pixel_layers[slot]
-        covered, translucent, inside = _footprint_counts(row, col, layer, grid, plane, K, focus, coverage,
-                                                         block_start)
-        # Only a fronto-parallel layer is dropped: the film integral treats a ray differently once
-        # a tilted layer is in front of it (``_film_integrated_ray``), even a clear one, and
-        # keeping those keeps every sum bit for bit what visiting the dropped layers gives.
-        if covered == 0 and plane[layer, 0] == 0.0 and plane[layer, 1] == 0.0:
+    for index in range(first, last):
+        layer = tile_layers[index]
+        if not _reaches(row, col, layer, reach):
             continue
+        verdict = verdicts[index - first]
+        if verdict == _TILE_CLEAR:
+            continue
+        fronto = plane[layer, 0] == 0.0 and plane[layer, 1] == 0.0
+        last_stop = verdict == _TILE_OPAQUE  # every ray stops on this layer
+        if verdict == _PER_PIXEL and (fronto or index < last - 1):
+            lo_c, hi_c, lo_r, hi_r = _texel_rect(row, col, layer, grid, plane, spread, shrink, K, focus)
+            covered, translucent, inside = _rect_counts(lo_c, hi_c, lo_r, hi_r, layer, grid, coverage, block_start)
+            # Only a fronto-parallel layer is dropped: the film integral treats a ray differently once
+            # a tilted layer is in front of it (``_film_integrated_ray``), even a clear one, and
+            # keeping those keeps every sum bit for bit what visiting the dropped layers gives.
+            if covered == 0 and fronto:
+                continue
+            last_stop = inside and translucent == 0
         pixel_layers[kept] = layer
         kept += 1
-        if inside and translucent == 0:
+        if last_stop:
             break
     return kept
+
+
+@numba.njit(cache=True, inline="always")
+def _has_rays(row0, col0, row1, col1, done, total):
+    """Whether any pixel of rows row0 .. row1 - 1, columns col0 .. col1 - 1 is given rays."""
+    for row in range(row0, row1):
+        for col in range(col0, col1):
+            if total[row, col] > done[row, col]:
+                return True
+    return False
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
@@ -354,9 +437,17 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
     """
     tiles_x = (width + tile_size - 1) // tile_size
     tiles = tiles_x * ((height + tile_size - 1) // tile_size)
+    spread, shrink = np.empty(len(plane), np.float64), np.empty(len(plane), np.float64)
+    _culling_slopes(K, plane, spread, shrink)
     for tile in numba.prange(tiles):
+        row0 = (tile // tiles_x) * tile_size
+        col0 = (tile % tiles_x) * tile_size
+        row1, col1 = min(row0 + tile_size, height), min(col0 + tile_size, width)
+        if not _has_rays(row0, col0, row1, col1, done, total):
+            continue  # later rounds give rays to few tiles: the others cost only this scan
         first, last = tile_start[tile], tile_start[tile + 1]
         pixel_layers = np.empty(max(last - first, 1), np.int64)
+        verdicts = np.empty(len(pixel_layers), np.int64)
         slot_start, slot_block_start = np.empty(len(pixel_layers), np.int64), np.empty(len(pixel_layers), np.int64)
         slot_grid = np.empty((len(pixel_layers), 4), np.int64)
         slot_plane = np.empty((len(pixel_layers), 3), np.float64)
@@ -364,21 +455,20 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         origin = np.zeros(4, np.uint64)
         ahead = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
-        row0 = (tile // tiles_x) * tile_size
-        col0 = (tile % tiles_x) * tile_size
-        for row in range(row0, min(row0 + tile_size, height)):
-            for col in range(col0, min(col0 + tile_size, width)):
+        _tile_verdicts(row0, col0, row1 - 1, col1 - 1, first, last, tile_layers, grid, plane, spread, shrink, K,
+                       focus, coverage, block_start, verdicts)
+        for row in range(row0, row1):
+            for col in range(col0, col1):
                 if total[row, col] <= done[row, col]:
                     continue
-                count = _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers)
-                if count == 0:
-                    continue
                 if sole[row, col] >= 0:
+                    if _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers) == 0:
+                        continue
                     pixel_layers[0] = sole[row, col]
                     count = 1
                 else:
-                    count = _visible_layers(row, col, count, pixel_layers, grid, plane, K, focus, coverage,
-                                            block_start)
+                    count = _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, plane, spread,
+                                            shrink, K, focus, coverage, block_start, pixel_layers)
                     if count == 0:
                         continue
                 _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
