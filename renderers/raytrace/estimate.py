@@ -267,7 +267,8 @@ def _binomial_series(exponent):
 def _jackknife(sums, offset, rays, pixels, exponent, jackknife, value, agreed, variance, bounded, any_agreed):
     """Per pixel of ``pixels`` (flat indices) and channel: the delete-one jackknife variance of D over the
     splits, the linear value (exact part + mean of the split means), whether every split agreed exactly,
-    and the variance and bounded variance (both the jackknife) before any floor; per pixel of ``pixels``, whether some channel agreed (``any_agreed``, in pixels' order).
+    and the variance and bounded variance (both the jackknife) before any floor; per pixel of ``pixels``,
+    whether some channel agreed (``any_agreed``, in pixels' order).
 
     With m the full mean and t_s the split sums of n_s rays each, the delete-one means are
     m_(s) = m (1 + x_s), x_s = (sum_t t_t - S t_s) / (S (S - 1) n_s m) (the exact part cancels), so
@@ -422,8 +423,8 @@ class ErrorEstimator:
                                                  self._jackknife[rows, cols])
             self._floor_in_bound[rows, cols] = (agreed & known).any(axis=1)
         totals = _refresh(pixels, rays, self._variance, self._jackknife, self._bounded, self._agreed,
-                          self._mean_variance, self._mean_per_ray, self._max_per_ray, self._floor_per_ray, self._across, self._pooled,
-                          self._bound, self._row_sums)
+                          self._mean_variance, self._mean_per_ray, self._max_per_ray, self._floor_per_ray,
+                          self._across, self._pooled, self._bound, self._row_sums)
         size = self._variance.size
         # The spread of the jackknife entries; the floors are bounds, not noisy estimates.
         mse_error = math.sqrt(2.0 / (SPLITS - 1) * totals[1]) / size
@@ -527,8 +528,8 @@ def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, floor_per_ray, 
 
 
 @numba.njit(cache=True)
-def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, mean_per_ray, max_per_ray, floor_per_ray,
-             across, pooled_mean, pooled_max, row_sums):
+def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, mean_per_ray, max_per_ray,
+             floor_per_ray, across, pooled_mean, pooled_max, row_sums):
     """After ``pixels`` (flat indices) changed: their RGB-mean variance (float64) and per-ray RGB-mean
     and largest-channel bounded variance (float32), the horizontal box sums within 2 columns of them,
     the pooling within 2 rows and columns of them (``_pool_row``; per row, between the first and the
@@ -589,8 +590,8 @@ def _refresh(pixels, rays, variance, jackknife, bounded, agreed, mean_variance, 
         row_sums[row, 0], row_sums[row, 1] = variance_sum, unfloored_squares
         row_sums[row, 2], row_sums[row, 3] = jackknife_sum, floored_pixels
     for row in np.flatnonzero(pool_last >= 0):
-        _pool_row(row, pool_first[row], pool_last[row], rays, mean_per_ray, max_per_ray, floor_per_ray, across, pooled_mean,
-                  pooled_max)
+        _pool_row(row, pool_first[row], pool_last[row], rays, mean_per_ray, max_per_ray, floor_per_ray, across,
+                  pooled_mean, pooled_max)
     totals = np.zeros(4)
     for row in range(height):
         for k in range(4):
