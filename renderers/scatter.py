@@ -96,7 +96,7 @@ from renderers.aperture import polygon_radius_factor
 from renderers.color import to_display, to_linear
 from renderers.errors import InvalidInput
 from renderers.scene import Aperture
-from renderers.vector_ir import DOUBLE4, splat
+from renderers.vector_ir import DOUBLE4, element_pointer, splat
 
 #: Pixels past ``r`` where the soft step is cut (step value 1.3e-14 there).
 TAIL_MARGIN = 4.0
@@ -263,10 +263,10 @@ def _scaled_light_codegen(targets):
         sums_array = context.make_array(sig.args[0])(context, builder, args[0])
         scale_value, light_value, light_index_value = args[1 + targets:]
         light_array = context.make_array(sig.args[2 + targets])(context, builder, light_value)
-        source = builder.bitcast(builder.gep(light_array.data, [light_index_value]), DOUBLE4.as_pointer())
+        source = element_pointer(builder, light_array.data, light_index_value, DOUBLE4)
         product = builder.fmul(splat(builder, scale_value), builder.load(source, align=8))
         for index_value in args[1:1 + targets]:
-            target = builder.bitcast(builder.gep(sums_array.data, [index_value]), DOUBLE4.as_pointer())
+            target = element_pointer(builder, sums_array.data, index_value, DOUBLE4)
             builder.store(builder.fadd(builder.load(target, align=8), product), target, align=8)
         return context.get_dummy_value()
     return codegen
@@ -320,10 +320,10 @@ def _add_core_span(typingctx, differences, first, end, light, light_index):
     def codegen(context, builder, sig, args):
         differences_array = context.make_array(sig.args[0])(context, builder, args[0])
         light_array = context.make_array(sig.args[3])(context, builder, args[3])
-        source = builder.bitcast(builder.gep(light_array.data, [args[4]]), DOUBLE4.as_pointer())
+        source = element_pointer(builder, light_array.data, args[4], DOUBLE4)
         value = builder.load(source, align=8)
         for index_value, operation in ((args[1], builder.fadd), (args[2], builder.fsub)):
-            target = builder.bitcast(builder.gep(differences_array.data, [index_value]), DOUBLE4.as_pointer())
+            target = element_pointer(builder, differences_array.data, index_value, DOUBLE4)
             builder.store(operation(builder.load(target, align=8), value), target, align=8)
         return context.get_dummy_value()
 

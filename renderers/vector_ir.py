@@ -1,6 +1,6 @@
 """LLVM IR pieces shared by the renderers' 4-wide numba intrinsics (``@intrinsic`` codegen).
 
-Used by ``scatter._add_scaled_light`` (Alg. 2's band sums), ``raytrace.kernel._bilinear_rgb`` and
+Used by ``scatter._add_scaled_light`` and ``scatter._add_core_span`` (Alg. 2's band and core sums), ``raytrace.kernel._bilinear_rgb`` and
 ``raytrace.exact``'s row products. They emit plain IEEE operations without fast-math flags, so
 an intrinsic built from them rounds each lane exactly as the scalar code it replaces.
 """
@@ -22,9 +22,14 @@ def splat(builder: ir.IRBuilder, value: ir.Value, vector: ir.VectorType = DOUBLE
                                   ir.Constant(ir.VectorType(_LANE, 4), [0, 0, 0, 0]))
 
 
+def element_pointer(builder: ir.IRBuilder, data: ir.Value, index: ir.Value, vector: ir.VectorType) -> ir.Value:
+    """Elements ``index`` .. ``index + 3`` of a contiguous array at ``data`` as a pointer to one 4-lane ``vector``."""
+    return builder.bitcast(builder.gep(data, [index]), vector.as_pointer())
+
+
 def row_pointer(builder: ir.IRBuilder, data: ir.Value, index: ir.Value, vector: ir.VectorType) -> ir.Value:
     """Row ``index`` (int64) of a C-contiguous (N, 4) array at ``data`` as a pointer to one 4-lane ``vector``."""
-    return builder.bitcast(builder.gep(data, [builder.mul(index, _ROW)]), vector.as_pointer())
+    return element_pointer(builder, data, builder.mul(index, _ROW), vector)
 
 
 def widened_texel(builder: ir.IRBuilder, data: ir.Value, index: ir.Value) -> ir.Value:

@@ -87,9 +87,14 @@ def _goal(budget: RayBudget) -> float:
     return budget.target_mse / (1.0 + REFERENCE_SHARE)
 
 
+def _margin(estimate: ErrorEstimate) -> float:
+    """The stop rule's margin on the image MSE: 2 standard errors of the estimate."""
+    return 2.0 * estimate.mse_error
+
+
 def _goal_met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
     """The image MSE holds with margin: ``mse + 2 se <= goal`` (the per-pixel bound aside)."""
-    return estimate.mse + 2.0 * estimate.mse_error <= _goal(budget)
+    return estimate.mse + _margin(estimate) <= _goal(budget)
 
 
 def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
@@ -160,7 +165,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
                     bound_rate = np.ones(rays.shape)
                     bound_rate.flat[last.pixels] = rate
             total = target_samples(estimate, rays, _goal(budget), budget.pixel_error, cap, exponent, bound_rate,
-                                   2.0 * estimate.mse_error)
+                                   _margin(estimate))
             changed = total != rays
             pixels = np.flatnonzero(changed)
             if pixels.size == 0:
@@ -186,7 +191,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     stats = {
         "target": {"target_db": budget.target_db, "pixel_error": budget.pixel_error,
                    "estimated_db": _psnr(estimate.mse),
-                   "estimated_db_lower": _psnr(estimate.mse + 2.0 * estimate.mse_error),
+                   "estimated_db_lower": _psnr(estimate.mse + _margin(estimate)),
                    "pooled_db": _psnr(float(estimate.pooled.mean())),
                    "jackknife_db": _psnr(estimate.jackknife_mse),
                    "met": _met(estimate, budget) if budget.targeted else None,
