@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from datagen.errors import USER_ERRORS, disk_full_message, is_disk_full
@@ -96,7 +97,16 @@ def _normalise(argv: list[str]) -> list[str]:
     return argv
 
 
+#: How numba's OpenMP threads wait between parallel regions: asleep, not spinning. libgomp's default
+#: spins for milliseconds after each region; a render runs dozens of short ones (each round's trace
+#: and estimate), and on the accuracy bench's 'easy' scene (256 px, two threads) that spinning cost
+#: as much CPU as the render's own work. A value the user set wins.
+THREAD_WAIT_POLICY = "PASSIVE"
+
+
 def main(argv: list[str] | None = None) -> int:
+    # Before any parallel call loads libgomp, which reads it once; worker processes inherit it.
+    os.environ.setdefault("OMP_WAIT_POLICY", THREAD_WAIT_POLICY)
     argv = _normalise(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     args = parser.parse_args(argv)
