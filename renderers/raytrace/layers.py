@@ -63,33 +63,62 @@ class PackedLayers:
         return len(self.start)
 
 
+@numba.njit(cache=True)
+def _covered_box(rgba):
+    """(row0, row1, col0, col1), inclusive, of the texels of an (h, w, 4) grid with alpha > 0; row1 < row0
+    where there is none. Each row is scanned from both ends to its first covered texel only."""
+    height, width = rgba.shape[0], rgba.shape[1]
+    row0, row1, col0, col1 = height, -1, width, -1
+    for row in range(height):
+        first = 0
+        while first < width and not rgba[row, first, 3] > 0.0:
+            first += 1
+        if first == width:
+            continue
+        last = width - 1
+        while not rgba[row, last, 3] > 0.0:
+            last -= 1
+        row0, row1 = min(row0, row), row
+        col0, col1 = min(col0, first), max(col1, last)
+    return row0, row1, col0, col1
+
+
 def _visible_texels(layer) -> tuple[np.ndarray, int, int]:
     """The layer's texels cropped to where alpha > 0, and the crop's image offset."""
-    covered = layer.rgba[..., 3] > 0.0
-    rows, cols = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
-    if len(rows) == 0:
+    row0, row1, col0, col1 = _covered_box(layer.rgba)
+    if row1 < row0:
         return layer.rgba[:0, :0], layer.offset[0], layer.offset[1]
-    crop = layer.rgba[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
-    return crop, layer.offset[0] + int(cols[0]), layer.offset[1] + int(rows[0])
+    crop = layer.rgba[row0:row1 + 1, col0:col1 + 1]
+    return crop, layer.offset[0] + int(col0), layer.offset[1] + int(row0)
 
 
 #: ``block_verdicts`` codes.
 BLOCK_CLEAR, BLOCK_OPAQUE, BLOCK_MIXED = 0, 1, 2
 
 
-def block_verdicts(alpha: np.ndarray) -> np.ndarray:
-    """(h+1, w+1) uint8 verdicts on the 2x2 blocks of an (h, w) alpha grid, transparent outside.
+@numba.njit(cache=True)
+def block_verdicts(alpha, out):
+    """Fill ``out`` (h+1, w+1) uint8 with the verdicts on the 2x2 blocks of an (h, w) alpha grid,
+    transparent outside.
 
     Entry [r + 1, c + 1] judges texels rows r, r+1 x columns c, c+1 (r, c from -1):
     ``BLOCK_CLEAR`` if all four have alpha 0, ``BLOCK_OPAQUE`` if all four have
     alpha 1, else ``BLOCK_MIXED``. The film-integrated rays of ``kernel`` read one
     byte instead of four alphas.
     """
-    padded = np.pad(alpha, 1)
-    windows = (padded[:-1, :-1], padded[:-1, 1:], padded[1:, :-1], padded[1:, 1:])
-    clear = np.logical_and.reduce([w == 0.0 for w in windows])
-    opaque = np.logical_and.reduce([w == 1.0 for w in windows])
-    return np.where(clear, BLOCK_CLEAR, np.where(opaque, BLOCK_OPAQUE, BLOCK_MIXED)).astype(np.uint8)
+    height, width = alpha.shape
+    for r in range(height + 1):
+        # Column c - 1's two texels (rows r - 1 and r) carried over from the last step: two reads a block.
+        left_clear, left_opaque = True, False  # column -1: outside, transparent
+        for c in range(width + 1):
+            clear, opaque = True, False  # column w: outside
+            if c < width:
+                top = alpha[r - 1, c] if r >= 1 else 0.0
+                bottom = alpha[r, c] if r < height else 0.0
+                clear, opaque = top == 0.0 and bottom == 0.0, top == 1.0 and bottom == 1.0
+            out[r, c] = (BLOCK_CLEAR if left_clear and clear else
+                         BLOCK_OPAQUE if left_opaque and opaque else BLOCK_MIXED)
+            left_clear, left_opaque = clear, opaque
 
 
 @numba.njit(cache=True)
@@ -132,21 +161,26 @@ def pack_layers(scene: Scene) -> PackedLayers:
     start = np.zeros(count, np.int64)
     grid = np.zeros((count, 4), np.int64)
     plane = np.zeros((count, 3), np.float64)
+    block_start = np.zeros(count, np.int64)
     crops = []
-    offset = 0
+    offset = blocks_size = 0
     for index, layer in enumerate(scene.layers):
         crop, x0, y0 = _visible_texels(layer)
         crops.append(crop)
-        start[index] = offset
+        start[index], block_start[index] = offset, blocks_size
         grid[index] = (x0, y0, crop.shape[1], crop.shape[0])
         plane[index] = layer.disparity_plane
         offset += crop.shape[0] * crop.shape[1]
-    texels = np.zeros((offset + 1, 4), np.float32)  # the last: transparent, for rays that miss
-    verdicts = [block_verdicts(crop[..., 3]).ravel() for crop in crops]
-    block_start = np.concatenate([[0], np.cumsum([len(v) for v in verdicts])[:-1]]).astype(np.int64)
+        blocks_size += (crop.shape[0] + 1) * (crop.shape[1] + 1)
+    texels = np.empty((offset + 1, 4), np.float32)
+    texels[offset] = 0.0  # transparent, for rays that miss
+    blocks = np.empty(blocks_size + 1, np.uint8)
+    blocks[blocks_size] = BLOCK_CLEAR
     for index, crop in enumerate(crops):
-        texels[start[index]:start[index] + crop.shape[0] * crop.shape[1]] = crop.reshape(-1, 4)
-    blocks = np.concatenate(verdicts + [np.zeros(1, np.uint8)])
+        height, width = crop.shape[:2]
+        texels[start[index]:start[index] + height * width].reshape(height, width, 4)[...] = crop
+        block_verdicts(crop[..., 3], blocks[block_start[index]:block_start[index] + (height + 1) * (width + 1)]
+                       .reshape(height + 1, width + 1))
     return PackedLayers(texels=texels, start=start, grid=grid, plane=plane, blocks=blocks, block_start=block_start,
                         coverage=coverage_tables(texels, start, grid, block_start, len(blocks)))
 
