@@ -79,3 +79,40 @@ def test_packing_lays_each_crop_and_its_verdicts_out_in_order():
     assert np.array_equal(packed.texels[-1], np.zeros(4, np.float32))
     assert packed.blocks[-1] == BLOCK_CLEAR
     assert len(packed.blocks) == packed.block_start[-1] + 1 + 1  # the empty grid's one block, then the spare
+
+
+def _two_layer_scene(seed):
+    rng = np.random.default_rng(seed)
+    back = np.ones((24, 24, 4), np.float32)
+    back[..., :3] = rng.random((24, 24, 3), np.float32)
+    front = np.zeros((10, 12, 4), np.float32)
+    front[2:8, 3:10] = 1.0
+    front[2:8, 3:10, :3] = rng.random((6, 7, 3), np.float32)
+    return Scene(layers=(Layer(rgba=front, offset=(6, 7), disparity_plane=(0.0, 0.0, 0.8)),
+                         Layer(rgba=back, disparity_plane=(0.004, -0.002, 0.3))), width=24, height=24)
+
+
+def test_a_packing_shared_by_a_scenes_lenses_renders_what_each_render_packs():
+    from renderers.raytrace import RayBudget, render
+    from renderers.scene import Aperture, Lens
+
+    scene = _two_layer_scene(0)
+    layers = pack_layers(scene)
+    for lens in (Lens(K=6.0, focus_disparity=0.5, gamma=2.2), Lens(K=3.0, focus_disparity=0.8, gamma=1.0,
+                                                                    aperture=Aperture(5, 0.2))):
+        budget = RayBudget(target_db=35.0, seed=4)
+        own, shared = render(scene, lens, budget), render(scene, lens, budget, layers=layers)
+        for a, b in ((own.linear, shared.linear), (own.alpha, shared.alpha),
+                     (own.error_estimate, shared.error_estimate)):
+            assert np.array_equal(a, b)
+        assert own.plan == shared.plan
+
+
+def test_a_packing_of_another_scene_is_refused():
+    from renderers.errors import InvalidInput
+    from renderers.raytrace import RayBudget, render
+    from renderers.scene import Lens
+
+    scene, other = _two_layer_scene(0), _two_layer_scene(1)
+    with pytest.raises(InvalidInput, match="pack_layers"):
+        render(scene, Lens(K=6.0, focus_disparity=0.5, gamma=2.2), RayBudget(quality=0.1), layers=pack_layers(other))

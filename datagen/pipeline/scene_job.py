@@ -62,7 +62,7 @@ from datagen.sampler import sample_scene
 from datagen.seeds import scene_int_seed, scene_rng
 from renderers.color import to_display
 from renderers.error_map import target_error_map
-from renderers.raytrace import RayBudget, render
+from renderers.raytrace import RayBudget, pack_layers, render
 from renderers.scatter import scatter_render
 
 __all__ = ["BuildJob", "VariantDone", "asset_files", "build_scene", "camera_input", "recipe_library",
@@ -136,11 +136,13 @@ def build_scene(job: BuildJob, index: int, progress=None) -> dict:
                   ch.attributes({ch.SOFTWARE: __version__}))
 
     lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
+    with clock("raytrace"):
+        layers = pack_layers(scene)  # the lens does not change it: once for every variant
     variant_records, variant_timings = [], []
     for number, lens in enumerate(lenses):
         before = dict(clock.totals)
         seed = scene_int_seed(job.seed, index, f"render/{number}")
-        record, stats = _build_variant(folder / variant_file(number), scene, lens, seed,
+        record, stats = _build_variant(folder / variant_file(number), scene, layers, lens, seed,
                                        recipe, aif_linear.array, disparity, clock)
         variant_records.append({"file": variant_file(number), **record})
         render_seconds = _jsonable(stats.get("seconds", {}))
@@ -223,10 +225,11 @@ def _files_match(folder: Path, sidecar: dict, checksums: bool) -> bool:
     return True
 
 
-def _build_variant(path, scene, lens, render_seed, recipe, aif_linear, disparity, clock):
-    """Render one variant (ground truth, Alg. 2 + 3, Alg. 1), write its stack; return (record, stats)."""
+def _build_variant(path, scene, layers, lens, render_seed, recipe, aif_linear, disparity, clock):
+    """Render one variant (ground truth, Alg. 2 + 3, Alg. 1) of ``scene`` (packed: ``layers``), write its stack;
+    return (record, stats)."""
     with clock("raytrace"):
-        result = render(scene, lens, recipe.render.budget(render_seed))
+        result = render(scene, lens, recipe.render.budget(render_seed), layers=layers)
         bokeh_linear = _to_half(result.linear, "ray-traced bokeh")
         bokeh_display = _to_half(to_display(result.linear, lens.gamma), "bokeh display")
     with clock("classical"):

@@ -51,9 +51,16 @@ Public API::
     from renderers.raytrace import RayBudget, render
     result = render(scene, lens, RayBudget(target_db=45.0, seed=0))
     result.linear, result.alpha, result.error_estimate, result.plan.to_dict(), result.stats
+
+Several lenses of one scene can share its packing (it does not depend on the lens)::
+
+    layers = pack_layers(scene)
+    results = [render(scene, lens, budget, layers=layers) for lens in lenses]
 """
 from renderers.raytrace.budget import DEFAULT_QUALITY, DEFAULT_TARGET_DB, MAX_QUALITY, MAX_TARGET_DB, RayBudget
+from renderers.raytrace.layers import PackedLayers, pack_layers
 from renderers.raytrace.planner import RenderPlan
 from renderers.raytrace.render import RenderResult, render
 
-__all__ = ["DEFAULT_QUALITY", "DEFAULT_TARGET_DB", "MAX_QUALITY", "MAX_TARGET_DB", "RayBudget", "RenderPlan", "RenderResult", "render"]
+__all__ = ["DEFAULT_QUALITY", "DEFAULT_TARGET_DB", "MAX_QUALITY", "MAX_TARGET_DB", "PackedLayers", "RayBudget",
+           "RenderPlan", "RenderResult", "pack_layers", "render"]

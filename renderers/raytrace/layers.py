@@ -48,6 +48,8 @@ class PackedLayers:
     coverage: (sum of (h+1)*(w+1), 2) int32 summed-area tables of each layer's texels with
         alpha != 0 and with alpha != 1 (``coverage_tables``), laid out like ``blocks``, so
         ``block_start`` indexes them too.
+    scene: the scene packed (by reference): packing does not depend on the lens, so a scene's
+        variants can share one packing, and ``render`` can tell it belongs to the scene it renders.
     """
 
     texels: np.ndarray
@@ -57,6 +59,7 @@ class PackedLayers:
     blocks: np.ndarray
     block_start: np.ndarray
     coverage: np.ndarray
+    scene: Scene
 
     @property
     def count(self) -> int:
@@ -157,6 +160,7 @@ def coverage_count(coverage, base, width, which, row0, row1, col0, col1):
 
 
 def pack_layers(scene: Scene) -> PackedLayers:
+    """``scene``'s layers in the flat arrays of ``PackedLayers``, each trimmed to its texels with alpha > 0."""
     count = len(scene.layers)
     start = np.zeros(count, np.int64)
     grid = np.zeros((count, 4), np.int64)
@@ -182,7 +186,7 @@ def pack_layers(scene: Scene) -> PackedLayers:
         block_verdicts(crop[..., 3], blocks[block_start[index]:block_start[index] + (height + 1) * (width + 1)]
                        .reshape(height + 1, width + 1))
     return PackedLayers(texels=texels, start=start, grid=grid, plane=plane, blocks=blocks, block_start=block_start,
-                        coverage=coverage_tables(texels, start, grid, block_start, len(blocks)))
+                        coverage=coverage_tables(texels, start, grid, block_start, len(blocks)), scene=scene)
 
 
 @numba.njit(cache=True, inline="always")

@@ -29,7 +29,7 @@ from renderers.errors import InvalidInput
 from renderers.raytrace.budget import RayBudget
 from renderers.raytrace.estimate import ErrorEstimate, ErrorEstimator, resolve
 from renderers.raytrace.kernel import SPLITS, trace_tiles
-from renderers.raytrace.layers import pack_layers
+from renderers.raytrace.layers import PackedLayers, pack_layers
 from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
 from renderers.raytrace.refine import (PILOT_EXPONENT, bound_rates, convergence_exponent, refined_samples,
                                       target_samples)
@@ -106,16 +106,20 @@ def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
 
 
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
-           tile_size: int = DEFAULT_TILE_SIZE) -> RenderResult:
-    """Thin-lens layered ray trace of ``scene`` through ``lens`` (see ``renderers.raytrace``)."""
+           tile_size: int = DEFAULT_TILE_SIZE, layers: PackedLayers | None = None) -> RenderResult:
+    """Thin-lens layered ray trace of ``scene`` through ``lens`` (see ``renderers.raytrace``).
+
+    ``layers``: ``pack_layers(scene)``, packed once for several lenses of the scene (None: packed here)."""
     if not isinstance(scene, Scene) or not isinstance(lens, Lens) or not isinstance(budget, RayBudget):
         raise InvalidInput("render(scene, lens, budget) takes a Scene, a Lens and a RayBudget")
     if not isinstance(tile_size, (int, np.integer)) or tile_size < 1:
         raise InvalidInput(f"tile_size = {tile_size!r}: use an integer >= 1 (pixels)")
+    if layers is not None and (not isinstance(layers, PackedLayers) or layers.scene is not scene):
+        raise InvalidInput("render(scene, ..., layers=): pass pack_layers(scene) of the scene rendered, or None")
     scene.validate_for(lens)
     seconds = {"plan": 0.0, "trace": 0.0, "estimate": 0.0}
     clock = time.perf_counter()
-    layers = pack_layers(scene)
+    layers = pack_layers(scene) if layers is None else layers
     plan, work = plan_work(scene.width, scene.height, layers, lens, budget, int(tile_size))
     seconds["plan"] = time.perf_counter() - clock
 
