@@ -123,7 +123,7 @@ def _weights_by_definition(defocus, blades, corners, size):
     return out
 
 
-@pytest.mark.parametrize("blades, size", [(0, 96), (5, 40)])
+@pytest.mark.parametrize("blades, size", [(0, 96), (5, 40), (8, 24)])
 @pytest.mark.parametrize("defocus", [0.37, -2.6, 7.9])
 def test_footprint_weights_are_the_plain_ordered_sums_bit_for_bit(blades, size, defocus):
     corners = aperture_corners(blades, 0.4)

@@ -118,8 +118,11 @@ def _accumulate_weights(defocus, blades, corners, size, radius, out):
         return
     # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
     # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
-    # root that ``sample_aperture``'s map puts at the centre.
-    held = _held_cells(out, 0, 0)
+    # root that ``sample_aperture``'s map puts at the centre. The held cells are four local
+    # scalars here instead of ``_add_bilinear``'s tuple (the same sums in the same order): measured
+    # 2.4x faster on this loop, 4x the points of the circle's quadrant, whose loop ran 20 % slower so.
+    row = col = 0
+    w00, w01, w10, w11 = out[0, 0], out[0, 1], out[1, 0], out[1, 1]
     for sector in range(blades):
         for i in range(size):
             radial = (i + 0.5) * step
@@ -128,8 +131,19 @@ def _accumulate_weights(defocus, blades, corners, size, radius, out):
                 t = (k + 0.5) * step
                 ux = radial * ((1.0 - t) * corners[sector, 0] + t * corners[sector + 1, 0])
                 uy = radial * ((1.0 - t) * corners[sector, 1] + t * corners[sector + 1, 1])
-                held = _add_bilinear(defocus * ux, defocus * uy, weight, radius, out, held)
-    _store_held(out, held)
+                qx, qy = defocus * ux, defocus * uy
+                fx, fy = math.floor(qx), math.floor(qy)
+                wx, wy = qx - fx, qy - fy
+                r, c = int(fy) + radius, int(fx) + radius
+                if r != row or c != col:
+                    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
+                    row, col = r, c
+                    w00, w01, w10, w11 = out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1]
+                w00 += weight * (1.0 - wx) * (1.0 - wy)
+                w01 += weight * wx * (1.0 - wy)
+                w10 += weight * (1.0 - wx) * wy
+                w11 += weight * wx * wy
+    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
 
 
 def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: int | None = None) -> np.ndarray:
