@@ -10,6 +10,7 @@ from renderers.color import to_display
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
 from renderers.raytrace import RayBudget, render
+from renderers.raytrace.kernel import SPLITS
 from renderers.scene import Aperture, Layer, Lens, Scene
 
 
@@ -167,7 +168,7 @@ def test_sample_budget_follows_the_largest_reaching_blur():
     lens = Lens(K=20.0, focus_disparity=0.4)  # foreground blur radius 8
     result = render(scene, lens, RayBudget(quality=1.0))
     spp = result.plan.samples_per_pixel  # the pilot budget, before error-driven refinement
-    assert spp["min"] == 1 and spp["max"] == 4 * math.ceil((1 + 32 + 64 * math.pi) / 4)
+    assert spp["min"] == 1 and spp["max"] == SPLITS * math.ceil((1 + 32 + 64 * math.pi) / SPLITS)
     # Far from the foreground's reach (8 + 8 px) the pixel is exactly the in-focus composite.
     far = (slice(20, None), slice(20, None))
     np.testing.assert_array_equal(result.linear[far], composite_all_in_focus(scene).linear[far])
@@ -193,7 +194,7 @@ def test_budget_rejects_bad_values_and_caps_what_would_overflow():
     # The largest quality at the largest blur: counts are int64 and stop at the cap, never wrap.
     from renderers.raytrace.budget import MAX_QUALITY, samples_for_radius
     counts = samples_for_radius(np.array([1000.0]), np.array([True]), MAX_QUALITY, cap=2 ** 30)
-    assert counts.dtype == np.int64 and counts[0] == 2 ** 30
+    assert counts.dtype == np.int64 and counts[0] == SPLITS * (2 ** 30 // SPLITS)
     # A capped render says so and still returns the right (uniform) image.
     scene = textured_scene()
     uniform = Scene(40, 40, (constant_layer(100, 100, (0.5, 0.2, 0.1), 1.0, (-30, -30), (0.002, 0.0, 0.3)),))
@@ -206,15 +207,15 @@ def test_budget_rejects_bad_values_and_caps_what_would_overflow():
 
 def test_fixed_mode_refinement_shares_rays_in_proportion_to_display_noise():
     from renderers.raytrace.refine import REFINE_FACTOR, refined_samples
-    rays = np.full((20, 40), 16, np.int64)
+    rays = np.full((20, 40), 6 * SPLITS, np.int64)
     variance = np.zeros((20, 40, 3))
     variance[:, :20] = 0.005 ** 2
     variance[:, 20:] = 0.02 ** 2   # four times the standard deviation on the right
     refined = refined_samples(variance, rays, cap=1 << 16)
     left, right = refined[:, :15], refined[:, 25:]
-    assert np.all(refined >= rays) and np.all(refined % 4 == 0)
-    assert abs(right.mean() / left.mean() / 4.0 - 1.0) < 0.1  # n proportional to sigma (rounding to 4)
-    assert abs(refined.sum() / rays.sum() / (1 + REFINE_FACTOR) - 1.0) < 0.05  # rounding up to 4
+    assert np.all(refined >= rays) and np.all(refined % SPLITS == 0)
+    assert abs(right.mean() / left.mean() / 4.0 - 1.0) < 0.1  # n proportional to sigma (rounding to SPLITS)
+    assert abs(refined.sum() / rays.sum() / (1 + REFINE_FACTOR) - 1.0) < 0.05  # rounding up to SPLITS
     # One-ray (exact) pixels are never refined.
     rays[:, :5] = 1
     assert np.all(refined_samples(variance, rays, cap=1 << 16)[:, :5] == 1)

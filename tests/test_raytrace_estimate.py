@@ -137,7 +137,7 @@ def test_pooling_of_frames_narrower_than_its_window_matches_the_restatement():
 def test_jackknife_is_the_delete_one_variance_of_the_display_value():
     rng = np.random.default_rng(3)
     sums, rays, offset, composite, blur = _scene(rng, 8, 9)
-    rays[...] = 64
+    rays[...] = 16 * SPLITS
     gamma = 2.2
     estimator = ErrorEstimator(offset, gamma, composite, blur)
     estimator.update(sums, rays, np.ones(rays.shape, bool))
@@ -146,7 +146,8 @@ def test_jackknife_is_the_delete_one_variance_of_the_display_value():
         / ((SPLITS - 1) * per_split)
     shown = np.sign(leave_one_out) * np.minimum(np.abs(leave_one_out) ** (1 / gamma), 1.0)
     expected = (SPLITS - 1) / SPLITS * ((shown - shown.mean(axis=2, keepdims=True)) ** 2).sum(axis=2)
-    np.testing.assert_allclose(estimator._jackknife, expected, rtol=1e-12, atol=1e-300)
+    # Within the binomial series' stated bound (``estimate._SERIES_TERMS``; exact off the series).
+    np.testing.assert_allclose(estimator._jackknife, expected, rtol=4e-8, atol=1e-300)
 
 
 def test_update_does_not_depend_on_the_thread_count():

@@ -9,7 +9,7 @@ import pytest
 from renderers.raytrace.estimate import ErrorEstimator
 from renderers.raytrace.kernel import SPLITS
 
-RAYS = 64  # 16 per split
+RAYS = 16 * SPLITS  # 16 per split
 
 
 def _sums(rng, size):
@@ -73,8 +73,11 @@ def test_jackknife_is_the_delete_one_formula(gamma):
     estimator.update(sums, rays, np.ones(rays.shape, bool))
     got = estimator._jackknife
 
-    direct = _jackknife(_delete_one(sums, offset, np.float64), gamma)
-    precise = _jackknife(_delete_one(sums, offset, np.longdouble), gamma)
+    # Where every split agrees there is no spread: exactly 0 (the formula's mean of S equal values can
+    # round off them when S is not a power of two).
+    agree = (sums[..., :3] == sums[:, :, :1, :3]).all(axis=2)
+    direct = np.where(agree, 0.0, _jackknife(_delete_one(sums, offset, np.float64), gamma))
+    precise = np.where(agree, 0.0, _jackknife(_delete_one(sums, offset, np.longdouble), gamma))
     leave_one_out = _delete_one(sums, offset, np.longdouble)
     full = leave_one_out.mean(axis=2)
     with np.errstate(invalid="ignore", divide="ignore"):

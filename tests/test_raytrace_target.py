@@ -12,6 +12,7 @@ from datagen.bench.raytrace import NEAR_FOCUS_REFERENCE_QUALITY, calibration_sce
 from renderers.aperture import aperture_corners
 from renderers.raytrace import RayBudget, render
 from renderers.raytrace.exact import footprint_weights, quadrature_size
+from renderers.raytrace.kernel import SPLITS
 from renderers.scene import Aperture, Layer, Lens, Scene
 
 SCENES = calibration_scenes()
@@ -114,9 +115,9 @@ def test_rounds_re_estimate_only_traced_pixels_and_agree_with_a_fresh_estimate()
     from renderers.raytrace.estimate import ErrorEstimator
     rng = np.random.default_rng(5)
     height, width = 12, 16
-    sums = rng.random((height, width, 4, 4))
+    sums = rng.random((height, width, SPLITS, 4))
     sums[:3, :, :, 1] = 0.25  # agreeing splits in one channel: the floor
-    rays = np.full((height, width), 64, np.int64)
+    rays = np.full((height, width), 16 * SPLITS, np.int64)
     offset = np.zeros((height, width, 4))
     composite = rng.random((height, width, 3))
     blur = np.full((height, width), 3.0)
@@ -126,7 +127,7 @@ def test_rounds_re_estimate_only_traced_pixels_and_agree_with_a_fresh_estimate()
     changed = np.zeros((height, width), bool)
     changed[2:7, 3:9] = True
     sums[changed] *= 1.7
-    rays[changed] = 256
+    rays[changed] = 64 * SPLITS
     incremental = rolling.update(sums, rays, changed)
     fresh = ErrorEstimator(offset, 2.2, composite, blur).update(sums, rays, np.ones((height, width), bool))
     for field in ("variance", "pooled", "bound"):
@@ -138,18 +139,18 @@ def test_allocation_meets_the_predicted_target_within_the_round_budget():
     from types import SimpleNamespace
 
     from renderers.raytrace.refine import MAX_GROWTH, convergence_exponent, target_samples
-    rays = np.full((20, 30), 16, np.int64)
+    rays = np.full((20, 30), 6 * SPLITS, np.int64)
     variance = np.full((20, 30, 3), 1e-4)
     variance[:, 15:] = 4e-4
     estimate = SimpleNamespace(mean_variance=variance.mean(axis=2), pooled=variance.mean(axis=2),
                                bound=variance.max(axis=2))
     goal = 1e-4  # 2.5x below the current mean: within one round's growth
     total = target_samples(estimate, rays, goal, None, 1 << 16)
-    assert np.all(total >= rays) and np.all(total % 4 == 0)
+    assert np.all(total >= rays) and np.all(total % SPLITS == 0)
     predicted = np.mean(variance.mean(axis=2) * rays / total)
-    assert 0.8 * goal <= predicted <= goal  # lands at AIM x goal, up to rounding to 4
+    assert 0.8 * goal <= predicted <= goal  # lands at AIM x goal, up to rounding to SPLITS
     assert abs(total[:, 20:].mean() / total[:, :10].mean() - 2.0) < 0.15  # n proportional to sigma
-    # Far from the goal: the round stops at MAX_GROWTH x the rays (up to rounding to 4), shared by sigma.
+    # Far from the goal: the round stops at MAX_GROWTH x the rays (up to rounding to SPLITS), shared by sigma.
     far = target_samples(estimate, rays, 1e-7, None, 1 << 16)
     assert far.sum() <= MAX_GROWTH * rays.sum() * 1.05 and far[:, 20:].mean() > far[:, :10].mean()
     # The rate a round shows: variance falling as n^-1.25 is read back.
@@ -161,7 +162,7 @@ def test_the_bound_raises_only_pixels_over_it_and_at_the_rate_their_bound_showed
     from types import SimpleNamespace
 
     from renderers.raytrace.refine import BOUND_AIM, bound_rates, target_samples
-    rays = np.full((10, 12), 400, np.int64)
+    rays = np.full((10, 12), 400 // (2 * SPLITS) * 2 * SPLITS, np.int64)  # even: half of it below
     variance = np.full((10, 12, 3), 1e-6)  # the image's goal holds: only the bound asks for rays
     bound = np.full((10, 12), 0.5e-4)
     bound[2, 3] = 2.0e-4  # over a bound of 0.01^2, newly
@@ -169,15 +170,16 @@ def test_the_bound_raises_only_pixels_over_it_and_at_the_rate_their_bound_showed
     bound[7, 8] = 1.5e-4  # over it again after a round that gave it rays: rate 0.5 shown
     estimate = SimpleNamespace(mean_variance=variance.mean(axis=2), pooled=variance.mean(axis=2), bound=bound)
     before, rays_before = bound.copy(), rays.copy()
-    before[7, 8], rays_before[7, 8] = 1.5e-4 * 2 ** 0.5, 200
+    before[7, 8], rays_before[7, 8] = 1.5e-4 * 2 ** 0.5, rays[7, 8] // 2
     floored = np.ones((10, 12), np.bool_)  # every bound may hold a floor: the shown rate, down to 2/gamma
     rate = bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=5.0)
     assert rate[7, 8] == pytest.approx(0.5) and rate[2, 3] == 1.0 and (rate == 1.0).sum() == rate.size - 1
     total = target_samples(estimate, rays, 1e-4, 0.01, 1 << 16, bound_rate=rate)
     changed = total != rays
     assert changed.sum() == 2 and changed[2, 3] and changed[7, 8]
-    assert total[2, 3] == 4 * math.ceil(400 * 2.0 / BOUND_AIM / 4)  # the 1/n law to BOUND_AIM x the bound
-    assert total[7, 8] == 4 * math.ceil(400 * (1.5 / BOUND_AIM) ** 2 / 4)  # the rate its bound showed
+    n = rays[2, 3]
+    assert total[2, 3] == SPLITS * math.ceil(n * 2.0 / BOUND_AIM / SPLITS)  # the 1/n law to BOUND_AIM x the bound
+    assert total[7, 8] == SPLITS * math.ceil(n * (1.5 / BOUND_AIM) ** 2 / SPLITS)  # the rate its bound showed
     # A floored bound that rose after its rays is taken to fall at the slowest rate, never faster than 1/n.
     before[7, 8] = 1.2e-4
     assert bound_rates(bound, rays, before, rays_before, 0.01, floored, gamma=5.0)[7, 8] == 0.4
@@ -204,7 +206,7 @@ def test_a_round_aims_below_the_goal_by_the_stop_rules_margin_where_that_is_larg
     from types import SimpleNamespace
 
     from renderers.raytrace.refine import target_samples
-    rays = np.full((10, 12), 64, np.int64)
+    rays = np.full((10, 12), 16 * SPLITS, np.int64)
     variance = np.full((10, 12), 0.8e-4)
     estimate = SimpleNamespace(mean_variance=variance, pooled=variance, bound=variance)
     assert np.array_equal(target_samples(estimate, rays, 1e-4, None, 1 << 16), rays)

@@ -29,7 +29,7 @@ gamma)`` = ``linear ** (1 / gamma)``, which this package never applies.
 
 Estimation (details in docs/raytrace.md): per pixel, a deterministic 4D
 low-discrepancy pattern (``sampling``: Owen-scrambled Sobol) dealt to
-``kernel.SPLITS`` = 4 independent splits. Where a ray's footprint meets one
+``kernel.SPLITS`` = 3 independent splits. Where a ray's footprint meets one
 opaque layer the film offset is integrated out exactly (a bilinear lookup);
 a pixel whose rays can only see one fronto-parallel layer is computed
 exactly, with no ray, and one tilted layer near focus serves as a control

@@ -9,7 +9,7 @@ as well (default 0.02: no pixel estimated more than 0.05 / 2.5 off). The
 bound holds for the 5x5-pooled jackknife (``estimate``'s ``bound``: the
 pixel's neighbours, its own floor, its own jackknife where an outlier); the
 error map a render returns is each pixel's own estimate, which can read
-above the bound where the pixel's 3-degree-of-freedom jackknife reads high
+above the bound where the pixel's 2-degree-of-freedom (SPLITS - 1) jackknife reads high
 and its neighbours' does not. The
 renderer traces a pilot, then rounds of variance-driven
 refinement (``refine``) until the estimate (``estimate``) says the target is
@@ -55,7 +55,7 @@ DEFAULT_TARGET_DB = 45.0
 #: datagen bench raytrace then has no pixel above 0.05).
 DEFAULT_PIXEL_ERROR = 0.02
 #: The pilot's sample density in target mode (refinement decides the total; a blurred pixel keeps
-#: at least SPLITS x MIN_RAYS_PER_SPLIT = 16 rays, so 0.03 thins only pilots of blur over ~6 px).
+#: at least SPLITS x MIN_RAYS_PER_SPLIT = 18 rays, so 0.03 sets only pilots of blur over ~13 px).
 #: 0.03 rather than 0.125: on the 12 variants of default-recipe scenes 0-2 at 512 px, 1464 -> 1403
 #: rays/px summed, every variant still >= 45 dB against the 8x independent reference.
 DEFAULT_QUALITY = 0.03
@@ -69,8 +69,9 @@ MAX_QUALITY = 4096.0
 DEFAULT_MAX_RAYS_PER_PIXEL = 1 << 16
 RAY_CAP_LIMIT = 1 << 30
 #: At least this many pilot rays per split where any blur reaches: with fewer, the
-#: splits agree by chance on near-focus texture and the estimate reads 0.
-MIN_RAYS_PER_SPLIT = 4
+#: splits agree by chance on near-focus texture and the estimate reads 0 (3 x 6 = 18 rays:
+#: the 16 of 4 splits of 4, rounded up to a multiple of 3).
+MIN_RAYS_PER_SPLIT = 6
 
 
 def _is_number(value) -> bool:

@@ -1,6 +1,6 @@
 """The error estimate: per pixel and channel, the display-space variance from independent splits.
 
-Each pixel's rays go to ``kernel.SPLITS`` = 4 independent randomised-QMC
+Each pixel's rays go to ``kernel.SPLITS`` = 3 independent randomised-QMC
 estimates (own Owen scrambling each, ``sampling``) of the same integral.
 With per-split means ``m_s`` (plus the exact part ``c`` of ``exact``, the
 same for every split) the pixel's linear value is ``m = c + mean_s m_s`` and
@@ -8,7 +8,7 @@ its display value ``D(m)``, ``D(v) = clip(max(v, 0) ** (1/gamma), 0, 1)``,
 the image the PSNR target is stated on. D is non-linear (steep near 0 at
 high gamma, flat where clipped), so the variance of D(m) is estimated by the
 delete-one jackknife over the splits (Efron & Stein 1981), which evaluates
-D at means of 3/4 of the rays rather than at a single split's:
+D at means of 2/3 of the rays rather than at a single split's:
 
     m_(s) = c + (sum_t m_t - m_s) / (S - 1),
     Var[D(m)] ~ (S - 1) / S  sum_s (D(m_(s)) - mean_t D(m_(t)))^2,
@@ -22,6 +22,24 @@ error of that mean from the jackknife's own spread (a jackknife variance
 from S splits has relative variance ~ 2 / (S - 1)); ``datagen bench
 raytrace`` measures its calibration against independent renders. What the
 render stops on is the jackknife itself (with the floor below), uncorrected.
+
+Why three splits. The pixel's value is the mean of its splits, and scrambled
+Sobol's variance falls faster than 1/n (~n^-1.4 at these counts: 4 dB per
+doubling), so S splits of n/S points each cost about S^0.4 x the variance
+of one n-point sequence: the split count is paid in rays. Measured on the
+ray maps of 45 dB renders of ``datagen bench accuracy``'s 'medium' and 'hard'
+scenes (256 px, the same rays for every S, 4 seeds) against an independent
+reference at 18x the rays: 4 splits have 1.26x / 1.15x the variance of 3
+and 1.47x / 1.35x that of 2. Two splits are not enough, pooled or not:
+the per-pixel jackknife then evaluates D at the other split's mean, which
+misreads the clipped display of HDR highlights (0.77-0.88 of the measured
+variance on the HDR scene of ``datagen bench raytrace`` at the target, 2.4
+at fixed quality 1), and the bound's own-outlier test fires on 0.5 % of
+pixels by chance (chi^2 with one degree of freedom over 8), selecting on
+the pixel's own reading: 0.90 on the default-recipe variants (0.98 with
+the test at 18x, HDR still 0.77). Three keep the calibration within the
+goal (``datagen bench raytrace``: figures in docs/raytrace.md); the window's
+pooling (24 neighbours' splits) is what the allocation and bound rest on.
 
 That holds because no pixel's own splits decide its own rays. A pixel's
 jackknife is unbiased for the rays it has, but if its own reading chose
@@ -105,7 +123,9 @@ from renderers.raytrace.kernel import SPLITS
 #: The per-pixel bound takes a pixel's own jackknife only where it exceeds this multiple of its neighbours'
 #: (``_pool_row``): an isolated feature no neighbour shares (the near-focus plane's tilt across a texel edge:
 #: without it 1-5 of its 27,648 values ended above 0.05). Lower multiples select on the own reading more
-#: often: at 4x the default-recipe variants' jackknife read 0.93 of the measured variance, at 8x 0.97.
+#: often: with 4 splits, at 4x the default-recipe variants' jackknife read 0.93 of the measured variance, at
+#: 8x 0.97; with 3 splits (2 degrees of freedom: 3e-4 of pixels over 8x by chance) 0.96 at 8x, 0.98 at 10.6x,
+#: which leaves the HDR synthetic scene of ``datagen bench raytrace`` at 0.87 (0.98 at 8x).
 BOUND_OUTLIER = 8.0
 #: Pooling window (px) for allocation and the per-pixel bound.
 _POOL = 5
@@ -310,6 +330,11 @@ def _jackknife(sums, offset, rays, pixels, exponent, jackknife, value, agreed, v
                     same = same and own == first
                     shown[split] = (total - SPLITS * own) / (SPLITS * (SPLITS - 1) * per_split)  # m_(s) - m
                     farthest = max(farthest, abs(shown[split]))
+                agreed[row, col, channel] = same
+                any_agreed[index] |= same
+                if same:  # no spread; with SPLITS = 3 the mean of three equal values can round off them
+                    variance[row, col, channel] = bounded[row, col, channel] = 0.0
+                    continue
                 on_series = exponent <= 1.0 and full > 0.0 and farthest <= _SERIES_REACH * full \
                     and full + farthest < 1.0
                 if on_series:
@@ -336,8 +361,6 @@ def _jackknife(sums, offset, rays, pixels, exponent, jackknife, value, agreed, v
                 if on_series:
                     spread *= math.exp(2.0 * exponent * math.log(full))  # D(m)^2 (exp and log: faster than a power)
                 jackknife[row, col, channel] = (SPLITS - 1) / SPLITS * spread
-                agreed[row, col, channel] = same
-                any_agreed[index] |= same
             variance[row, col, channel] = jackknife[row, col, channel]
             bounded[row, col, channel] = jackknife[row, col, channel]
 
@@ -483,7 +506,7 @@ def _pool_row(row, first, last, rays, mean_per_ray, max_per_ray, floor_per_ray, 
     high, and a pixel whose own reading pulled its rays keeps its estimate where it read low (with the
     former max(own, window mean) the jackknife read 0.81-0.83 of the measured variance after the rounds;
     see the module docstring). The neighbours still carry what a pixel's rays may have missed (a blurred
-    highlight): the error is spatially coherent, the per-pixel jackknife has 3 degrees of freedom. Box sums in
+    highlight): the error is spatially coherent, the per-pixel jackknife has SPLITS - 1 degrees of freedom. Box sums in
     float64 (borders reflected without the edge pixel, cv2's BORDER_REFLECT_101), the mean in float32;
     the rows other than the pixel's own come from their horizontal sums (``_row_box_sums``), so that a
     round re-pools only the rows near the pixels it changed. A pixel with no other sampled pixel in its

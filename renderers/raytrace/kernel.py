@@ -78,7 +78,7 @@ from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, see
 from renderers.vector_ir import splat, widened_texel
 
 #: Independent split estimates per pixel (``estimate`` needs more than two).
-SPLITS = 4
+SPLITS = 3
 #: Pixels: a bound on how far two float64 evaluations of one ray-layer hit (``layers.hit_point``
 #: and its affine form in the film point) can differ. Hits lie within 2^20 px of the frame and
 #: the solve's denominator is >= 0.1, so they agree to ~1e-9 px; a hit that lands closer than

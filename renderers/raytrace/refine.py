@@ -72,8 +72,8 @@ MAX_GROWTH = 4
 PIXEL_GROWTH = 16
 #: The fastest convergence the allocation assumes (v ~ n^-a). Scrambled Sobol reaches
 #: n^-(1 + 2/d) = n^-1.5 on the 4D integrals' discontinuities asymptotically, but a pilot's
-#: 4 rays per split overstate the variance more than that: the estimate fell 16x for 3x the
-#: rays after the pilot of the bench raytrace scene.
+#: few rays per split overstate the variance more than that: the estimate fell 16x for 3x the
+#: rays after a pilot of 4 splits of 4 rays on the bench raytrace scene.
 MAX_EXPONENT = 3.0
 #: The rate the first round after the pilot assumes (none measured yet): an undershoot
 #: costs a round, an overshoot rays.

@@ -100,7 +100,7 @@ def _goal_met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
 def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
     if not _goal_met(estimate, budget):
         return False
-    # The per-pixel bound is checked on the pooled variance: a single pixel's 3-degree-of-freedom
+    # The per-pixel bound is checked on the pooled variance: a single pixel's (SPLITS - 1)-degree-of-freedom
     # jackknife is too noisy to bound its own tail.
     return budget.pixel_error is None or float(estimate.bound.max(initial=0.0)) <= budget.pixel_error ** 2
 
