@@ -61,7 +61,11 @@ from renderers.raytrace.kernel import SPLITS
 
 #: Fixed mode: refinement rays as a multiple of the pilot's.
 REFINE_FACTOR = 2.0
-#: Target mode: allocate for AIM x the target MSE (the margin the stop rule asks for).
+#: Target mode: allocate for AIM x the target MSE. Not for the stop rule's own margin (2 standard
+#: errors, ~1 % of the MSE by the last round, taken separately) but for single variants whose estimate
+#: reads low: default-recipe variants read 0.63-1.59 of their measured variance. With AIM = 1 (and the
+#: margin the round will end with) 12 variants of default scenes 0-2 at 512 px took 0.93x the rays and
+#: one measured 44.7 dB against the build's 8x reference (45.1 at 0.9).
 AIM = 0.9
 #: Target mode: a pixel over the per-pixel bound gets the rays that bring it to BOUND_AIM x the bound.
 BOUND_AIM = 0.9
