@@ -61,7 +61,11 @@ from renderers.raytrace.kernel import SPLITS
 
 #: Fixed mode: refinement rays as a multiple of the pilot's.
 REFINE_FACTOR = 2.0
-#: Target mode: allocate for AIM x the target MSE (the margin the stop rule asks for).
+#: Target mode: allocate for AIM x the target MSE. Not for the stop rule's own margin (2 standard
+#: errors, ~1 % of the MSE by the last round, taken separately) but for single variants whose estimate
+#: reads low: default-recipe variants read 0.63-1.59 of their measured variance. With AIM = 1 (and the
+#: margin the round will end with) 12 variants of default scenes 0-2 at 512 px took 0.93x the rays and
+#: one measured 44.7 dB against the build's 8x reference (45.1 at 0.9).
 AIM = 0.9
 #: Target mode: a pixel over the per-pixel bound gets the rays that bring it to BOUND_AIM x the bound.
 BOUND_AIM = 0.9
@@ -72,8 +76,8 @@ MAX_GROWTH = 4
 PIXEL_GROWTH = 16
 #: The fastest convergence the allocation assumes (v ~ n^-a). Scrambled Sobol reaches
 #: n^-(1 + 2/d) = n^-1.5 on the 4D integrals' discontinuities asymptotically, but a pilot's
-#: 4 rays per split overstate the variance more than that: the estimate fell 16x for 3x the
-#: rays after the pilot of the bench raytrace scene.
+#: few rays per split overstate the variance more than that: the estimate fell 16x for 3x the
+#: rays after a pilot of 4 splits of 4 rays on the bench raytrace scene.
 MAX_EXPONENT = 3.0
 #: The rate the first round after the pilot assumes (none measured yet): an undershoot
 #: costs a round, an overshoot rays.
