@@ -3,13 +3,15 @@ order: every layer of the scene indexed by layer (``layers.hit_point``, ``layers
 ray's sample drawn when the ray needs it. The kernel copies each pixel's layers into slot tables with
 the defocus multiplied out and draws samples one ray ahead (``kernel`` module doc); the sums must be
 the restatement's bit for bit, over two rounds (the second resumes each pixel's sample sequence)."""
+import math
+
 import numba
 import numpy as np
 import pytest
 
 from renderers.aperture import sample_aperture
 from renderers.raytrace import RayBudget
-from renderers.raytrace.kernel import SPLITS, trace_tiles
+from renderers.raytrace.kernel import SPLITS, _aperture_box, trace_tiles
 from renderers.raytrace.layers import hit_point, pack_layers, texel_at
 from renderers.raytrace.planner import plan_work
 from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
@@ -98,3 +100,27 @@ def test_plain_rays_are_the_straightforward_restatement_bit_for_bit(aperture):
                        restated)
         done = total
     assert np.array_equal(sums, restated)
+
+
+def test_aperture_box_only_skips_layers_that_every_film_point_misses():
+    """Where ``_aperture_box`` lets a ray skip a fronto-parallel layer, the full tests agree: the
+    centre hit's block lies outside the grid (a clear verdict in the film integral) and every film
+    point of the pixel square meets no texel (plain compositing). Checked at u on and next to the
+    box's bounds, where a bound computed without margin would round the wrong way, and at random u."""
+    rng = np.random.default_rng(11)
+    skipped = 0
+    for _ in range(3000):
+        centre = float(rng.integers(-20, 80)) + 0.5
+        defocus = float(rng.choice([0.0, 1e-12, rng.uniform(-60, 60), rng.uniform(-2, 2)]))
+        origin, extent = int(rng.integers(-10, 70)), int(rng.integers(0, 40))
+        low, high = _aperture_box(centre, defocus, origin, extent)
+        near = [low, high, np.nextafter(low, -np.inf), np.nextafter(high, np.inf)]
+        for u in [v for v in near if abs(v) <= 1.0] + list(rng.uniform(-1, 1, 8)):
+            if low <= u <= high:
+                continue
+            skipped += 1
+            hit = centre + defocus * u
+            assert not -1 <= math.floor(hit - 0.5) - origin < extent
+            for offset in (0.0, 0.5, 1.0 - 2.0**-32):
+                assert not 0 <= math.floor(centre - 0.5 + offset + defocus * u) - origin < extent
+    assert skipped > 10000

@@ -46,6 +46,12 @@ that layer; the circle never enters the polygon sampler. Each other pixel
 visits only the layers its rays can see (``_visible_layers``), decided once
 for a whole tile where the tile's pixels must all agree (``_tile_verdicts``);
 a tile without rays this call is passed over before it allocates anything.
+Per ray, a fronto-parallel layer whose grid the pixel square, moved by the
+ray's defocus offset, cannot meet is passed on one compare of the aperture
+point against the layer's aperture box (``_aperture_box``), before any
+solve or lookup: at large blur a foreground's footprint spans far more than
+the layer, and most rays pass most of a pixel's layers that way (they still
+count as layer visits).
 Tiles run in parallel (``prange``) and each pixel depends only on its own
 integers, so the sums are bit-identical for any thread count and tiling.
 
@@ -87,13 +93,14 @@ _HIT_ROUNDING = 1e-6
 
 
 @numba.njit(cache=True, inline="always")
-def _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid, slot_plane,
-                slot_block_start):
+def _fill_slots(row, col, count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
+                slot_plane, slot_block_start, slot_box):
     """Copy the rows of the pixel's ``count`` layers (``pixel_layers``, nearest first) into its slot tables.
 
     Slot s holds the s-th listed layer's ``start``, ``grid`` and ``block_start`` rows of
     ``layers.PackedLayers``, laid out like them, and ``slot_plane[s]`` = (a, b, K (c - d_f)), so
-    that ``texel_at`` and ``plane_hit`` read them by slot (see the module doc).
+    that ``texel_at`` and ``plane_hit`` read them by slot (see the module doc), and
+    ``slot_box[s]`` its aperture box (``_aperture_box``).
     """
     for slot in range(count):
         layer = pixel_layers[slot]
@@ -104,10 +111,46 @@ def _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, 
         slot_plane[slot, 0] = plane[layer, 0]
         slot_plane[slot, 1] = plane[layer, 1]
         slot_plane[slot, 2] = K * (plane[layer, 2] - focus)
+        if plane[layer, 0] != 0.0 or plane[layer, 1] != 0.0:
+            for k in range(2):
+                slot_box[slot, 2 * k], slot_box[slot, 2 * k + 1] = -math.inf, math.inf
+        else:
+            for k, centre in ((0, col + 0.5), (1, row + 0.5)):
+                slot_box[slot, 2 * k], slot_box[slot, 2 * k + 1] = _aperture_box(
+                    centre, slot_plane[slot, 2], grid[layer, k], grid[layer, 2 + k])
 
 
 @numba.njit(cache=True, inline="always")
-def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane, K):
+def _aperture_box(centre, defocus, origin, extent):
+    """The aperture coordinates u (one axis) outside of which the unit square around the centre ray's
+    hit ``centre + defocus u`` on a fronto-parallel layer surely misses its grid ``origin ..
+    origin + extent``, as (low, high).
+
+    Outside it, every film point's hit misses the grid too (it lies within 1/2 px of that square's
+    middle), so a ray there passes the layer unchanged in both the film integral (a clear block)
+    and plain compositing (a transparent texel), whichever it takes: the test reads u alone, which
+    a ray knows before any lookup, so a ray that passes most of a pixel's layers (a foreground's
+    blurred footprint spans far more than the layer) resolves each of them in one compare instead
+    of a chain of solve, floors, bounds and a table read. The bounds are widened by
+    ``_HIT_ROUNDING`` px, far beyond the float rounding of the hit, so the skip never disagrees
+    with the full test (``tests/test_raytrace_kernel.py`` compares the sums bit for bit).
+    """
+    near = origin - 0.5 - centre - _HIT_ROUNDING
+    far = origin + extent + 0.5 - centre + _HIT_ROUNDING
+    if defocus == 0.0:  # the hit is the centre for every u: always or never outside
+        return (-math.inf, math.inf) if near <= 0.0 <= far else (math.inf, -math.inf)
+    low, high = near / defocus, far / defocus
+    return (low, high) if defocus > 0.0 else (high, low)
+
+
+@numba.njit(cache=True, inline="always")
+def _outside(ux, uy, slot, slot_box):
+    """Whether aperture point u lies outside the slot's aperture box (``_aperture_box``)."""
+    return ux < slot_box[slot, 0] or ux > slot_box[slot, 1] or uy < slot_box[slot, 2] or uy > slot_box[slot, 3]
+
+
+@numba.njit(cache=True, inline="always")
+def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane, slot_box, K):
     """Composite one ray front to back through the pixel's layers ``first .. count - 1`` (slots of
     ``_fill_slots``; the caller knows the ray passes the ones before unchanged).
 
@@ -119,6 +162,8 @@ def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_p
     clear = texels.shape[0] - 1  # the transparent texel after the last layer (``layers.pack_layers``)
     for slot in range(first, count):
         visited += 1
+        if _outside(ux, uy, slot, slot_box):
+            continue  # every film point misses the layer: the transparent texel, which changes nothing
         px, py = plane_hit(x, y, ux, uy, K, slot_plane[slot, 2], slot_plane[slot, 0], slot_plane[slot, 1])
         texel = texel_at(px, py, slot, slot_start, slot_grid)
         # A miss reads the transparent texel and a clear texel adds 0 and keeps the transmittance
@@ -199,7 +244,7 @@ def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_sta
 
 @numba.njit(cache=True, inline="always")
 def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot_grid, slot_plane,
-                         slot_block_start, K, blocks):
+                         slot_block_start, slot_box, K, blocks):
     """One aperture point u with the film offset integrated out where that is exact (see the module doc).
 
     (x, y): the ray's film point, read only where the ray needs it. Returns (r, g, b, coverage,
@@ -212,6 +257,10 @@ def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot
     passed = 0  # leading fronto-parallel layers clear under the footprint: every ray passes them
     for slot in range(count):
         visited += 1
+        if _outside(ux, uy, slot, slot_box):  # a fronto-parallel layer whose block is clear (outside the grid)
+            if not tilted:
+                passed = slot + 1
+            continue
         a, b = slot_plane[slot, 0], slot_plane[slot, 1]
         tilted = tilted or a != 0.0 or b != 0.0
         cx, cy = plane_hit(xc, yc, ux, uy, K, slot_plane[slot, 2], a, b)
@@ -246,12 +295,14 @@ def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot
             if abs(ux) * lean < room_x * den and abs(uy) * lean < room_y * den:
                 r, g, bl = texels[texel, 0], texels[texel, 1], texels[texel, 2]
                 return red + r - r, green + g - g, blue + bl - bl, 1.0, visited
-        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid, slot_plane, K)
+        r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid,
+                                           slot_plane, slot_box, K)
         return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
                 cover, visited + more)
     if not tilted and verdict == BLOCK_CLEAR:
         return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
-    r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid, slot_plane, K)
+    r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid, slot_plane,
+                                       slot_box, K)
     return r, g, bl, cover, visited + more
 
 
@@ -451,6 +502,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         slot_start, slot_block_start = np.empty(len(pixel_layers), np.int64), np.empty(len(pixel_layers), np.int64)
         slot_grid = np.empty((len(pixel_layers), 4), np.int64)
         slot_plane = np.empty((len(pixel_layers), 3), np.float64)
+        slot_box = np.empty((len(pixel_layers), 4), np.float64)
         state = np.zeros(4, np.uint64)
         origin = np.zeros(4, np.uint64)
         ahead = np.zeros(4, np.uint64)
@@ -471,11 +523,11 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                                             shrink, K, focus, coverage, block_start, pixel_layers)
                     if count == 0:
                         continue
-                _fill_slots(count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start, slot_grid,
-                            slot_plane, slot_block_start)
+                _fill_slots(row, col, count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start,
+                            slot_grid, slot_plane, slot_block_start, slot_box)
                 if total[row, col] == 1:
                     r, g, b, cover, seen = _trace_ray(col + 0.5, row + 0.5, 0.0, 0.0, 0, count, texels, slot_start,
-                                                      slot_grid, slot_plane, K)
+                                                      slot_grid, slot_plane, slot_box, K)
                     visited[row, col] += seen
                     for split in range(SPLITS):
                         sums[row, col, split, 0] += r
@@ -522,10 +574,10 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                         if film_integral:
                             r, g, b, c, more = _film_integrated_ray(col, row, x, y, ux, uy, count, texels,
                                                                     slot_start, slot_grid, slot_plane,
-                                                                    slot_block_start, K, blocks)
+                                                                    slot_block_start, slot_box, K, blocks)
                         else:
                             r, g, b, c, more = _trace_ray(x, y, ux, uy, 0, count, texels, slot_start, slot_grid,
-                                                          slot_plane, K)
+                                                          slot_plane, slot_box, K)
                         red += r
                         green += g
                         blue += b
