@@ -139,7 +139,8 @@ def _aperture_box(centre, defocus, origin, extent):
     far = origin + extent + 0.5 - centre + _HIT_ROUNDING
     if defocus == 0.0:  # the hit is the centre for every u: always or never outside
         return (-math.inf, math.inf) if near <= 0.0 <= far else (math.inf, -math.inf)
-    low, high = near / defocus, far / defocus
+    inverse = 1.0 / defocus  # one division per axis; its rounding is far inside the widening
+    low, high = near * inverse, far * inverse
     return (low, high) if defocus > 0.0 else (high, low)
 
 
