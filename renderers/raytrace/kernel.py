@@ -29,8 +29,9 @@ L(x, u) - g(x, u), g the opaque layer's texel at x + (c_k - centre), whose
 mean over x is that same bilinear value. The hit is affine in the film
 point, p(x) = p(xc) + (x - xc) + K u g.(x - xc) / (1 - K g.u), so where every
 layer in front is passed and that lean cannot carry p(x) out of g's texel,
-L = g exactly and the ray takes no second solve (bit-identical to tracing
-it). A block that is neither clear nor opaque (an edge, a matte) sends the
+L = g exactly and the ray takes no second solve and reads no texel: it adds
+the bilinear value, which is what tracing it gives bit for bit (bilinear
++ (L - g), the difference first, exactly 0 there). A block that is neither clear nor opaque (an edge, a matte) sends the
 ray to plain compositing.
 
 Control variate (``exact``): where one layer alone is visible and
@@ -283,22 +284,24 @@ def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot
         left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
         tx = min(max(math.floor(sx), left), left + 1)
         ty = min(max(math.floor(sy), top), top + 1)
-        texel = np.uint64(corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2])
         if passed == slot:
             # Every layer in front is passed by every film point, and the solve is affine in x: the
             # ray's own hit is p(x) = s + u K g.(x - xc) / den with s = x + (c - xc). Where that lean
             # cannot carry p(x) out of g's texel (by more than the solve's rounding), the ray meets
-            # g's texel, opaque, and L - g is that texel minus itself: no second solve.
+            # g's texel, opaque, and L - g is that texel minus itself, exactly 0: no second solve and
+            # no texel read, the bilinear value as it is (what red + (L - g) below gives).
             den = 1.0 - K * (a * ux + b * uy)
             lean = K * abs(a * (x - xc) + b * (y - yc))
             room_x = min(sx - tx, tx + 1.0 - sx) - _HIT_ROUNDING
             room_y = min(sy - ty, ty + 1.0 - sy) - _HIT_ROUNDING
             if abs(ux) * lean < room_x * den and abs(uy) * lean < room_y * den:
-                r, g, bl = texels[texel, 0], texels[texel, 1], texels[texel, 2]
-                return red + r - r, green + g - g, blue + bl - bl, 1.0, visited
+                return red, green, blue, 1.0, visited
         r, g, bl, cover, more = _trace_ray(x, y, ux, uy, passed, count, texels, slot_start, slot_grid,
                                            slot_plane, slot_box, K)
-        return (red + r - texels[texel, 0], green + g - texels[texel, 1], blue + bl - texels[texel, 2],
+        texel = np.uint64(corner + int(tx - left) + int(ty - top) * slot_grid[slot, 2])
+        # The difference first: where the ray met g's texel it is exactly 0, so the shortcut above is
+        # this sum bit for bit.
+        return (red + (r - texels[texel, 0]), green + (g - texels[texel, 1]), blue + (bl - texels[texel, 2]),
                 cover, visited + more)
     if not tilted and verdict == BLOCK_CLEAR:
         return 0.0, 0.0, 0.0, 0.0, visited  # every layer is clear under the footprint: no light
