@@ -172,6 +172,12 @@ def test_blocks_of_output_rows_do_not_change_the_result(aperture, monkeypatch):
     assert np.array_equal(whole[0], blocks[0]) and np.array_equal(whole[1], blocks[1])
 
 
+def _wide(rng, shape, decades):
+    """Normal values times 10^k, k uniform in [-decades, decades): magnitudes so far apart that any change
+    in the order or fusing of the float operations changes the rounded sums."""
+    return rng.normal(size=shape) * 10.0 ** rng.integers(-decades, decades, shape)
+
+
 @numba.njit
 def _add_each_scaled(sums, indices, scales, lights):
     for term in range(indices.shape[0]):
@@ -182,10 +188,10 @@ def test_vector_light_update_equals_the_scalar_statements():
     # Alg. 2's sums are float64 C += step * light per channel; the 4-wide update must round
     # exactly as that (no FMA contraction), including a negative scale and overlapping quads.
     rng = np.random.default_rng(12)
-    sums = rng.normal(size=40) * 10.0 ** rng.integers(-8, 8, 40)
+    sums = _wide(rng, 40, 8)
     indices = rng.integers(0, 37, 500)
-    scales = rng.normal(size=500) * 10.0 ** rng.integers(-6, 6, 500)
-    lights = rng.normal(size=(500, 4)) * 10.0 ** rng.integers(-6, 6, (500, 4))
+    scales = _wide(rng, 500, 6)
+    lights = _wide(rng, (500, 4), 6)
     expected = sums.copy()
     for index, scale, light in zip(indices, scales, lights):
         for channel in range(4):
@@ -208,10 +214,10 @@ def test_shared_product_light_updates_equal_the_scalar_statements():
     # A circle's band adds one product step * light to two or four pixels: each sum must be
     # what the scalar statements give, one multiply per term and the product added unchanged.
     rng = np.random.default_rng(13)
-    sums = rng.normal(size=80) * 10.0 ** rng.integers(-8, 8, 80)
+    sums = _wide(rng, 80, 8)
     indices = np.stack([rng.choice(19, 4, replace=False) * 4 for _ in range(300)])
-    scales = rng.normal(size=300) * 10.0 ** rng.integers(-6, 6, 300)
-    lights = rng.normal(size=(300, 4)) * 10.0 ** rng.integers(-6, 6, (300, 4))
+    scales = _wide(rng, 300, 6)
+    lights = _wide(rng, (300, 4), 6)
     expected = sums.copy()
     for term, (targets, scale, light) in enumerate(zip(indices, scales, lights)):
         for index in targets[:2] if term % 2 else targets:
@@ -242,10 +248,10 @@ def _add_each_core_span(differences, firsts, ends, lights):
 def test_core_span_update_equals_the_scalar_statements():
     # A core span adds its light at its first pixel and subtracts it past its last, per channel.
     rng = np.random.default_rng(14)
-    differences = rng.normal(size=64) * 10.0 ** rng.integers(-8, 8, 64)
+    differences = _wide(rng, 64, 8)
     firsts = rng.integers(0, 8, 300) * 4
     ends = firsts + rng.integers(1, 8, 300) * 4
-    lights = rng.normal(size=(300, 4)) * 10.0 ** rng.integers(-6, 6, (300, 4))
+    lights = _wide(rng, (300, 4), 6)
     expected = differences.copy()
     for first, end, light in zip(firsts, ends, lights):
         for channel in range(4):

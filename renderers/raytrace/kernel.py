@@ -30,9 +30,10 @@ mean over x is that same bilinear value. The hit is affine in the film
 point, p(x) = p(xc) + (x - xc) + K u g.(x - xc) / (1 - K g.u), so where every
 layer in front is passed and that lean cannot carry p(x) out of g's texel,
 L = g exactly and the ray takes no second solve and reads no texel: it adds
-the bilinear value, which is what tracing it gives bit for bit (bilinear
-+ (L - g), the difference first, exactly 0 there). A block that is neither clear nor opaque (an edge, a matte) sends the
-ray to plain compositing.
+the bilinear value, which is what tracing it gives bit for bit (the bilinear
+value plus L - g, the difference taken first, exactly 0 there). A block that
+is neither clear nor opaque (an edge, a matte) sends the ray to plain
+compositing.
 
 Control variate (``exact``): where one layer alone is visible and
 ``control[i, j]`` holds a defocus S0, a ray adds ``f - g``, its own texel
@@ -511,6 +512,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         origin = np.zeros(4, np.uint64)
         ahead = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
+        split_seeds = np.empty((SPLITS, 4), np.uint64)
         _tile_verdicts(row0, col0, row1 - 1, col1 - 1, first, last, tile_layers, grid, plane, spread, shrink, K,
                        focus, coverage, block_start, verdicts)
         for row in range(row0, row1):
@@ -543,10 +545,11 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                 offset = control[row, col] if count == 1 else math.nan
                 single = count == 1 and offset == offset
                 seen = 0
-                # The splits' seeds are four independent hash chains: drawn together, they overlap
-                # in the CPU; the Sobol state at ``begin`` is the same for every split.
-                split_seeds = (scramble_seeds(seed, row, col, 0), scramble_seeds(seed, row, col, 1),
-                               scramble_seeds(seed, row, col, 2), scramble_seeds(seed, row, col, 3))
+                # The splits' seeds are SPLITS independent hash chains, drawn together so that they
+                # overlap in the CPU; the Sobol state at ``begin`` is the same for every split.
+                for split in range(SPLITS):
+                    split_seeds[split, 0], split_seeds[split, 1], split_seeds[split, 2], split_seeds[split, 3] = \
+                        scramble_seeds(seed, row, col, split)
                 seek(begin, origin)
                 for split in range(SPLITS):
                     seeds = split_seeds[split]
