@@ -4,11 +4,11 @@
   grid, dy then dx ascending, in float64, then added to ``out``. The compiled pass sums runs of
   neighbours four at a time in 4-lane vectors.
 * ``_distinct`` (the tables' index): ``np.unique(values, return_inverse=True)``.
-* ``footprint_weights``: each midpoint of the aperture's grid adds its four bilinear weights
-  into the table in grid order (the circle's quadrant then folded). The compiled pass keeps
-  the cells of the last point in registers.
+* ``footprint_weights`` (closed row integrals, midpoint rule in height) against an independent
+  rule: each midpoint of a fine grid of the aperture adding its four bilinear weights (the
+  circle's quadrant then folded), to the rules' own accuracy.
 
-Any change of order or of an operation changes bits of these sums."""
+Any change of order or of an operation changes bits of the first two."""
 import math
 
 import numpy as np
@@ -123,13 +123,19 @@ def _weights_by_definition(defocus, blades, corners, size):
     return out
 
 
-@pytest.mark.parametrize("blades, size", [(0, 96), (5, 40), (8, 24)])
+@pytest.mark.parametrize("blades, size", [(0, 400), (5, 160), (8, 120)])
 @pytest.mark.parametrize("defocus", [0.37, -2.6, 7.9])
-def test_footprint_weights_are_the_plain_ordered_sums_bit_for_bit(blades, size, defocus):
+def test_footprint_weights_match_the_midpoint_rule_over_the_aperture(blades, size, defocus):
+    """The row integrals against an independent rule: every point of a fine grid of the aperture
+    (through the sampler's own map) adding its four bilinear weights."""
     corners = aperture_corners(blades, 0.4)
-    table = footprint_weights(defocus, blades, corners, size)
+    table = footprint_weights(defocus, blades, corners)
     expected = _weights_by_definition(defocus, blades, corners, size)
-    np.testing.assert_array_equal(table.view(np.uint64), expected.view(np.uint64))
+    assert table.sum() == pytest.approx(1.0, abs=1e-12) and table.min() >= 0.0
+    assert np.abs(table - expected).sum() < 2e-3
+    # Finer rows converge: a quarter of the default's rows is farther from the reference.
+    coarse = footprint_weights(defocus, blades, corners, size=16)
+    assert np.abs(table - expected).sum() < np.abs(coarse - expected).sum()
 
 
 def test_distinct_values_and_their_index_are_numpys_unique():

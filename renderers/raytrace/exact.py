@@ -12,11 +12,11 @@ footprint (BokehMe Sec. 3's thin lens; the box pixel filter of
 
 where L, the box convolved with itself, is the overlap of the pixel square
 shifted by S u with texel d. The weights sum to 1 and depend on S and the
-aperture only, never on the pixel. They are integrated by the midpoint rule
-on an M x M grid of the unit square pushed through the area-preserving
-concentric map (circle) or in (radius, edge parameter) per triangle of the
-n-gon with the density 2 s (each point adds its four bilinear weights); L is
-continuous, so the rule converges fast (``tests`` compare M with 4 M).
+aperture only, never on the pixel. The aperture scaled by S is convex, so
+each of its rows is one interval and the integral of L along it is closed
+(L is piecewise linear); the rows are integrated by the
+midpoint rule in vy, 64 or more per pixel of height, per unit interval
+between L's kinks (``tests`` compare it with a fine 2D midpoint rule).
 
 Two uses (``planner`` decides which pixels):
 
@@ -44,7 +44,6 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from renderers.aperture import sample_aperture
 from renderers.vector_ir import DOUBLE4, row_pointer, splat, widened_texel
 
 #: Largest |S| (px) computed exactly on a fronto-parallel layer; beyond, the
@@ -63,98 +62,76 @@ RUN = 4
 
 
 def quadrature_size(defocus: float, blades: int) -> int:
-    """Midpoint grid side M: >= 256 (circle, always even) or >= 256 / sqrt(n) per triangle (n-gon),
-    about 32 points per pixel of |S| along a radius."""
-    size = max(256, 32 * math.ceil(abs(defocus)))
-    return size if blades == 0 else max(16, math.ceil(size / math.sqrt(blades)))
+    """Midpoint rows per pixel of the aperture's height: 64, and >= 1024 over the whole height
+    (a small blur's few texels need finer rows)."""
+    return max(64, math.ceil(512.0 / max(abs(defocus), 1e-6)))
 
 
 @numba.njit(cache=True, inline="always")
-def _held_cells(out, row, col):
-    """(row, col) and the four weights of the 2x2 cells out[row:row + 2, col:col + 2], row-major."""
-    return row, col, out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1]
-
-
-@numba.njit(cache=True, inline="always")
-def _store_held(out, held):
-    row, col, w00, w01, w10, w11 = held
-    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
-
-
-@numba.njit(cache=True, inline="always")
-def _add_bilinear(qx, qy, weight, radius, out, held):
-    """Add the four bilinear weights L(dx - qx) L(dy - qy) of offset q, times ``weight``.
-
-    ``held`` (``_held_cells``) keeps the 2x2 cells of the last point in registers, since
-    consecutive points of the grid mostly fall in the same cells; they go back to ``out``
-    before other cells are read, so each cell takes the same sums in the same order as
-    adding into ``out`` directly. Returns the new ``held``.
-    """
-    fx, fy = math.floor(qx), math.floor(qy)
-    wx, wy = qx - fx, qy - fy
-    col, row = int(fx) + radius, int(fy) + radius
-    if row != held[0] or col != held[1]:
-        _store_held(out, held)
-        held = _held_cells(out, row, col)
-    return (row, col, held[2] + weight * (1.0 - wx) * (1.0 - wy), held[3] + weight * wx * (1.0 - wy),
-            held[4] + weight * (1.0 - wx) * wy, held[5] + weight * wx * wy)
+def _tent_integral(low, high):
+    """The integral of L(v) = max(0, 1 - |v|) over [low, high]: per linear piece of L (cut at -1, 0 and 1)
+    its length times L at its middle, which is exact and, unlike a difference of antiderivatives,
+    keeps its relative precision on a tiny interval (a blur of 1e-70 px)."""
+    total = 0.0
+    for left, right in ((-1.0, 0.0), (0.0, 1.0)):
+        a, b = max(low, left), min(high, right)
+        if b > a:
+            total += (b - a) * (1.0 - abs(0.5 * (a + b)))
+    return total
 
 
 @numba.njit(cache=True)
-def _accumulate_weights(defocus, blades, corners, size, radius, out):
-    step = 1.0 / size
+def _accumulate_rows(defocus, blades, corners, rows_per_px, radius, out):
+    """Add w_S(d) times the aperture's area |S A| to ``out`` by the midpoint rule over the height vy.
+
+    The scaled aperture S A is convex, so its row at height vy is one interval [xl, xr], and the
+    integral of L(dx - vx) over it is closed (``_tent_integral`` over [dx - xr, dx - xl]).
+    What is left is one integral over vy of L(dy - vy) times that, taken per unit interval of vy
+    between integers (where L has its kinks), on rows_per_px midpoints per pixel."""
+    sides = corners.shape[0] - 1
     if blades == 0:
-        # Concentric map: piecewise smooth, equal-area cells. It commutes with ux -> -ux and
-        # uy -> -uy, and an even grid is symmetric under both, so one quadrant of points and the
-        # mirrored tables give the same sum in a quarter of the time.
-        half = size // 2
-        held = _held_cells(out, 0, 0)
-        for i in range(half, size):
-            for k in range(half, size):
-                ux, uy = sample_aperture((i + 0.5) * step, (k + 0.5) * step, blades, corners)
-                held = _add_bilinear(defocus * ux, defocus * uy, step * step, radius, out, held)
-        _store_held(out, held)
-        out[:, :] = out + out[::-1, :] + out[:, ::-1] + out[::-1, ::-1]
-        return
-    # Polygon: per triangle (centre, vertex k, vertex k + 1) the point s ((1 - t) c_k + t c_k+1)
-    # has density 2 s ds dt; the midpoint rule in (s, t) with that weight avoids the square
-    # root that ``sample_aperture``'s map puts at the centre. The held cells are four local
-    # scalars here instead of ``_add_bilinear``'s tuple (the same sums in the same order): measured
-    # 2.4x faster on this loop, 4x the points of the circle's quadrant, whose loop ran 20 % slower so.
-    row = col = 0
-    w00, w01, w10, w11 = out[0, 0], out[0, 1], out[1, 0], out[1, 1]
-    for sector in range(blades):
-        for i in range(size):
-            radial = (i + 0.5) * step
-            weight = 2.0 * radial * step * step / blades
-            for k in range(size):
-                t = (k + 0.5) * step
-                ux = radial * ((1.0 - t) * corners[sector, 0] + t * corners[sector + 1, 0])
-                uy = radial * ((1.0 - t) * corners[sector, 1] + t * corners[sector + 1, 1])
-                qx, qy = defocus * ux, defocus * uy
-                fx, fy = math.floor(qx), math.floor(qy)
-                wx, wy = qx - fx, qy - fy
-                r, c = int(fy) + radius, int(fx) + radius
-                if r != row or c != col:
-                    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
-                    row, col = r, c
-                    w00, w01, w10, w11 = out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1]
-                w00 += weight * (1.0 - wx) * (1.0 - wy)
-                w01 += weight * wx * (1.0 - wy)
-                w10 += weight * (1.0 - wx) * wy
-                w11 += weight * wx * wy
-    out[row, col], out[row, col + 1], out[row + 1, col], out[row + 1, col + 1] = w00, w01, w10, w11
+        top, bottom = -abs(defocus), abs(defocus)
+    else:
+        top, bottom = math.inf, -math.inf
+        for k in range(sides):
+            top, bottom = min(top, defocus * corners[k, 1]), max(bottom, defocus * corners[k, 1])
+    for unit in range(int(math.floor(top)), int(math.ceil(bottom))):
+        low, high = max(float(unit), top), min(float(unit + 1), bottom)
+        if high <= low:
+            continue
+        pieces = max(1, math.ceil(rows_per_px * (high - low)))
+        step = (high - low) / pieces
+        for piece in range(pieces):
+            vy = low + (piece + 0.5) * step
+            if blades == 0:
+                half = math.sqrt(max(defocus * defocus - vy * vy, 0.0))
+                xl, xr = -half, half
+            else:
+                xl, xr = math.inf, -math.inf
+                for k in range(sides):
+                    py, qy = defocus * corners[k, 1], defocus * corners[k + 1, 1]
+                    if py != qy and min(py, qy) <= vy <= max(py, qy):
+                        px, qx = defocus * corners[k, 0], defocus * corners[k + 1, 0]
+                        x = px + (vy - py) * (qx - px) / (qy - py)
+                        xl, xr = min(xl, x), max(xr, x)
+                if xr < xl:
+                    continue
+            for dy in (unit, unit + 1):
+                weight = step * (1.0 - abs(dy - vy))
+                for dx in range(int(math.floor(xl)) - 1, int(math.ceil(xr)) + 2):
+                    out[dy + radius, dx + radius] += weight * _tent_integral(dx - xr, dx - xl)
 
 
 def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: int | None = None) -> np.ndarray:
-    """w_S(d) as a (2R + 1, 2R + 1) float64 array, R = ceil(|S|) + 1, index [dy + R, dx + R]."""
+    """w_S(d) as a (2R + 1, 2R + 1) float64 array, R = ceil(|S|) + 1, index [dy + R, dx + R], summing
+    to 1; ``size``: midpoint rows per pixel of height (default ``quadrature_size``)."""
     radius = math.ceil(abs(defocus)) + 1
     out = np.zeros((2 * radius + 1, 2 * radius + 1), np.float64)
-    size = int(size or quadrature_size(defocus, blades))
-    if blades == 0:
-        size += size % 2  # the circle's rule folds an even grid by symmetry
-    _accumulate_weights(float(defocus), int(blades), corners, size, radius, out)
-    return out
+    if defocus == 0.0:
+        out[radius, radius] = 1.0  # every ray meets the pixel's own texel square
+        return out
+    _accumulate_rows(float(defocus), int(blades), corners, int(size or quadrature_size(defocus, blades)), radius, out)
+    return out / out.sum()
 
 
 @functools.lru_cache(maxsize=CACHED_TABLES)
