@@ -69,11 +69,11 @@ def test_single_fronto_parallel_layer_is_computed_exactly_without_rays():
         # Within the plain tracer's own noise (its estimate), and unbiased.
         assert np.sqrt(np.mean(error ** 2)) < 1.5 * traced.stats["error_estimate"]["rms"]
         assert abs(error.mean()) < 3 * traced.stats["error_estimate"]["rms"] / math.sqrt(error.size)
-    # The weights sum to 1 and their quadrature has converged (M against 4 M points per side).
+    # The weights sum to 1 and their quadrature has converged (M against 4 M rows per pixel of height).
     for blades in (0, 6):
         corners = aperture_corners(blades, 0.2)
         coarse = footprint_weights(2.7, blades, corners)
-        fine = footprint_weights(2.7, blades, corners, size=4 * quadrature_size(2.7, blades))
+        fine = footprint_weights(2.7, blades, corners, size=4 * quadrature_size(2.7))
         assert coarse.sum() == pytest.approx(1.0, abs=1e-9) and np.abs(coarse - fine).max() < 2e-5
 
 

@@ -61,7 +61,7 @@ CACHED_TABLES = 4 * (2 * round(CONTROL_MAX_BLUR / CONTROL_STEP) + 1)
 RUN = 4
 
 
-def quadrature_size(defocus: float, blades: int) -> int:
+def quadrature_size(defocus: float) -> int:
     """Midpoint rows per pixel of the aperture's height: 64, and >= 1024 over the whole height
     (a small blur's few texels need finer rows)."""
     return max(64, math.ceil(512.0 / max(abs(defocus), 1e-6)))
@@ -130,7 +130,7 @@ def footprint_weights(defocus: float, blades: int, corners: np.ndarray, size: in
     if defocus == 0.0:
         out[radius, radius] = 1.0  # every ray meets the pixel's own texel square
         return out
-    _accumulate_rows(float(defocus), int(blades), corners, int(size or quadrature_size(defocus, blades)), radius, out)
+    _accumulate_rows(float(defocus), int(blades), corners, int(size or quadrature_size(defocus)), radius, out)
     return out / out.sum()
 
 
