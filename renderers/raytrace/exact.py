@@ -62,8 +62,8 @@ RUN = 4
 
 
 def quadrature_size(defocus: float) -> int:
-    """Midpoint rows per pixel of the aperture's height: 64, and >= 1024 over the whole height
-    (a small blur's few texels need finer rows)."""
+    """Midpoint rows per pixel of the aperture's height: 64, or 512 / |S| where that is more (a small
+    blur's few texels need finer rows: 1024 over a disc's height)."""
     return max(64, math.ceil(512.0 / max(abs(defocus), 1e-6)))
 
 
@@ -89,12 +89,11 @@ def _accumulate_rows(defocus, blades, corners, rows_per_px, radius, out):
     What is left is one integral over vy of L(dy - vy) times that, taken per unit interval of vy
     between integers (where L has its kinks), on rows_per_px midpoints per pixel."""
     sides = corners.shape[0] - 1
+    scaled = defocus * corners  # the scaled aperture's vertices, once (not per row)
     if blades == 0:
         top, bottom = -abs(defocus), abs(defocus)
     else:
-        top, bottom = math.inf, -math.inf
-        for k in range(sides):
-            top, bottom = min(top, defocus * corners[k, 1]), max(bottom, defocus * corners[k, 1])
+        top, bottom = scaled[:sides, 1].min(), scaled[:sides, 1].max()
     for unit in range(int(math.floor(top)), int(math.ceil(bottom))):
         low, high = max(float(unit), top), min(float(unit + 1), bottom)
         if high <= low:
@@ -109,9 +108,9 @@ def _accumulate_rows(defocus, blades, corners, rows_per_px, radius, out):
             else:
                 xl, xr = math.inf, -math.inf
                 for k in range(sides):
-                    py, qy = defocus * corners[k, 1], defocus * corners[k + 1, 1]
+                    py, qy = scaled[k, 1], scaled[k + 1, 1]
                     if py != qy and min(py, qy) <= vy <= max(py, qy):
-                        px, qx = defocus * corners[k, 0], defocus * corners[k + 1, 0]
+                        px, qx = scaled[k, 0], scaled[k + 1, 0]
                         x = px + (vy - py) * (qx - px) / (qy - py)
                         xl, xr = min(xl, x), max(xr, x)
                 if xr < xl:
