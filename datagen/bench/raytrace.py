@@ -61,6 +61,8 @@ def add_arguments(parser):
     parser.add_argument("--size", type=int, default=512, help="benchmark frame width = height (default 512)")
     parser.add_argument("--calibration-size", type=int, default=40,
                         help="calibration scenes' width = height (default 40)")
+    parser.add_argument("--calibration-pairs", type=int, default=8,
+                        help="pairs of independent renders per calibration scene and budget (default 8)")
     parser.add_argument("--variant-scenes", type=int, default=16,
                         help="default-recipe scenes (4 variants each) for the calibration (default 16; 0 = skip)")
     parser.add_argument("--variant-size", type=int, default=256,
@@ -132,15 +134,39 @@ def near_focus_plane(size: int = 96, seed: int = 0, K: float = 30.0, max_blur: f
     return Scene(size, size, (Layer(rgba, (-margin, -margin), plane),)), Lens(K=K, focus_disparity=focus, gamma=gamma)
 
 
+@dataclass(frozen=True, eq=False)
+class CalibrationPairs:
+    """A synthetic scene at one budget, rendered as independent pairs (A, B) of seeds. ``pairs`` rows:
+    measured mean (D(A) - D(B))^2, the sums of A's and B's estimated display variance by the
+    jackknife, the estimate (what the render stops on) and the pooled one, and A's estimated dB."""
+    scene: str
+    mode: str
+    pairs: "np.ndarray"
+
+    def ratio(self, column: int) -> np.ndarray:
+        """Per pair: the estimates' sum in ``column`` (1 jackknife, 2 estimate, 3 pooled) over the measured."""
+        return self.pairs[:, column] / self.pairs[:, 0]
+
+    def row(self) -> list:
+        import numpy as np
+        estimate = self.ratio(2)
+        measured_db = -10 * np.log10(self.pairs[:, 0] / 2)
+        return [self.scene, self.mode, len(self.pairs),
+                f"{estimate.mean():.3f} ({estimate.min():.2f} - {estimate.max():.2f})",
+                self.pairs[:, 2].sum() / self.pairs[:, 0].sum(), self.ratio(1).mean(), self.ratio(3).mean(),
+                self.pairs[:, 4].mean(), measured_db.mean()]
+
+
 @dataclass(frozen=True)
 class RaytraceResult:
     size: int
+    calibration_size: int
     focus: float
     per_ray: list          # (aperture, tracer, rays, visits, CPU s) single thread, fixed quality 0.25
     aperture_map: list     # (map, ns per sample circle, ns per sample 6-gon)
     sweep: list            # (aperture, budget, rays/px, CPU s, wall s, estimated dB, measured dB, rounds)
     reference: list        # (aperture, rays/px, CPU s)
-    calibration: list      # (scene, mode, jackknife ratio, pooled ratio, estimated dB, measured dB)
+    calibration: list      # CalibrationPairs per synthetic scene and budget
     near_focus: dict
     memory_gib: float | None
     variant_calibration: list = ()   # VariantCalibration rows (default-recipe variants)
@@ -161,13 +187,15 @@ class RaytraceResult:
             if fixed and target:
                 ratios.append(f"{aperture}: target 45 dB uses {fixed[2] / target[2]:.2f}x fewer rays than "
                               f"fixed quality {FIXED_QUALITY:g} ({target[6]:.1f} against {fixed[6]:.1f} dB measured)")
-        calibration = markdown_table(["scene", "budget", "jackknife / measured", "estimate / measured",
-                                      "pooled / measured", "estimated dB", "measured dB (A vs B, each)"],
-                                     self.calibration)
+        calibration = markdown_table(["scene", "budget", "pairs", "estimate / measured, mean (range)",
+                                      "sum of estimates / sum of measured", "jackknife / measured, mean",
+                                      "pooled / measured, mean", "estimated dB, mean",
+                                      "measured dB (A vs B, each), mean"],
+                                     [entry.row() for entry in self.calibration])
         near = self.near_focus
         text = [
             "## Ray tracer", "",
-            f"`datagen bench raytrace --size {self.size}"
+            f"`datagen bench raytrace --size {self.size} --calibration-pairs {len(self.calibration[0].pairs)}"
             + (" --variant-scenes {} --variant-size {} --variant-seed {}".format(*self.variant_setting[:3])
                if self.variant_setting else " --variant-scenes 0") + "`. Benchmark scene: default sampler, 36 foregrounds "
             f"(master seed 0, scene 0), {self.size}x{self.size}, K = 30, d_f = {self.focus:.3f}, gamma 2.2. "
@@ -179,8 +207,11 @@ class RaytraceResult:
             "(exact pixels take no rays).", "", per_ray, "", maps, "",
             "### Rays to a target", "", sweep, "", *[f"- {line}" for line in sorted(ratios)], "",
             "### Calibration of the error estimate", "",
-            "Two renders A and B with different seeds; estimated variance (estimate of A + estimate of B) "
-            "over the measured mean (D(A) - D(B))^2, D the clipped display transform at the scene's gamma. "
+            f"Three synthetic scenes of {self.calibration_size} px (`calibration_scenes`), each budget rendered as "
+            f"{len(self.calibration[0].pairs) if self.calibration else 0} independent pairs A and B (seeds 2p + 1 "
+            "and 2p + 2); per pair the estimated variance (estimate of A + estimate of B) over the measured mean "
+            "(D(A) - D(B))^2, D the clipped display transform at the scene's gamma, then the mean over the pairs "
+            "(one pair alone is noisy: at HDR highlights single pairs range over a factor of two). "
             "The renderer stops on the estimate: the jackknife, uncorrected, with its never-zero floor (where "
             "every ray of a pixel agreed in a channel, but for a control variate's pixels), and allocates rays "
             "on the pooled one (the mean per-ray variance of the other pixels of its 5x5 window: no pixel's "
@@ -210,8 +241,8 @@ class RaytraceResult:
         low, high = CALIBRATION_GOAL
         met = [row[0] for row in groups if row[-1] == "yes"]
         missed = [row[0] for row in groups if row[-1] != "yes"]
-        synthetic = [f"{row[0]} ({row[3]:.2f})" for row in self.calibration
-                     if row[1] == "target 45 dB" and not low <= row[3] <= high]
+        synthetic = [f"{entry.scene} ({entry.ratio(2).mean():.2f})" for entry in self.calibration
+                     if entry.mode == "target 45 dB" and not low <= entry.ratio(2).mean() <= high]
         verdict = (f"On these variants the estimate meets the goal [{low:g}, {high:g}] "
                    + ("in every group" if not missed else f"in {', '.join(met) or 'no group'}; not in {', '.join(missed)}")
                    + f" (all {overall[1]} variants: {overall[2]})")
@@ -300,6 +331,8 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
 
     if args.size < 16 or args.calibration_size < 16 or args.variant_size < 16:
         raise UserError("--size, --calibration-size and --variant-size must be at least 16 px")
+    if args.calibration_pairs < 1:
+        raise UserError("--calibration-pairs must be at least 1")
     if args.variant_scenes < 0:
         raise UserError("--variant-scenes must be >= 0 (0 = skip the default-recipe calibration)")
     scene, focus = benchmark_scene(args.size)
@@ -336,16 +369,18 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
             progress(f"{label} {name}: {sweep[-1][2]:.0f} rays/px, measured {sweep[-1][6]:.1f} dB")
     calibration = []
     for name, cal_scene, lens in calibration_scenes(args.calibration_size):
-        for mode, budgets in (("target 45 dB", (RayBudget(seed=1), RayBudget(seed=2))),
-                              ("fixed quality 1", (RayBudget(quality=1.0, seed=1), RayBudget(quality=1.0, seed=2)))):
-            a, b = (render(cal_scene, lens, budget) for budget in budgets)
-            measured = float(np.mean((display_clipped(a.linear, lens.gamma) - display_clipped(b.linear, lens.gamma)) ** 2))
-            def ratio(key):
-                return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
-            jackknife = ratio("jackknife_db") * measured
-            calibration.append([name, mode, ratio("jackknife_db"), ratio("estimated_db"), ratio("pooled_db"),
-                                a.stats["target"]["estimated_db"], -10 * math.log10(measured / 2)])
-            progress(f"calibration {name}, {mode}: {jackknife / measured:.2f}")
+        for mode, quality in (("target 45 dB", None), ("fixed quality 1", 1.0)):
+            pairs = []  # per pair of seeds: measured, then the estimates' sums (jackknife, estimate, pooled), A's dB
+            for pair in range(args.calibration_pairs):
+                a, b = (render(cal_scene, lens, RayBudget(quality=quality, seed=seed))
+                        for seed in (2 * pair + 1, 2 * pair + 2))
+                measured = float(np.mean((display_clipped(a.linear, lens.gamma)
+                                          - display_clipped(b.linear, lens.gamma)) ** 2))
+                pairs.append([measured] + [sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b))
+                                           for key in ("jackknife_db", "estimated_db", "pooled_db")]
+                             + [a.stats["target"]["estimated_db"]])
+            calibration.append(CalibrationPairs(name, mode, np.array(pairs)))
+            progress(f"calibration {name}, {mode}: {calibration[-1].ratio(2).mean():.2f} over {len(pairs)} pairs")
     variants, variant_setting = [], ()
     if args.variant_scenes > 0:
         clock = time.process_time()
@@ -353,7 +388,8 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
         variant_setting = (args.variant_scenes, args.variant_size, args.variant_seed, time.process_time() - clock)
     near_focus = near_focus_measurement(progress)
     memory = _peak_memory_1024() if args.memory else None
-    return RaytraceResult(size=args.size, focus=focus, per_ray=per_ray, aperture_map=_aperture_map_ns(),
+    return RaytraceResult(size=args.size, calibration_size=args.calibration_size, focus=focus, per_ray=per_ray,
+                          aperture_map=_aperture_map_ns(),
                           sweep=sweep, reference=references, calibration=calibration, near_focus=near_focus,
                           memory_gib=memory, variant_calibration=variants, variant_setting=variant_setting)
 
