@@ -16,6 +16,7 @@ def test_bench_raytrace_writes_its_section_where_told(tmp_path, monkeypatch):
     # The default-recipe calibration: its table, its groups and a verdict on the goal.
     assert "Default-recipe variants: every variant of scenes 0-0 (master seed 2" in text
     assert "| all | 4 |" in text and "On these variants the estimate meets the goal" in text
+    assert "the synthetic scenes above: " in text and " at target 45 dB" in text and " at fixed quality 1" in text
 
 
 def test_bench_raytrace_rejects_a_negative_variant_count(tmp_path, monkeypatch, capsys):

@@ -11,14 +11,17 @@ highest target (a target 9.0 dB higher).
 * Cost per ray: one thread, the benchmark scene at fixed quality 0.25, traced
   plainly (``exact=False``) and as the renderer's default traces it (film
   integral, exact pixels, control variates: what a build's rays cost); CPU
-  seconds of the trace divided by rays traced and by layer visits. The
+  seconds of the trace (the least of 3 renders of the same rays) divided by
+  rays traced and by layer visits. The
   aperture map alone (the corner table and polynomial disc map against the
   per-sample libm sin/cos map, ``renderers.aperture``) is timed on 4 M samples.
 * Rays to a target: target 40 / 45 / 50 dB against the former fixed quality
   0.25, rays per pixel, CPU seconds, the estimate and the measured PSNR.
 * Calibration: on a colour, an HDR (highlights 5-50, the sampler's range) and
-  a gamma-5 scene, two renders with different seeds; the estimated variance
-  (the sum of both estimates) over the measured one, mean (D(A) - D(B))^2.
+  a gamma-5 scene, at the target and at fixed quality 1, ``--calibration-pairs``
+  pairs of renders with different seeds (default 8); per pair the estimated
+  variance (the sum of both estimates) over the measured one, mean
+  (D(A) - D(B))^2, then the mean over the pairs.
   Reported for the plain jackknife, the estimate (the jackknife with its
   never-zero floor: what the renderer stops on) and pooled (what it
   allocates rays with: each pixel's neighbours, not itself). The same on
@@ -45,7 +48,11 @@ SECTION = "raytrace"
 
 TARGETS_DB = (40.0, 45.0, 50.0)
 FIXED_QUALITY = 0.25
+#: The fixed budget at which the synthetic scenes' calibration is also measured.
+FIXED_CALIBRATION_QUALITY = 1.0
 REFERENCE_FACTOR = 8.0
+#: Renders per tracer for the cost per ray (the least CPU counts: the machines are shared).
+PER_RAY_REPEATS = 3
 NEAR_FOCUS_REFERENCE_QUALITY = 1024.0
 #: Goal for estimated / measured variance.
 CALIBRATION_GOAL = (0.9, 1.1)
@@ -202,7 +209,7 @@ class RaytraceResult:
             "PSNR on the display image, peak 1, against the plain tracer (no closed form or control variate) "
             f"with another seed at {REFERENCE_FACTOR:g}x the rays of the 50 dB target "
             + ", ".join(f"({a}: {r:.0f} rays/px, {s:.0f} CPU s)" for a, r, s in self.reference) + ".", "",
-            f"### Cost per ray (one thread, fixed quality {FIXED_QUALITY:g})", "",
+            f"### Cost per ray (one thread, fixed quality {FIXED_QUALITY:g}, best of {PER_RAY_REPEATS})", "",
             "plain: `RayBudget(exact=False)`; default: film integral, exact pixels and control variates "
             "(exact pixels take no rays).", "", per_ray, "", maps, "",
             "### Rays to a target", "", sweep, "", *[f"- {line}" for line in sorted(ratios)], "",
@@ -241,13 +248,18 @@ class RaytraceResult:
         low, high = CALIBRATION_GOAL
         met = [row[0] for row in groups if row[-1] == "yes"]
         missed = [row[0] for row in groups if row[-1] != "yes"]
-        synthetic = [f"{entry.scene} ({entry.ratio(2).mean():.2f})" for entry in self.calibration
-                     if entry.mode == "target 45 dB" and not low <= entry.ratio(2).mean() <= high]
+        def outside(mode):
+            return [f"{entry.scene} ({entry.ratio(2).mean():.2f})" for entry in self.calibration
+                    if entry.mode == mode and not low <= entry.ratio(2).mean() <= high]
         verdict = (f"On these variants the estimate meets the goal [{low:g}, {high:g}] "
                    + ("in every group" if not missed else f"in {', '.join(met) or 'no group'}; not in {', '.join(missed)}")
                    + f" (all {overall[1]} variants: {overall[2]})")
-        verdict += ("; the synthetic scenes above are outside it at the target: " + ", ".join(synthetic) + "."
-                    if synthetic else "; the synthetic scenes above are within it too.")
+        verdicts = []
+        for mode in ("target 45 dB", f"fixed quality {FIXED_CALIBRATION_QUALITY:g}"):
+            missed_here = outside(mode)
+            verdicts.append(f"outside it at {mode} ({', '.join(missed_here)})" if missed_here
+                            else f"within it at {mode}")
+        verdict += "; the synthetic scenes above: " + "; ".join(verdicts) + "."
         table = markdown_table(["variants", "count", "estimate / measured, mean (range)",
                                 "sum of estimates / sum of measured", "jackknife / measured, mean",
                                 f"mean within [{low:g}, {high:g}]"], summary)
@@ -342,17 +354,19 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
         render(scene, lens, RayBudget(quality=0.01))  # compile outside the clock
         for tracer, exact in (("plain", False), ("default", True)):
             threads = numba.get_num_threads()
+            trace_cpu = math.inf
             try:
                 numba.set_num_threads(1)
-                clock = time.process_time()
-                timed = render(scene, lens, RayBudget(quality=FIXED_QUALITY, seed=3, exact=exact))
-                cpu = time.process_time() - clock
+                for _ in range(PER_RAY_REPEATS):  # the same rays each time: the least CPU is the least disturbed
+                    clock = time.process_time()
+                    timed = render(scene, lens, RayBudget(quality=FIXED_QUALITY, seed=3, exact=exact))
+                    cpu = time.process_time() - clock
+                    trace_cpu = min(trace_cpu, cpu * timed.stats["seconds"]["trace"] / timed.stats["seconds"]["total"])
             finally:
                 numba.set_num_threads(threads)
-            trace_share = timed.stats["seconds"]["trace"] / timed.stats["seconds"]["total"]
             per_ray.append((label, tracer, timed.stats["samples_per_pixel"]["total"],
-                            timed.stats["layers_visited"]["total"], cpu * trace_share))
-            progress(f"{label}, {tracer}: {1e9 * cpu * trace_share / per_ray[-1][2]:.0f} ns per ray")
+                            timed.stats["layers_visited"]["total"], trace_cpu))
+            progress(f"{label}, {tracer}: {1e9 * trace_cpu / per_ray[-1][2]:.0f} ns per ray")
         clock = time.process_time()
         reference = render(scene, lens, RayBudget(target_db=max(TARGETS_DB) + 10 * math.log10(REFERENCE_FACTOR),
                                                   seed=12345, exact=False))
@@ -369,7 +383,8 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
             progress(f"{label} {name}: {sweep[-1][2]:.0f} rays/px, measured {sweep[-1][6]:.1f} dB")
     calibration = []
     for name, cal_scene, lens in calibration_scenes(args.calibration_size):
-        for mode, quality in (("target 45 dB", None), ("fixed quality 1", 1.0)):
+        for mode, quality in (("target 45 dB", None),
+                              (f"fixed quality {FIXED_CALIBRATION_QUALITY:g}", FIXED_CALIBRATION_QUALITY)):
             pairs = []  # per pair of seeds: measured, then the estimates' sums (jackknife, estimate, pooled), A's dB
             for pair in range(args.calibration_pairs):
                 a, b = (render(cal_scene, lens, RayBudget(quality=quality, seed=seed))
