@@ -168,6 +168,7 @@ class CalibrationPairs:
 class RaytraceResult:
     size: int
     calibration_size: int
+    calibration_pairs: int
     focus: float
     per_ray: list          # (aperture, tracer, rays, visits, CPU s) single thread, fixed quality 0.25
     aperture_map: list     # (map, ns per sample circle, ns per sample 6-gon)
@@ -202,7 +203,7 @@ class RaytraceResult:
         near = self.near_focus
         text = [
             "## Ray tracer", "",
-            f"`datagen bench raytrace --size {self.size} --calibration-pairs {len(self.calibration[0].pairs)}"
+            f"`datagen bench raytrace --size {self.size} --calibration-pairs {self.calibration_pairs}"
             + (" --variant-scenes {} --variant-size {} --variant-seed {}".format(*self.variant_setting[:3])
                if self.variant_setting else " --variant-scenes 0") + "`. Benchmark scene: default sampler, 36 foregrounds "
             f"(master seed 0, scene 0), {self.size}x{self.size}, K = 30, d_f = {self.focus:.3f}, gamma 2.2. "
@@ -215,7 +216,7 @@ class RaytraceResult:
             "### Rays to a target", "", sweep, "", *[f"- {line}" for line in sorted(ratios)], "",
             "### Calibration of the error estimate", "",
             f"Three synthetic scenes of {self.calibration_size} px (`calibration_scenes`), each budget rendered as "
-            f"{len(self.calibration[0].pairs) if self.calibration else 0} independent pairs A and B (seeds 2p + 1 "
+            f"{self.calibration_pairs} independent pairs A and B (seeds 2p + 1 "
             "and 2p + 2); per pair the estimated variance (estimate of A + estimate of B) over the measured mean "
             "(D(A) - D(B))^2, D the clipped display transform at the scene's gamma, then the mean over the pairs "
             "(one pair alone is noisy: at HDR highlights single pairs range over a factor of two). "
@@ -403,7 +404,8 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
         variant_setting = (args.variant_scenes, args.variant_size, args.variant_seed, time.process_time() - clock)
     near_focus = near_focus_measurement(progress)
     memory = _peak_memory_1024() if args.memory else None
-    return RaytraceResult(size=args.size, calibration_size=args.calibration_size, focus=focus, per_ray=per_ray,
+    return RaytraceResult(size=args.size, calibration_size=args.calibration_size,
+                          calibration_pairs=args.calibration_pairs, focus=focus, per_ray=per_ray,
                           aperture_map=_aperture_map_ns(),
                           sweep=sweep, reference=references, calibration=calibration, near_focus=near_focus,
                           memory_gib=memory, variant_calibration=variants, variant_setting=variant_setting)
