@@ -48,8 +48,9 @@ SECTION = "raytrace"
 
 TARGETS_DB = (40.0, 45.0, 50.0)
 FIXED_QUALITY = 0.25
-#: The fixed budget at which the synthetic scenes' calibration is also measured.
-FIXED_CALIBRATION_QUALITY = 1.0
+#: The budgets the synthetic scenes' calibration is measured at, (label, quality): the default
+#: target (quality None), and a fixed quality.
+CALIBRATION_BUDGETS = (("target 45 dB", None), ("fixed quality 1", 1.0))
 REFERENCE_FACTOR = 8.0
 #: Renders per tracer for the cost per ray (the least CPU counts: the machines are shared).
 PER_RAY_REPEATS = 3
@@ -148,7 +149,7 @@ class CalibrationPairs:
     jackknife, the estimate (what the render stops on) and the pooled one, and A's estimated dB."""
     scene: str
     mode: str
-    pairs: "np.ndarray"
+    pairs: np.ndarray
 
     def ratio(self, column: int) -> np.ndarray:
         """Per pair: the estimates' sum in ``column`` (1 jackknife, 2 estimate, 3 pooled) over the measured."""
@@ -256,7 +257,7 @@ class RaytraceResult:
                    + ("in every group" if not missed else f"in {', '.join(met) or 'no group'}; not in {', '.join(missed)}")
                    + f" (all {overall[1]} variants: {overall[2]})")
         verdicts = []
-        for mode in ("target 45 dB", f"fixed quality {FIXED_CALIBRATION_QUALITY:g}"):
+        for mode, _ in CALIBRATION_BUDGETS:
             missed_here = outside(mode)
             verdicts.append(f"outside it at {mode} ({', '.join(missed_here)})" if missed_here
                             else f"within it at {mode}")
@@ -384,8 +385,7 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
             progress(f"{label} {name}: {sweep[-1][2]:.0f} rays/px, measured {sweep[-1][6]:.1f} dB")
     calibration = []
     for name, cal_scene, lens in calibration_scenes(args.calibration_size):
-        for mode, quality in (("target 45 dB", None),
-                              (f"fixed quality {FIXED_CALIBRATION_QUALITY:g}", FIXED_CALIBRATION_QUALITY)):
+        for mode, quality in CALIBRATION_BUDGETS:
             pairs = []  # per pair of seeds: measured, then the estimates' sums (jackknife, estimate, pooled), A's dB
             for pair in range(args.calibration_pairs):
                 a, b = (render(cal_scene, lens, RayBudget(quality=quality, seed=seed))
