@@ -43,6 +43,7 @@ GROUPS = {
         "index": "datagen.bench.index",
         "loader": "datagen.bench.loader",
         "blur": "datagen.bench.blur",
+        "gap": "datagen.bench.gap",
         "accuracy": "datagen.commands.bench_accuracy",
     },
 }

@@ -7,7 +7,9 @@ from conftest import background, constant_layer
 
 from datagen.assets import load_library
 from datagen.bench.accuracy import SCENE_LADDER, ladder_scene
-from renderers.baselines import mpib_aperture_grid, render_grid_fair, render_mpib
+from renderers.baselines import mpib_aperture_grid, render_grid_fair, render_mpib, render_scrambled_points
+from renderers.aperture import aperture_corners, polygon_radius_factor
+from renderers.baselines.grid_fair import _scrambled_points
 from renderers.composite import composite_all_in_focus
 from renderers.errors import InvalidInput
 from renderers.raytrace import RayBudget, render
@@ -169,3 +171,38 @@ def test_both_converge_to_the_tracer_on_a_smooth_scene(aperture):
     assert errors[0] > errors[1] > errors[2] and errors[2] < 4e-4, errors
     faithful = render_mpib(scene, lens, 41).linear
     assert np.sqrt(np.mean((faithful - reference) ** 2)) == pytest.approx(errors[2], rel=1e-3)
+
+
+@pytest.mark.parametrize("aperture", [Aperture(), Aperture(6, 0.3)], ids=["circle", "6-blade"])
+def test_scrambled_points_converge_to_the_grid_and_only_the_point_set_differs(aperture):
+    # The same rays from the pixel centre, lookups and C / W as grid-fair: at many points the two agree
+    # (a mis-oriented or non-uniform aperture map would leave a floor), and more points err less.
+    scene, lens = smooth_scene(), Lens(K=8.0, focus_disparity=0.5, aperture=aperture)
+    dense = render_grid_fair(scene, lens, 61).linear
+    errors = [np.sqrt(np.mean((render_scrambled_points(scene, lens, n, seed=2).linear - dense) ** 2))
+              for n in (16, 64, 1024)]
+    assert errors[0] > errors[1] > errors[2] and errors[2] < 4e-4, errors
+    again = render_scrambled_points(scene, lens, 64, seed=2)
+    assert again.rays_per_pixel == 64 and again.samples_per_side == 0
+    np.testing.assert_array_equal(again.linear, render_scrambled_points(scene, lens, 64, seed=2).linear)
+    assert not np.array_equal(again.linear, render_scrambled_points(scene, lens, 64, seed=3).linear)
+
+
+@pytest.mark.parametrize("blades, rotation", [(0, 0.0), (6, 0.3), (5, 1.1)])
+def test_scrambled_points_fill_the_aperture_mpibs_grid_is_cut_to(blades, rotation):
+    # Every point lies inside the aperture that MPIB's grid keeps (a mirrored or turned map would put
+    # points outside a rotated polygon), and the points reach its rim evenly.
+    points = np.empty((4096, 2))
+    _scrambled_points(7, 3, 5, blades, aperture_corners(blades, rotation), np.zeros(4, np.uint64), points)
+    radius = np.hypot(points[:, 0], points[:, 1])
+    limit = np.array([1.0 if blades == 0 else polygon_radius_factor(x, y, blades, rotation) for x, y in points])
+    assert (radius <= limit * (1 + 1e-12)).all() and (radius > 0.98 * limit).any()
+    # Uniform over the area: centred, and a quarter of it within half the rim's distance.
+    assert abs(points.mean(axis=0)).max() < 0.01 and abs((radius < 0.5 * limit).mean() - 0.25) < 0.01
+
+
+@pytest.mark.parametrize("rays, seed", [(0, 0), (2.5, 0), (True, 0), (4, -1)])
+def test_scrambled_points_refuse_bad_counts_and_seeds(rays, seed):
+    scene, lens = smooth_scene(), Lens(K=8.0, focus_disparity=0.5)
+    with pytest.raises(InvalidInput, match="use an integer"):
+        render_scrambled_points(scene, lens, rays, seed)

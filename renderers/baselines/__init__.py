@@ -7,11 +7,13 @@
 * ``grid_fair``: the same arithmetic written as well as the project's own
   tracer (trimmed layers, layer culling per tile, parallel tiles), the
   honest speed baseline. Its images equal ``mpib``'s up to float rounding.
+  ``render_scrambled_points`` is its rays through the tracer's own
+  per-pixel scrambled points instead of the grid (``datagen bench gap``).
 
 Both are for comparison only; the ground truth is ``renderers.raytrace``.
 ``planes`` holds what both read: the packed planes and MPIB's lookup.
 """
-from renderers.baselines.grid_fair import render_grid_fair
+from renderers.baselines.grid_fair import render_grid_fair, render_scrambled_points
 from renderers.baselines.mpib import GridRender, mpib_aperture_grid, render_mpib
 
-__all__ = ["GridRender", "mpib_aperture_grid", "render_grid_fair", "render_mpib"]
+__all__ = ["GridRender", "mpib_aperture_grid", "render_grid_fair", "render_mpib", "render_scrambled_points"]

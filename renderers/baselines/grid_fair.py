@@ -32,8 +32,11 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from renderers.aperture import aperture_corners, sample_aperture
 from renderers.baselines.mpib import GridRender, composite_ray, mpib_aperture_grid, normalise
 from renderers.baselines.planes import pack_planes
+from renderers.errors import InvalidInput
+from renderers.raytrace.sampling import advance, coordinate, scramble_seeds, seek
 from renderers.scene import Lens, Scene, rect_corners
 
 #: Pixels per side of a culling tile.
@@ -64,8 +67,25 @@ def layer_reach(grid: np.ndarray, plane: np.ndarray, lens: Lens) -> np.ndarray:
     return reach
 
 
+@numba.njit(cache=True)
+def _scrambled_points(seed, row, col, blades, corners, state, out):
+    """Fill ``out`` (n, 2) with the pixel's first n aperture points of the tracer's sampler: Sobol
+    dimensions 0-1, Owen-scrambled with the pixel's split-0 seeds, through its aperture map."""
+    seeds = np.empty(4, np.uint64)
+    seeds[0], seeds[1], seeds[2], seeds[3] = scramble_seeds(seed, row, col, 0)
+    seek(0, state)
+    for n in range(out.shape[0]):
+        if n > 0:
+            advance(n, state)
+        out[n, 0], out[n, 1] = sample_aperture(coordinate(state, seeds, 0), coordinate(state, seeds, 1), blades,
+                                               corners)
+
+
 @numba.njit(cache=True, parallel=True)
-def _grid_fair_kernel(width, height, points, texels, start, grid, plane, reach, K, focus, out, weight):
+def _grid_fair_kernel(width, height, points, texels, start, grid, plane, reach, K, focus, out, weight, seed, blades,
+                      corners):
+    """seed < 0: every pixel's rays through ``points``; else through its own ``_scrambled_points``
+    (as many as ``points`` has rows)."""
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
     layer_count = start.shape[0]
@@ -93,11 +113,15 @@ def _grid_fair_kernel(width, height, points, texels, start, grid, plane, reach, 
             tile_reach = max(tile_reach, reach[layer])
         rays = points.shape[0] if tile_reach > 0.0 else 1
         sums = np.zeros(4)
+        pixel_points = np.empty_like(points) if seed >= 0 else points
+        state = np.zeros(4, np.uint64)
         for row in range(ty0, ty1):
             for col in range(tx0, tx1):
                 sums[:] = 0.0
+                if seed >= 0 and rays > 1:
+                    _scrambled_points(seed, row, col, blades, corners, state, pixel_points)
                 for n in range(rays):
-                    composite_ray(col + 0.5, row + 0.5, points[n, 0], points[n, 1], layers, count,
+                    composite_ray(col + 0.5, row + 0.5, pixel_points[n, 0], pixel_points[n, 1], layers, count,
                                   texels, start, grid, plane, K, focus, sums)
                 normalise(sums, rays, out, weight, row, col)
 
@@ -106,12 +130,32 @@ def render_grid_fair(scene: Scene, lens: Lens, samples_per_side: int) -> GridRen
     """Linear bokeh by MPIB's method (module docstring) on an ``n x n`` aperture grid."""
     scene.validate_for(lens)
     points = mpib_aperture_grid(samples_per_side, lens.aperture.blades, lens.aperture.rotation)
+    out, weight = _render(scene, lens, points, -1)
+    return GridRender(out, weight, samples_per_side, len(points))
+
+
+def render_scrambled_points(scene: Scene, lens: Lens, rays_per_pixel: int, seed: int = 0) -> GridRender:
+    """grid-fair with its grid replaced by ``rays_per_pixel`` points per pixel of the tracer's own
+    sampler (``renderers.raytrace.sampling``: scrambled Sobol, per pixel, through the area-preserving
+    aperture map): the same rays from the pixel centre, lookups, thresholds and ``C / W``, so that
+    against ``render_grid_fair`` at the same count only the point set differs. For measurement
+    (``datagen bench gap``); ``samples_per_side`` of the result is 0 (no grid)."""
+    for name, value, least in (("rays_per_pixel", rays_per_pixel, 1), ("seed", seed, 0)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < least:
+            raise InvalidInput(f"{name} = {value!r}: use an integer >= {least}")
+    scene.validate_for(lens)
+    out, weight = _render(scene, lens, np.zeros((int(rays_per_pixel), 2)), int(seed))
+    return GridRender(out, weight, 0, int(rays_per_pixel))
+
+
+def _render(scene: Scene, lens: Lens, points: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
     planes = pack_planes(scene, transparent_margin_crops(scene))
     reach = layer_reach(planes.grid, planes.plane, lens)
     out = np.empty((scene.height, scene.width, 3), np.float32)
     weight = np.empty((scene.height, scene.width), np.float32)
     _grid_fair_kernel(scene.width, scene.height, points, planes.texels, planes.start, planes.grid,
-                      planes.plane, reach, float(lens.K), float(lens.focus_disparity), out, weight)
-    return GridRender(out, weight, samples_per_side, len(points))
+                      planes.plane, reach, float(lens.K), float(lens.focus_disparity), out, weight, seed,
+                      int(lens.aperture.blades), aperture_corners(lens.aperture.blades, lens.aperture.rotation))
+    return out, weight
 
 

@@ -105,6 +105,20 @@ def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
     return budget.pixel_error is None or float(estimate.bound.max(initial=0.0)) <= budget.pixel_error ** 2
 
 
+def trace_work(layers: PackedLayers, lens: Lens, work, seed: int, film_integral: bool, tile_size: int,
+               done: np.ndarray, total: np.ndarray, sums: np.ndarray, visited: np.ndarray) -> None:
+    """Trace rays ``done .. total`` of every pixel of a plan's ``work`` (``planner.plan_work``) into
+    ``sums`` and ``visited`` (``kernel.trace_tiles``); ``done`` is not changed."""
+    scene = layers.scene
+    # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
+    with numba.parallel_chunksize(1):
+        trace_tiles(scene.width, scene.height, tile_size, done, total, work.reach, work.tile_start,
+                    work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
+                    float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
+                    work.corners, seed, work.control, work.sole, film_integral, layers.blocks,
+                    layers.block_start, layers.coverage, sums, visited)
+
+
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
            tile_size: int = DEFAULT_TILE_SIZE, layers: PackedLayers | None = None) -> RenderResult:
     """Thin-lens layered ray trace of ``scene`` through ``lens`` (see ``renderers.raytrace``).
@@ -131,13 +145,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
 
     def trace(total, changed):
         clock = time.perf_counter()
-        # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
-        with numba.parallel_chunksize(1):
-            trace_tiles(width, height, int(tile_size), rays, total, work.reach, work.tile_start,
-                        work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
-                        float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
-                        work.corners, int(budget.seed), work.control, work.sole, budget.exact, layers.blocks,
-                        layers.block_start, layers.coverage, sums, visited)
+        trace_work(layers, lens, work, int(budget.seed), budget.exact, int(tile_size), rays, total, sums, visited)
         rays[...] = total
         seconds["trace"] += time.perf_counter() - clock
         clock = time.perf_counter()
