@@ -186,6 +186,10 @@ def test_scrambled_points_converge_to_the_grid_and_only_the_point_set_differs(ap
     assert again.rays_per_pixel == 64 and again.samples_per_side == 0
     np.testing.assert_array_equal(again.linear, render_scrambled_points(scene, lens, 64, seed=2).linear)
     assert not np.array_equal(again.linear, render_scrambled_points(scene, lens, 64, seed=3).linear)
+    # No blur: each tile traces one ray, the same one either way.
+    sharp = Lens(K=0.0, focus_disparity=0.5, aperture=aperture)
+    np.testing.assert_array_equal(render_scrambled_points(scene, sharp, 16).linear,
+                                  render_grid_fair(scene, sharp, 5).linear)
 
 
 @pytest.mark.parametrize("blades, rotation", [(0, 0.0), (6, 0.3), (5, 1.1)])

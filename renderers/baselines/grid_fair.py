@@ -23,6 +23,11 @@ is ``render_mpib``'s up to float rounding. What changes is the work:
 * Tiles run in parallel (numba ``prange``); each pixel's sums depend only on
   its own rays, so the image does not depend on the thread count.
 
+``render_scrambled_points`` keeps all of this and replaces the grid by each
+pixel's own Owen-scrambled Sobol points through the tracer's aperture map
+(the tracer's split-0 points), so that the two differ in the point set
+alone (``datagen bench gap``).
+
 References: J. Peng et al., MPIB, ECCV 2022 (the method); BokehMe (Peng et
 al., CVPR 2022) Eq. 33 for the polygon aperture.
 """
@@ -113,7 +118,8 @@ def _grid_fair_kernel(width, height, points, texels, start, grid, plane, reach, 
             tile_reach = max(tile_reach, reach[layer])
         rays = points.shape[0] if tile_reach > 0.0 else 1
         sums = np.zeros(4)
-        pixel_points = np.empty_like(points) if seed >= 0 else points
+        # Zeros: a tile of reach 0 traces its one ray through u = 0, which meets what every ray meets.
+        pixel_points = np.zeros_like(points) if seed >= 0 else points
         state = np.zeros(4, np.uint64)
         for row in range(ty0, ty1):
             for col in range(tx0, tx1):
@@ -149,6 +155,7 @@ def render_scrambled_points(scene: Scene, lens: Lens, rays_per_pixel: int, seed:
 
 
 def _render(scene: Scene, lens: Lens, points: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(C / W, W / rays) of ``_grid_fair_kernel`` over the scene's trimmed planes."""
     planes = pack_planes(scene, transparent_margin_crops(scene))
     reach = layer_reach(planes.grid, planes.plane, lens)
     out = np.empty((scene.height, scene.width, 3), np.float32)
