@@ -119,7 +119,10 @@ class GapResult:
             steps.append([scene, *cells])
         lines.append(markdown_table(["scene", "grid -> scrambled points", "-> our film treatment",
                                      "-> 3 scrambles"], steps))
-        lines += ["", f"A positive figure is what the change loses. Ours at the {self.target_db:g} dB target "
+        lines += ["", "A positive figure is what the change loses, a negative one what it gains: rays from the pixel "
+                  "centre converge to another image than the footprint-integrated reference, so where grid-fair's "
+                  "PSNR stops rising with its grid, our film treatment gains. Ours at the "
+                  f"{self.target_db:g} dB target "
                   "(rays where its estimate wants them): " + "; ".join(
                       f"'{t.scene}' {t.rays:.0f} rays/px, {t.psnr:.2f} dB, {t.cpu:.2f} CPU s" for t in self.targets)
                   + "."]
