@@ -4,11 +4,14 @@ aperture point (``kernel._film_integrated_ray``) and the pixels whose rays all s
 (``planner.sole_visible_layer``)."""
 import math
 
+import numba
 import numpy as np
 import pytest
 
 from datagen.metrics import display_clipped
+from renderers.aperture import sample_aperture
 from renderers.raytrace import RayBudget, render
+from renderers.raytrace.kernel import CELL_LAYERS, _fill_slots, _film_integrated_ray, _trace_ray
 from renderers.raytrace.layers import pack_layers
 from renderers.raytrace.planner import plan_work
 from renderers.scene import Aperture, Layer, Lens, Scene
@@ -114,3 +117,78 @@ def test_bilinear_footprint_value_is_the_scalar_weighted_sum_bit_for_bit():
         expected = [w00 * t[top, c] + w01 * t[top + 1, c] + w10 * t[top + width, c] + w11 * t[top + width + 1, c]
                     for c in range(3)]
         assert vector(texels, top, top + width, wx, wy) == tuple(expected)
+
+
+@numba.njit
+def _film_means(col, row, ux, uy, count, texels, slot_start, slot_grid, slot_plane, slot_block_start, slot_box, K,
+                blocks, side):
+    """Per aperture point u: the film-integrated ray at the centre of the pixel square, and the means over a
+    side x side midpoint grid of film points of the film-integrated ray and of the plain ray (r, g, b, coverage)."""
+    cell_texel = np.empty((CELL_LAYERS, 4), np.int64)
+    cell_split = np.empty((CELL_LAYERS, 2))
+    cell_sorted = np.empty((2, CELL_LAYERS))
+    integrated, plain = np.zeros(4), np.zeros(4)
+    r, g, b, c, _ = _film_integrated_ray(col, row, col + 0.5, row + 0.5, ux, uy, count, texels, slot_start,
+                                         slot_grid, slot_plane, slot_block_start, slot_box, K, blocks, cell_texel,
+                                         cell_split, cell_sorted)
+    centre = np.array((r, g, b, c))
+    weight = 1.0 / side ** 2
+    for i in range(side):
+        for j in range(side):
+            x, y = col + (i + 0.5) / side, row + (j + 0.5) / side
+            r, g, b, c, _ = _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot_grid,
+                                                 slot_plane, slot_block_start, slot_box, K, blocks, cell_texel,
+                                                 cell_split, cell_sorted)
+            integrated += np.array((r, g, b, c)) * weight
+            r, g, b, c, _ = _trace_ray(x, y, ux, uy, 0, count, texels, slot_start, slot_grid, slot_plane, slot_box, K)
+            plain += np.array((r, g, b, c)) * weight
+    return centre, integrated, plain
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.004], ids=["fronto-parallel", "tilted background"])
+def test_film_integral_through_mattes_is_the_film_mean_of_plain_rays(tilt):
+    # Three mattes of random alpha (0, 0.4, 0.7 or 1 per texel: every block kind, chains of up to 4
+    # partly covered blocks) over a textured opaque background. Per aperture point u, the film-integrated
+    # ray's mean over the pixel square is the plain rays' mean over it; with fronto-parallel layers
+    # alone it needs no film point (the same value anywhere in the square).
+    rng = np.random.default_rng(3)
+
+    def matte(size, offset, depth):
+        rgba = np.zeros((size, size, 4), np.float32)
+        rgba[..., 3] = rng.choice([0.0, 0.4, 0.7, 1.0], (size, size))
+        rgba[..., :3] = rng.random((size, size, 3)) * 3.0 * rgba[..., 3:]
+        return Layer(rgba, offset, (0.0, 0.0, depth))
+
+    back = np.ones((60, 60, 4), np.float32)
+    back[..., :3] = rng.random((60, 60, 3)) * 2.0
+    scene = Scene(24, 24, (matte(14, (4, 5), 0.9), matte(16, (6, 3), 0.8), matte(12, (8, 9), 0.7),
+                           Layer(back, (-18, -18), (tilt, -0.5 * tilt, 0.3))))
+    lens = Lens(K=10.0, focus_disparity=0.55, aperture=Aperture())
+    layers = pack_layers(scene)
+    count = layers.count
+    slot_start, slot_block_start = np.empty(count, np.int64), np.empty(count, np.int64)
+    slot_grid, slot_plane, slot_box = np.empty((count, 4), np.int64), np.empty((count, 3)), np.empty((count, 4))
+    side = 256
+    worst, cells = 0.0, 0
+    for _ in range(60):
+        col, row = (int(v) for v in rng.integers(6, 18, 2))
+        _fill_slots(row, col, count, np.arange(count), layers.start, layers.grid, layers.plane, layers.block_start,
+                    lens.K, lens.focus_disparity, slot_start, slot_grid, slot_plane, slot_block_start, slot_box)
+        if tilt == 0.0:
+            # u on a 1/64 lattice: every layer's defocus (3.5, 2.5, 1.5, -2.5 px) times u puts its texel
+            # switches on multiples of 1/128 of the square, so the midpoint grid's mean is exact.
+            ux, uy = 1.0, 1.0
+            while ux * ux + uy * uy > 1.0:
+                ux, uy = (int(v) / 64.0 for v in rng.integers(-64, 65, 2))
+        else:
+            ux, uy = sample_aperture(*rng.random(2), 0, np.zeros((2, 2)))
+        centre, integrated, plain = _film_means(col, row, ux, uy, count, layers.texels, slot_start, slot_grid,
+                                                slot_plane, slot_block_start, slot_box, lens.K, layers.blocks, side)
+        if tilt == 0.0:
+            np.testing.assert_allclose(plain, centre, rtol=0, atol=1e-9)  # up to the rounding of 65,536 terms
+            np.testing.assert_allclose(integrated, centre, rtol=0, atol=1e-9)
+        else:  # the grid errs by at most a row or column of film points per texel switch
+            assert np.abs(integrated - plain).max() < 8 * 3.0 / side, (col, row, ux, uy, integrated, plain)
+        worst = max(worst, float(np.abs(integrated - plain).max()))
+        cells += bool(np.abs(plain - centre).max() > 0.0)
+    assert cells > 30 and worst > 0.0  # most rays meet a partly covered block on the way

@@ -31,9 +31,15 @@ point, p(x) = p(xc) + (x - xc) + K u g.(x - xc) / (1 - K g.u), so where every
 layer in front is passed and that lean cannot carry p(x) out of g's texel,
 L = g exactly and the ray takes no second solve and reads no texel: it adds
 the bilinear value, which is what tracing it gives bit for bit (the bilinear
-value plus L - g, the difference taken first, exactly 0 there). A block that
-is neither clear nor opaque (an edge, a matte) sends the ray to plain
-compositing.
+value plus L - g, the difference taken first, exactly 0 there). Where the
+first block that is not clear is partly covered (an edge, a matte), and the
+layers in front are passed, the blocks from there to the first opaque one
+(at most ``CELL_LAYERS``) are composited exactly over the film square
+(``_cell_integral``): each block switches texel at one x and one y split of
+the square, so the splits cut it into cells on which every layer shows one
+texel, and the mean is the area-weighted sum of the cells' composites; a
+tilted layer among them adds L - G at the ray's film point, G the cells'
+translate (mean known), as above. Longer chains take plain compositing.
 
 Control variate (``exact``): where one layer alone is visible and
 ``control[i, j]`` holds a defocus S0, a ray adds ``f - g``, its own texel
@@ -245,9 +251,204 @@ def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_sta
     return BLOCK_OPAQUE, red, green, blue, t00
 
 
+#: The most layers whose blocks ``_cell_integral`` composites exactly over the film square, in
+#: (n + 1)^2 cells; a ray with a longer chain of partly covered blocks takes plain compositing.
+CELL_LAYERS = 4
+
+
+@intrinsic
+def _texel_sum(typingctx, texels, indices, weights):
+    """``sum_k weights[k] * texels[indices[k]]`` (RGBA in float64, k in order) over 8 rows of C-contiguous
+    (N, 4) float32 ``texels``: one 16-byte load and widening per texel, 4-wide products and sums, the
+    same IEEE operations per channel as the scalar sum (no fused multiply-add)."""
+    if not (isinstance(texels, types.Array) and texels.dtype == types.float32 and texels.ndim == 2
+            and texels.layout == "C" and isinstance(indices, types.UniTuple) and indices.count == 8
+            and indices.dtype == types.int64 and isinstance(weights, types.UniTuple) and weights.count == 8
+            and weights.dtype == types.float64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, value=args[0]).data
+        total = None
+        for k in range(8):
+            weight = splat(builder, builder.extract_value(args[2], k))
+            term = builder.fmul(weight, widened_texel(builder, data, builder.extract_value(args[1], k)))
+            total = term if total is None else builder.fadd(total, term)
+        return context.make_tuple(builder, signature.return_type,
+                                  [builder.extract_element(total, ir.Constant(ir.IntType(32), c)) for c in range(4)])
+    return types.UniTuple(types.float64, 4)(texels, indices, weights), codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_composite(fx, fy, layers, texels, cell_texel, cell_split):
+    """Front-to-back composite at film offset (fx, fy) in [0, 1)^2 of the gathered blocks: layer k
+    reads the texel of its 2x2 block right of its x split and below its y split. Returns
+    (r, g, b, coverage)."""
+    transmittance = 1.0
+    red = green = blue = 0.0
+    for k in range(layers):
+        texel = np.uint64(cell_texel[k, (1 if fx >= cell_split[k, 0] else 0) + (2 if fy >= cell_split[k, 1] else 0)])
+        red += transmittance * texels[texel, 0]
+        green += transmittance * texels[texel, 1]
+        blue += transmittance * texels[texel, 2]
+        transmittance *= 1.0 - texels[texel, 3]
+        if transmittance == 0.0:
+            break
+    return red, green, blue, 1.0 - transmittance
+
+
+@numba.njit(cache=True, inline="always")
+def _sorted_splits(layers, cell_split, axis, out):
+    """The gathered blocks' splits on one axis, ascending, in ``out[:layers]`` (insertion sort)."""
+    for k in range(layers):
+        value = cell_split[k, axis]
+        j = k
+        while j > 0 and out[j - 1] > value:
+            out[j] = out[j - 1]
+            j -= 1
+        out[j] = value
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_sum(layers, texels, cell_texel, cell_split, cell_sorted):
+    """The area-weighted sum of the composites of the cells the gathered blocks' splits cut the film
+    square into (``_cell_integral``): (r, g, b, coverage)."""
+    _sorted_splits(layers, cell_split, 0, cell_sorted[0])
+    _sorted_splits(layers, cell_split, 1, cell_sorted[1])
+    red = green = blue = cover = 0.0
+    x_low = 0.0
+    for i in range(layers + 1):
+        x_high = cell_sorted[0, i] if i < layers else 1.0
+        if x_high > x_low:
+            y_low = 0.0
+            for j in range(layers + 1):
+                y_high = cell_sorted[1, j] if j < layers else 1.0
+                if y_high > y_low:
+                    area = (x_high - x_low) * (y_high - y_low)
+                    r, g, b, c = _cell_composite(0.5 * (x_low + x_high), 0.5 * (y_low + y_high), layers, texels,
+                                                 cell_texel, cell_split)
+                    red += area * r
+                    green += area * g
+                    blue += area * b
+                    cover += area * c
+                    y_low = y_high
+            x_low = x_high
+    return red, green, blue, cover
+
+
+@numba.njit(cache=True, inline="always")
+def _two_block_sum(texels, cell_texel, cell_split):
+    """``_cell_sum`` of two blocks, front F over back B, without the cells: E[F] + E[(1 - F_a) B].
+
+    E[F] is F's bilinear value; E[(1 - F_a) B] weighs B's corner (k, l) by the sum over F's corners
+    (i, j) of (1 - F_a[i, j]) times the length of the overlap of F's column i with B's column k
+    and of F's row j with B's row l (the cells are products of a column and a row overlap).
+    """
+    fx, bx, fy, by = cell_split[0, 0], cell_split[1, 0], cell_split[0, 1], cell_split[1, 1]
+    # Overlap of F's column i (0: [0, fx), 1: [fx, 1)) with B's column k, and rows alike.
+    x00, x01, x10, x11 = min(fx, bx), max(fx - bx, 0.0), max(bx - fx, 0.0), 1.0 - max(fx, bx)
+    y00, y01, y10, y11 = min(fy, by), max(fy - by, 0.0), max(by - fy, 0.0), 1.0 - max(fy, by)
+    f0, f1, f2, f3 = cell_texel[0, 0], cell_texel[0, 1], cell_texel[0, 2], cell_texel[0, 3]
+    t0, t1 = 1.0 - texels[np.uint64(f0), 3], 1.0 - texels[np.uint64(f1), 3]
+    t2, t3 = 1.0 - texels[np.uint64(f2), 3], 1.0 - texels[np.uint64(f3), 3]
+    # Row j of F through B's column k: x0k t(0, j) + x1k t(1, j).
+    top0, top1 = x00 * t0 + x10 * t1, x01 * t0 + x11 * t1
+    bottom0, bottom1 = x00 * t2 + x10 * t3, x01 * t2 + x11 * t3
+    wx0, wx1, wy0, wy1 = fx, 1.0 - fx, fy, 1.0 - fy
+    return _texel_sum(texels, (f0, f1, f2, f3, cell_texel[1, 0], cell_texel[1, 1], cell_texel[1, 2], cell_texel[1, 3]),
+                      (wx0 * wy0, wx1 * wy0, wx0 * wy1, wx1 * wy1,
+                       y00 * top0 + y10 * bottom0, y00 * top1 + y10 * bottom1,
+                       y01 * top0 + y11 * bottom0, y01 * top1 + y11 * bottom1))
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_integral(col, row, x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane,
+                   slot_block_start, slot_box, K, blocks, cell_texel, cell_split, cell_sorted):
+    """The film integral of one aperture point u through partly covered blocks, from slot ``first``
+    on (every slot before it is passed by every film point).
+
+    The centre ray's hit on layer k is c_k; a film offset f in the pixel square meets a
+    fronto-parallel layer at c_k + (f - 1/2), so as f moves over the square the layer shows the
+    four texels of its 2x2 block, switching at one x and one y split. Over the n gathered blocks
+    (front to back, up to the first opaque one) the splits cut the square into at most (n + 1)^2
+    cells on which every layer shows one texel, and E_f[L | u] is the area-weighted sum of the
+    cells' composites (``_cell_sum``; two blocks: ``_two_block_sum``): exact, whatever the
+    blocks' alphas, with no film offset drawn. A tilted layer (met or passed from ``first`` on)
+    bends its hits away from the translate: there the cells integrate that translate G exactly
+    and the ray adds L(f, u) - G(f, u) at its own film point, whose mean over f is the difference
+    of the two integrals, so the estimate stays unbiased; where only the last, opaque block is
+    tilted and its lean cannot carry the ray's hit out of the translate's texel, L = G and nothing
+    is traced. Returns (r, g, b, coverage, layers visited, done); not done (more than
+    ``CELL_LAYERS`` blocks to composite): the caller traces the ray plainly.
+    """
+    xc, yc = col + 0.5, row + 0.5
+    clear = texels.shape[0] - 1
+    layers = 0
+    visited = 0
+    tilted_count, tilted_slot, tilted_opaque = 0, -1, False  # tilted layers from ``first`` on; the last
+    tilted_x = tilted_y = 0.0
+    for slot in range(first, count):
+        visited += 1
+        if _outside(ux, uy, slot, slot_box):
+            continue
+        a, b = slot_plane[slot, 0], slot_plane[slot, 1]
+        cx, cy = plane_hit(xc, yc, ux, uy, K, slot_plane[slot, 2], a, b)
+        if a != 0.0 or b != 0.0:
+            tilted_count += 1
+            tilted_slot, tilted_x, tilted_y = slot, cx, cy
+        left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
+        block_col, block_row = int(left) - slot_grid[slot, 0], int(top) - slot_grid[slot, 1]
+        width, height = slot_grid[slot, 2], slot_grid[slot, 3]
+        if block_col < -1 or block_row < -1 or block_col >= width or block_row >= height:
+            continue
+        verdict = blocks[np.uint64(slot_block_start[slot] + (block_row + 1) * (width + 1) + block_col + 1)]
+        if verdict == BLOCK_CLEAR:
+            continue
+        if layers == CELL_LAYERS:
+            return 0.0, 0.0, 0.0, 0.0, visited, False
+        top_left = slot_start[slot] + block_row * width + block_col
+        if 0 <= block_col < width - 1 and 0 <= block_row < height - 1:  # the block lies inside the grid
+            cell_texel[layers, 0], cell_texel[layers, 1] = top_left, top_left + 1
+            cell_texel[layers, 2], cell_texel[layers, 3] = top_left + width, top_left + width + 1
+        else:  # texels outside the grid read the transparent texel
+            for corner in range(4):
+                texel_col, texel_row = block_col + (corner & 1), block_row + (corner >> 1)
+                inside = 0 <= texel_col < width and 0 <= texel_row < height
+                cell_texel[layers, corner] = top_left + (corner >> 1) * width + (corner & 1) if inside else clear
+        # The film offset f reads the right column where (c - 1/2 - left) + f >= 1.
+        cell_split[layers, 0] = 1.0 - (cx - 0.5 - left)
+        cell_split[layers, 1] = 1.0 - (cy - 0.5 - top)
+        layers += 1
+        if verdict == BLOCK_OPAQUE:
+            tilted_opaque = tilted_slot == slot
+            break
+    if layers == 2:
+        red, green, blue, cover = _two_block_sum(texels, cell_texel, cell_split)
+    else:
+        red, green, blue, cover = _cell_sum(layers, texels, cell_texel, cell_split, cell_sorted)
+    if tilted_count == 0:
+        return red, green, blue, cover, visited, True
+    if tilted_count == 1 and tilted_opaque:
+        # Every layer in front of the opaque tilted one is a translate: where its lean cannot carry the
+        # ray's own hit p(f) = s + u K g.(f - fc) / den out of the translate's texel (by more than the
+        # solve's rounding), L = G.
+        a, b = slot_plane[tilted_slot, 0], slot_plane[tilted_slot, 1]
+        hx, hy = tilted_x - 0.5 + (x - col), tilted_y - 0.5 + (y - row)
+        room_x = min(hx - math.floor(hx), math.floor(hx) + 1.0 - hx) - _HIT_ROUNDING
+        room_y = min(hy - math.floor(hy), math.floor(hy) + 1.0 - hy) - _HIT_ROUNDING
+        den = 1.0 - K * (a * ux + b * uy)
+        lean = K * abs(a * (x - xc) + b * (y - yc))
+        if abs(ux) * lean < room_x * den and abs(uy) * lean < room_y * den:
+            return red, green, blue, cover, visited, True
+    r, g, b, c, more = _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane,
+                                  slot_box, K)
+    gr, gg, gb, gc = _cell_composite(x - col, y - row, layers, texels, cell_texel, cell_split)
+    return red + (r - gr), green + (g - gg), blue + (b - gb), cover + (c - gc), visited + more, True
+
+
 @numba.njit(cache=True, inline="always")
 def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot_grid, slot_plane,
-                         slot_block_start, slot_box, K, blocks):
+                         slot_block_start, slot_box, K, blocks, cell_texel, cell_split, cell_sorted):
     """One aperture point u with the film offset integrated out where that is exact (see the module doc).
 
     (x, y): the ray's film point, read only where the ray needs it. Returns (r, g, b, coverage,
@@ -274,6 +475,12 @@ def _film_integrated_ray(col, row, x, y, ux, uy, count, texels, slot_start, slot
                 passed = slot + 1
             continue
         if verdict == BLOCK_MIXED:
+            if passed == slot:
+                r, g, bl, cover, more, done = _cell_integral(col, row, x, y, ux, uy, slot, count, texels, slot_start,
+                                                             slot_grid, slot_plane, slot_block_start, slot_box, K,
+                                                             blocks, cell_texel, cell_split, cell_sorted)
+                if done:
+                    return r, g, bl, cover, visited - 1 + more
             break
         if not tilted:
             return red, green, blue, 1.0, visited
@@ -513,6 +720,9 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         ahead = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
         split_seeds = np.empty((SPLITS, 4), np.uint64)
+        cell_texel = np.empty((CELL_LAYERS, 4), np.int64)
+        cell_split = np.empty((CELL_LAYERS, 2), np.float64)
+        cell_sorted = np.empty((2, CELL_LAYERS), np.float64)
         _tile_verdicts(row0, col0, row1 - 1, col1 - 1, first, last, tile_layers, grid, plane, spread, shrink, K,
                        focus, coverage, block_start, verdicts)
         for row in range(row0, row1):
@@ -581,7 +791,8 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                         if film_integral:
                             r, g, b, c, more = _film_integrated_ray(col, row, x, y, ux, uy, count, texels,
                                                                     slot_start, slot_grid, slot_plane,
-                                                                    slot_block_start, slot_box, K, blocks)
+                                                                    slot_block_start, slot_box, K, blocks,
+                                                                    cell_texel, cell_split, cell_sorted)
                         else:
                             r, g, b, c, more = _trace_ray(x, y, ux, uy, 0, count, texels, slot_start, slot_grid,
                                                           slot_plane, slot_box, K)
