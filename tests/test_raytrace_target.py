@@ -31,17 +31,22 @@ def test_default_target_is_met_against_an_independent_8x_reference(name, scene, 
 
 @pytest.mark.parametrize("name, scene, lens", SCENES, ids=[s[0] for s in SCENES])
 def test_jackknife_variance_matches_the_spread_of_independent_renders(name, scene, lens):
-    a, b = render(scene, lens, RayBudget(seed=1)), render(scene, lens, RayBudget(seed=2))
-    measured = np.mean((display_clipped(a.linear, lens.gamma) - display_clipped(b.linear, lens.gamma)) ** 2)
-
-    def ratio(key):
-        return sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured
+    # Pairs of independent renders: per pair the summed estimate over the measured (D(A) - D(B))^2,
+    # averaged over 16 pairs (one pair alone is noisy: at HDR highlights 0.77-1.02).
+    ratios = {"jackknife_db": [], "estimated_db": []}
+    for pair in range(16):
+        a, b = render(scene, lens, RayBudget(seed=2 * pair + 1)), render(scene, lens, RayBudget(seed=2 * pair + 2))
+        measured = np.mean((display_clipped(a.linear, lens.gamma) - display_clipped(b.linear, lens.gamma)) ** 2)
+        for key, values in ratios.items():
+            values.append(sum(10 ** (-r.stats["target"][key] / 10) for r in (a, b)) / measured)
+    jackknife, estimate = np.mean(ratios["jackknife_db"]), np.mean(ratios["estimated_db"])
     # No pixel's own splits decide its own rays (the allocation and the bound pool its neighbours only),
-    # so the jackknife is what the render stops on, uncorrected: 1.00-1.07 per pair of renders on these
-    # scenes, 1.04 (0.98-1.30 per variant) on held-out default-recipe variants (``datagen bench raytrace``).
-    assert 0.9 <= ratio("jackknife_db") <= 1.15
-    # The never-zero floor only adds (nil on these scenes: their rays seldom all agree).
-    assert ratio("jackknife_db") <= ratio("estimated_db") <= 1.15
+    # so the jackknife is what the render stops on, uncorrected (``datagen bench raytrace`` measures it
+    # on these scenes and on held-out default-recipe variants).
+    assert 0.9 <= jackknife <= 1.1
+    # The never-zero floor only adds (nil on these scenes: their rays seldom all agree; the two are
+    # read back from dB, hence the rounding allowance).
+    assert jackknife * (1 - 1e-9) <= estimate <= 1.1
 
 
 def test_near_focus_textured_plane_reaches_45_db_with_no_outlier_pixel():

@@ -19,7 +19,9 @@ highest target (a target 9.0 dB higher).
   0.25, rays per pixel, CPU seconds, the estimate and the measured PSNR.
 * Calibration: on a colour, an HDR (highlights 5-50, the sampler's range) and
   a gamma-5 scene, at the target and at fixed quality 1, ``--calibration-pairs``
-  pairs of renders with different seeds (default 8); per pair the estimated
+  pairs of renders with different seeds (default 32: at HDR highlights a
+  single pair reads 0.77-1.02 at the target and 0.77-2.73 at fixed quality 1,
+  so 8 pairs leave about +-0.05 in the mean); per pair the estimated
   variance (the sum of both estimates) over the measured one, mean
   (D(A) - D(B))^2, then the mean over the pairs.
   Reported for the plain jackknife, the estimate (the jackknife with its
@@ -69,8 +71,8 @@ def add_arguments(parser):
     parser.add_argument("--size", type=int, default=512, help="benchmark frame width = height (default 512)")
     parser.add_argument("--calibration-size", type=int, default=40,
                         help="calibration scenes' width = height (default 40)")
-    parser.add_argument("--calibration-pairs", type=int, default=8,
-                        help="pairs of independent renders per calibration scene and budget (default 8)")
+    parser.add_argument("--calibration-pairs", type=int, default=32,
+                        help="pairs of independent renders per calibration scene and budget (default 32)")
     parser.add_argument("--variant-scenes", type=int, default=16,
                         help="default-recipe scenes (4 variants each) for the calibration (default 16; 0 = skip)")
     parser.add_argument("--variant-size", type=int, default=256,
