@@ -197,7 +197,8 @@ def test_scrambled_points_fill_the_aperture_mpibs_grid_is_cut_to(blades, rotatio
     # Every point lies inside the aperture that MPIB's grid keeps (a mirrored or turned map would put
     # points outside a rotated polygon), and the points reach its rim evenly.
     points = np.empty((4096, 2))
-    _scrambled_points(7, 3, 5, blades, aperture_corners(blades, rotation), np.zeros(4, np.uint64), points)
+    _scrambled_points(7, 3, 5, blades, aperture_corners(blades, rotation), np.zeros(4, np.uint64),
+                      np.zeros(4, np.uint64), points)
     radius = np.hypot(points[:, 0], points[:, 1])
     limit = np.array([1.0 if blades == 0 else polygon_radius_factor(x, y, blades, rotation) for x, y in points])
     assert (radius <= limit * (1 + 1e-12)).all() and (radius > 0.98 * limit).any()

@@ -12,9 +12,9 @@ count, each differing from the one before in one thing only:
    tracer's aperture map (``render_scrambled_points``): the point set only.
 3. ``ours, one scramble``: our tracer (``renderers.raytrace``) giving every
    traced pixel those very aperture points (its split 0 with the same seed),
-   read through its own film treatment: the film offset integrated out where
-   the footprint's 2x2 block is clear or opaque, a 4D sample where it is
-   partly covered, box texels, division by the ray count.
+   read through its own film treatment: box texels, the film offset
+   integrated out over the pixel square (``kernel``'s film integral; a 4D
+   sample only where it cannot be), division by the ray count.
 4. ``ours, 3 scrambles``: the tracer as it renders, the same rays shared by
    ``kernel.SPLITS`` = 3 independent scrambles (the replicates its error
    estimate needs), so each scramble gets a third.
@@ -97,8 +97,8 @@ class GapResult:
                  f"start, {self.load_averages[1]:.1f} at the end.", "",
                  "Each render differs from the one left of it in one thing: grid-fair's grid -> each pixel's own "
                  "scrambled Sobol points (the point set) -> our tracer through those same aperture points (its "
-                 "film treatment: the film offset integrated where the footprint block is clear or opaque, a 4D "
-                 "sample where it is partly covered) -> the same rays split over 3 independent scrambles (the "
+                 "film treatment: box texels, the film offset integrated over the pixel square, a 4D sample only "
+                 "where it cannot be) -> the same rays split over 3 independent scrambles (the "
                  "replicates the error estimate needs). Rays per pixel are the grid's aperture points; "
                  "'3 scrambles' takes the nearest multiple of 3. PSNR (dB) on the clipped display against the "
                  "accuracy bench's converged reference (" + ", ".join(
@@ -175,7 +175,7 @@ def measure(args, progress=lambda line: None) -> GapResult:
 def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progress):
     """(rows, TargetRow, reference description) for one ladder scene."""
     from datagen.bench.accuracy import Timer, converged_reference
-    from datagen.metrics import display_clipped
+    from datagen.metrics import display_clipped, psnr_from_mse
     from renderers.baselines.grid_fair import render_grid_fair, render_scrambled_points
     from renderers.baselines.mpib import mpib_aperture_grid
     from renderers.raytrace import DEFAULT_QUALITY, RayBudget, render
@@ -192,8 +192,16 @@ def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progr
     def mse(linear) -> float:
         return float(np.mean((display_clipped(np.nan_to_num(linear), lens.gamma) - truth) ** 2))
 
-    def psnr(values) -> float:
-        return -10.0 * np.log10(np.mean(values))
+    def over_seeds(render_one) -> tuple[float, float]:
+        """PSNR of the mean MSE, and the mean CPU seconds, of ``render_one(seed) -> (linear, CPU s)``."""
+        renders = [render_one(seed) for seed in range(seeds)]
+        return (psnr_from_mse(float(np.mean([mse(image) for image, _ in renders]))),
+                float(np.mean([seconds for _, seconds in renders])))
+
+    def timed(call, *args) -> tuple[np.ndarray, float]:
+        with timer:
+            image = call(*args).linear
+        return image, timer.cpu
 
     # Compile outside the clock.
     render_grid_fair(scene, lens, 3)
@@ -203,32 +211,20 @@ def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progr
     rows = []
     for grid_size in grid_sizes:
         rays = len(mpib_aperture_grid(grid_size, lens.aperture.blades, lens.aperture.rotation))
-        psnrs, cpus = {}, {}
-        with timer:
-            image = render_grid_fair(scene, lens, grid_size).linear
-        psnrs["grid-fair"], cpus["grid-fair"] = psnr([mse(image)]), timer.cpu
-        errors, cpu = [], 0.0
-        for seed in range(seeds):
-            with timer:
-                image = render_scrambled_points(scene, lens, rays, seed).linear
-            errors.append(mse(image))
-            cpu += timer.cpu
-        psnrs["scrambled points"], cpus["scrambled points"] = psnr(errors), cpu / seeds
-        psnrs["ours, one scramble"] = psnr([mse(uniform_trace(layers, lens, work, rays, 1, seed)[0])
-                                            for seed in range(seeds)])
-        errors, cpu = [], 0.0
-        for seed in range(seeds):
-            image, seconds = uniform_trace(layers, lens, work, max(round(rays / 3), 1), 3, seed)
-            errors.append(mse(image))
-            cpu += seconds
-        psnrs["ours, 3 scrambles"], cpus["ours, 3 scrambles"] = psnr(errors), cpu / seeds
+        image, cpu = timed(render_grid_fair, scene, lens, grid_size)  # deterministic: one render
+        psnrs, cpus = {"grid-fair": psnr_from_mse(mse(image))}, {"grid-fair": cpu}
+        psnrs["scrambled points"], cpus["scrambled points"] = over_seeds(
+            lambda seed: timed(render_scrambled_points, scene, lens, rays, seed))
+        psnrs["ours, one scramble"], _ = over_seeds(lambda seed: uniform_trace(layers, lens, work, rays, 1, seed))
+        psnrs["ours, 3 scrambles"], cpus["ours, 3 scrambles"] = over_seeds(
+            lambda seed: uniform_trace(layers, lens, work, max(round(rays / 3), 1), 3, seed))
         row = GapRow(bench.spec.name, grid_size, rays, psnrs, cpus)
         progress(f"{bench.spec.name} {grid_size}x{grid_size} ({rays} rays): "
                  + ", ".join(f"{m} {row.psnr[m]:.2f} dB" for m in METHODS))
         rows.append(row)
     with timer:
         result = render(scene, lens, RayBudget(target_db=target_db, seed=1), layers=layers)
-    target = TargetRow(bench.spec.name, result.stats["samples_per_pixel"]["mean"], psnr([mse(result.linear)]),
+    target = TargetRow(bench.spec.name, result.stats["samples_per_pixel"]["mean"], psnr_from_mse(mse(result.linear)),
                        timer.cpu)
     return rows, target, f"{info.samples_per_pixel:.0f} rays/px, estimated {info.estimated_psnr:.1f} dB"
 

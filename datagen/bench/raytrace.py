@@ -20,8 +20,9 @@ highest target (a target 9.0 dB higher).
 * Calibration: on a colour, an HDR (highlights 5-50, the sampler's range) and
   a gamma-5 scene, at the target and at fixed quality 1, ``--calibration-pairs``
   pairs of renders with different seeds (default 32: at HDR highlights a
-  single pair reads 0.77-1.02 at the target and 0.77-2.73 at fixed quality 1,
-  so 8 pairs leave about +-0.05 in the mean); per pair the estimated
+  single pair read 0.77-1.02 at the target and 0.77-2.73 at fixed quality 1,
+  and the mean of the first 8 pairs 0.898 where that of 32 read 0.927); per
+  pair the estimated
   variance (the sum of both estimates) over the measured one, mean
   (D(A) - D(B))^2, then the mean over the pairs.
   Reported for the plain jackknife, the estimate (the jackknife with its
@@ -222,7 +223,7 @@ class RaytraceResult:
             f"{self.calibration_pairs} independent pairs A and B (seeds 2p + 1 "
             "and 2p + 2); per pair the estimated variance (estimate of A + estimate of B) over the measured mean "
             "(D(A) - D(B))^2, D the clipped display transform at the scene's gamma, then the mean over the pairs "
-            "(one pair alone is noisy: at HDR highlights single pairs range over a factor of two). "
+            "(one pair alone is noisy: the range over the pairs is in parentheses). "
             "The renderer stops on the estimate: the jackknife, uncorrected, with its never-zero floor (where "
             "every ray of a pixel agreed in a channel, but for a control variate's pixels), and allocates rays "
             "on the pooled one (the mean per-ray variance of the other pixels of its 5x5 window: no pixel's "

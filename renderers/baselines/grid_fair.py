@@ -73,10 +73,10 @@ def layer_reach(grid: np.ndarray, plane: np.ndarray, lens: Lens) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _scrambled_points(seed, row, col, blades, corners, state, out):
+def _scrambled_points(seed, row, col, blades, corners, state, seeds, out):
     """Fill ``out`` (n, 2) with the pixel's first n aperture points of the tracer's sampler: Sobol
-    dimensions 0-1, Owen-scrambled with the pixel's split-0 seeds, through its aperture map."""
-    seeds = np.empty(4, np.uint64)
+    dimensions 0-1, Owen-scrambled with the pixel's split-0 seeds, through its aperture map
+    (``state``, ``seeds``: scratch of 4 uint64 each)."""
     seeds[0], seeds[1], seeds[2], seeds[3] = scramble_seeds(seed, row, col, 0)
     seek(0, state)
     for n in range(out.shape[0]):
@@ -120,12 +120,12 @@ def _grid_fair_kernel(width, height, points, texels, start, grid, plane, reach, 
         sums = np.zeros(4)
         # Zeros: a tile of reach 0 traces its one ray through u = 0, which meets what every ray meets.
         pixel_points = np.zeros_like(points) if seed >= 0 else points
-        state = np.zeros(4, np.uint64)
+        state, seeds = np.zeros(4, np.uint64), np.zeros(4, np.uint64)
         for row in range(ty0, ty1):
             for col in range(tx0, tx1):
                 sums[:] = 0.0
                 if seed >= 0 and rays > 1:
-                    _scrambled_points(seed, row, col, blades, corners, state, pixel_points)
+                    _scrambled_points(seed, row, col, blades, corners, state, seeds, pixel_points)
                 for n in range(rays):
                     composite_ray(col + 0.5, row + 0.5, pixel_points[n, 0], pixel_points[n, 1], layers, count,
                                   texels, start, grid, plane, K, focus, sums)

@@ -159,6 +159,15 @@ def _outside(ux, uy, slot, slot_box):
 
 
 @numba.njit(cache=True, inline="always")
+def _over(red, green, blue, transmittance, texels, texel):
+    """Front-to-back compositing of one premultiplied RGBA texel under the transmittance so far:
+    (r, g, b, transmittance) after it."""
+    alpha = texels[texel, 3]
+    return (red + transmittance * texels[texel, 0], green + transmittance * texels[texel, 1],
+            blue + transmittance * texels[texel, 2], transmittance * (1.0 - alpha))
+
+
+@numba.njit(cache=True, inline="always")
 def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_plane, slot_box, K):
     """Composite one ray front to back through the pixel's layers ``first .. count - 1`` (slots of
     ``_fill_slots``; the caller knows the ray passes the ones before unchanged).
@@ -178,12 +187,8 @@ def _trace_ray(x, y, ux, uy, first, count, texels, slot_start, slot_grid, slot_p
         # A miss reads the transparent texel and a clear texel adds 0 and keeps the transmittance
         # (colour is premultiplied: 0 where alpha is 0), bit for bit as skipping them would;
         # not branching on them spares the mispredictions of rays that straddle a matte edge.
-        texel = np.uint64(texel if texel >= 0 else clear)
-        alpha = texels[texel, 3]
-        red += transmittance * texels[texel, 0]
-        green += transmittance * texels[texel, 1]
-        blue += transmittance * texels[texel, 2]
-        transmittance *= 1.0 - alpha
+        red, green, blue, transmittance = _over(red, green, blue, transmittance, texels,
+                                                np.uint64(texel if texel >= 0 else clear))
         # Only at exactly 0: behind a texel of alpha 1 - 6e-8 an HDR highlight of
         # 1e4 still adds 6e-4, which the all-in-focus composite keeps too.
         if transmittance == 0.0:
@@ -228,6 +233,20 @@ def _bilinear_rgb(typingctx, texels, top, bottom, wx, wy):
 
 
 @numba.njit(cache=True, inline="always")
+def _block_at(px, py, slot, slot_grid, slot_block_start, blocks):
+    """The verdict (``layers.block_verdicts``) on the 2x2 texels of the layer in ``slot`` that the unit
+    square centred at (px, py) overlaps, with the block's top-left texel (column, row) in the grid and
+    its floors (floor(px - 1/2), floor(py - 1/2)) in pixels: ``BLOCK_CLEAR`` where the block lies
+    outside the grid."""
+    fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
+    col, row = int(fx) - slot_grid[slot, 0], int(fy) - slot_grid[slot, 1]
+    width, height = slot_grid[slot, 2], slot_grid[slot, 3]
+    if col < -1 or row < -1 or col >= width or row >= height:
+        return BLOCK_CLEAR, col, row, fx, fy
+    return blocks[np.uint64(slot_block_start[slot] + (row + 1) * (width + 1) + col + 1)], col, row, fx, fy
+
+
+@numba.njit(cache=True, inline="always")
 def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_start, blocks):
     """The 2x2 box texels of the layer in ``slot`` that the unit square centred at (px, py) overlaps, in one verdict.
 
@@ -237,16 +256,11 @@ def _footprint_block(px, py, slot, texels, slot_start, slot_grid, slot_block_sta
     their premultiplied RGB and the flat index of the block's top-left texel, else
     ``BLOCK_MIXED`` (``layers.block_verdicts``).
     """
-    fx, fy = math.floor(px - 0.5), math.floor(py - 0.5)
-    col, row = int(fx) - slot_grid[slot, 0], int(fy) - slot_grid[slot, 1]
-    width, height = slot_grid[slot, 2], slot_grid[slot, 3]
-    if col < -1 or row < -1 or col >= width or row >= height:
-        return BLOCK_CLEAR, 0.0, 0.0, 0.0, -1
-    verdict = blocks[np.uint64(slot_block_start[slot] + (row + 1) * (width + 1) + col + 1)]
+    verdict, col, row, fx, fy = _block_at(px, py, slot, slot_grid, slot_block_start, blocks)
     if verdict != BLOCK_OPAQUE:
         return verdict, 0.0, 0.0, 0.0, -1
-    t00 = slot_start[slot] + row * width + col
-    t10 = t00 + width
+    t00 = slot_start[slot] + row * slot_grid[slot, 2] + col
+    t10 = t00 + slot_grid[slot, 2]
     red, green, blue = _bilinear_rgb(texels, t00, t10, px - 0.5 - fx, py - 0.5 - fy)
     return BLOCK_OPAQUE, red, green, blue, t00
 
@@ -287,11 +301,9 @@ def _cell_composite(fx, fy, layers, texels, cell_texel, cell_split):
     transmittance = 1.0
     red = green = blue = 0.0
     for k in range(layers):
-        texel = np.uint64(cell_texel[k, (1 if fx >= cell_split[k, 0] else 0) + (2 if fy >= cell_split[k, 1] else 0)])
-        red += transmittance * texels[texel, 0]
-        green += transmittance * texels[texel, 1]
-        blue += transmittance * texels[texel, 2]
-        transmittance *= 1.0 - texels[texel, 3]
+        corner = (1 if fx >= cell_split[k, 0] else 0) + (2 if fy >= cell_split[k, 1] else 0)
+        red, green, blue, transmittance = _over(red, green, blue, transmittance, texels,
+                                                np.uint64(cell_texel[k, corner]))
         if transmittance == 0.0:
             break
     return red, green, blue, 1.0 - transmittance
@@ -396,14 +408,10 @@ def _cell_integral(col, row, x, y, ux, uy, first, count, texels, slot_start, slo
         if a != 0.0 or b != 0.0:
             tilted_count += 1
             tilted_slot, tilted_x, tilted_y = slot, cx, cy
-        left, top = math.floor(cx - 0.5), math.floor(cy - 0.5)
-        block_col, block_row = int(left) - slot_grid[slot, 0], int(top) - slot_grid[slot, 1]
-        width, height = slot_grid[slot, 2], slot_grid[slot, 3]
-        if block_col < -1 or block_row < -1 or block_col >= width or block_row >= height:
-            continue
-        verdict = blocks[np.uint64(slot_block_start[slot] + (block_row + 1) * (width + 1) + block_col + 1)]
+        verdict, block_col, block_row, left, top = _block_at(cx, cy, slot, slot_grid, slot_block_start, blocks)
         if verdict == BLOCK_CLEAR:
             continue
+        width, height = slot_grid[slot, 2], slot_grid[slot, 3]
         if layers == CELL_LAYERS:
             return 0.0, 0.0, 0.0, 0.0, visited, False
         top_left = slot_start[slot] + block_row * width + block_col
