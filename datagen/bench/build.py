@@ -16,7 +16,21 @@ forms or control variates, ``RayBudget(exact=False)``) with another seed at
 ``--reference-factor`` (default 8) times the target's rays, i.e. a target
 10 log10(8) = 9.0 dB higher. ``--compare-quality Q`` (default 0.25, the
 former fixed default; 0 = skip) also renders every variant at that fixed
-quality and reports its rays and PSNR against the same reference. The report
+quality and reports its rays and PSNR against the same reference.
+
+The speed baseline on the build's own variants: ``--compare-grid`` (default
+5,7,9,11,15,21,31,41; 0 = skip) renders every variant with grid-fair
+(``renderers.baselines.grid_fair``: MPIB's fixed-grid method written as
+well as our tracer) up that ladder of grids until it reaches the target
+against the same reference, and re-renders it with our tracer exactly as the
+build did (same budget and seed: the stored image, which the check asserts),
+both timed in this one process, interleaved (CPU seconds of all threads,
+setup included). Two comparisons follow: per variant, the smallest grid of
+the ladder that reaches the target (an oracle: it is chosen against the
+reference, which a build does not have); and one grid for every variant
+(a build must choose its grid before it renders): the largest of those least
+grids, over the variants that some grid of the ladder brings to the target,
+at which the variants that passed below it are rendered again. The report
 is the ``build`` section of benchmarks.md for the default recipe, ``build-NAME``
 for another (``--recipe polygon``: the same check over circle and polygon
 apertures).
@@ -35,6 +49,8 @@ SECTION = "build"
 GOAL_CPU_SECONDS_PER_SCENE = 7.2
 #: The warm-up scene's size (px): small, with the same recipe, so it compiles what the build will run.
 WARM_UP_SIZE = 64
+#: grid-fair's grids (n x n aperture points before cutting to the aperture) tried per variant.
+GRID_LADDER = (5, 7, 9, 11, 15, 21, 31, 41)
 
 
 def add_arguments(parser) -> None:
@@ -49,6 +65,9 @@ def add_arguments(parser) -> None:
                         help="reference rays as a multiple of the target's (default 8; 0 = no accuracy check)")
     parser.add_argument("--compare-quality", type=float, default=0.25,
                         help="also render each variant at this fixed quality (default 0.25; 0 = skip)")
+    parser.add_argument("--compare-grid", default=",".join(map(str, GRID_LADDER)),
+                        help="grid-fair's ladder of grids (n x n), rendered per variant until it reaches the "
+                             f"target (default {','.join(map(str, GRID_LADDER))}; 0 = skip)")
 
 
 @dataclass(frozen=True)
@@ -66,6 +85,23 @@ class VariantCheck:
     measured_db: float | None = None
     fixed_rays_per_pixel: float | None = None
     fixed_db: float | None = None
+    cpu_seconds: float | None = None      # our tracer, re-rendered as the build did, in the check's process
+    grid_rungs: tuple = ()                # GridRung per grid-fair render: up the ladder, then the one grid for all
+
+
+@dataclass(frozen=True)
+class GridRung:
+    """One grid-fair render of a variant: its grid (n x n), aperture points, CPU s and PSNR against the
+    variant's reference."""
+    grid: int
+    rays_per_pixel: int
+    cpu_seconds: float
+    db: float
+
+
+def _least_grid(check: VariantCheck, target: float) -> GridRung | None:
+    """The first rung of the variant's ladder at or above ``target`` dB (None: no rung reached it)."""
+    return next((rung for rung in check.grid_rungs if rung.db >= target), None)
 
 
 @dataclass(frozen=True)
@@ -83,6 +119,7 @@ class BuildResult:
     target_db: float | None = None
     reference_factor: float = 0.0
     compare_quality: float = 0.0
+    compare_grids: tuple = ()
     check_cpu_seconds: float = 0.0
 
     @property
@@ -150,15 +187,68 @@ class BuildResult:
                 f"**{theirs / ours:.2f}x the rays**; its PSNR against the same reference "
                 f"{min(c.fixed_db for c in fixed):.1f}-{max(c.fixed_db for c in fixed):.1f} dB, "
                 f"{sum(c.fixed_db < self.target_db for c in fixed)} of {len(fixed)} below {self.target_db:g} dB.")
+        lines += self._grid_fair_lines(measured)
         if measured:
+            gridded = bool(measured[0].grid_rungs)
             lines += ["", markdown_table(
                 ["scene", "variant", "gamma", "K", "blades", "max abs S px", "rays/px", "estimated dB",
                  "measured dB"] + ([f"q {self.compare_quality:g} rays/px", f"q {self.compare_quality:g} dB"]
-                                  if fixed else []),
+                                  if fixed else [])
+                + (["ours CPU s", "grid-fair grid", "grid-fair dB", "grid-fair CPU s"] if gridded else []),
                 [[c.scene, c.variant, c.gamma, c.K, c.blades, c.max_abs_defocus, c.rays_per_pixel,
                   c.estimated_db, c.measured_db] + ([c.fixed_rays_per_pixel, c.fixed_db] if fixed else [])
-                 for c in measured])]
+                 + (self._grid_columns(c) if gridded else []) for c in measured])]
         return "\n".join(lines) + "\n"
+
+    def _grid_columns(self, check: VariantCheck) -> list:
+        """ours CPU s, then grid-fair's least grid reaching the target (or its last rung, marked) with its
+        PSNR and CPU s."""
+        rung = _least_grid(check, self.target_db)
+        shown = rung or check.grid_rungs[-1]
+        return [check.cpu_seconds, f"{shown.grid}x{shown.grid}" + ("" if rung else " (never)"), shown.db,
+                shown.cpu_seconds]
+
+    def _grid_fair_lines(self, measured: list) -> list:
+        """The grid-fair comparison: per variant at its least grid (an oracle), and one grid for all."""
+        import numpy as np
+
+        checks = [c for c in measured if c.grid_rungs]
+        if not checks:
+            return []
+        target, ladder = self.target_db, ",".join(str(g) for g in self.compare_grids)
+        ours = np.array([c.cpu_seconds for c in checks])
+        reached = [(c, _least_grid(c, target)) for c in checks]
+        passed = [(c, rung) for c, rung in reached if rung is not None]
+        lines = [f"- grid-fair (MPIB's method written as well as ours, `renderers.baselines.grid_fair`) on the "
+                 f"same variants against the same reference, up the ladder {ladder}: {len(passed)} of "
+                 f"{len(checks)} reach {target:g} dB."]
+        if passed:
+            ratio = np.array([rung.cpu_seconds / c.cpu_seconds for c, rung in passed])
+            theirs = sum(rung.cpu_seconds for _, rung in passed)
+            mine = sum(c.cpu_seconds for c, _ in passed)
+            lines.append(
+                f"- Each variant at its least grid reaching {target:g} dB (chosen against the reference: an "
+                f"oracle no build has): grid-fair CPU over ours per variant median {np.median(ratio):.2f}x "
+                f"({ratio.min():.2f}-{ratio.max():.2f}x), {np.mean(ratio >= 1.0):.0%} of them at >= 1x; "
+                f"summed **{theirs:.3g} against {mine:.3g} CPU s, {theirs / mine:.2f}x**.")
+        if not passed:
+            return lines
+        grid = max(rung.grid for _, rung in passed)
+        served = [c for c, _ in passed]
+        at_grid = [next(r for r in c.grid_rungs if r.grid == grid) for c in served]
+        theirs, mine = sum(r.cpu_seconds for r in at_grid), sum(c.cpu_seconds for c in served)
+        short = sum(r.db < target for r in at_grid)
+        never = len(checks) - len(passed)
+        lines.append(
+            f"- One grid for every variant (a build fixes its grid before it renders): {grid}x{grid}, the "
+            f"largest of those least grids, on the {len(served)} variants some grid of the ladder brings to "
+            f"{target:g} dB" + (f" ({short} of them read below it at {grid}x{grid}: more points need not help "
+                                "a pixel-centre method)" if short else "")
+            + f": grid-fair **{theirs:.3g} CPU s against our {mine:.3g}, {theirs / mine:.2f}x**"
+            + (f"; the other {never} stay below {target:g} dB at every grid" if never else "")
+            + f". Our tracer in the check's process, re-rendered as the build did (the stored image: asserted): "
+            f"{ours.mean():.2f} CPU s per variant.")
+        return lines
 
 
 def measure(args, progress=lambda line: None) -> BuildResult:
@@ -181,6 +271,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
         raise UserError("--scenes and --workers must be at least 1")
     if args.reference_factor < 0 or args.compare_quality < 0:
         raise UserError("--reference-factor and --compare-quality must be >= 0 (0 = skip)")
+    grids = _grid_ladder(args.compare_grid)
     recipe = load_recipe(args.recipe, args.overrides, size=args.size)
     target = recipe.render.target_db or None
     checks, check_cpu = [], 0.0
@@ -212,7 +303,7 @@ def measure(args, progress=lambda line: None) -> BuildResult:
                     estimated_db=stats["target"]["estimated_db"]))
         if args.reference_factor > 0:
             clock = time.process_time()
-            checks = _check_against_references(job, args, checks, target, progress)
+            checks = _check_against_references(job, args, checks, target, grids, progress)
             check_cpu = time.process_time() - clock
     wall = {stage: float(np.mean([t["stages"].get(stage, 0.0) for t in per_scene])) for stage in STAGES}
     cpu = {stage: float(np.mean([t["cpu_stages"].get(stage, 0.0) for t in per_scene])) for stage in STAGES}
@@ -227,12 +318,32 @@ def measure(args, progress=lambda line: None) -> BuildResult:
                        wall_seconds=summary.wall_seconds, load=(load_before, load_after),
                        cores=os.cpu_count() or 1, stages=[(s, wall[s], cpu[s]) for s in STAGES],
                        variants=checks, target_db=target, reference_factor=args.reference_factor,
-                       compare_quality=args.compare_quality, check_cpu_seconds=check_cpu)
+                       compare_quality=args.compare_quality, compare_grids=grids if target else (),
+                       check_cpu_seconds=check_cpu)
 
 
-def _check_against_references(job, args, checks, target, progress):
-    """Re-sample each scene, read each variant's stored bokeh, and measure it against a reference."""
+def _grid_ladder(text: str) -> tuple:
+    """``--compare-grid``'s sizes, ascending and >= 2; () for 0 (skip)."""
+    from datagen.errors import UserError
+    try:
+        sizes = tuple(int(part) for part in str(text).split(","))
+    except ValueError:
+        sizes = ()
+    if sizes == (0,):
+        return ()
+    if not sizes or any(b <= a for a, b in zip(sizes, sizes[1:])) or sizes[0] < 2:
+        raise UserError(f"--compare-grid {text!r}: give ascending grid sizes >= 2 separated by commas "
+                        "(e.g. 5,7,9), or 0 to skip")
+    return sizes
+
+
+def _check_against_references(job, args, checks, target, grids, progress):
+    """Re-sample each scene, read each variant's stored bokeh, and measure it against a reference; with
+    ``grids`` (and a target), time our tracer's render again and grid-fair up the ladder (module docstring)."""
+    import time
     from dataclasses import replace
+
+    import numpy as np
     from pathlib import Path
 
     from datagen.metrics import psnr_display
@@ -243,14 +354,19 @@ def _check_against_references(job, args, checks, target, progress):
     from datagen.pipeline.variants import draw_variants
     from datagen.sampler import sample_scene
     from datagen.seeds import scene_int_seed, scene_rng
+    from renderers.baselines.grid_fair import render_grid_fair
     from renderers.raytrace import MAX_TARGET_DB, RayBudget, render
 
     recipe = job.recipe
-    checked = []
+    grids = grids if target else ()
+    checked, references = [], {}
     for index in range(args.scenes):
         sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
         disparity = sampled.composite.disparity.astype("float32")
         lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
+        if grids and index == 0:  # load both renderers' compiled code outside the clocks
+            render(sampled.scene, lenses[0], recipe.render.budget(0))
+            render_grid_fair(sampled.scene, lenses[0], grids[0])
         for number, lens in enumerate(lenses):
             check = next(c for c in checks if c.scene == index and c.variant == number)
             stored = read_exr(Path(job.out) / scene_dir(index) / variant_file(number))[0]["bokeh_linear"]
@@ -265,12 +381,83 @@ def _check_against_references(job, args, checks, target, progress):
                                                               seed=scene_int_seed(job.seed, index, f"render/{number}")))
                 fixed_rays = fixed.stats["samples_per_pixel"]["mean"]
                 fixed_db = psnr_display(fixed.linear, reference.linear, lens.gamma)
-            checked.append(replace(check, measured_db=measured, fixed_rays_per_pixel=fixed_rays, fixed_db=fixed_db))
+            ours_cpu, rungs = None, ()
+            if grids:
+                render_seed = scene_int_seed(job.seed, index, f"render/{number}")
+                clock = time.process_time()
+                ours = render(sampled.scene, lens, recipe.render.budget(render_seed))
+                ours_cpu = time.process_time() - clock
+                if not np.array_equal(ours.linear.astype(np.float16), stored.astype(np.float16)):
+                    raise AssertionError(f"scene {index} variant {number}: the re-render is not the stored image")
+                rungs = _grid_rungs(sampled.scene, lens, reference.linear, grids, target, render_grid_fair)
+                references[index, number] = reference.linear
+            checked.append(replace(check, measured_db=measured, fixed_rays_per_pixel=fixed_rays, fixed_db=fixed_db,
+                                   cpu_seconds=ours_cpu, grid_rungs=rungs))
             progress(f"scene {index} variant {number}: gamma {lens.gamma:.2f}, K {lens.K:.1f}, "
                      f"{check.rays_per_pixel:.0f} rays/px, estimated {check.estimated_db:.1f} dB, measured "
                      f"{measured:.1f} dB" + (f"; quality {args.compare_quality:g}: {fixed_rays:.0f} rays/px, "
-                                             f"{fixed_db:.1f} dB" if fixed_rays else ""))
+                                             f"{fixed_db:.1f} dB" if fixed_rays else "")
+                     + (f"; ours {ours_cpu:.2f} CPU s, grid-fair {rungs[-1].grid}x{rungs[-1].grid} "
+                        f"{rungs[-1].db:.1f} dB in {rungs[-1].cpu_seconds:.2f} CPU s" if rungs else ""))
+    if references:
+        checked = _one_grid_for_all(job, checked, references, target, render_grid_fair, progress)
     return checked
+
+
+def _one_grid_for_all(job, checks, references, target, render_grid_fair, progress):
+    """Render every variant that reached ``target`` below the largest of the variants' least grids at
+    that grid too (appended to its rungs), so that one grid's cost for all variants is measured."""
+    import time
+    from dataclasses import replace
+
+    from datagen.metrics import psnr_display
+    from datagen.pipeline.recipe import sampler_config
+    from datagen.pipeline.scene_job import recipe_library
+    from datagen.pipeline.variants import draw_variants
+    from datagen.sampler import sample_scene
+    from datagen.seeds import scene_rng
+
+    least = [rung for rung in (_least_grid(c, target) for c in checks) if rung is not None]
+    if not least:
+        return checks
+    grid = max(rung.grid for rung in least)  # the least grid serving every variant that some grid serves
+    checked = []
+    for index in sorted({c.scene for c in checks}):
+        wanting = [c for c in checks if c.scene == index and _least_grid(c, target) is not None
+                   and not any(r.grid == grid for r in c.grid_rungs)]
+        if wanting:
+            recipe = job.recipe
+            sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
+            lenses = draw_variants(recipe, sampled.composite.disparity.astype("float32"),
+                                   scene_rng(job.seed, index, "variants"))
+        for check in (c for c in checks if c.scene == index):
+            if check in wanting:
+                clock = time.process_time()
+                result = render_grid_fair(sampled.scene, lenses[check.variant], grid)
+                cpu = time.process_time() - clock
+                db = psnr_display(result.linear, references[index, check.variant], lenses[check.variant].gamma)
+                check = replace(check, grid_rungs=check.grid_rungs + (GridRung(grid, result.rays_per_pixel, cpu, db),))
+                progress(f"scene {index} variant {check.variant}: grid-fair {grid}x{grid} {db:.1f} dB in "
+                         f"{cpu:.2f} CPU s")
+            checked.append(check)
+    return checked
+
+
+def _grid_rungs(scene, lens, reference, grids, target, render_grid_fair) -> tuple:
+    """grid-fair up ``grids`` until a render reaches ``target`` dB against ``reference`` (GridRung each)."""
+    import time
+
+    from datagen.metrics import psnr_display
+
+    rungs = []
+    for grid in grids:
+        clock = time.process_time()
+        result = render_grid_fair(scene, lens, grid)
+        cpu = time.process_time() - clock
+        rungs.append(GridRung(grid, result.rays_per_pixel, cpu, psnr_display(result.linear, reference, lens.gamma)))
+        if rungs[-1].db >= target:
+            break
+    return tuple(rungs)
 
 
 def _blur_draw(lens) -> str:
