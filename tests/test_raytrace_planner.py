@@ -143,3 +143,52 @@ def test_the_bound_rate_compares_this_round_with_the_previous_one(monkeypatch):
         traced = rays > rays_before
         # Pixels that got rays have a new bound; an alias of the live estimate would read equal.
         assert traced.any() and not np.array_equal(bound[traced], bound_before[traced])
+
+
+@pytest.mark.parametrize("centre", [4.3, -9.7, 23.0, 61.0])
+def test_control_defocus_lies_on_its_grid_within_a_64th_of_the_blur(centre):
+    from renderers.raytrace.exact import CONTROL_RATIO, control_defocus
+    value = control_defocus(centre)
+    steps = math.log(abs(value) / CONTROL_MAX_BLUR) / math.log(CONTROL_RATIO)
+    assert math.copysign(1.0, value) == math.copysign(1.0, centre) and abs(steps - round(steps)) < 1e-9
+    assert abs(value - centre) <= abs(centre) / 64.0
+
+
+def test_control_lean_bounds_the_drift_between_the_two_hits():
+    """The bound holds for film points and aperture points drawn at random, and is not loose by more
+    than the film's share: the drift reaches within 10 % of it somewhere."""
+    from renderers.raytrace.exact import control_defocus, control_lean
+    rng = np.random.default_rng(3)
+    K, focus = 40.0, 0.5
+    for a, b, c in [(0.0004, -0.0002, 0.75), (-0.0011, 0.0007, 0.2), (0.0, 0.003, 0.3)]:
+        slope = K * math.hypot(a, b)
+        xc, yc = 40.5, 30.5
+        centre = K * (a * xc + b * yc + c - focus)
+        value = control_defocus(centre)
+        bound = control_lean(centre, value, slope)
+        x, y = xc - 0.5 + rng.random(20000), yc - 0.5 + rng.random(20000)
+        radius, angle = np.sqrt(rng.random(20000)), rng.random(20000) * 2 * np.pi
+        ux, uy = radius * np.cos(angle), radius * np.sin(angle)
+        # The plane's hit: p - x = S(x) u / (1 - K g.u), S(x) = K (d(x) - d_f).
+        scale = K * (a * x + b * y + c - focus) / (1.0 - K * (a * ux + b * uy))
+        drift = np.hypot(scale * ux - value * ux, scale * uy - value * uy)
+        assert drift.max() <= bound * (1 + 1e-12)
+        assert drift.max() >= 0.9 * (bound - slope / math.sqrt(2.0) * (1 + slope / (1 - slope)))
+
+
+def test_control_variate_reaches_past_near_focus_only_where_the_tilt_keeps_the_hits_close():
+    """A sole tilted layer at |S| 8-16 px takes the control variate where its gentle tilt keeps the drift
+    within CONTROL_MAX_LEAN, and not where a steeper one does not."""
+    from renderers.raytrace.exact import CONTROL_MAX_LEAN, control_defocus, control_lean
+    rgba = np.ones((80, 80, 4), np.float32)
+    lens = Lens(K=40.0, focus_disparity=0.5)
+    for slope, expected in ((0.01, True), (0.08, False)):
+        # d = 0.8 at column 0, falling by slope / K per column: S from 12 px to ~0 ... keep S > 8 px.
+        a = -slope / lens.K
+        scene = Scene(24, 24, (Layer(rgba, (-28, -28), (a, 0.0, 0.8 + 8 * a)),))
+        _, work = plan_work(24, 24, pack_layers(scene), lens, RayBudget())
+        centres = lens.K * (a * (np.arange(24) + 0.5) + 0.8 + 8 * a - 0.5)
+        assert np.all(np.abs(centres) > 8.0)
+        leans = [control_lean(s, control_defocus(s), slope) for s in centres]
+        assert all((lean <= CONTROL_MAX_LEAN) == expected for lean in leans)
+        assert np.isfinite(work.control).all() == expected and (~np.isfinite(work.control)).all() != expected

@@ -217,3 +217,30 @@ def test_a_round_aims_below_the_goal_by_the_stop_rules_margin_where_that_is_larg
     assert np.array_equal(target_samples(estimate, rays, 1e-4, None, 1 << 16), rays)
     wider = target_samples(estimate, rays, 1e-4, None, 1 << 16, margin=0.3e-4)
     assert np.all(wider > rays) and np.mean(variance * rays / wider) <= 0.7e-4
+
+
+def test_blurred_gently_tilted_layer_takes_the_control_variate_and_meets_the_target_with_fewer_rays():
+    """Beyond near focus (|S| 9-13 px) a gently tilted textured layer with HDR texels takes the
+    control variate; renders are unbiased against an independent plain reference at 62 dB and meet
+    45 dB on fewer rays than the plain tracer asked for the same target."""
+    rng = np.random.default_rng(8)
+    rgba = np.ones((88, 88, 4), np.float32)
+    # A smooth texture (the control variate's case: the hits drift by < 0.5 px) with a few highlights.
+    coarse = rng.random((12, 12, 3)).astype(np.float32)
+    rgba[..., :3] = np.kron(coarse, np.ones((8, 8, 1), np.float32))[:88, :88]
+    for y, x in rng.integers(0, 86, (6, 2)):
+        rgba[y:y + 2, x:x + 2, :3] = 8.0
+    lens = Lens(K=40.0, focus_disparity=0.5, gamma=2.2)
+    scene = Scene(32, 32, (Layer(rgba, (-28, -28), (0.00025, -0.00015, 0.78)),))
+    reference = render(scene, lens, RayBudget(target_db=62.0, seed=77, exact=False))
+    means = []
+    for seed in range(1, 5):
+        result = render(scene, lens, RayBudget(seed=seed))
+        assert result.plan.control_variate_fraction > 0.9
+        assert result.stats["target"]["met"] and psnr_display(result.linear, reference.linear, 2.2) >= 45.0
+        means.append(np.mean(display_clipped(result.linear, 2.2) - display_clipped(reference.linear, 2.2)))
+        plain = render(scene, lens, RayBudget(seed=seed, exact=False))
+        assert result.stats["target"]["rays"] < 0.7 * plain.stats["target"]["rays"]
+    # Unbiased: the image means of independent renders scatter about the reference's (a pixel's errors
+    # are correlated with its neighbours', so their spread, not one image's, sets the scale).
+    assert abs(np.mean(means)) < 3 * np.std(means, ddof=1) / math.sqrt(len(means))

@@ -24,13 +24,18 @@ Two uses (``planner`` decides which pixels):
   (``planner.sole_visible_layer``: the layers in front are clear and it is
   opaque over the texels any ray can meet, or nothing lies behind it) is
   computed exactly: no ray, no noise.
-* A pixel whose rays can only see one tilted layer, near focus, uses the
-  fronto-parallel layer of its centre's defocus rounded to ``CONTROL_STEP``
-  as a control variate: the kernel samples only the difference of the two
-  (``kernel._sample_single``) and this module adds the exact value back.
-  The difference is non-zero only where the tilt moves a ray across a texel
-  edge, so the near-focus texture that needs thousands of plain rays for
-  45 dB needs a few dozen.
+* A pixel whose rays can only see one tilted layer uses the fronto-parallel
+  layer of its centre's defocus S0 as a control variate: the kernel samples
+  only the difference of the two (``kernel._sample_single``) and this module
+  adds the exact value back. The difference is non-zero only where the tilt
+  moves a ray across a texel edge, so the near-focus texture that needs
+  thousands of plain rays for 45 dB needs a few dozen. Near focus (|S| <=
+  ``CONTROL_MAX_BLUR``) every such pixel takes it, S0 rounded to
+  ``CONTROL_STEP``. Further out the two hits drift apart with the blur, and
+  the difference decorrelates from the layer's texture, so it is taken only
+  where they stay within ``CONTROL_MAX_LEAN`` px of each other
+  (``control_lean``), S0 on a geometric grid of ratio ``CONTROL_RATIO``
+  (a render meets a few dozen tables, not one per 1/32 px).
 """
 from __future__ import annotations
 
@@ -49,16 +54,49 @@ from renderers.vector_ir import DOUBLE4, row_pointer, splat, widened_texel
 #: Largest |S| (px) computed exactly on a fronto-parallel layer; beyond, the
 #: weight table (2 |S| + 5)^2 grows and such pixels are rare, so they are traced.
 EXACT_MAX_BLUR = 64.0
-#: Largest |S| (px) at the pixel centre where a tilted layer gets the control variate.
+#: Largest |S| (px) at the pixel centre where a tilted layer gets the control variate whatever its tilt.
 CONTROL_MAX_BLUR = 4.0
-#: Defocus step (px) of the control variate's fronto-parallel layers.
+#: Defocus step (px) of the control variate's fronto-parallel layers near focus.
 CONTROL_STEP = 1.0 / 32.0
+#: Beyond CONTROL_MAX_BLUR (up to EXACT_MAX_BLUR), the largest distance (px) between a ray's hit on the
+#: tilted layer and on the control variate's fronto-parallel one (``control_lean``) at which it is taken.
+#: Measured on default-recipe variants (512 px): at 0.5 none needed more rays than without it; at 1 px a
+#: variant of K 51 and gamma 4.5 needed 1.5x (215 -> 321 rays/px), its texture decorrelating under the drift.
+CONTROL_MAX_LEAN = 0.5
+#: Ratio of the geometric grid of the control variate's |S0| beyond CONTROL_MAX_BLUR: S0 is within
+#: |S| / 64 of the centre's S, and a render integrates a few dozen tables.
+CONTROL_RATIO = 1.0 + 1.0 / 32.0
 #: Weight tables of |S| <= CONTROL_MAX_BLUR kept across renders: every S0 of the control variate's grid
 #: (2 CONTROL_MAX_BLUR / CONTROL_STEP + 1 = 257 values) for four apertures, under 1.1 MB.
 CACHED_TABLES = 4 * (2 * round(CONTROL_MAX_BLUR / CONTROL_STEP) + 1)
 #: Pixels of one row, weight table and layer summed together (``_weighted_sums``): four
 #: independent 4-lane sums hide the latency of a float64 add.
 RUN = 4
+
+
+@numba.njit(cache=True)
+def control_defocus(centre: float) -> float:
+    """The control variate's S0 for a pixel centre's defocus S (px): S rounded to ``CONTROL_STEP`` where
+    |S| <= ``CONTROL_MAX_BLUR``, else to the geometric grid CONTROL_MAX_BLUR * CONTROL_RATIO^k."""
+    if abs(centre) <= CONTROL_MAX_BLUR:
+        return np.rint(centre / CONTROL_STEP) * CONTROL_STEP
+    steps = np.rint(math.log(abs(centre) / CONTROL_MAX_BLUR) / math.log(CONTROL_RATIO))
+    return math.copysign(CONTROL_MAX_BLUR * CONTROL_RATIO ** steps, centre)
+
+
+@numba.njit(cache=True)
+def control_lean(centre: float, control: float, slope: float) -> float:
+    """Bound (px) on |p(x, u) - p0(x, u)| over the pixel square and the unit aperture, where p is the hit
+    on a plane layer of defocus ``centre`` at the pixel centre and gradient magnitude ``slope`` = K |grad d|
+    (< 1), and p0 = x + S0 u the hit on the fronto-parallel layer of defocus ``control`` = S0.
+
+    p - x = S(x) u / (1 - K g.u) (the plane's solve), so p - p0 = u (S(x) - S0) + u S(x) K g.u / (1 - K g.u),
+    with |S(x) - S(centre)| <= slope / sqrt(2) over the square; hence the bound
+    |S - S0| + f + (|S| + f) slope / (1 - slope), f = slope / sqrt(2). Infinite for slope >= 1."""
+    if not slope < 1.0:
+        return math.inf
+    film = slope / math.sqrt(2.0)
+    return abs(centre - control) + film + (abs(centre) + film) * slope / (1.0 - slope)
 
 
 def quadrature_size(defocus: float) -> int:

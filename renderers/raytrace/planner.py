@@ -20,7 +20,8 @@ Only the work the scene calls for:
 * Sole visible layer. Where every ray of a pixel can only see one layer
   (``sole_visible_layer``, from summed-area tables of each layer's alpha),
   the kernel visits only that layer; a fronto-parallel one is computed
-  exactly, a tilted one near focus gets a control variate (both ``exact``).
+  exactly, a tilted one gets a control variate near focus, and further out
+  where its tilt keeps the hits near the control's (both ``exact``).
 * Budget. ``budget.samples_for_radius`` turns a blur into pilot rays: in
   target mode from the visible blur (refinement decides the rest), in fixed
   mode from the largest reaching blur.
@@ -42,7 +43,8 @@ import numpy as np
 
 from renderers.aperture import aperture_corners
 from renderers.raytrace.budget import RayBudget, samples_for_radius
-from renderers.raytrace.exact import CONTROL_MAX_BLUR, CONTROL_STEP, EXACT_MAX_BLUR, add_exact_values
+from renderers.raytrace.exact import (CONTROL_MAX_BLUR, CONTROL_MAX_LEAN, EXACT_MAX_BLUR, add_exact_values,
+                                      control_defocus, control_lean)
 from renderers.raytrace.kernel import centre_rays
 from renderers.raytrace.layers import PackedLayers, coverage_count
 from renderers.scene import Lens
@@ -287,8 +289,9 @@ def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarra
 @numba.njit(cache=True)
 def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact, controlled):
     """The blurred pixels (reach radius > 0) whose sole visible layer is fronto-parallel with |S| <=
-    EXACT_MAX_BLUR (exact: S) or tilted with |S| <= CONTROL_MAX_BLUR at the pixel centre (control variate:
-    that S rounded to CONTROL_STEP), row-major: (rows, cols, S0, layer). Sets ``control`` to S0 there,
+    EXACT_MAX_BLUR (exact: S) or tilted with, at the pixel centre, |S| <= CONTROL_MAX_BLUR, or |S| <=
+    EXACT_MAX_BLUR and ``exact.control_lean`` <= CONTROL_MAX_LEAN (control variate: S0 =
+    ``exact.control_defocus``), row-major: (rows, cols, S0, layer). Sets ``control`` to S0 there,
     ``exact`` at the first kind and ``controlled`` at the second."""
     height, width = sole_layer.shape
     rows = np.empty(height * width, np.int64)
@@ -309,9 +312,12 @@ def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact
                 exact[row, col] = True
             else:
                 centre = K * (a * (col + 0.5) + b * (row + 0.5) + c - focus)
-                if not abs(centre) <= CONTROL_MAX_BLUR:
+                if not abs(centre) <= EXACT_MAX_BLUR:
                     continue
-                value = np.rint(centre / CONTROL_STEP) * CONTROL_STEP
+                value = control_defocus(centre)
+                if abs(centre) > CONTROL_MAX_BLUR and \
+                        not control_lean(centre, value, K * math.hypot(a, b)) <= CONTROL_MAX_LEAN:
+                    continue
                 controlled[row, col] = True
             control[row, col] = value
             rows[size], cols[size], values[size], layer_of[size] = row, col, value, k
