@@ -178,10 +178,15 @@ def test_control_lean_bounds_the_drift_between_the_two_hits():
 
 def test_control_variate_reaches_past_near_focus_only_where_the_tilt_keeps_the_hits_close():
     """A sole tilted layer at |S| 8-16 px takes the control variate where its gentle tilt keeps the drift
-    within CONTROL_MAX_LEAN, and not where a steeper one does not."""
-    from renderers.raytrace.exact import CONTROL_MAX_LEAN, control_defocus, control_lean
+    within CONTROL_MAX_LEAN, and not where a steeper one does not, nor on a layer with a highlight."""
+    from renderers.raytrace.exact import CONTROL_MAX_LEAN, CONTROL_MAX_TEXEL, control_defocus, control_lean
     rgba = np.ones((80, 80, 4), np.float32)
+    highlight = rgba.copy()
+    highlight[40, 40, 1] = np.nextafter(np.float32(CONTROL_MAX_TEXEL), np.float32(np.inf))
     lens = Lens(K=40.0, focus_disparity=0.5)
+    a = -0.01 / lens.K
+    scene = Scene(24, 24, (Layer(highlight, (-28, -28), (a, 0.0, 0.8 + 8 * a)),))
+    assert not np.isfinite(plan_work(24, 24, pack_layers(scene), lens, RayBudget())[1].control).any()
     for slope, expected in ((0.01, True), (0.08, False)):
         # d = 0.8 at column 0, falling by slope / K per column: S from 12 px to ~0 ... keep S > 8 px.
         a = -slope / lens.K

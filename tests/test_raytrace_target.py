@@ -220,16 +220,16 @@ def test_a_round_aims_below_the_goal_by_the_stop_rules_margin_where_that_is_larg
 
 
 def test_blurred_gently_tilted_layer_takes_the_control_variate_and_meets_the_target_with_fewer_rays():
-    """Beyond near focus (|S| 9-13 px) a gently tilted textured layer with HDR texels takes the
-    control variate; renders are unbiased against an independent plain reference at 62 dB and meet
+    """Beyond near focus (|S| 9-13 px) a gently tilted textured layer with bright texels (below the
+    highlights' CONTROL_MAX_TEXEL) takes the control variate; renders are unbiased against an independent plain reference at 62 dB and meet
     45 dB on fewer rays than the plain tracer asked for the same target."""
     rng = np.random.default_rng(8)
     rgba = np.ones((88, 88, 4), np.float32)
-    # A smooth texture (the control variate's case: the hits drift by < 0.5 px) with a few highlights.
+    # A smooth texture (the control variate's case: the hits drift by < 0.5 px) with a few bright texels.
     coarse = rng.random((12, 12, 3)).astype(np.float32)
     rgba[..., :3] = np.kron(coarse, np.ones((8, 8, 1), np.float32))[:88, :88]
     for y, x in rng.integers(0, 86, (6, 2)):
-        rgba[y:y + 2, x:x + 2, :3] = 8.0
+        rgba[y:y + 2, x:x + 2, :3] = 3.5
     lens = Lens(K=40.0, focus_disparity=0.5, gamma=2.2)
     scene = Scene(32, 32, (Layer(rgba, (-28, -28), (0.00025, -0.00015, 0.78)),))
     reference = render(scene, lens, RayBudget(target_db=62.0, seed=77, exact=False))

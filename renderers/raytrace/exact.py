@@ -34,8 +34,9 @@ Two uses (``planner`` decides which pixels):
   ``CONTROL_STEP``. Further out the two hits drift apart with the blur, and
   the difference decorrelates from the layer's texture, so it is taken only
   where they stay within ``CONTROL_MAX_LEAN`` px of each other
-  (``control_lean``), S0 on a geometric grid of ratio ``CONTROL_RATIO``
-  (a render meets a few dozen tables, not one per 1/32 px).
+  (``control_lean``) on a layer without highlights (``CONTROL_MAX_TEXEL``),
+  S0 on a geometric grid of ratio ``CONTROL_RATIO`` (a render meets a few
+  dozen tables, not one per 1/32 px).
 """
 from __future__ import annotations
 
@@ -63,6 +64,11 @@ CONTROL_STEP = 1.0 / 32.0
 #: Measured on default-recipe variants (512 px): at 0.5 none needed more rays than without it; at 1 px a
 #: variant of K 51 and gamma 4.5 needed 1.5x (215 -> 321 rays/px), its texture decorrelating under the drift.
 CONTROL_MAX_LEAN = 0.5
+#: Beyond CONTROL_MAX_BLUR the control variate is taken only on layers with no texel brighter than this
+#: (linear, any channel): where the drift crosses the edge of a highlight (the sampler's are 5-50) the
+#: difference is rare and large, its estimate too noisy to steer the rounds (the accuracy bench's 'medium'
+#: scene, HDR highlights at K = 30: at target 50 dB it took 546 rays/px for 56.8 dB, against 188 for 51.6).
+CONTROL_MAX_TEXEL = 4.0
 #: Ratio of the geometric grid of the control variate's |S0| beyond CONTROL_MAX_BLUR: S0 is within
 #: |S| / 64 of the centre's S, and a render integrates a few dozen tables.
 CONTROL_RATIO = 1.0 + 1.0 / 32.0

@@ -43,8 +43,8 @@ import numpy as np
 
 from renderers.aperture import aperture_corners
 from renderers.raytrace.budget import RayBudget, samples_for_radius
-from renderers.raytrace.exact import (CONTROL_MAX_BLUR, CONTROL_MAX_LEAN, EXACT_MAX_BLUR, add_exact_values,
-                                      control_defocus, control_lean)
+from renderers.raytrace.exact import (CONTROL_MAX_BLUR, CONTROL_MAX_LEAN, CONTROL_MAX_TEXEL, EXACT_MAX_BLUR,
+                                      add_exact_values, control_defocus, control_lean)
 from renderers.raytrace.kernel import centre_rays
 from renderers.raytrace.layers import PackedLayers, coverage_count
 from renderers.scene import Lens
@@ -287,12 +287,13 @@ def sole_visible_layer(layers: PackedLayers, reach: np.ndarray, radii: np.ndarra
 
 
 @numba.njit(cache=True)
-def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact, controlled):
+def _sole_layer_values(sole_layer, reach_radius, plane, brightest, K, focus, control, exact, controlled):
     """The blurred pixels (reach radius > 0) whose sole visible layer is fronto-parallel with |S| <=
     EXACT_MAX_BLUR (exact: S) or tilted with, at the pixel centre, |S| <= CONTROL_MAX_BLUR, or |S| <=
-    EXACT_MAX_BLUR and ``exact.control_lean`` <= CONTROL_MAX_LEAN (control variate: S0 =
-    ``exact.control_defocus``), row-major: (rows, cols, S0, layer). Sets ``control`` to S0 there,
-    ``exact`` at the first kind and ``controlled`` at the second."""
+    EXACT_MAX_BLUR and ``exact.control_lean`` <= CONTROL_MAX_LEAN on a layer whose ``brightest`` texel
+    channel is <= CONTROL_MAX_TEXEL (control variate: S0 = ``exact.control_defocus``), row-major: (rows,
+    cols, S0, layer). Sets ``control`` to S0 there, ``exact`` at the first kind and ``controlled`` at the
+    second."""
     height, width = sole_layer.shape
     rows = np.empty(height * width, np.int64)
     cols = np.empty(height * width, np.int64)
@@ -315,8 +316,9 @@ def _sole_layer_values(sole_layer, reach_radius, plane, K, focus, control, exact
                 if not abs(centre) <= EXACT_MAX_BLUR:
                     continue
                 value = control_defocus(centre)
-                if abs(centre) > CONTROL_MAX_BLUR and \
-                        not control_lean(centre, value, K * math.hypot(a, b)) <= CONTROL_MAX_LEAN:
+                if abs(centre) > CONTROL_MAX_BLUR and not (
+                        brightest[k] <= CONTROL_MAX_TEXEL
+                        and control_lean(centre, value, K * math.hypot(a, b)) <= CONTROL_MAX_LEAN):
                     continue
                 controlled[row, col] = True
             control[row, col] = value
@@ -332,7 +334,11 @@ def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, contro
     Fills ``control`` and ``offset`` in place; returns (exact mask, control mask, tables integrated).
     """
     exact, controlled = np.zeros(sole_layer.shape, bool), np.zeros(sole_layer.shape, bool)
-    rows, cols, value, layer_of = _sole_layer_values(sole_layer, reach_radius, layers.plane, float(lens.K),
+    # Each layer's brightest channel of any texel (its texels: start[k], then width x height of them).
+    sizes = layers.grid[:, 2] * layers.grid[:, 3]
+    brightest = np.array([float(layers.texels[first:first + size, :3].max(initial=0.0))
+                          for first, size in zip(layers.start, sizes)], np.float64)
+    rows, cols, value, layer_of = _sole_layer_values(sole_layer, reach_radius, layers.plane, brightest, float(lens.K),
                                                      float(lens.focus_disparity), control, exact, controlled)
     tables = add_exact_values(rows, cols, value, layer_of, layers, lens.aperture.blades, corners, offset)
     return exact, controlled, tables
