@@ -2,7 +2,10 @@
 
 - ``renderers`` is pure (a function of scene, lens and budget): it imports
   nothing from ``datagen``, opens no file, reads no environment variable,
-  lists no folder and starts no process.
+  lists no folder and starts no process. One module is infrastructure, not
+  a renderer, and the only exception: ``renderers/compiled_cache.py`` hashes
+  the packages' own sources at import to name numba's cache folder, and
+  only the package's ``__init__`` imports it.
 - ``datagen.dataset`` is the read side: it never imports the write side,
   ``datagen.pipeline``.
 Checked on the source (every import, wherever it stands, and every call) and
@@ -16,7 +19,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-RENDERERS = sorted((ROOT / "renderers").rglob("*.py"))
+COMPILED_CACHE = ROOT / "renderers" / "compiled_cache.py"
+RENDERERS = sorted(path for path in (ROOT / "renderers").rglob("*.py") if path != COMPILED_CACHE)
 READ_SIDE = sorted((ROOT / "datagen" / "dataset").rglob("*.py"))
 
 #: Names whose use means I/O, the environment or processes.
@@ -63,6 +67,13 @@ def purity_violations(source: str) -> list[str]:
 @pytest.mark.parametrize("path", RENDERERS, ids=_relative)
 def test_renderers_import_nothing_from_datagen_and_touch_no_files_or_environment(path):
     assert purity_violations(path.read_text()) == []
+
+
+def test_only_the_package_init_imports_the_compiled_cache_module():
+    importers = [_relative(path) for path in RENDERERS + sorted((ROOT / "datagen").rglob("*.py"))
+                 if any(name.endswith("compiled_cache") for name in _imports(ast.parse(path.read_text())))
+                 or "import compiled_cache" in path.read_text()]
+    assert importers == ["renderers/__init__.py"]
 
 
 def test_the_purity_check_sees_each_kind_of_violation():
