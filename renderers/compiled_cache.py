@@ -5,7 +5,7 @@ of the cached function only: a function compiled with another module's
 constant or inlined helper keeps the old machine code after that module
 changes (numba's "changes in symbols defined in another file are not
 detected"; global variables are "treated as constants"). The kernel inlines
-the sampler, the aperture map and the block lookups, and the planner reads
+the sampler, the aperture map and the layers' hit and texel lookups, and the planner reads
 the control variate's limits from ``exact``, so an edit there would leave
 renders running code that is no longer in the tree. The cache folder is
 therefore named after a hash of every ``.py`` file of the ``renderers`` and

@@ -349,11 +349,7 @@ def _check_against_references(job, args, checks, target, grids, progress):
     from datagen.metrics import psnr_display
     from datagen.dataset.layout import scene_dir, variant_file
     from datagen.io.exr import read_exr
-    from datagen.pipeline.recipe import sampler_config
-    from datagen.pipeline.scene_job import recipe_library
-    from datagen.pipeline.variants import draw_variants
-    from datagen.sampler import sample_scene
-    from datagen.seeds import scene_int_seed, scene_rng
+    from datagen.seeds import scene_int_seed
     from renderers.baselines.grid_fair import render_grid_fair
     from renderers.raytrace import MAX_TARGET_DB, RayBudget, render
 
@@ -361,9 +357,7 @@ def _check_against_references(job, args, checks, target, grids, progress):
     grids = grids if target else ()
     checked, references = [], {}
     for index in range(args.scenes):
-        sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
-        disparity = sampled.composite.disparity.astype("float32")
-        lenses = draw_variants(recipe, disparity, scene_rng(job.seed, index, "variants"))
+        sampled, lenses = _scene_variants(job, index)
         if grids and index == 0:  # load both renderers' compiled code outside the clocks
             render(sampled.scene, lenses[0], recipe.render.budget(0))
             render_grid_fair(sampled.scene, lenses[0], grids[0])
@@ -375,15 +369,14 @@ def _check_against_references(job, args, checks, target, grids, progress):
             seed = scene_int_seed(job.seed, index, f"reference/{number}")
             reference = render(sampled.scene, lens, RayBudget(target_db=reference_db, seed=seed, exact=False))
             measured = psnr_display(stored.astype("float32"), reference.linear, lens.gamma)
+            render_seed = scene_int_seed(job.seed, index, f"render/{number}")
             fixed_rays = fixed_db = None
             if args.compare_quality > 0:
-                fixed = render(sampled.scene, lens, RayBudget(quality=args.compare_quality,
-                                                              seed=scene_int_seed(job.seed, index, f"render/{number}")))
+                fixed = render(sampled.scene, lens, RayBudget(quality=args.compare_quality, seed=render_seed))
                 fixed_rays = fixed.stats["samples_per_pixel"]["mean"]
                 fixed_db = psnr_display(fixed.linear, reference.linear, lens.gamma)
             ours_cpu, rungs = None, ()
             if grids:
-                render_seed = scene_int_seed(job.seed, index, f"render/{number}")
                 clock = time.process_time()
                 ours = render(sampled.scene, lens, recipe.render.budget(render_seed))
                 ours_cpu = time.process_time() - clock
@@ -407,15 +400,7 @@ def _check_against_references(job, args, checks, target, grids, progress):
 def _one_grid_for_all(job, checks, references, target, render_grid_fair, progress):
     """Render every variant that reached ``target`` below the largest of the variants' least grids at
     that grid too (appended to its rungs), so that one grid's cost for all variants is measured."""
-    import time
     from dataclasses import replace
-
-    from datagen.metrics import psnr_display
-    from datagen.pipeline.recipe import sampler_config
-    from datagen.pipeline.scene_job import recipe_library
-    from datagen.pipeline.variants import draw_variants
-    from datagen.sampler import sample_scene
-    from datagen.seeds import scene_rng
 
     least = [rung for rung in (_least_grid(c, target) for c in checks) if rung is not None]
     if not least:
@@ -423,38 +408,52 @@ def _one_grid_for_all(job, checks, references, target, render_grid_fair, progres
     grid = max(rung.grid for rung in least)  # the least grid serving every variant that some grid serves
     checked = []
     for index in sorted({c.scene for c in checks}):
-        wanting = [c for c in checks if c.scene == index and _least_grid(c, target) is not None
-                   and not any(r.grid == grid for r in c.grid_rungs)]
+        wanting = {c.variant for c in checks if c.scene == index and _least_grid(c, target) is not None
+                   and not any(r.grid == grid for r in c.grid_rungs)}
         if wanting:
-            recipe = job.recipe
-            sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
-            lenses = draw_variants(recipe, sampled.composite.disparity.astype("float32"),
-                                   scene_rng(job.seed, index, "variants"))
+            sampled, lenses = _scene_variants(job, index)
         for check in (c for c in checks if c.scene == index):
-            if check in wanting:
-                clock = time.process_time()
-                result = render_grid_fair(sampled.scene, lenses[check.variant], grid)
-                cpu = time.process_time() - clock
-                db = psnr_display(result.linear, references[index, check.variant], lenses[check.variant].gamma)
-                check = replace(check, grid_rungs=check.grid_rungs + (GridRung(grid, result.rays_per_pixel, cpu, db),))
-                progress(f"scene {index} variant {check.variant}: grid-fair {grid}x{grid} {db:.1f} dB in "
-                         f"{cpu:.2f} CPU s")
+            if check.variant in wanting:
+                rung = _grid_rung(sampled.scene, lenses[check.variant], grid, references[index, check.variant],
+                                  render_grid_fair)
+                check = replace(check, grid_rungs=check.grid_rungs + (rung,))
+                progress(f"scene {index} variant {check.variant}: grid-fair {grid}x{grid} {rung.db:.1f} dB in "
+                         f"{rung.cpu_seconds:.2f} CPU s")
             checked.append(check)
     return checked
 
 
-def _grid_rungs(scene, lens, reference, grids, target, render_grid_fair) -> tuple:
-    """grid-fair up ``grids`` until a render reaches ``target`` dB against ``reference`` (GridRung each)."""
+def _scene_variants(job, index):
+    """Scene ``index`` of the build sampled again, and its variants' lenses, as the build drew them."""
+    from datagen.pipeline.recipe import sampler_config
+    from datagen.pipeline.scene_job import recipe_library
+    from datagen.pipeline.variants import draw_variants
+    from datagen.sampler import sample_scene
+    from datagen.seeds import scene_rng
+
+    recipe = job.recipe
+    sampled = sample_scene(sampler_config(recipe), job.seed, index, recipe_library(recipe))
+    lenses = draw_variants(recipe, sampled.composite.disparity.astype("float32"), scene_rng(job.seed, index, "variants"))
+    return sampled, lenses
+
+
+def _grid_rung(scene, lens, grid, reference, render_grid_fair) -> GridRung:
+    """One grid-fair render at ``grid``, timed (CPU s of the process) and measured against ``reference``."""
     import time
 
     from datagen.metrics import psnr_display
 
+    clock = time.process_time()
+    result = render_grid_fair(scene, lens, grid)
+    cpu = time.process_time() - clock
+    return GridRung(grid, result.rays_per_pixel, cpu, psnr_display(result.linear, reference, lens.gamma))
+
+
+def _grid_rungs(scene, lens, reference, grids, target, render_grid_fair) -> tuple:
+    """grid-fair up ``grids`` until a render reaches ``target`` dB against ``reference`` (GridRung each)."""
     rungs = []
     for grid in grids:
-        clock = time.process_time()
-        result = render_grid_fair(scene, lens, grid)
-        cpu = time.process_time() - clock
-        rungs.append(GridRung(grid, result.rays_per_pixel, cpu, psnr_display(result.linear, reference, lens.gamma)))
+        rungs.append(_grid_rung(scene, lens, grid, reference, render_grid_fair))
         if rungs[-1].db >= target:
             break
     return tuple(rungs)

@@ -61,8 +61,9 @@ CONTROL_MAX_BLUR = 4.0
 CONTROL_STEP = 1.0 / 32.0
 #: Beyond CONTROL_MAX_BLUR (up to EXACT_MAX_BLUR), the largest distance (px) between a ray's hit on the
 #: tilted layer and on the control variate's fronto-parallel one (``control_lean``) at which it is taken.
-#: Measured on default-recipe variants (512 px): at 0.5 none needed more rays than without it; at 1 px a
-#: variant of K 51 and gamma 4.5 needed 1.5x (215 -> 321 rays/px), its texture decorrelating under the drift.
+#: On the 48 variants of ``datagen bench build`` (512 px), with CONTROL_MAX_TEXEL, none needed more rays at 0.5
+#: than without the control; at 1 px (measured without CONTROL_MAX_TEXEL) a variant of K 51 and gamma 4.5
+#: needed 1.5x (215 -> 321 rays/px), its texture decorrelating under the drift.
 CONTROL_MAX_LEAN = 0.5
 #: Beyond CONTROL_MAX_BLUR the control variate is taken only on layers with no texel brighter than this
 #: (linear, any channel): where the drift crosses the edge of a highlight (the sampler's are 5-50) the

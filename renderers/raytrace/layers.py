@@ -48,6 +48,7 @@ class PackedLayers:
     coverage: (sum of (h+1)*(w+1), 2) int32 summed-area tables of each layer's texels with
         alpha != 0 and with alpha != 1 (``coverage_tables``), laid out like ``blocks``, so
         ``block_start`` indexes them too.
+    brightest: (L,) float64 each layer's largest linear RGB channel of any texel (0 where empty).
     scene: the scene packed (by reference): packing does not depend on the lens, so a scene's
         variants can share one packing, and ``render`` can tell it belongs to the scene it renders.
     """
@@ -59,6 +60,7 @@ class PackedLayers:
     blocks: np.ndarray
     block_start: np.ndarray
     coverage: np.ndarray
+    brightest: np.ndarray
     scene: Scene
 
     @property
@@ -166,6 +168,7 @@ def pack_layers(scene: Scene) -> PackedLayers:
     grid = np.zeros((count, 4), np.int64)
     plane = np.zeros((count, 3), np.float64)
     block_start = np.zeros(count, np.int64)
+    brightest = np.zeros(count, np.float64)
     crops = []
     offset = blocks_size = 0
     for index, layer in enumerate(scene.layers):
@@ -174,6 +177,7 @@ def pack_layers(scene: Scene) -> PackedLayers:
         start[index], block_start[index] = offset, blocks_size
         grid[index] = (x0, y0, crop.shape[1], crop.shape[0])
         plane[index] = layer.disparity_plane
+        brightest[index] = crop[..., :3].max(initial=0.0)
         offset += crop.shape[0] * crop.shape[1]
         blocks_size += (crop.shape[0] + 1) * (crop.shape[1] + 1)
     texels = np.empty((offset + 1, 4), np.float32)
@@ -186,7 +190,8 @@ def pack_layers(scene: Scene) -> PackedLayers:
         block_verdicts(crop[..., 3], blocks[block_start[index]:block_start[index] + (height + 1) * (width + 1)]
                        .reshape(height + 1, width + 1))
     return PackedLayers(texels=texels, start=start, grid=grid, plane=plane, blocks=blocks, block_start=block_start,
-                        coverage=coverage_tables(texels, start, grid, block_start, len(blocks)), scene=scene)
+                        coverage=coverage_tables(texels, start, grid, block_start, len(blocks)),
+                        brightest=brightest, scene=scene)
 
 
 @numba.njit(cache=True, inline="always")

@@ -334,12 +334,9 @@ def _single_layer_pixels(lens, layers, sole_layer, reach_radius, corners, contro
     Fills ``control`` and ``offset`` in place; returns (exact mask, control mask, tables integrated).
     """
     exact, controlled = np.zeros(sole_layer.shape, bool), np.zeros(sole_layer.shape, bool)
-    # Each layer's brightest channel of any texel (its texels: start[k], then width x height of them).
-    sizes = layers.grid[:, 2] * layers.grid[:, 3]
-    brightest = np.array([float(layers.texels[first:first + size, :3].max(initial=0.0))
-                          for first, size in zip(layers.start, sizes)], np.float64)
-    rows, cols, value, layer_of = _sole_layer_values(sole_layer, reach_radius, layers.plane, brightest, float(lens.K),
-                                                     float(lens.focus_disparity), control, exact, controlled)
+    rows, cols, value, layer_of = _sole_layer_values(sole_layer, reach_radius, layers.plane, layers.brightest,
+                                                     float(lens.K), float(lens.focus_disparity), control, exact,
+                                                     controlled)
     tables = add_exact_values(rows, cols, value, layer_of, layers, lens.aperture.blades, corners, offset)
     return exact, controlled, tables
 
