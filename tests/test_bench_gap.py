@@ -3,7 +3,7 @@ import numpy as np
 from conftest import background, constant_layer
 
 from datagen.bench.accuracy import SCENE_LADDER
-from datagen.bench.gap import METHODS, uniform_trace
+from datagen.bench.gap import METHODS, TIMED, uniform_trace
 from datagen.cli import main
 from renderers.raytrace import RayBudget
 from renderers.raytrace.kernel import SPLITS
@@ -23,7 +23,7 @@ def test_bench_gap_writes_a_row_per_scene_and_grid(tmp_path, monkeypatch, capsys
     # Two ray-count rows (5x5: 13 points in the disc, 7x7: 29), then the steps row.
     assert [row.split(" | ")[2] for row in rows[:2]] == ["13", "29"] and len(rows) == 3
     cells = rows[0].strip("| ").split(" | ")
-    assert len(cells) == 3 + len(METHODS) + 3 and all(np.isfinite(float(c)) for c in cells[3:])
+    assert len(cells) == 3 + len(METHODS) + len(TIMED) and all(np.isfinite(float(c)) for c in cells[3:])
 
 
 def test_bench_gap_refuses_bad_settings_with_one_line_and_no_file(tmp_path, monkeypatch, capsys):
@@ -46,7 +46,7 @@ def test_uniform_trace_is_the_mean_of_its_first_scrambles_of_the_tracers_own_sum
     assert traced.any() and not traced.all()
     sums = np.zeros((*traced.shape, SPLITS, 4))
     total = np.where(traced, SPLITS * 8, work.samples).astype(np.int64)
-    trace_work(layers, lens, work, 5, True, 16, np.zeros(traced.shape, np.int64), total, sums,
+    trace_work(layers, lens, work, 5, True, 16, np.zeros(traced.shape, np.int64), total, sums, None,
                np.zeros(traced.shape, np.int64))
     for scrambles in (1, 3):
         image, seconds = uniform_trace(layers, lens, work, 8, scrambles, 5)

@@ -86,6 +86,8 @@ def test_plain_rays_are_the_straightforward_restatement_bit_for_bit(aperture):
     sums, visited = np.zeros(shape + (SPLITS, 4)), np.zeros(shape, np.int64)
     restated = np.zeros(shape + (SPLITS, 4))
     done = np.zeros(shape, np.int64)
+    control = work.layer_control  # exact=False: empty, as the plain reference traces
+    assert control.pixels == 0
     # A pilot of 12 rays per pixel (the one centre ray in every fifth column), then 20 more.
     centre = np.arange(scene.width) % 5 == 0
     for rays in (12, 32):
@@ -93,7 +95,8 @@ def test_plain_rays_are_the_straightforward_restatement_bit_for_bit(aperture):
         trace_tiles(scene.width, scene.height, 8, done, total, work.reach, work.tile_start, work.tile_layers,
                     layers.texels, layers.start, layers.grid, layers.plane, float(lens.K),
                     float(lens.focus_disparity), int(lens.aperture.blades), work.corners, int(budget.seed),
-                    work.control, work.sole, False, layers.blocks, layers.block_start, layers.coverage, sums,
+                    work.control, work.sole, False, layers.blocks, layers.block_start, layers.coverage,
+                    control.start, control.layer, control.defocus, control.weight, sums, np.zeros((1, 1, 1, 4)),
                     visited)
         _restated_sums(done, total, layers.texels, layers.start, layers.grid, layers.plane, float(lens.K),
                        float(lens.focus_disparity), int(lens.aperture.blades), work.corners, int(budget.seed),

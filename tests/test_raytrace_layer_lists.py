@@ -40,12 +40,15 @@ def _trace(scene, lens, layers, exact, coverage, rays=24, tile_size=8):
     done = np.zeros((scene.height, scene.width), np.int64)
     total = np.where(work.samples > 0, rays, 0).astype(np.int64)
     sums = np.zeros((scene.height, scene.width, SPLITS, 4))
+    control_sums = np.zeros_like(sums)
     visited = np.zeros((scene.height, scene.width), np.int64)
+    control = work.layer_control
     trace_tiles(scene.width, scene.height, tile_size, done, total, work.reach, work.tile_start, work.tile_layers,
                 layers.texels, layers.start, layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity),
                 int(lens.aperture.blades), work.corners, int(budget.seed), work.control, work.sole, exact,
-                layers.blocks, layers.block_start, coverage, sums, visited)
-    return sums, int(visited.sum())
+                layers.blocks, layers.block_start, coverage, control.start, control.layer, control.defocus,
+                control.weight, sums, control_sums, visited)
+    return np.concatenate([sums, control_sums], axis=3), int(visited.sum())
 
 
 @pytest.mark.parametrize("exact", [True, False], ids=["film integral", "plain"])

@@ -15,14 +15,19 @@ count, each differing from the one before in one thing only:
    read through its own film treatment: box texels, the film offset
    integrated out over the pixel square (``kernel``'s film integral; a 4D
    sample only where it cannot be), division by the ray count.
-4. ``ours, 3 scrambles``: the tracer as it renders, the same rays shared by
-   ``kernel.SPLITS`` = 3 independent scrambles (the replicates its error
-   estimate needs), so each scramble gets a third.
+4. ``ours, 3 scrambles``: the same rays shared by ``kernel.SPLITS`` = 3
+   independent scrambles (the replicates its error estimate needs), so each
+   scramble gets a third.
+5. ``ours, layer control``: the tracer as it renders, those rays with the
+   blurred-layer control variate (``renderers.raytrace.layer_control``: each
+   pixel's estimate ``L - beta g + beta E[g]``, beta from its neighbours).
 
 Beside them, ours at the build's target (``RayBudget(target_db=...)``, rays
 where its estimate wants them) gives the rays and CPU time adaptivity buys.
-Rows 1, 2 and 4 are timed (CPU seconds of the process, all threads; row 4 is
-the trace alone); row 3 traces three times the rays it uses, so it is not.
+Rows 1, 2, 4 and 5 are timed (CPU seconds of the process, all threads; rows 4
+and 5 are the trace, and row 5's combining of L and g, not the plan: the
+control's FFTs are in the target's time); row 3 traces three times the rays it
+uses, so it is not.
 Each row's PSNR is that of the MSE averaged over ``--seeds`` renders (row 1
 is deterministic: one). PSNR is on the clipped display image, peak 1,
 against the accuracy bench's converged reference (``converged_reference``).
@@ -38,10 +43,10 @@ from datagen.bench.report import markdown_table
 
 HELP = "grid-fair vs our tracer at equal rays, one difference at a time (section 'gap')"
 SECTION = "gap"
-#: The four renders per ray count, in the order each differs from the one before.
-METHODS = ("grid-fair", "scrambled points", "ours, one scramble", "ours, 3 scrambles")
+#: The five renders per ray count, in the order each differs from the one before.
+METHODS = ("grid-fair", "scrambled points", "ours, one scramble", "ours, 3 scrambles", "ours, layer control")
 #: The renders that are timed (``ours, one scramble`` traces rays it does not use).
-TIMED = ("grid-fair", "scrambled points", "ours, 3 scrambles")
+TIMED = ("grid-fair", "scrambled points", "ours, 3 scrambles", "ours, layer control")
 
 
 def add_arguments(parser):
@@ -99,11 +104,13 @@ class GapResult:
                  "scrambled Sobol points (the point set) -> our tracer through those same aperture points (its "
                  "film treatment: box texels, the film offset integrated over the pixel square, a 4D sample only "
                  "where it cannot be) -> the same rays split over 3 independent scrambles (the "
-                 "replicates the error estimate needs). Rays per pixel are the grid's aperture points; "
+                 "replicates the error estimate needs) -> with the blurred-layer control variate (the tracer as it "
+                 "renders). Rays per pixel are the grid's aperture points; "
                  "'3 scrambles' takes the nearest multiple of 3. PSNR (dB) on the clipped display against the "
                  "accuracy bench's converged reference (" + ", ".join(
                      f"'{name}' {info}" for name, info in self.references.items()) + "); CPU s of the process, "
-                 "all threads (ours: the trace).", ""]
+                 "all threads (ours: the trace; with the control, and its combining of L and g, not the FFTs of "
+                 "its plan).", ""]
         header = ["scene", "grid", "rays/px", *(f"{m} (dB)" for m in METHODS), *(f"{m} CPU s" for m in TIMED)]
         lines.append(markdown_table(header, [
             [row.scene, f"{row.grid_size}x{row.grid_size}", row.rays, *(f"{row.psnr[m]:.2f}" for m in METHODS),
@@ -118,7 +125,7 @@ class GapResult:
                 cells.append(f"{np.mean(values):+.2f} ({min(values):+.2f} to {max(values):+.2f})")
             steps.append([scene, *cells])
         lines.append(markdown_table(["scene", "grid -> scrambled points", "-> our film treatment",
-                                     "-> 3 scrambles"], steps))
+                                     "-> 3 scrambles", "-> layer control"], steps))
         lines += ["", "A positive figure is what the change loses, a negative one what it gains: rays from the pixel "
                   "centre converge to another image than the footprint-integrated reference, so where grid-fair's "
                   "PSNR stops rising with its grid, our film treatment gains. Ours at the "
@@ -206,7 +213,7 @@ def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progr
     # Compile outside the clock.
     render_grid_fair(scene, lens, 3)
     render_scrambled_points(scene, lens, 2)
-    uniform_trace(layers, lens, work, 1, 1, 0)
+    uniform_trace(layers, lens, work, 1, 3, 0, control=True)
     render(scene, lens, RayBudget(target_db=10.0), layers=layers)
     rows = []
     for grid_size in grid_sizes:
@@ -218,6 +225,8 @@ def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progr
         psnrs["ours, one scramble"], _ = over_seeds(lambda seed: uniform_trace(layers, lens, work, rays, 1, seed))
         psnrs["ours, 3 scrambles"], cpus["ours, 3 scrambles"] = over_seeds(
             lambda seed: uniform_trace(layers, lens, work, max(round(rays / 3), 1), 3, seed))
+        psnrs["ours, layer control"], cpus["ours, layer control"] = over_seeds(
+            lambda seed: uniform_trace(layers, lens, work, max(round(rays / 3), 1), 3, seed, control=True))
         row = GapRow(bench.spec.name, grid_size, rays, psnrs, cpus)
         progress(f"{bench.spec.name} {grid_size}x{grid_size} ({rays} rays): "
                  + ", ".join(f"{m} {row.psnr[m]:.2f} dB" for m in METHODS))
@@ -229,26 +238,35 @@ def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progr
     return rows, target, f"{info.samples_per_pixel:.0f} rays/px, estimated {info.estimated_psnr:.1f} dB"
 
 
-def uniform_trace(layers, lens, work, rays_per_scramble: int, scrambles: int, seed: int):
+def uniform_trace(layers, lens, work, rays_per_scramble: int, scrambles: int, seed: int, control: bool = False):
     """Our tracer with ``rays_per_scramble`` rays in each of the first ``scrambles`` split estimates of
     every pixel the plan traces (``work.samples > 1``; the others keep their exact part and single ray):
     (linear (H, W, 3) float64, CPU seconds of the trace). Every split is traced, so with fewer than
-    ``SPLITS`` scrambles the seconds are not the image's."""
+    ``SPLITS`` scrambles the seconds are not the image's. ``control``: with the plan's blurred-layer
+    control (``layer_control.ControlCombiner``, its combining timed too; all ``SPLITS`` scrambles)."""
     import time
 
     from renderers.raytrace.kernel import SPLITS
+    from renderers.raytrace.layer_control import ControlCombiner
     from renderers.raytrace.planner import DEFAULT_TILE_SIZE
     from renderers.raytrace.render import trace_work
 
+    if control and scrambles != SPLITS:
+        raise ValueError(f"the control combines all {SPLITS} scrambles")
     traced = work.samples > 1
     total = np.where(traced, SPLITS * rays_per_scramble, work.samples).astype(np.int64)
     shape = work.samples.shape
     sums = np.zeros((*shape, SPLITS, 4))
+    combiner = ControlCombiner(work.layer_control, work.offset, sums) if control else None
     clock = time.process_time()
     trace_work(layers, lens, work, seed, True, DEFAULT_TILE_SIZE, np.zeros(shape, np.int64), total, sums,
-               np.zeros(shape, np.int64))
+               combiner.control_sums if control else None, np.zeros(shape, np.int64))
+    offset = work.offset
+    if control:
+        combiner.update(sums, total, np.ones(shape, np.bool_))
+        sums, offset = combiner.sums, combiner.offset
     seconds = time.process_time() - clock
     # A one-ray pixel holds its exact ray in every split; a pixel without rays, 0 (its value is the offset).
     traced_mean = sums[..., :scrambles, :3].sum(axis=2) / (scrambles * rays_per_scramble)
-    linear = work.offset[..., :3] + np.where(traced[..., None], traced_mean, sums[..., 0, :3])
+    linear = offset[..., :3] + np.where(traced[..., None], traced_mean, sums[..., 0, :3])
     return np.maximum(linear, 0.0), seconds

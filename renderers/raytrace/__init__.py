@@ -33,7 +33,10 @@ low-discrepancy pattern (``sampling``: Owen-scrambled Sobol) dealt to
 opaque layer the film offset is integrated out exactly (a bilinear lookup);
 a pixel whose rays can only see one fronto-parallel layer is computed
 exactly, with no ray, and one tilted layer near focus serves as a control
-variate (``exact``). The budget (``budget``) is a display-PSNR target by
+variate (``exact``). Elsewhere the fronto-parallel layers blurred by 8 px or
+more are a control variate together (``layer_control``): each one's
+footprint integral, weighted by the visibility the blurred alpha in front
+predicts, with a coefficient per pixel from its neighbours. The budget (``budget``) is a display-PSNR target by
 default: a pilot whose ray counts follow the blur of the layers visible at
 the pixel (``planner``), then rounds that put rays where the 4-split
 jackknife variance of the display image says they help (``refine``,
@@ -43,6 +46,7 @@ each pixel's estimated RMS display error.
 
 Modules: ``layers`` (packing, ray-layer hit, texel lookup), ``sampling``,
 ``budget``, ``planner``, ``exact`` (closed forms, control variates),
+``layer_control`` (the blurred-layer control variate),
 ``kernel`` (numba integrator), ``estimate``, ``refine``, ``render``
 (orchestration; no file I/O).
 

@@ -47,6 +47,11 @@ minus the texel that the same (x, u) meets on the fronto-parallel layer of
 defocus S0 (``p = x + S0 u``). The exact integral of g is added back by the
 caller, so the estimate stays unbiased and only the difference is noisy.
 
+Blurred-layer control (``layer_control``): on a pixel with entries every ray
+also evaluates ``g = sum_e w_e c_e(x + S_e u)`` over the entries' layers and
+adds it to ``control_sums`` (same layout as ``sums``); the caller combines
+the two per round (``layer_control.ControlCombiner``).
+
 Work only where asked: a pixel with 1 ray (only in-focus content) traces
 the pixel centre through the aperture centre, once; a pixel whose rays can
 only see one layer (``sole``, ``planner.sole_visible_layer``) visits only
@@ -695,7 +700,8 @@ def _has_rays(row0, col0, row1, col1, done, total):
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
                 texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
-                blocks, block_start, coverage, sums, visited):
+                blocks, block_start, coverage, control_start, control_layer, control_defocus, control_weight,
+                sums, control_sums, visited):
     """Trace rays ``done .. total`` of every pixel (both (H, W) int64), adding to ``sums``.
 
     sums: (H, W, SPLITS, 4) float64 per-split totals of (r, g, b, coverage); a
@@ -704,6 +710,9 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
     the one layer every ray of the pixel sees (``planner.sole_visible_layer``), < 0 for none.
     film_integral: integrate the film offset out where exact (``_film_integrated_ray``), with
     blocks, block_start from ``layers.PackedLayers``.
+    control_start, control_layer, control_defocus, control_weight: the blurred-layer control variate
+    (``layer_control.LayerControl``): each ray of a pixel with entries adds its g to ``control_sums``
+    (H, W, SPLITS, 4) float64, laid out like ``sums``.
     visited: (H, W) int64 layer visits, incremented.
     """
     tiles_x = (width + tile_size - 1) // tile_size
@@ -727,6 +736,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
         origin = np.zeros(4, np.uint64)
         ahead = np.zeros(4, np.uint64)
         acc = np.zeros(4, np.float64)
+        control_acc = np.zeros(4, np.float64)
         split_seeds = np.empty((SPLITS, 4), np.uint64)
         cell_texel = np.empty((CELL_LAYERS, 4), np.int64)
         cell_split = np.empty((CELL_LAYERS, 2), np.float64)
@@ -737,15 +747,19 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
             for col in range(col0, col1):
                 if total[row, col] <= done[row, col]:
                     continue
+                pixel = row * width + col
+                control_first, control_last = control_start[pixel], control_start[pixel + 1]
+                # A pixel no layer reaches has no ray to trace, unless its control's g must be sampled.
                 if sole[row, col] >= 0:
-                    if _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers) == 0:
+                    if _pixel_layers(row, col, first, last, tile_layers, reach, pixel_layers) == 0 \
+                            and control_first == control_last:
                         continue
                     pixel_layers[0] = sole[row, col]
                     count = 1
                 else:
                     count = _visible_layers(row, col, first, last, tile_layers, verdicts, reach, grid, plane, spread,
                                             shrink, K, focus, coverage, block_start, pixel_layers)
-                    if count == 0:
+                    if count == 0 and control_first == control_last:
                         continue
                 _fill_slots(row, col, count, pixel_layers, start, grid, plane, block_start, K, focus, slot_start,
                             slot_grid, slot_plane, slot_block_start, slot_box)
@@ -774,6 +788,7 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                     state[:] = origin
                     red = green = blue = cover = 0.0
                     acc[:] = 0.0
+                    control_acc[:] = 0.0
                     # Aperture on dimensions 0-1, the pair with the best 2D stratification, film point on
                     # 2-3. Each ray's sample is drawn one ray ahead (``ahead`` holds point n + 1 while ray
                     # n runs): its chains (scrambles, division, polynomial) then run before ray n's
@@ -804,6 +819,13 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                         else:
                             r, g, b, c, more = _trace_ray(x, y, ux, uy, 0, count, texels, slot_start, slot_grid,
                                                           slot_plane, slot_box, K)
+                        for entry in range(control_first, control_last):
+                            defocus = control_defocus[entry]
+                            texel = texel_at(x + defocus * ux, y + defocus * uy, control_layer[entry], start, grid)
+                            if texel >= 0:
+                                weight, at = control_weight[entry], np.uint64(texel)
+                                for channel in range(4):
+                                    control_acc[channel] += weight * texels[at, channel]
                         red += r
                         green += g
                         blue += b
@@ -814,6 +836,9 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                     sums[row, col, split, 1] += green + acc[1]
                     sums[row, col, split, 2] += blue + acc[2]
                     sums[row, col, split, 3] += cover + acc[3]
+                    if control_first < control_last:
+                        for channel in range(4):
+                            control_sums[row, col, split, channel] += control_acc[channel]
                 visited[row, col] += seen
 
 

@@ -22,6 +22,8 @@ Only the work the scene calls for:
   the kernel visits only that layer; a fronto-parallel one is computed
   exactly, a tilted one gets a control variate near focus, and further out
   where its tilt keeps the hits near the control's (both ``exact``).
+* Blurred-layer control. Every other blurred pixel gets the control variate
+  of its fronto-parallel layers of blur >= 8 px (``layer_control``).
 * Budget. ``budget.samples_for_radius`` turns a blur into pilot rays: in
   target mode from the visible blur (refinement decides the rest), in fixed
   mode from the largest reaching blur.
@@ -46,6 +48,7 @@ from renderers.raytrace.budget import RayBudget, samples_for_radius
 from renderers.raytrace.exact import (CONTROL_MAX_BLUR, CONTROL_MAX_LEAN, CONTROL_MAX_TEXEL, EXACT_MAX_BLUR,
                                       add_exact_values, control_defocus, control_lean)
 from renderers.raytrace.kernel import centre_rays
+from renderers.raytrace.layer_control import LayerControl, layer_control
 from renderers.raytrace.layers import PackedLayers, coverage_count
 from renderers.scene import Lens
 
@@ -75,6 +78,7 @@ class RenderPlan:
     pixels_composited_fraction: float
     exact_fraction: float = 0.0
     control_variate_fraction: float = 0.0
+    layer_control_fraction: float = 0.0
     weight_tables: int = 0
     skipped: list = field(default_factory=list)
     budget: dict = field(default_factory=dict)
@@ -95,9 +99,12 @@ class WorkArrays:
     corners: np.ndarray        # aperture corner table (renderers.aperture.aperture_corners)
     control: np.ndarray        # (H, W) float64 control-variate defocus S0, NaN for none
     sole: np.ndarray           # (H, W) int64 the one layer every ray of the pixel can see, < 0 for none
-    offset: np.ndarray         # (H, W, 4) float64 exact part of each pixel (exact module)
+    offset: np.ndarray         # (H, W, 4) float64 exact part of each pixel (exact module), before the
+                               # blurred-layer control's (``layer_control``: its coefficient is per round)
     composite: np.ndarray      # (H, W, 4) float64 all-in-focus composite (linear RGBA)
     visible_blur: np.ndarray   # (H, W) float64 largest |S| of the layers visible at the centre
+    controlled: np.ndarray     # (H, W) bool pixels of exact's single-layer control variate
+    layer_control: LayerControl  # the blurred-layer control variate (``layer_control``)
 
 
 @numba.njit(cache=True, inline="always")
@@ -202,12 +209,18 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         samples = samples_for_radius(reach_radius, layer_count > 0, budget.pilot_quality,
                                      budget.max_rays_per_pixel)
     samples[exact] = 0
+    controlled_exactly = np.any(offset != 0.0, axis=2)
+    if budget.exact:
+        blurred_layers = layer_control(layers, float(lens.K), float(lens.focus_disparity), lens.aperture.blades,
+                                       corners, (reach_radius > 0.0) & np.isnan(control))
+    else:
+        blurred_layers = LayerControl.empty(height, width)
     summary = summarise_samples(samples)
     exact_fraction = np.count_nonzero(exact) / exact.size
 
     work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers,
                       corners=corners, control=control, sole=sole, offset=offset, composite=composite,
-                      visible_blur=visible_blur)
+                      visible_blur=visible_blur, controlled=controlled_exactly, layer_control=blurred_layers)
     plan = RenderPlan(
         width=width, height=height, tile_size=tile_size, tiles=len(lengths),
         tiles_empty=int((lengths == 0).sum()), layers=count,
@@ -218,6 +231,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
                   f"{lens.aperture.blades}-blade polygon (Eq. 33), rotation {lens.aperture.rotation:.6g} rad"),
         pixels_composited_fraction=float((layer_count > 1).mean()),
         exact_fraction=exact_fraction, control_variate_fraction=np.count_nonzero(controlled) / controlled.size,
+        layer_control_fraction=blurred_layers.pixels / controlled.size,
         weight_tables=tables,
         skipped=_skipped(lens, summary["one_ray_fraction"], exact_fraction, layer_count, lengths, layers),
         budget=budget.to_dict())

@@ -29,6 +29,7 @@ from renderers.errors import InvalidInput
 from renderers.raytrace.budget import RayBudget
 from renderers.raytrace.estimate import ErrorEstimate, ErrorEstimator, resolve
 from renderers.raytrace.kernel import SPLITS, trace_tiles
+from renderers.raytrace.layer_control import ControlCombiner, LayerControl
 from renderers.raytrace.layers import PackedLayers, pack_layers
 from renderers.raytrace.planner import DEFAULT_TILE_SIZE, RenderPlan, plan_work, summarise_samples
 from renderers.raytrace.refine import (PILOT_EXPONENT, bound_rates, convergence_exponent, refined_samples,
@@ -106,9 +107,14 @@ def _met(estimate: ErrorEstimate, budget: RayBudget) -> bool:
 
 
 def trace_work(layers: PackedLayers, lens: Lens, work, seed: int, film_integral: bool, tile_size: int,
-               done: np.ndarray, total: np.ndarray, sums: np.ndarray, visited: np.ndarray) -> None:
+               done: np.ndarray, total: np.ndarray, sums: np.ndarray, control_sums: np.ndarray | None,
+               visited: np.ndarray) -> None:
     """Trace rays ``done .. total`` of every pixel of a plan's ``work`` (``planner.plan_work``) into
-    ``sums`` and ``visited`` (``kernel.trace_tiles``); ``done`` is not changed."""
+    ``sums``, ``control_sums`` (the blurred-layer control's g, ``layer_control``; None: traced without
+    it) and ``visited`` (``kernel.trace_tiles``); ``done`` is not changed."""
+    control = work.layer_control
+    if control_sums is None:  # trace without the control: no pixel has an entry, nothing is written
+        control, control_sums = LayerControl.empty(*sums.shape[:2]), np.zeros((1, 1, 1, 4))
     scene = layers.scene
     # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
     with numba.parallel_chunksize(1):
@@ -116,7 +122,8 @@ def trace_work(layers: PackedLayers, lens: Lens, work, seed: int, film_integral:
                     work.tile_layers, layers.texels, layers.start, layers.grid, layers.plane,
                     float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
                     work.corners, seed, work.control, work.sole, film_integral, layers.blocks,
-                    layers.block_start, layers.coverage, sums, visited)
+                    layers.block_start, layers.coverage, control.start, control.layer, control.defocus,
+                    control.weight, sums, control_sums, visited)
 
 
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
@@ -141,15 +148,19 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     sums = np.zeros((height, width, SPLITS, 4), np.float64)
     visited = np.zeros((height, width), np.int64)
     rays = np.zeros((height, width), np.int64)
-    estimator = ErrorEstimator(work.offset, lens.gamma, work.composite[..., :3], work.visible_blur)
+    # The blurred-layer control (``layer_control``): its g's sums beside the rays', combined per round.
+    combiner = ControlCombiner(work.layer_control, work.offset, sums)
+    estimator = ErrorEstimator(combiner.offset, lens.gamma, work.composite[..., :3], work.visible_blur,
+                               controlled=work.controlled)
 
     def trace(total, changed):
         clock = time.perf_counter()
-        trace_work(layers, lens, work, int(budget.seed), budget.exact, int(tile_size), rays, total, sums, visited)
+        trace_work(layers, lens, work, int(budget.seed), budget.exact, int(tile_size), rays, total, sums,
+                   combiner.control_sums, visited)
         rays[...] = total
         seconds["trace"] += time.perf_counter() - clock
         clock = time.perf_counter()
-        estimate = estimator.update(sums, rays, changed)
+        estimate = estimator.update(combiner.sums, rays, combiner.update(sums, rays, changed))
         seconds["estimate"] += time.perf_counter() - clock
         history.append({"rays": int(rays.sum(dtype=np.int64)), "estimated_db": _psnr(estimate.mse)})
         return estimate
@@ -193,7 +204,7 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
         "pixels_refined_fraction": float((rays > work.samples).mean()),
         "samples_per_pixel": summarise_samples(rays)})
 
-    value = resolve(sums, work.offset, rays)
+    value = resolve(combiner.sums, combiner.offset, rays)
     # A control variate's estimate can dip below 0 by noise; light and coverage cannot.
     linear = np.maximum(value[..., :3], 0.0).astype(np.float32)
     alpha = np.clip(value[..., 3], 0.0, 1.0).astype(np.float32)
