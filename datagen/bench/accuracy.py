@@ -333,7 +333,7 @@ def measure_scene(bench: BenchmarkScene, config: AccuracyConfig, progress) -> Sc
 
     scene, lens = bench.scene, bench.lens
     edges = depth_edge_region(bench.disparity, lens.signed_defocus(bench.disparity))
-    render(scene, lens, RayBudget(target_db=10.0))  # compile outside the clock
+    compile_tracer(scene, lens)
     reference, reference_info = converged_reference(scene, lens, config)
     progress(f"{bench.spec.name}: reference {reference_info}")
     truth = display_clipped(reference.linear, lens.gamma)
@@ -452,6 +452,20 @@ def mpib_check(bench: BenchmarkScene, samples_per_side: int, rows: int = 16) -> 
     difference = np.abs(fair - faithful)[~nan]
     return MpibCheck(samples_per_side, rows, float(difference.max()) if difference.size else 0.0,
                      int(nan.sum()))
+
+
+#: Rows of the band the tracer renders to compile outside the clocks, and the target it is asked for.
+WARM_UP_ROWS, WARM_UP_TARGET_DB = 16, 50.0
+
+
+def compile_tracer(scene, lens) -> None:
+    """Load or compile every function a target render runs (the pilot, the rounds, the control's
+    combining) outside the clocks: a band of ``WARM_UP_ROWS`` centred rows at ``WARM_UP_TARGET_DB``, whose
+    rounds reach the code that a one-round render (a low target, a fixed quality) never calls."""
+    from renderers.raytrace import RayBudget, render
+
+    rows = min(WARM_UP_ROWS, scene.height)
+    render(row_band(scene, (scene.height - rows) // 2, rows), lens, RayBudget(target_db=WARM_UP_TARGET_DB))
 
 
 def row_band(scene, top: int, rows: int):

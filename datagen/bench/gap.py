@@ -181,7 +181,7 @@ def measure(args, progress=lambda line: None) -> GapResult:
 
 def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progress):
     """(rows, TargetRow, reference description) for one ladder scene."""
-    from datagen.bench.accuracy import Timer, converged_reference
+    from datagen.bench.accuracy import Timer, compile_tracer, converged_reference
     from datagen.metrics import display_clipped, psnr_from_mse
     from renderers.baselines.grid_fair import render_grid_fair, render_scrambled_points
     from renderers.baselines.mpib import mpib_aperture_grid
@@ -214,7 +214,7 @@ def measure_scene(bench, grid_sizes, seeds: int, target_db: float, config, progr
     render_grid_fair(scene, lens, 3)
     render_scrambled_points(scene, lens, 2)
     uniform_trace(layers, lens, work, 1, 3, 0, control=True)
-    render(scene, lens, RayBudget(target_db=10.0), layers=layers)
+    compile_tracer(scene, lens)
     rows = []
     for grid_size in grid_sizes:
         rays = len(mpib_aperture_grid(grid_size, lens.aperture.blades, lens.aperture.rotation))

@@ -341,6 +341,7 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
     import numba
     import numpy as np
 
+    from datagen.bench.accuracy import compile_tracer
     from datagen.metrics import display_clipped, psnr_display
     from datagen.errors import UserError
     from renderers.raytrace import RayBudget, render
@@ -356,7 +357,7 @@ def measure(args, progress=lambda line: None) -> RaytraceResult:
     per_ray, sweep, references = [], [], []
     for label, aperture in (("circle", Aperture()), ("6-blade", Aperture(6, 0.0))):
         lens = Lens(K=30.0, focus_disparity=focus, gamma=2.2, aperture=aperture)
-        render(scene, lens, RayBudget(quality=0.01))  # compile outside the clock
+        compile_tracer(scene, lens)
         for tracer, exact in (("plain", False), ("default", True)):
             threads = numba.get_num_threads()
             trace_cpu = math.inf
