@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import render_on_one_thread
 
 import renderers.raytrace.planner as planner
 from datagen.metrics import display_clipped, psnr_display
@@ -170,3 +171,15 @@ def test_renders_with_it_are_unbiased_and_meet_the_target_on_fewer_rays(monkeypa
             without += render(scene, lens, RayBudget(seed=seed)).stats["target"]["rays"]
     assert abs(np.mean(means)) < 3 * np.std(means, ddof=1) / math.sqrt(len(means))
     assert with_control < 0.8 * without
+
+
+def test_renders_with_it_do_not_depend_on_thread_count_or_tiling():
+    scene = _scene()
+    lens = Lens(K=40.0, focus_disparity=0.6, gamma=2.2)
+    budget = RayBudget(seed=5)
+    reference = render(scene, lens, budget)
+    assert reference.plan.layer_control_fraction > 0.3
+    for other in (render_on_one_thread(scene, lens, budget, tile_size=7), render(scene, lens, budget, tile_size=64)):
+        np.testing.assert_array_equal(other.linear, reference.linear)
+        np.testing.assert_array_equal(other.error_estimate, reference.error_estimate)
+        assert other.stats["target"]["history"] == reference.stats["target"]["history"]
