@@ -382,8 +382,7 @@ class ErrorEstimator:
     returns are the estimator's own and change with the next update.
     """
 
-    def __init__(self, offset: np.ndarray, gamma: float, composite_linear: np.ndarray, visible_blur: np.ndarray,
-                 controlled: np.ndarray | None = None):
+    def __init__(self, offset: np.ndarray, gamma: float, composite_linear: np.ndarray, visible_blur: np.ndarray):
         height, width = visible_blur.shape
         self._offset = offset
         self._gamma = float(gamma)
@@ -391,12 +390,9 @@ class ErrorEstimator:
         # A control variate's pixels (an exact part and rays): the footprint is integrated exactly but
         # for the tilt's correction, so agreeing splits there take no floor beyond 1 px of blur (see
         # the module docstring).
-        # (``controlled``, the planner's mask; None: where the exact part is non-zero.)
-        if controlled is None:
-            controlled = offset[..., 0] != 0.0  # any channel non-zero (a reduction over 4 is slow)
-            for channel in range(1, offset.shape[2]):
-                controlled |= offset[..., channel] != 0.0
-        self._controlled = controlled
+        self._controlled = offset[..., 0] != 0.0  # any channel non-zero (a reduction over 4 is slow)
+        for channel in range(1, offset.shape[2]):
+            self._controlled |= offset[..., channel] != 0.0
         self._jackknife = np.zeros((height, width, 3), np.float64)
         self._variance = np.zeros((height, width, 3), np.float64)
         self._mean_variance = np.zeros((height, width), np.float64)

@@ -22,7 +22,7 @@ neighbours (``ControlCombiner``); for any beta its own rays do not set, it is un
 predicted visibility below ``MIN_WEIGHT`` are left out of g and E[g] alike.
 
 The planner gives it to every blurred pixel that ``exact``'s single-layer forms do not serve. Tilted
-layers stay out: taken with ``exact``'s S0 and rule for them, they added variance (over the 16 variants
+layers stay out: taken with ``exact``'s S0 and rule for them, they added variance (over the 8 variants
 of default-recipe scenes 0 and 2 at 512 px, 1.12x the rays with tilted layers alone in the control,
 0.79x with fronto-parallel ones alone).
 """
@@ -77,29 +77,13 @@ class LayerControl:
         return int(np.count_nonzero(np.diff(self.start)))
 
 
-def _fast_length(n: int) -> int:
-    """The least 2^a 3^b 5^c >= n (pocketfft is fastest on such lengths)."""
-    best = 1 << max(n - 1, 0).bit_length()
-    power3 = 1
-    while power3 < best:
-        power35 = power3
-        while power35 < best:
-            length = power35
-            while length < n:
-                length *= 2
-            best = min(best, length)
-            power35 *= 5
-        power3 *= 3
-    return best
-
-
 def _fft_correlate(canvas: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """``out[y, x, ch] = sum_d weights[dy + R, dx + R] canvas[ch, y + R + dy, x + R + dx]`` for a (4, h, w)
     canvas and a (2R + 1)^2 table: (h - 2R, w - 2R, 4), the correlation where the table lies inside the
     canvas, by real FFT (cyclic, and its wrap-around never reaches these outputs)."""
     height, width = canvas.shape[1:]
     radius = weights.shape[0] // 2
-    shape = (_fast_length(height), _fast_length(width))
+    shape = (cv2.getOptimalDFTSize(height), cv2.getOptimalDFTSize(width))  # the least 2^a 3^b 5^c
     kernel = np.fft.rfft2(weights[::-1, ::-1], shape)
     full = np.fft.irfft2(np.fft.rfft2(canvas, shape) * kernel, shape)
     return np.moveaxis(full[:, 2 * radius:height, 2 * radius:width], 0, -1)
@@ -276,7 +260,8 @@ class ControlCombiner:
     are not) beta falls to 0.
 
     ``sums`` and ``offset`` are the arrays the estimate reads (``sums`` is the rays' own where no pixel
-    has a control); ``update`` rewrites them where rays or beta changed.
+    has a control; ``offset`` starts as the exact part, beta 0); ``update`` rewrites them where rays or
+    beta changed.
     """
 
     def __init__(self, control: LayerControl, exact_offset: np.ndarray, sums: np.ndarray):

@@ -103,7 +103,6 @@ class WorkArrays:
                                # blurred-layer control's (``layer_control``: its coefficient is per round)
     composite: np.ndarray      # (H, W, 4) float64 all-in-focus composite (linear RGBA)
     visible_blur: np.ndarray   # (H, W) float64 largest |S| of the layers visible at the centre
-    controlled: np.ndarray     # (H, W) bool pixels of exact's single-layer control variate
     layer_control: LayerControl  # the blurred-layer control variate (``layer_control``)
 
 
@@ -209,7 +208,6 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
         samples = samples_for_radius(reach_radius, layer_count > 0, budget.pilot_quality,
                                      budget.max_rays_per_pixel)
     samples[exact] = 0
-    controlled_exactly = np.any(offset != 0.0, axis=2)
     if budget.exact:
         blurred_layers = layer_control(layers, float(lens.K), float(lens.focus_disparity), lens.aperture.blades,
                                        corners, (reach_radius > 0.0) & np.isnan(control))
@@ -220,7 +218,7 @@ def plan_work(width: int, height: int, layers: PackedLayers, lens: Lens, budget:
 
     work = WorkArrays(samples=samples, reach=reach, tile_start=tile_start, tile_layers=tile_layers,
                       corners=corners, control=control, sole=sole, offset=offset, composite=composite,
-                      visible_blur=visible_blur, controlled=controlled_exactly, layer_control=blurred_layers)
+                      visible_blur=visible_blur, layer_control=blurred_layers)
     plan = RenderPlan(
         width=width, height=height, tile_size=tile_size, tiles=len(lengths),
         tiles_empty=int((lengths == 0).sum()), layers=count,

@@ -114,7 +114,9 @@ def trace_work(layers: PackedLayers, lens: Lens, work, seed: int, film_integral:
     it) and ``visited`` (``kernel.trace_tiles``); ``done`` is not changed."""
     control = work.layer_control
     if control_sums is None:  # trace without the control: no pixel has an entry, nothing is written
-        control, control_sums = LayerControl.empty(*sums.shape[:2]), np.zeros((1, 1, 1, 4))
+        control_sums = np.zeros((1, 1, 1, 4))
+        if len(control.layer):
+            control = LayerControl.empty(*sums.shape[:2])
     scene = layers.scene
     # Work per tile is very uneven (blur, refinement): hand tiles out one at a time.
     with numba.parallel_chunksize(1):
@@ -149,9 +151,9 @@ def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
     visited = np.zeros((height, width), np.int64)
     rays = np.zeros((height, width), np.int64)
     # The blurred-layer control (``layer_control``): its g's sums beside the rays', combined per round.
+    # The estimator reads the combined exact part, and finds exact's control pixels in it now, before any beta.
     combiner = ControlCombiner(work.layer_control, work.offset, sums)
-    estimator = ErrorEstimator(combiner.offset, lens.gamma, work.composite[..., :3], work.visible_blur,
-                               controlled=work.controlled)
+    estimator = ErrorEstimator(combiner.offset, lens.gamma, work.composite[..., :3], work.visible_blur)
 
     def trace(total, changed):
         clock = time.perf_counter()
