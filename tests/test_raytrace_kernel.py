@@ -96,8 +96,8 @@ def test_plain_rays_are_the_straightforward_restatement_bit_for_bit(aperture):
                     layers.texels, layers.start, layers.grid, layers.plane, float(lens.K),
                     float(lens.focus_disparity), int(lens.aperture.blades), work.corners, int(budget.seed),
                     work.control, work.sole, False, layers.blocks, layers.block_start, layers.coverage,
-                    control.start, control.layer, control.defocus, control.weight, sums, np.zeros((1, 1, 1, 4)),
-                    visited)
+                    control.start, control.layer, control.defocus, control.weight, control.behind, sums,
+                    np.zeros((1, 1, 1, 4)), visited)
         _restated_sums(done, total, layers.texels, layers.start, layers.grid, layers.plane, float(lens.K),
                        float(lens.focus_disparity), int(lens.aperture.blades), work.corners, int(budget.seed),
                        restated)

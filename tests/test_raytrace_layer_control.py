@@ -1,6 +1,6 @@
 """The blurred-layer control variate (``renderers.raytrace.layer_control``): its mean is exact, its
-weights are the predicted visibility, its coefficient comes from the neighbours only, and renders with it
-stay unbiased and need fewer rays where blurred layers are textured."""
+weights are the predicted visibility and what lies behind, its coefficient comes from the neighbours only,
+and renders with it stay unbiased and need fewer rays where blurred layers are textured."""
 import math
 
 import numpy as np
@@ -11,7 +11,7 @@ import renderers.raytrace.planner as planner
 from datagen.metrics import display_clipped, psnr_display
 from renderers.aperture import aperture_corners
 from renderers.raytrace import RayBudget, pack_layers, render
-from renderers.raytrace.exact import add_exact_values
+from renderers.raytrace.exact import add_exact_values, control_defocus
 from renderers.raytrace.kernel import SPLITS
 from renderers.raytrace.layer_control import (MIN_BLUR, MIN_WEIGHT, ControlCombiner, LayerControl, blurred_layer,
                                               layer_control)
@@ -32,15 +32,17 @@ def _textured(rng, height, width, block=3, soft_edge=True):
     return rgba
 
 
-def _scene(seed=3, size=40):
-    """Two textured mattes in front of a textured opaque background, all fronto-parallel."""
+def _scene(seed=3, size=40, tilt=(0.0, 0.0)):
+    """Two textured mattes in front of a textured opaque background, fronto-parallel or tilted by
+    ``tilt`` (disparity per px in x and y, about the frame's centre)."""
     rng = np.random.default_rng(seed)
     back = np.ones((size + 60, size + 60, 4), np.float32)
     back[..., :3] = np.kron(rng.random(((size + 60) // 4 + 1, (size + 60) // 4 + 1, 3)),
                             np.ones((4, 4, 1)))[:size + 60, :size + 60]
+    plane = (tilt[0], tilt[1], 0.3 - (tilt[0] + tilt[1]) * size / 2)
     return Scene(size, size, (Layer(_textured(rng, 22, 26), (4, 6), (0.0, 0.0, 0.92)),
                               Layer(_textured(rng, 30, 24), (14, 12), (0.0, 0.0, 0.85)),
-                              Layer(back, (-30, -30), (0.0, 0.0, 0.3))))
+                              Layer(back, (-30, -30), plane)))
 
 
 @pytest.mark.parametrize("defocus, aperture", [(12.3, Aperture()), (-9.6, Aperture(6, 0.3))],
@@ -61,7 +63,7 @@ def test_blurred_layer_is_exacts_footprint_integral_at_every_pixel(defocus, aper
     assert not direct[outside].any()
 
 
-def test_weights_are_the_visibility_the_blurred_alpha_in_front_predicts():
+def test_weights_and_behind_are_the_visibility_and_the_composite_the_blurred_layers_predict():
     scene = _scene()
     layers = pack_layers(scene)
     lens = Lens(K=40.0, focus_disparity=0.6)
@@ -72,31 +74,77 @@ def test_weights_are_the_visibility_the_blurred_alpha_in_front_predicts():
     maps = [blurred_layer(layers, k, lens.K * (layers.plane[k, 2] - lens.focus_disparity), 0, corners,
                           scene.width, scene.height) for k in range(layers.count)]
     assert control.pixels == candidate.sum()
+    seen_behind = 0
     for row, col in [(0, 39), (20, 20), (30, 10), (12, 33), (39, 5)]:
         entries = slice(control.start[row * scene.width + col], control.start[row * scene.width + col + 1])
-        expected_layers, expected_weights, expected_offset, visible = [], [], np.zeros(4), 1.0
+        met, visible = [], 1.0
         for k, ((row0, col0), values) in enumerate(maps):
             r, c = row - row0, col - col0
             if not (0 <= r < values.shape[0] and 0 <= c < values.shape[1]) or values[r, c, 3] <= 1e-9:
                 continue
             if visible < MIN_WEIGHT:
                 break
-            expected_layers.append(k)
-            expected_weights.append(visible)
-            expected_offset += visible * values[r, c]
+            met.append((k, visible, values[r, c]))
             visible *= 1.0 - values[r, c, 3]
-        assert list(control.layer[entries]) == expected_layers and len(expected_layers) >= 1
-        np.testing.assert_allclose(control.weight[entries], expected_weights, rtol=1e-12)
+        # R_k: the blurred layers behind k composited, back to front.
+        expected_behind, expected_offset, behind = [], np.zeros(4), np.zeros(4)
+        for k, weight, value in reversed(met):
+            expected_behind.insert(0, weight * behind)
+            expected_offset += weight * (value - behind * value[3])
+            behind = value + (1.0 - value[3]) * behind
+        assert list(control.layer[entries]) == [k for k, _, _ in met] and len(met) >= 1
+        np.testing.assert_allclose(control.weight[entries], [weight for _, weight, _ in met], rtol=1e-12)
+        np.testing.assert_allclose(control.behind[entries], expected_behind, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(control.offset[row, col], expected_offset, rtol=1e-12, atol=1e-15)
+        seen_behind += len(met) > 1
+    assert seen_behind >= 2
     assert not np.diff(control.start).reshape(candidate.shape)[:, :5].any()
 
 
-def test_layers_of_small_blur_and_tilted_layers_stay_out():
+def test_a_tilted_layer_enters_at_its_fronto_parallel_stand_in_with_an_exact_mean():
+    """A tilted background near the foregrounds: entries at S0 = ``exact.control_defocus`` of its centre
+    defocus where the lean allows, and the mean of its term is w (B_S0 - R A_S0) by ``exact``'s sums."""
+    scene = _scene(tilt=(0.0004, 0.0002))
+    layers = pack_layers(scene)
+    lens = Lens(K=40.0, focus_disparity=0.6)
+    corners = aperture_corners(6, 0.2)
+    candidate = np.ones((scene.height, scene.width), bool)
+    control = layer_control(layers, lens.K, lens.focus_disparity, 6, corners, candidate)
+    tilted = np.flatnonzero(control.layer == 2)
+    assert len(tilted) > 0.8 * scene.width * scene.height
+    pixel = np.repeat(np.arange(scene.width * scene.height), np.diff(control.start))
+    a, b, c = layers.plane[2]
+    for entry in tilted[:: len(tilted) // 7]:
+        row, col = divmod(int(pixel[entry]), scene.width)
+        centre = lens.K * (a * (col + 0.5) + b * (row + 0.5) + c - lens.focus_disparity)
+        assert control.defocus[entry] == control_defocus(centre)
+        mean = np.zeros((scene.height, scene.width, 4))
+        add_exact_values(np.array([row]), np.array([col]), np.array([control.defocus[entry]]), np.array([2]),
+                         layers, 6, corners, mean)
+        value = mean[row, col]
+        others = [e for e in range(control.start[pixel[entry]], control.start[pixel[entry] + 1]) if e != entry]
+        fronto = sum(control.weight[e] * blurred_value(layers, control, e, 6, corners, scene) -
+                     control.behind[e] * blurred_value(layers, control, e, 6, corners, scene)[3] for e in others)
+        expected = fronto + control.weight[entry] * value - control.behind[entry] * value[3]
+        np.testing.assert_allclose(control.offset[row, col], expected, rtol=1e-12, atol=1e-14)
+
+
+def blurred_value(layers, control, entry, blades, corners, scene):
+    """B at the entry's pixel of its (fronto-parallel) layer, from ``blurred_layer``."""
+    pixel = np.searchsorted(control.start, entry, side="right") - 1
+    row, col = divmod(int(pixel), scene.width)
+    (row0, col0), values = blurred_layer(layers, int(control.layer[entry]), float(control.defocus[entry]), blades,
+                                         corners, scene.width, scene.height)
+    return values[row - row0, col - col0]
+
+
+def test_layers_of_small_blur_and_tilted_layers_beyond_the_lean_stay_out():
     rng = np.random.default_rng(1)
     scene = Scene(24, 24, (Layer(_textured(rng, 12, 12), (6, 6), (0.0, 0.0, 0.62)),
                            Layer(_textured(rng, 40, 40), (-8, -8), (0.001, 0.0, 0.2))))
     layers = pack_layers(scene)
-    lens = Lens(K=40.0, focus_disparity=0.6)  # |S| = 0.8 px in front; the tilted one behind, 16 px
+    # |S| = 0.8 px in front; the tilted one behind, 16 px at its slope 0.04: a lean of 0.7 px
+    lens = Lens(K=40.0, focus_disparity=0.6)
     assert abs(lens.K * (0.62 - 0.6)) < MIN_BLUR
     control = layer_control(layers, lens.K, lens.focus_disparity, 0, aperture_corners(0, 0.0),
                             np.ones((24, 24), bool))
@@ -108,7 +156,7 @@ def test_the_coefficient_comes_from_the_neighbours_only():
     rng = np.random.default_rng(4)
     start = np.arange(height * width + 1, dtype=np.int64)  # every pixel has one entry
     control = LayerControl(start, np.zeros(height * width, np.int64), np.full(height * width, 10.0),
-                           np.ones(height * width), rng.random((height, width, 4)))
+                           np.ones(height * width), np.zeros((height * width, 4)), rng.random((height, width, 4)))
     rays = np.full((height, width), 30, np.int64)
     sums = rng.random((height, width, SPLITS, 4))
     control_sums = sums * 0.5 + 0.1 * rng.random(sums.shape)
@@ -153,10 +201,11 @@ def test_where_layers_of_one_colour_meet_the_coefficient_falls_to_zero_and_the_i
     np.testing.assert_allclose(result.linear, np.broadcast_to(colour, result.linear.shape), rtol=0, atol=1e-6)
 
 
-def test_renders_with_it_are_unbiased_and_meet_the_target_on_fewer_rays(monkeypatch):
+@pytest.mark.parametrize("tilt", [(0.0, 0.0), (0.0004, 0.0002)], ids=["fronto-parallel", "tilted background"])
+def test_renders_with_it_are_unbiased_and_meet_the_target_on_fewer_rays(monkeypatch, tilt):
     """Textured mattes blurred by 10-13 px over a background blurred by 12 px: unbiased against an
     independent plain reference at 62 dB, 45 dB met on each seed, on fewer rays than without the control."""
-    scene = _scene()
+    scene = _scene(tilt=tilt)
     lens = Lens(K=40.0, focus_disparity=0.6, gamma=2.2)
     reference = render(scene, lens, RayBudget(target_db=62.0, seed=77, exact=False))
     means, with_control, without = [], 0, 0

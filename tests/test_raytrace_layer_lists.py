@@ -47,7 +47,7 @@ def _trace(scene, lens, layers, exact, coverage, rays=24, tile_size=8):
                 layers.texels, layers.start, layers.grid, layers.plane, float(lens.K), float(lens.focus_disparity),
                 int(lens.aperture.blades), work.corners, int(budget.seed), work.control, work.sole, exact,
                 layers.blocks, layers.block_start, coverage, control.start, control.layer, control.defocus,
-                control.weight, sums, control_sums, visited)
+                control.weight, control.behind, sums, control_sums, visited)
     return np.concatenate([sums, control_sums], axis=3), int(visited.sum())
 
 

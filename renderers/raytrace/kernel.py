@@ -48,9 +48,10 @@ defocus S0 (``p = x + S0 u``). The exact integral of g is added back by the
 caller, so the estimate stays unbiased and only the difference is noisy.
 
 Blurred-layer control (``layer_control``): on a pixel with entries every ray
-also evaluates ``g = sum_e w_e c_e(x + S_e u)`` over the entries' layers and
-adds it to ``control_sums`` (same layout as ``sums``); the caller combines
-the two per round (``layer_control.ControlCombiner``).
+also evaluates ``g = sum_e (w_e c_e - (w R)_e a_e)(x + S_e u)`` over the
+entries' layers (c_e the premultiplied texel, a_e its alpha) and adds it to
+``control_sums`` (same layout as ``sums``); the caller combines the two per
+round (``layer_control.ControlCombiner``).
 
 Work only where asked: a pixel with 1 ray (only in-focus content) traces
 the pixel centre through the aperture centre, once; a pixel whose rays can
@@ -701,7 +702,7 @@ def _has_rays(row0, col0, row1, col1, done, total):
 def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_layers,
                 texels, start, grid, plane, K, focus, blades, corners, seed, control, sole, film_integral,
                 blocks, block_start, coverage, control_start, control_layer, control_defocus, control_weight,
-                sums, control_sums, visited):
+                control_behind, sums, control_sums, visited):
     """Trace rays ``done .. total`` of every pixel (both (H, W) int64), adding to ``sums``.
 
     sums: (H, W, SPLITS, 4) float64 per-split totals of (r, g, b, coverage); a
@@ -710,8 +711,9 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
     the one layer every ray of the pixel sees (``planner.sole_visible_layer``), < 0 for none.
     film_integral: integrate the film offset out where exact (``_film_integrated_ray``), with
     blocks, block_start from ``layers.PackedLayers``.
-    control_start, control_layer, control_defocus, control_weight: the blurred-layer control variate
-    (``layer_control.LayerControl``): each ray of a pixel with entries adds its g to ``control_sums``
+    control_start, control_layer, control_defocus, control_weight, control_behind: the blurred-layer control
+    variate (``layer_control.LayerControl``; ``control_behind`` its ``behind``): each ray of a pixel with
+    entries adds its g to ``control_sums``
     (H, W, SPLITS, 4) float64, laid out like ``sums``.
     visited: (H, W) int64 layer visits, incremented.
     """
@@ -824,8 +826,10 @@ def trace_tiles(width, height, tile_size, done, total, reach, tile_start, tile_l
                             texel = texel_at(x + defocus * ux, y + defocus * uy, control_layer[entry], start, grid)
                             if texel >= 0:
                                 weight, at = control_weight[entry], np.uint64(texel)
+                                alpha = texels[at, 3]
                                 for channel in range(4):
-                                    control_acc[channel] += weight * texels[at, channel]
+                                    control_acc[channel] += weight * texels[at, channel] \
+                                        - control_behind[entry, channel] * alpha
                         red += r
                         green += g
                         blue += b

@@ -1,40 +1,52 @@
-"""The blurred-layer control variate: each fronto-parallel layer's footprint integral, weighted by the
-visibility the blurred alpha of the layers in front predicts.
+"""The blurred-layer control variate: the first-order expansion of the composite about the blurred layers.
 
 A ray (x, u) of pixel i composites ``L(x, u) = sum_k V_k(x, u) c_k(p_k)``, with ``c_k`` layer k's
-premultiplied linear RGBA box texel at the ray's hit ``p_k = x + S_k u`` (S_k its defocus, px, > 0 in
-front) and ``V_k`` the ray's transmittance through the layers in front of k (nearest first;
-docs/conventions.md). The control is
-
-    g(x, u) = sum_k w_k c_k(x + S_k u),        E[g] = sum_k w_k B_k(i),
-
-over the pixel's fronto-parallel layers, with ``B_k(i)`` ``exact``'s closed form: the layer's texels
+premultiplied linear RGBA box texel at the ray's hit ``p_k`` (S_k its defocus, px, > 0 in front),
+``a_k`` its alpha and ``V_k = prod_{j < k} (1 - a_j(p_j))`` the ray's transmittance through the layers in
+front of k (nearest first; docs/conventions.md). Each lookup's mean over the pixel's rays is ``exact``'s
+closed form where the layer is fronto-parallel, ``p_k = x + S_k u``: ``B_k(i)``, the layer's texels
 weighted by the pixel square convolved with the aperture scaled by ``S_k`` (here one FFT correlation per
-layer for the whole frame, numpy's: deterministic, any blur). The weights are the visibility layer k
-would have if the layers in front hid it independently of where a ray crosses the aperture,
+layer for the whole frame, numpy's: deterministic, any blur), and ``A_k``, the alpha of B_k. L is
+multilinear in the lookups; its expansion to first order about their means is the control
 
-    w_k = prod_{j < k} (1 - A_j(i)),        A_j = the alpha of B_j,
+    g(x, u) = sum_k w_k (c_k(x + S_k u) - R_k a_k(x + S_k u)),    E[g] = sum_k w_k (B_k - R_k A_k),
 
-so that ``L - g = sum_k c_k(p_k) (V_k - w_k)`` vanishes where every ray sees the same layers (the texture
-of a blurred foreground, seen whole) and is left where an occluder's edge sweeps across the aperture.
+    w_k = prod_{j < k} (1 - A_j),    R_k = sum_{m > k} B_m prod_{k < j < m} (1 - A_j),
+
+w_k the visibility the blurred alpha in front predicts and R_k the blurred layers behind k composited:
+what a ray that passes k's matte sees. The first term takes out the texture of a blurred foreground seen
+whole; the second the edge of an occluder sweeping across the aperture over what lies behind it (a matte's
+edge over the highlights behind it, exactly where both are flat). Any w and R keep E[g] exact, so layers
+that are not sampled enter them through stand-ins (``approximate_blurred_layer``), and a layer behind a
+visibility below ``MIN_WEIGHT`` through neither.
+
+Which layers are sampled. Fronto-parallel ones of MIN_BLUR <= |S| <= MAX_BLUR; and at pixels where a
+tilted layer's centre defocus is at most TILTED_MAX_BLUR and ``exact``'s rule for its single-layer control
+allows (|S| <= ``exact.CONTROL_MAX_BLUR``, or ``exact.control_lean`` <= ``exact.CONTROL_MAX_LEAN``), the
+tilted layer through its fronto-parallel stand-in of defocus S0 = ``exact.control_defocus``: the lookup
+is at x + S0 u, its mean ``exact.add_exact_values`` at S0 (a ray's true hit stays within the lean of it).
+
 The pixel's estimate is ``L - beta g + beta E[g]`` per channel, beta chosen per round from the
-neighbours (``ControlCombiner``); for any beta its own rays do not set, it is unbiased. Layers behind a
-predicted visibility below ``MIN_WEIGHT`` are left out of g and E[g] alike.
+neighbours (``ControlCombiner``); for any beta its own rays do not set, it is unbiased. The planner gives
+the control to every blurred pixel that ``exact``'s single-layer forms do not serve.
 
-The planner gives it to every blurred pixel that ``exact``'s single-layer forms do not serve. Tilted
-layers stay out: taken with ``exact``'s S0 and rule for them, they added variance (over the 8 variants
-of default-recipe scenes 0 and 2 at 512 px, 1.12x the rays with tilted layers alone in the control,
-0.79x with fronto-parallel ones alone).
+Measured (rays per pixel to the 45 dB target, summed over the 16 variants of default-recipe scenes 0-3 at
+512 px; every variant at >= 45.38 dB against an independent reference at 54 dB): the first term alone
+724, with the second 673, with tilted layers of |S| <= 16 px 631 (<= 4: 675, <= 8: 673, <= 32: 631).
+One coefficient per group (fronto-parallel, tilted: a 2x2 least-squares fit per window) instead of one
+for both: 627, not worth its memory.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numba
 import numpy as np
 
-from renderers.raytrace.exact import footprint_weights
+from renderers.raytrace.exact import (CONTROL_MAX_BLUR, CONTROL_MAX_LEAN, add_exact_values, control_defocus,
+                                      control_lean, footprint_weights)
 from renderers.raytrace.kernel import SPLITS
 from renderers.raytrace.layers import PackedLayers
 
@@ -50,6 +62,11 @@ MAX_BLUR = 256.0
 MIN_WEIGHT = 1.0 / 256.0
 #: Blurred alpha at or below this is no coverage (an FFT leaves ~1e-17 where there is none).
 MIN_COVERAGE = 1e-9
+#: Largest |S| (px) at the pixel centre of a tilted layer in the control (at its fronto-parallel stand-in of
+#: defocus ``exact.control_defocus``, where ``exact.control_lean`` allows).
+TILTED_MAX_BLUR = 16.0
+#: Kinds of layer in ``_entries``.
+NOT_SAMPLED, FRONTO, TILTED = 0, 1, 2
 #: Side of the window whose other pixels set a pixel's coefficient (as ``estimate`` pools).
 WINDOW = 5
 
@@ -57,19 +74,21 @@ WINDOW = 5
 @dataclass(frozen=True, eq=False)
 class LayerControl:
     """Per pixel (row-major CSR over ``start``) the layers of its control, nearest first: layer (int64),
-    defocus (float64 S, px) and weight (float64 w); offset (H, W, 4) float64 the control's mean E[g]
-    (linear premultiplied RGBA)."""
+    defocus (float64: S, or a tilted layer's S0; px), weight (float64 w) and behind ((N, 4) float64 w R,
+    linear premultiplied RGBA); offset (H, W, 4) float64 the control's mean E[g] (linear premultiplied
+    RGBA)."""
 
     start: np.ndarray
     layer: np.ndarray
     defocus: np.ndarray
     weight: np.ndarray
+    behind: np.ndarray
     offset: np.ndarray
 
     @staticmethod
     def empty(height: int, width: int) -> "LayerControl":
         return LayerControl(np.zeros(height * width + 1, np.int64), np.zeros(0, np.int64), np.zeros(0),
-                            np.zeros(0), np.zeros((height, width, 4)))
+                            np.zeros(0), np.zeros((0, 4)), np.zeros((height, width, 4)))
 
     @property
     def pixels(self) -> int:
@@ -89,47 +108,79 @@ def _fft_correlate(canvas: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.moveaxis(full[:, 2 * radius:height, 2 * radius:width], 0, -1)
 
 
-def blurred_layer(layers: PackedLayers, k: int, defocus: float, blades: int, corners: np.ndarray,
-                  width: int, height: int):
-    """B_k (``exact``'s footprint integral at ``defocus``) over the frame pixels it can be non-zero at:
-    ((row0, col0), (h, w, 4) float64 linear premultiplied RGBA), or None where that is no pixel."""
+def _canvas(layers: PackedLayers, k: int, radius: int, width: int, height: int):
+    """Layer k's premultiplied texels on a (4, h + 2R, w + 2R) canvas whose inner (h, w) are the frame pixels
+    within ``radius`` of the layer: ((row0, col0) of that rectangle, canvas), or None where it is empty;
+    canvas (r, c) is frame (row0 - R + r, col0 - R + c)."""
     x0, y0, w, h = (int(v) for v in layers.grid[k])
-    weights = footprint_weights(defocus, blades, corners)
-    radius = weights.shape[0] // 2
     col0, row0 = max(x0 - radius, 0), max(y0 - radius, 0)
     col1, row1 = min(x0 + w + radius, width), min(y0 + h + radius, height)
     if w == 0 or col0 >= col1 or row0 >= row1:
         return None
     texels = layers.texels[layers.start[k]:layers.start[k] + w * h].reshape(h, w, 4)
-    # The output rectangle padded by the table's radius; canvas (r, c) is frame (row0 - R + r, col0 - R + c).
     canvas = np.zeros((4, row1 - row0 + 2 * radius, col1 - col0 + 2 * radius))
     top, left = y0 - (row0 - radius), x0 - (col0 - radius)
     r_lo, c_lo = max(top, 0), max(left, 0)
     r_hi, c_hi = min(top + h, canvas.shape[1]), min(left + w, canvas.shape[2])
     canvas[:, r_lo:r_hi, c_lo:c_hi] = np.moveaxis(texels[r_lo - top:r_hi - top, c_lo - left:c_hi - left], -1, 0)
-    return (row0, col0), _fft_correlate(canvas, weights)
+    return (row0, col0), canvas
+
+
+def blurred_layer(layers: PackedLayers, k: int, defocus: float, blades: int, corners: np.ndarray,
+                  width: int, height: int):
+    """B_k (``exact``'s footprint integral at ``defocus``) over the frame pixels it can be non-zero at:
+    ((row0, col0), (h, w, 4) float64 linear premultiplied RGBA), or None where that is no pixel."""
+    weights = footprint_weights(defocus, blades, corners)
+    placed = _canvas(layers, k, weights.shape[0] // 2, width, height)
+    if placed is None:
+        return None
+    corner, canvas = placed
+    return corner, _fft_correlate(canvas, weights)
+
+
+def approximate_blurred_layer(layers: PackedLayers, k: int, defocus: float, width: int, height: int):
+    """A box-filtered stand-in for B_k at ``defocus`` (the box of the aperture disc's area), as
+    ``blurred_layer`` returns it: for w and R (module docstring), where any value keeps E[g] exact."""
+    side = 2 * round(0.5 * math.sqrt(math.pi) * abs(defocus)) + 1
+    radius = side // 2
+    placed = _canvas(layers, k, radius, width, height)
+    if placed is None:
+        return None
+    corner, canvas = placed
+    inner = [cv2.boxFilter(plane, -1, (side, side), borderType=cv2.BORDER_CONSTANT)[radius:plane.shape[0] - radius,
+                                                                                   radius:plane.shape[1] - radius]
+             for plane in canvas]
+    return corner, np.stack(inner, axis=-1)
 
 
 @numba.njit(cache=True)
-def _entries(maps, map_start, map_box, map_layer, map_defocus, candidate, min_weight):
+def _entries(maps, map_start, map_box, map_layer, map_defocus, map_sampled, map_plane, K, focus, tilted_max_blur,
+             candidate, min_weight):
     """The CSR of ``LayerControl`` from the layers' blurred maps (flat (N, 4) ``maps``, map m at
     ``map_start[m]`` covering rows/cols ``map_box[m]`` = (row0, col0, h, w), nearest layer first), in two
-    passes: count, then fill."""
+    passes: count, then fill. ``map_sampled[m]``: FRONTO (an entry of defocus ``map_defocus[m]`` wherever
+    its map covers), TILTED (an entry at S0 where the module docstring's rule allows, for the layer of
+    plane ``map_plane[m]``; its mean is ``_add_tilted_means``'s) or NOT_SAMPLED (in w and R only)."""
     height, width = candidate.shape
     start = np.zeros(height * width + 1, np.int64)
     layer, defocus, weight = np.empty(0, np.int64), np.empty(0), np.empty(0)
+    behind_weight = np.empty((0, 4))
     offset = np.zeros((height, width, 4))
+    met_at, met_entry = np.empty(len(map_layer), np.int64), np.empty(len(map_layer), np.int64)
+    m_of = np.empty(len(map_layer), np.int64)
+    behind = np.zeros(4)
     for fill in (False, True):
         if fill:
             for p in range(height * width):
                 start[p + 1] += start[p]
             layer, defocus, weight = np.empty(start[-1], np.int64), np.empty(start[-1]), np.empty(start[-1])
+            behind_weight = np.empty((start[-1], 4))
         for row in range(height):
             for col in range(width):
                 if not candidate[row, col]:
                     continue
                 pixel = row * width + col
-                n, visible = start[pixel], 1.0
+                n, visible, met = start[pixel], 1.0, 0
                 for m in range(len(map_layer)):
                     r, c = row - map_box[m, 0], col - map_box[m, 1]
                     if r < 0 or c < 0 or r >= map_box[m, 2] or c >= map_box[m, 3]:
@@ -140,28 +191,57 @@ def _entries(maps, map_start, map_box, map_layer, map_defocus, candidate, min_we
                         continue
                     if visible < min_weight:
                         break  # visibility only falls: every later layer is below it too
-                    if fill:
-                        layer[n], defocus[n], weight[n] = map_layer[m], map_defocus[m], visible
-                        for channel in range(4):
-                            offset[row, col, channel] += visible * maps[at, channel]
-                        n += 1
-                    else:
-                        start[pixel + 1] += 1
+                    met_at[met], met_entry[met], m_of[met] = at, -1, m
+                    value = map_defocus[m]
+                    take = map_sampled[m] == FRONTO
+                    if map_sampled[m] == TILTED:
+                        a, b, c = map_plane[m, 0], map_plane[m, 1], map_plane[m, 2]
+                        centre = K * (a * (col + 0.5) + b * (row + 0.5) + c - focus)
+                        value = control_defocus(centre)
+                        take = abs(centre) <= tilted_max_blur and (
+                            abs(centre) <= CONTROL_MAX_BLUR
+                            or control_lean(centre, value, K * math.hypot(a, b)) <= CONTROL_MAX_LEAN)
+                    if take:
+                        if fill:
+                            layer[n], defocus[n], weight[n] = map_layer[m], value, visible
+                            met_entry[met] = n
+                            n += 1
+                        else:
+                            start[pixel + 1] += 1
+                    met += 1
                     visible *= 1.0 - min(max(alpha, 0.0), 1.0)
-    return start, layer, defocus, weight, offset
+                if not fill:
+                    continue
+                # Back to front: the radiance behind each entry, the blurred layers behind it composited.
+                behind[:] = 0.0
+                for t in range(met - 1, -1, -1):
+                    at, e = met_at[t], met_entry[t]
+                    if e >= 0:
+                        for channel in range(4):
+                            behind_weight[e, channel] = weight[e] * behind[channel]
+                        if map_sampled[m_of[t]] == FRONTO:  # tilted layers' exact part: ``_add_tilted_means``
+                            for channel in range(4):
+                                offset[row, col, channel] += weight[e] * (maps[at, channel]
+                                                                          - behind[channel] * maps[at, 3])
+                    clear = 1.0 - min(max(maps[at, 3], 0.0), 1.0)
+                    for channel in range(4):
+                        behind[channel] = maps[at, channel] + clear * behind[channel]
+    return start, layer, defocus, weight, behind_weight, offset
 
 
 def layer_control(layers: PackedLayers, K: float, focus: float, blades: int, corners: np.ndarray,
                   candidate: np.ndarray) -> LayerControl:
     """The control of every ``candidate`` (H, W) pixel (see the module docstring)."""
     height, width = candidate.shape
-    maps, boxes, layer_of, defocus_of = [], [], [], []
+    maps, boxes, layer_of, defocus_of, sampled, planes = [], [], [], [], [], []
     for k in range(layers.count):
         a, b, c = layers.plane[k]
-        defocus = K * (c - focus)
-        if a != 0.0 or b != 0.0 or not MIN_BLUR <= abs(defocus) <= MAX_BLUR:
-            continue
-        blurred = blurred_layer(layers, k, defocus, blades, corners, width, height)
+        fronto = a == 0.0 and b == 0.0
+        defocus = K * (a * 0.5 * width + b * 0.5 * height + c - focus)
+        if fronto and MIN_BLUR <= abs(defocus) <= MAX_BLUR:
+            blurred = blurred_layer(layers, k, defocus, blades, corners, width, height)
+        else:
+            blurred = approximate_blurred_layer(layers, k, min(abs(defocus), MAX_BLUR), width, height)
         if blurred is None:
             continue
         (row0, col0), values = blurred
@@ -169,13 +249,57 @@ def layer_control(layers: PackedLayers, K: float, focus: float, blades: int, cor
         boxes.append((row0, col0, values.shape[0], values.shape[1]))
         layer_of.append(k)
         defocus_of.append(defocus)
-    if not maps:
+        sampled.append(FRONTO if fronto and MIN_BLUR <= abs(defocus) <= MAX_BLUR else
+                       NOT_SAMPLED if fronto else TILTED)
+        planes.append(layers.plane[k])
+    if not any(sampled):
         return LayerControl.empty(height, width)
     map_start = np.cumsum([0] + [len(m) for m in maps[:-1]]).astype(np.int64)
-    start, layer, defocus, weight, offset = _entries(
+    start, layer, defocus, weight, behind, offset = _entries(
         np.concatenate(maps), map_start, np.array(boxes, np.int64), np.array(layer_of, np.int64),
-        np.array(defocus_of, np.float64), candidate, MIN_WEIGHT)
-    return LayerControl(start, layer, defocus, weight, offset)
+        np.array(defocus_of, np.float64), np.array(sampled, np.int64), np.array(planes, np.float64), K, focus,
+        TILTED_MAX_BLUR, candidate, MIN_WEIGHT)
+    _add_tilted_means(layers, start, layer, defocus, weight, behind, blades, corners, offset)
+    return LayerControl(start, layer, defocus, weight, behind, offset)
+
+
+@numba.njit(cache=True)
+def _tilted_entries(start, layer, plane, width):
+    """The entries of tilted layers and their pixels' rows and columns (int64 each)."""
+    count = 0
+    for entry in range(len(layer)):
+        count += plane[layer[entry], 0] != 0.0 or plane[layer[entry], 1] != 0.0
+    entries, rows, cols = np.empty(count, np.int64), np.empty(count, np.int64), np.empty(count, np.int64)
+    n = 0
+    for pixel in range(len(start) - 1):
+        for entry in range(start[pixel], start[pixel + 1]):
+            if plane[layer[entry], 0] != 0.0 or plane[layer[entry], 1] != 0.0:
+                entries[n], rows[n], cols[n] = entry, pixel // width, pixel % width
+                n += 1
+    return entries, rows, cols
+
+
+@numba.njit(cache=True)
+def _add_terms(entries, rows, cols, means, weight, behind, offset):
+    """offset[pixel] += w means[pixel] - (w R) alpha(means[pixel]) for the listed entries."""
+    for n in range(len(entries)):
+        row, col, entry = rows[n], cols[n], entries[n]
+        for channel in range(4):
+            offset[row, col, channel] += weight[entry] * means[row, col, channel] \
+                - behind[entry, channel] * means[row, col, 3]
+
+
+def _add_tilted_means(layers, start, layer, defocus, weight, behind, blades, corners, offset):
+    """E[w (c - R alpha)] of the tilted layers' entries, each at its fronto-parallel stand-in of defocus S0
+    (``exact.add_exact_values``), added to ``offset``."""
+    height, width = offset.shape[:2]
+    entries, rows, cols = _tilted_entries(start, layer, layers.plane, width)
+    for k in np.unique(layer[entries]):
+        mine = layer[entries] == k
+        means = np.zeros((height, width, 4))
+        add_exact_values(rows[mine], cols[mine], defocus[entries[mine]], layer[entries[mine]], layers, blades,
+                         corners, means)
+        _add_terms(entries[mine], rows[mine], cols[mine], means, weight, behind, offset)
 
 
 @numba.njit(cache=True)

@@ -125,7 +125,7 @@ def trace_work(layers: PackedLayers, lens: Lens, work, seed: int, film_integral:
                     float(lens.K), float(lens.focus_disparity), int(lens.aperture.blades),
                     work.corners, seed, work.control, work.sole, film_integral, layers.blocks,
                     layers.block_start, layers.coverage, control.start, control.layer, control.defocus,
-                    control.weight, sums, control_sums, visited)
+                    control.weight, control.behind, sums, control_sums, visited)
 
 
 def render(scene: Scene, lens: Lens, budget: RayBudget = RayBudget(), *,
