@@ -55,10 +55,13 @@ DEFAULT_TARGET_DB = 45.0
 #: datagen bench raytrace then has no pixel above 0.05).
 DEFAULT_PIXEL_ERROR = 0.02
 #: The pilot's sample density in target mode (refinement decides the total; a blurred pixel keeps
-#: at least SPLITS x MIN_RAYS_PER_SPLIT = 18 rays, so 0.03 sets only pilots of blur over ~13 px).
+#: at least SPLITS x MIN_RAYS_PER_SPLIT = 18 rays, so 0.01 sets only pilots of blur over ~23 px).
 #: 0.03 rather than 0.125: on the 12 variants of default-recipe scenes 0-2 at 512 px, 1464 -> 1403
-#: rays/px summed, every variant still >= 45 dB against the 8x independent reference.
-DEFAULT_QUALITY = 0.03
+#: rays/px summed, every variant still >= 45 dB against the 8x independent reference. 0.01 rather
+#: than 0.03 (with the blurred-layer control, which makes large blur cheap): the 16 variants of scenes
+#: 0-3, 631 -> 612, every one still >= 45.37 dB against an independent reference; the accuracy bench's
+#: 'hard' scene (K 60) 199 -> 140 rays/px at 45 dB (0.005: 167, its last round overshooting).
+DEFAULT_QUALITY = 0.01
 #: No estimate of display error means anything beyond 80 dB (RMS 1e-4, below the
 #: HALF precision of the dataset's files).
 MAX_TARGET_DB = 80.0
