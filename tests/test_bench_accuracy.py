@@ -15,7 +15,8 @@ from renderers.baselines import render_grid_fair
 from renderers.scene import Layer, Lens, Scene
 
 LOW, HIGH = 25.0, 50.0  # 25 dB lands where the per-pixel bound puts it (~41 dB at 40 px)
-TINY = AccuracyConfig(size=40, scenes=2, targets=(LOW, HIGH), reference_factor=256.0,
+# The reference at quality 7.68 (factor x the pilot density 0.01) with no doubling: well above both targets.
+TINY = AccuracyConfig(size=40, scenes=2, targets=(LOW, HIGH), reference_factor=768.0,
                       reference_psnr=0.0, grid_sizes=(5, 21), grid_seconds_limit=1e9, mitsuba_spp=())
 
 

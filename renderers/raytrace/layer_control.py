@@ -21,10 +21,11 @@ that are not sampled enter them through stand-ins (``approximate_blurred_layer``
 visibility below ``MIN_WEIGHT`` through neither.
 
 Which layers are sampled. Fronto-parallel ones of MIN_BLUR <= |S| <= MAX_BLUR; and at pixels where a
-tilted layer's centre defocus is at most TILTED_MAX_BLUR and ``exact``'s rule for its single-layer control
-allows (|S| <= ``exact.CONTROL_MAX_BLUR``, or ``exact.control_lean`` <= ``exact.CONTROL_MAX_LEAN``), the
-tilted layer through its fronto-parallel stand-in of defocus S0 = ``exact.control_defocus``: the lookup
-is at x + S0 u, its mean ``exact.add_exact_values`` at S0 (a ray's true hit stays within the lean of it).
+tilted layer's centre defocus S lies in (``exact.CONTROL_MAX_BLUR``, TILTED_MAX_BLUR] and
+``exact.control_lean`` <= ``exact.CONTROL_MAX_LEAN`` (the single-layer control's rule beyond near focus),
+the tilted layer through its fronto-parallel stand-in of defocus S0 = ``exact.control_defocus``: the
+lookup is at x + S0 u, its mean ``exact.add_exact_values`` at S0 (a ray's true hit stays within the lean
+of it). Nearer focus its texture varies little under the footprint and its lookups saved no rays.
 
 The pixel's estimate is ``L - beta g + beta E[g]`` per channel, beta chosen per round from the
 neighbours (``ControlCombiner``); for any beta its own rays do not set, it is unbiased. The planner gives
@@ -32,7 +33,8 @@ the control to every blurred pixel that ``exact``'s single-layer forms do not se
 
 Measured (rays per pixel to the 45 dB target, summed over the 16 variants of default-recipe scenes 0-3 at
 512 px; every variant at >= 45.38 dB against an independent reference at 54 dB): the first term alone
-724, with the second 673, with tilted layers of |S| <= 16 px 631 (<= 4: 675, <= 8: 673, <= 32: 631).
+724, with the second 673, with tilted layers of |S| <= 16 px 631 (<= 4: 675, <= 8: 673, <= 32: 631);
+with the pilot of 0.01 (``budget.DEFAULT_QUALITY``) 611, and without the tilted entries of |S| <= 4 608.
 One coefficient per group (fronto-parallel, tilted: a 2x2 least-squares fit per window) instead of one
 for both: 627, not worth its memory.
 """
@@ -63,7 +65,8 @@ MIN_WEIGHT = 1.0 / 256.0
 #: Blurred alpha at or below this is no coverage (an FFT leaves ~1e-17 where there is none).
 MIN_COVERAGE = 1e-9
 #: Largest |S| (px) at the pixel centre of a tilted layer in the control (at its fronto-parallel stand-in of
-#: defocus ``exact.control_defocus``, where ``exact.control_lean`` allows).
+#: defocus ``exact.control_defocus``, beyond ``exact.CONTROL_MAX_BLUR`` and where ``exact.control_lean``
+#: allows).
 TILTED_MAX_BLUR = 16.0
 #: Kinds of layer in ``_entries``.
 NOT_SAMPLED, FRONTO, TILTED = 0, 1, 2
@@ -198,9 +201,8 @@ def _entries(maps, map_start, map_box, map_layer, map_defocus, map_sampled, map_
                         a, b, c = map_plane[m, 0], map_plane[m, 1], map_plane[m, 2]
                         centre = K * (a * (col + 0.5) + b * (row + 0.5) + c - focus)
                         value = control_defocus(centre)
-                        take = abs(centre) <= tilted_max_blur and (
-                            abs(centre) <= CONTROL_MAX_BLUR
-                            or control_lean(centre, value, K * math.hypot(a, b)) <= CONTROL_MAX_LEAN)
+                        take = CONTROL_MAX_BLUR < abs(centre) <= tilted_max_blur \
+                            and control_lean(centre, value, K * math.hypot(a, b)) <= CONTROL_MAX_LEAN
                     if take:
                         if fill:
                             layer[n], defocus[n], weight[n] = map_layer[m], value, visible
