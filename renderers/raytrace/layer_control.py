@@ -32,7 +32,7 @@ neighbours (``ControlCombiner``); for any beta its own rays do not set, it is un
 the control to every blurred pixel that ``exact``'s single-layer forms do not serve.
 
 Measured (rays per pixel to the 45 dB target, summed over the 16 variants of default-recipe scenes 0-3 at
-512 px; every variant at >= 45.38 dB against an independent reference at 54 dB): the first term alone
+512 px; every variant at >= 45.37 dB against an independent reference at 54 dB): the first term alone
 724, with the second 673, with tilted layers of |S| <= 16 px 631 (<= 4: 675, <= 8: 673, <= 32: 631);
 with the pilot of 0.01 (``budget.DEFAULT_QUALITY``) 611, and without the tilted entries of |S| <= 4 608.
 One coefficient per group (fronto-parallel, tilted: a 2x2 least-squares fit per window) instead of one
