@@ -235,6 +235,8 @@ def layer_control(layers: PackedLayers, K: float, focus: float, blades: int, cor
                   candidate: np.ndarray) -> LayerControl:
     """The control of every ``candidate`` (H, W) pixel (see the module docstring)."""
     height, width = candidate.shape
+    if not candidate.any():  # no pixel to serve: no map to blur
+        return LayerControl.empty(height, width)
     maps, boxes, layer_of, defocus_of, sampled, planes = [], [], [], [], [], []
     for k in range(layers.count):
         a, b, c = layers.plane[k]

@@ -23,7 +23,8 @@ Only the work the scene calls for:
   exactly, a tilted one gets a control variate near focus, and further out
   where its tilt keeps the hits near the control's (both ``exact``).
 * Blurred-layer control. Every other blurred pixel gets the control variate
-  of its fronto-parallel layers of blur >= 8 px (``layer_control``).
+  of its fronto-parallel layers of blur >= 8 px and, beyond near focus, its
+  tilted ones (``layer_control``).
 * Budget. ``budget.samples_for_radius`` turns a blur into pilot rays: in
   target mode from the visible blur (refinement decides the rest), in fixed
   mode from the largest reaching blur.
